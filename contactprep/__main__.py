@@ -1,0 +1,3 @@
+from contactprep.cli import main
+
+main()

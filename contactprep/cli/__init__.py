@@ -1,0 +1,54 @@
+"""The ``contactprep`` command: one Click command per pipeline stage, one module each.
+
+Sub-commands are imported only when run, so ``contactprep --help`` stays instant (torch and
+the text encoder load only for the stages that need them).
+"""
+from __future__ import annotations
+
+import importlib
+
+import click
+
+# command name -> (module under contactprep.cli, one-line help shown by --help)
+COMMANDS = {
+    "synth": ("synth", "Make a small synthetic KIT-ML + AMASS + SMPL-H universe."),
+    "match": ("match", "Pair each KIT-ML motion with its AMASS sequence."),
+    "label": ("label", "Label foot contacts (HuMoR's heuristic) and write HDF5 shards."),
+    "train": ("train", "Train TEMOS with the foot-contact loss on labelled shards."),
+    "evaluate": ("evaluate", "APE/AVE/CWV tables of a checkpoint (the report's Tables 1-4)."),
+    "generate": ("generate", "Generate motions from sentences, with contacts and animations."),
+    "plot-contacts": ("plot_contacts", "Plot foot heights over time coloured by contact."),
+    "demo": ("demo", "Run the whole pipeline on synthetic data, from nothing."),
+}
+
+
+class LazyGroup(click.Group):
+    def list_commands(self, ctx):
+        return list(COMMANDS)
+
+    def get_command(self, ctx, name):
+        if name not in COMMANDS:
+            return None
+        module = importlib.import_module(f"contactprep.cli.{COMMANDS[name][0]}")
+        return module.command
+
+    def format_commands(self, ctx, formatter):
+        # Short help from the table above: listing commands must not import them all.
+        with formatter.section("Commands (run in this order)"):
+            formatter.write_dl([(name, helptext) for name, (_, helptext) in COMMANDS.items()])
+
+
+@click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(package_name="contactprep")
+def main():
+    """Foot-contact labels for KIT-ML from AMASS, and a TEMOS trainer that uses them.
+
+    \b
+    A typical run:
+      contactprep match --kitml KIT-ML --amass AMASS --out matches.jsonl
+      contactprep label --matches matches.jsonl --kitml KIT-ML --amass AMASS \\
+                        --body-models BODY_MODELS --out shards/
+      contactprep train --shards shards/ --out runs/contact
+      contactprep evaluate --checkpoint runs/contact/best.pt --shards shards/
+    Try it all on synthetic data first:  contactprep demo
+    """

@@ -1,0 +1,90 @@
+"""The KIT-ML -> AMASS manifest: where each KIT-ML motion lives in AMASS and its TEMOS split.
+
+Format (``data_manifest/README.md``): UTF-8 TSV, ``#`` comment lines, a header
+``kitml_id identifier amass_path split gtest known_missing``. The bundled table ships as
+package data; ``load_manifest(path)`` reads a user's table in the same format.
+"""
+from __future__ import annotations
+
+import csv
+import io
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+
+from contactprep.io import InputError
+
+COLUMNS = ("kitml_id", "identifier", "amass_path", "split", "gtest", "known_missing")
+SPLITS = ("train", "val", "test", "gtest")
+# AMASS sub-datasets to try, in order, for each identifier (AMASS-Annotation-Unifier's rule).
+FALLBACK_ORDER = {"kit": ("KIT", "CMU", "EKUT"), "cmu": ("CMU", "EKUT", "KIT")}
+BUNDLED = "kitml_amass.tsv"
+
+
+@dataclass(frozen=True)
+class Entry:
+    kitml_id: str       # 5 digits, e.g. "02489"
+    identifier: str     # "kit" or "cmu": the AMASS sub-dataset to try first
+    amass_path: str     # relative to the sub-dataset folder, e.g. "139/139_13_poses.npz"
+    split: str          # "train", "val", "test" or "-" (in no TEMOS split)
+    gtest: bool         # in TEMOS's "gtest" list (the test set of the published tables)
+    known_missing: bool  # AMASS-Annotation-Unifier found no AMASS file for it
+
+    @property
+    def splits(self) -> tuple[str, ...]:
+        """Every split this id belongs to (gtest is a subset of test)."""
+        out = () if self.split == "-" else (self.split,)
+        return out + (("gtest",) if self.gtest else ())
+
+    def candidates(self) -> tuple[str, ...]:
+        """Relative AMASS paths to try, in the fallback order."""
+        return tuple(f"{sub}/{self.amass_path}" for sub in FALLBACK_ORDER[self.identifier])
+
+
+def _parse(text: str, source: str) -> dict[str, Entry]:
+    lines = [ln for ln in text.splitlines() if ln.strip() and not ln.startswith("#")]
+    if not lines:
+        raise InputError(source, "manifest is empty")
+    reader = csv.reader(io.StringIO("\n".join(lines)), delimiter="\t", quoting=csv.QUOTE_NONE)
+    header = tuple(next(reader))
+    if header != COLUMNS:
+        raise InputError(source, f"manifest header is {header}, expected {COLUMNS}")
+    entries: dict[str, Entry] = {}
+    for lineno, row in enumerate(reader, start=2):
+        if len(row) != len(COLUMNS):
+            raise InputError(source, f"row {lineno}: {len(row)} columns, expected {len(COLUMNS)}")
+        kid, ident, path, split, gtest, missing = row
+        if not (len(kid) == 5 and kid.isdigit()):
+            raise InputError(source, f"row {lineno}: id {kid!r} is not 5 digits")
+        if ident not in FALLBACK_ORDER:
+            raise InputError(source, f"row {lineno}: identifier {ident!r} is not 'kit' or 'cmu'")
+        if split not in ("train", "val", "test", "-"):
+            raise InputError(source, f"row {lineno}: split {split!r} is not train/val/test/-")
+        if gtest not in ("0", "1") or missing not in ("0", "1"):
+            raise InputError(source, f"row {lineno}: gtest/known_missing must be 0 or 1")
+        if kid in entries:
+            raise InputError(source, f"row {lineno}: id {kid} appears twice")
+        if Path(path).is_absolute() or ".." in Path(path).parts or "\\" in path:
+            raise InputError(source, f"row {lineno}: path {path!r} escapes the AMASS root")
+        entries[kid] = Entry(kid, ident, path, split, gtest == "1", missing == "1")
+    return entries
+
+
+def load_manifest(path: str | Path | None = None) -> dict[str, Entry]:
+    """Read a manifest: the bundled one when ``path`` is None. Returns id -> Entry, sorted."""
+    if path is None:
+        text = resources.files("contactprep.data_manifest").joinpath(BUNDLED).read_text("utf-8")
+        return _parse(text, f"<bundled {BUNDLED}>")
+    path = Path(path)
+    try:
+        text = path.read_text("utf-8")
+    except (OSError, UnicodeDecodeError) as err:
+        raise InputError(path, f"cannot read manifest ({err})") from err
+    return _parse(text, str(path))
+
+
+def split_ids(manifest: dict[str, Entry], split: str) -> list[str]:
+    """Sorted ids of one split (train, val, test or gtest)."""
+    if split not in SPLITS:
+        raise ValueError(f"unknown split {split!r}; expected one of {SPLITS}")
+    return sorted(k for k, e in manifest.items() if split in e.splits)

@@ -1,0 +1,1 @@
+"""Package data: the bundled KIT-ML -> AMASS manifest (read with contactprep.manifest)."""
