@@ -1,0 +1,281 @@
+"""Motions from sentences: joints, contact probabilities and a skeleton animation per sample.
+
+``generate_motions`` runs a model (owner E's ``model.sample`` contract) batched over all
+(text, sample) pairs; ``write_generations`` writes, per text and sample,
+``NNN_sK.joints.npy`` (T, 21, 3) float32 MMM millimetres y up (like KIT-ML's files, at
+12.5 fps), ``NNN_sK.contacts.npy`` (T, 4) float32 probabilities in FOOT_JOINTS order
+(LMrot, RMrot, LF, RF) when the model predicts contacts, and ``NNN_sK.mp4`` (when
+matplotlib finds ffmpeg) or ``.gif`` (Pillow) with the feet coloured by predicted contact
+and the floor drawn; ``index.json`` lists what was written. A seed makes a run repeatable
+(same seed, texts, lengths, samples and batch size -> the same motions).
+"""
+from __future__ import annotations
+
+import json
+import os
+import re
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from . import features as feat
+from .io import InputError
+from .skeletons import FOOT_JOINTS, FOOT_MMM_INDICES, N_MMM
+
+GENERATED_FPS = 12.5
+DEFAULT_SECONDS = 5.0
+CONTACT_THRESHOLD = 0.5
+# MMM bones (joint index pairs): spine and head, arms, legs, and the foot triangle.
+MMM_BONES = (
+    (0, 1), (1, 2), (2, 3), (3, 4),
+    (3, 5), (5, 6), (6, 7), (3, 8), (8, 9), (9, 10),
+    (0, 11), (11, 12), (12, 13), (13, 14), (14, 15), (13, 15),
+    (0, 16), (16, 17), (17, 18), (18, 19), (19, 20), (18, 20),
+)
+
+
+def frames_for(frames=None, seconds=None, fps=GENERATED_FPS) -> int:
+    """Number of frames from --frames or --seconds (default 5 s) at ``fps``."""
+    if frames is not None and seconds is not None:
+        raise ValueError("give frames or seconds, not both")
+    if frames is None:
+        seconds = DEFAULT_SECONDS if seconds is None else float(seconds)
+        frames = int(round(seconds * fps))
+    frames = int(frames)
+    if frames < 2:
+        raise ValueError(f"need at least 2 frames, got {frames}")
+    return frames
+
+
+def generate_motions(model, texts, *, samples=3, frames=62, fact=1.0, mean=False, seed=0,
+                     batch_size=32, device="cpu", progress=True) -> list[dict]:
+    """Sample ``samples`` motions of ``frames`` frames for each text.
+
+    Returns one dict per (text, sample), text-major: ``text``, ``text_index``, ``sample``,
+    ``joints`` (frames, 21, 3) float32 mm y up, ``contact_prob`` (frames, 4) float32 or None.
+    """
+    from tqdm import tqdm
+
+    texts = [str(t) for t in texts]
+    if not texts:
+        raise ValueError("no text to generate from")
+    if samples < 1 or batch_size < 1:
+        raise ValueError("samples and batch_size must be >= 1")
+    pairs = [(ti, k) for ti in range(len(texts)) for k in range(samples)]
+    if str(device) == "auto":
+        device = "cuda" if torch.cuda.is_available() else "cpu"
+    gen = torch.Generator(device=device).manual_seed(int(seed))
+    out = []
+    if hasattr(model, "eval"):
+        model.eval()
+    chunks = [pairs[i: i + batch_size] for i in range(0, len(pairs), batch_size)]
+    for chunk in tqdm(chunks, desc="generate", unit="batch",
+                      disable=not progress or not sys.stderr.isatty()):
+        with torch.no_grad():
+            feats, logits = model.sample([texts[ti] for ti, _ in chunk], [frames] * len(chunk),
+                                         fact=fact, mean=mean, generator=gen)
+        joints = feat.features_to_joints(feats.detach().float().cpu())
+        probs = None if logits is None else torch.sigmoid(logits.detach().float().cpu())
+        for b, (ti, k) in enumerate(chunk):
+            out.append({
+                "text": texts[ti], "text_index": ti, "sample": k,
+                "joints": feat.as_numpy(joints[b, :frames]),
+                "contact_prob": None if probs is None else feat.as_numpy(probs[b, :frames]),
+            })
+    return out
+
+
+def _slug(text: str, n=40) -> str:
+    s = re.sub(r"[^a-z0-9]+", "-", text.lower()).strip("-")
+    return s[:n].strip("-") or "text"
+
+
+def _mkstemp(folder: Path, name: str, suffix: str) -> tuple[int, str]:
+    """A temporary file next to the target, with the usual umask permissions (mkstemp's
+    are 0600)."""
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{name}.", suffix=suffix)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)
+    return fd, tmp
+
+
+def _atomic_save_npy(path: Path, arr: np.ndarray) -> None:
+    fd, tmp = _mkstemp(path.parent, path.name, ".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            np.save(fh, arr, allow_pickle=False)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def animation_format() -> str:
+    """'mp4' when matplotlib can find ffmpeg, else 'gif'."""
+    from matplotlib import animation
+
+    return "mp4" if animation.FFMpegWriter.isAvailable() else "gif"
+
+
+def animate_skeleton(joints_mm, contact_prob, path, fps=GENERATED_FPS, title=None,
+                     threshold=CONTACT_THRESHOLD):
+    """Draw an MMM skeleton animation to ``path`` (.mp4 needs ffmpeg; .gif uses Pillow).
+
+    joints_mm: (T, 21, 3) mm y up; contact_prob: (T, 4) in FOOT_JOINTS order or None. Feet
+    are red when the predicted contact probability is >= ``threshold``, blue otherwise
+    (grey without predictions); the floor (y = 0 after the features' floor shift, else the
+    lowest foot) is drawn as a grid, and each foot leaves a trace on it so sliding shows.
+    Written to a temporary name and renamed. Returns the Path.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib import animation
+
+    j = np.asarray(joints_mm, dtype=np.float64) / 1000.0  # metres for the axes
+    if j.ndim != 3 or j.shape[1:] != (N_MMM, 3) or len(j) < 1:
+        raise ValueError(f"joints must be (T, {N_MMM}, 3), got {j.shape}")
+    probs = None if contact_prob is None else np.asarray(contact_prob, dtype=np.float64)
+    if probs is not None and probs.shape != (len(j), 4):
+        raise ValueError(f"contact_prob must be ({len(j)}, 4), got {probs.shape}")
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in (".mp4", ".gif"):
+        raise ValueError(f"animation path must end in .mp4 or .gif: {path}")
+
+    # Plot z up without mirroring: MMM (x, y, z) -> (x, -z, y), the inverse of skeletons'
+    # SMPL -> MMM axis change.
+    X, Y, Z = j[..., 0], -j[..., 2], j[..., 1]
+    floor = min(0.0, float(Z[:, list(FOOT_MMM_INDICES)].min()))
+    pad = 0.3
+    cx, cy = (X.max() + X.min()) / 2, (Y.max() + Y.min()) / 2
+    half = max(X.max() - X.min(), Y.max() - Y.min(), Z.max() - floor) / 2 + pad
+
+    fig = plt.figure(figsize=(5, 5), dpi=80)
+    ax = fig.add_subplot(projection="3d")
+    ax.set_xlim(cx - half, cx + half)
+    ax.set_ylim(cy - half, cy + half)
+    ax.set_zlim(floor, floor + 2 * half)
+    ax.set_xlabel("x (m)")
+    ax.set_ylabel("-z (m)")
+    ax.set_zlabel("height (m)")
+    ax.view_init(elev=20, azim=-60)
+    gx, gy = np.meshgrid(np.linspace(cx - half, cx + half, 9), np.linspace(cy - half, cy + half, 9))
+    ax.plot_wireframe(gx, gy, np.full_like(gx, floor), color="0.8", linewidth=0.5)
+    if title:
+        ax.set_title(title if len(title) <= 60 else title[:57] + "...", fontsize=9)
+
+    bones = [ax.plot([], [], [], color="0.2", linewidth=2)[0] for _ in MMM_BONES]
+    feet = ax.scatter([], [], [], s=40, depthshade=False)
+    traces = [ax.plot([], [], [], linewidth=1, color=c)[0] for c in ("tab:orange",) * 2 + ("tab:green",) * 2]
+    label = ax.text2D(0.02, 0.95, "", transform=ax.transAxes, fontsize=8)
+    foot_idx = list(FOOT_MMM_INDICES)
+
+    def draw(t):
+        for line, (a, b) in zip(bones, MMM_BONES):
+            line.set_data_3d([X[t, a], X[t, b]], [Y[t, a], Y[t, b]], [Z[t, a], Z[t, b]])
+        feet._offsets3d = (X[t, foot_idx], Y[t, foot_idx], Z[t, foot_idx])
+        if probs is None:
+            feet.set_color(["0.5"] * 4)
+        else:
+            feet.set_color(["tab:red" if p >= threshold else "tab:blue" for p in probs[t]])
+        for c, line in enumerate(traces):
+            k = foot_idx[c]
+            line.set_data_3d(X[: t + 1, k], Y[: t + 1, k], np.full(t + 1, floor))
+        on = "" if probs is None else " contact: " + ",".join(
+            n for n, p in zip(FOOT_JOINTS, probs[t]) if p >= threshold)
+        label.set_text(f"frame {t + 1}/{len(j)}{on}")
+        return [*bones, feet, *traces, label]
+
+    anim = animation.FuncAnimation(fig, draw, frames=len(j), interval=1000.0 / fps, blit=False)
+    writer = animation.FFMpegWriter(fps=fps) if suffix == ".mp4" else animation.PillowWriter(fps=fps)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = _mkstemp(path.parent, path.stem, suffix)
+    os.close(fd)
+    try:
+        anim.save(tmp, writer=writer)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    finally:
+        plt.close(fig)
+    return path
+
+
+def write_generations(results: list[dict], out_dir, *, animation=True, fps=GENERATED_FPS,
+                      checkpoint=None, config=None, progress=True) -> dict:
+    """Write the files of ``generate_motions``'s results into ``out_dir`` and an
+    ``index.json`` (returned as a dict): texts, and per sample its files and frame count."""
+    from tqdm import tqdm
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    fmt = animation_format() if animation else None
+    entries = []
+    for r in tqdm(results, desc="write", unit="motion", disable=not progress or not sys.stderr.isatty()):
+        stem = f"{r['text_index']:03d}_s{r['sample']}_{_slug(r['text'])}"
+        entry = {"text": r["text"], "text_index": r["text_index"], "sample": r["sample"],
+                 "frames": int(len(r["joints"])), "joints": f"{stem}.joints.npy"}
+        _atomic_save_npy(out / entry["joints"], np.asarray(r["joints"], dtype=np.float32))
+        if r.get("contact_prob") is not None:
+            entry["contacts"] = f"{stem}.contacts.npy"
+            _atomic_save_npy(out / entry["contacts"], np.asarray(r["contact_prob"], dtype=np.float32))
+        if fmt:
+            entry["animation"] = f"{stem}.{fmt}"
+            animate_skeleton(r["joints"], r.get("contact_prob"), out / entry["animation"], fps=fps,
+                             title=f'"{r["text"]}" (sample {r["sample"]})')
+        entries.append(entry)
+    index = {
+        "fps": fps, "units": "joints: MMM millimetres, y up; contacts: probabilities",
+        "joint_layout": "MMM 21 joints", "contact_channels": list(FOOT_JOINTS),
+        "checkpoint": None if checkpoint is None else str(checkpoint),
+        "config": config or {}, "motions": entries,
+    }
+    fd, tmp = _mkstemp(out, "index.json", ".tmp")
+    with os.fdopen(fd, "w", encoding="utf-8") as fh:
+        json.dump(index, fh, indent=1)
+    os.replace(tmp, out / "index.json")
+    return index
+
+
+def read_texts(path) -> list[str]:
+    """Non-empty lines of a text file (one sentence per line)."""
+    p = Path(path)
+    try:
+        lines = p.read_text(encoding="utf-8").splitlines()
+    except (OSError, UnicodeDecodeError) as e:
+        raise InputError(p, f"cannot read texts: {e}") from None
+    texts = [ln.strip() for ln in lines if ln.strip()]
+    if not texts:
+        raise InputError(p, "no sentences in the file")
+    return texts
+
+
+def generate_from_checkpoint(checkpoint, texts, out_dir, *, samples=3, frames=None, seconds=None,
+                             fact=1.0, seed=0, batch_size=32, device="cpu", animation=True,
+                             progress=True) -> dict:
+    """Load a checkpoint, generate, write the files; returns the index dict."""
+    from .evaluate import check_checkpoint
+    from .train import load_checkpoint
+
+    model, ckpt = load_checkpoint(checkpoint, device=device)
+    check_checkpoint(ckpt, checkpoint)
+    fps = float((ckpt.get("config") or {}).get("fps", GENERATED_FPS))
+    n = frames_for(frames, seconds, fps)
+    results = generate_motions(model, texts, samples=samples, frames=n, fact=fact, seed=seed,
+                               batch_size=batch_size, device=device, progress=progress)
+    config = {"samples": samples, "frames": n, "fact": fact, "seed": seed, "batch_size": batch_size}
+    return write_generations(results, out_dir, animation=animation, fps=fps,
+                             checkpoint=Path(checkpoint).resolve(), config=config, progress=progress)
+
+
+__all__ = ["generate_motions", "write_generations", "animate_skeleton", "animation_format",
+           "frames_for", "read_texts", "generate_from_checkpoint", "MMM_BONES"]

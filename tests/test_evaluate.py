@@ -1,0 +1,327 @@
+"""APE/AVE/CWV on hand-computable motions; protocols; tables and files."""
+import json
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from contactprep import evaluate as E
+from contactprep.skeletons import MMM_JOINTS
+
+# Standing MMM body (mm, y up) whose heading is 0 (right side at +x): rebuilt motions keep
+# its world orientation, so trajectories compare in world coordinates.
+BODY = np.array([{
+    "root": (0, 950, 0), "BP": (0, 1050, 0), "BT": (0, 1250, 0), "BLN": (0, 1450, 0),
+    "BUN": (0, 1600, 10), "LS": (-180, 1400, 0), "LE": (-200, 1150, 0), "LW": (-210, 900, 30),
+    "RS": (180, 1400, 0), "RE": (200, 1150, 0), "RW": (210, 900, 30), "LH": (-100, 900, 0),
+    "LK": (-100, 500, 20), "LA": (-100, 80, 0), "LMrot": (-100, 40, -40), "LF": (-100, 30, 120),
+    "RH": (100, 900, 0), "RK": (100, 500, 20), "RA": (100, 80, 0), "RMrot": (100, 40, -40),
+    "RF": (100, 30, 120)}[n] for n in MMM_JOINTS], dtype=np.float64)
+
+
+def standing(T):
+    return np.repeat(BODY[None], T, axis=0)
+
+
+def translating(T, v, axis=0):
+    """The body gliding along world x (axis 0) or z (axis 2) at v mm per frame: (T, 21, 3)."""
+    j = standing(T)
+    j[..., axis] += v * np.arange(T)[:, None]
+    return j
+
+
+def batch(motions, T=None):
+    """Pad a list of (T_i, 21, 3) motions with garbage to (B, T, 21, 3), with lengths."""
+    T = T or max(len(m) for m in motions) + 3
+    out = np.full((len(motions), T, 21, 3), 1e4)
+    for i, m in enumerate(motions):
+        out[i, : len(m)] = m
+    return out, [len(m) for m in motions]
+
+
+def random_motion(rng, T):
+    j = standing(T) + rng.normal(0, 30, (T, 21, 3))
+    j[..., 0] += np.cumsum(rng.normal(0, 10, T))[:, None]
+    return j
+
+
+def test_identical_motions_give_zero():
+    rng = np.random.default_rng(0)
+    ref, lengths = batch([random_motion(rng, 12), random_motion(rng, 20)])
+    m = E.compute_metrics(ref, ref.copy(), lengths)
+    assert list(m) == list(E.METRIC_KEYS)
+    for k, v in m.items():
+        assert v == pytest.approx(0.0, abs=1e-12), k
+
+
+def test_rigid_ground_shift_or_turn_vanishes():
+    """Rebuilt motions start at 0 with heading 0: a constant shift/turn is not an error."""
+    rng = np.random.default_rng(1)
+    ref = random_motion(rng, 15)
+    c, s = math.cos(2.0), math.sin(2.0)
+    moved = ref.copy()
+    moved[..., 0] = ref[..., 0] * c + ref[..., 2] * s + 3000
+    moved[..., 2] = -ref[..., 0] * s + ref[..., 2] * c - 500
+    moved[..., 1] += 40  # and the floor
+    m = E.compute_metrics(moved[None], ref[None], [15])
+    assert max(m.values()) < 1e-9
+
+
+def test_growing_offset_gives_its_mean_as_traj_ape_and_known_variance_as_ave():
+    """gen glides at v mm/frame, ref stands still: the offset at frame t is v*t, so
+    APE_traj = sum_t v t / sum T (metres) and AVE_traj = v^2 T (T + 1) / 12 per sequence."""
+    v, lengths = 20.0, [10, 17]
+    gen, _ = batch([translating(n, v) for n in lengths])
+    ref, _ = batch([standing(n) for n in lengths], T=gen.shape[1])
+    m = E.compute_metrics(gen, ref, lengths)
+    ape = sum(v * n * (n - 1) / 2 for n in lengths) / sum(lengths) / 1000
+    ave = np.mean([v**2 * n * (n + 1) / 12 for n in lengths]) / 1e6
+    assert m["APE_traj"] == pytest.approx(ape, rel=1e-9)
+    assert m["APE_root"] == pytest.approx(ape, rel=1e-9)  # root heights agree
+    assert m["APE_mean_joints"] == pytest.approx(ape, rel=1e-9)  # every joint carries it
+    assert m["APE_mean_pose"] == pytest.approx(0, abs=1e-12)  # local poses identical
+    assert m["AVE_traj"] == pytest.approx(ave, rel=1e-9)
+    assert m["AVE_root"] == pytest.approx(ave, rel=1e-9)
+    assert m["AVE_mean_joints"] == pytest.approx(ave, rel=1e-9)
+    assert m["AVE_mean_pose"] == pytest.approx(0, abs=1e-12)
+
+
+def test_shift_from_frame_k_on_gives_shift_times_share_of_frames():
+    """gen = ref until frame k, then displaced on the ground by d: APE_traj = d (T - k) / T."""
+    T, k, d = 20, 8, 300.0
+    ref = standing(T)
+    gen = ref.copy()
+    gen[k:, :, 2] += d
+    m = E.compute_metrics(gen[None], ref[None], [T])
+    assert m["APE_traj"] == pytest.approx(d * (T - k) / T / 1000, rel=1e-9)
+    # variance of a step of height d: d^2 k (T - k) / (T (T - 1))
+    assert m["AVE_traj"] == pytest.approx(d**2 * k * (T - k) / (T * (T - 1)) / 1e6, rel=1e-9)
+
+
+def test_padding_never_enters_the_floor():
+    rng = np.random.default_rng(2)
+    a, b = random_motion(rng, 9), random_motion(rng, 9)
+    padded_a, lengths = batch([a], T=30)
+    padded_a[0, 9:, :, 1] = -1e5  # a "floor" far below in the padding
+    padded_b, _ = batch([b], T=30)
+    assert E.compute_metrics(padded_a, padded_b, lengths) == pytest.approx(
+        E.compute_metrics(a[None], b[None], [9]))
+
+
+def test_cwv_constant_speed_in_report_order():
+    """The body glides at 10 mm/frame at 12.5 fps = 0.125 m/s. Labels (FOOT_JOINTS order
+    LMrot, RMrot, LF, RF): LF always in contact, RMrot for 5 of 20 frames, others never."""
+    T, v = 20, 10.0
+    gen = translating(T, v, axis=2)[None]
+    c = np.zeros((1, T, 4))
+    c[0, :, 2] = 1  # LF = left toe
+    c[0, :5, 1] = 1  # RMrot = right heel
+    cwv = E.contact_weighted_velocity(gen, c, [T], fps=12.5)
+    speed = v * 12.5 / 1000
+    np.testing.assert_allclose(cwv, [speed, 0, 0, speed * 5 / T], rtol=1e-12)
+    assert E.CWV_COLUMNS == ("left toe", "right toe", "left heel", "right heel")
+    # Per-sequence values, then the mean over sequences; padding ignored.
+    gen2, lengths = batch([translating(T, v, 2), translating(10, 2 * v, 2)])
+    c2 = np.ones((2, gen2.shape[1], 4))
+    per = E.contact_weighted_velocity_per_sequence(gen2, c2, lengths)
+    np.testing.assert_allclose(per, [[speed] * 4, [2 * speed] * 4], rtol=1e-12)
+    np.testing.assert_allclose(E.contact_weighted_velocity(gen2, c2, lengths), [1.5 * speed] * 4)
+
+
+def test_protocols_best_never_exceeds_average_and_match_compute_metrics():
+    rng = np.random.default_rng(3)
+    lengths = [8, 14, 11]
+    ref, _ = batch([random_motion(rng, n) for n in lengths])
+    samples = [batch([random_motion(rng, n) for n in lengths], T=ref.shape[1])[0] for _ in range(4)]
+    contacts = rng.integers(0, 2, (3, ref.shape[1], 4))
+    res = E.evaluate_protocols(samples, ref, lengths, contacts=contacts,
+                               labelled=[True, False, True], mean_sample=samples[2])
+    per = [E.compute_metrics(s, ref, lengths) for s in samples]
+    assert {k: res["i"][k] for k in E.METRIC_KEYS} == pytest.approx(per[0])
+    for k in E.METRIC_KEYS:
+        assert res["ii"][k] == pytest.approx(np.mean([p[k] for p in per]))
+    assert res["iii"]["APE_root"] <= res["ii"]["APE_root"] + 1e-12
+    assert res["iii"]["APE_root"] <= min(p["APE_root"] for p in per) + 1e-12
+    assert {k: res["mean"][k] for k in E.METRIC_KEYS} == pytest.approx(per[2])
+    # CWV only over the labelled rows, and (iii) uses the chosen sample of each text.
+    rows = [0, 2]
+    cw = [E.contact_weighted_velocity_per_sequence(s, contacts, lengths) for s in samples]
+    np.testing.assert_allclose(res["i"]["CWV"], cw[0][rows].mean(0))
+    np.testing.assert_allclose(res["ii"]["CWV"], np.mean([c[rows].mean(0) for c in cw], 0))
+    best = res["iii"]["best_sample"]
+    np.testing.assert_allclose(res["iii"]["CWV"], np.mean([cw[best[r]][r] for r in rows], 0))
+
+
+def test_bad_arguments():
+    with pytest.raises(ValueError):
+        E.compute_metrics(np.zeros((1, 5, 21, 3)), np.zeros((1, 5, 21, 3)), [1])
+    with pytest.raises(ValueError):
+        E.compute_metrics(np.zeros((1, 5, 20, 3)), np.zeros((1, 5, 20, 3)), [5])
+    with pytest.raises(ValueError):
+        E.compute_metrics(np.zeros((2, 5, 21, 3)), np.zeros((2, 5, 21, 3)), [5])
+
+
+def _record(rid, T, split="test", contacts=True, texts=("a person walks",), gtest=False, discard=False):
+    j = translating(T, 5.0, 2).astype(np.float32)
+    c = np.zeros((T, 4), np.uint8) if contacts else None
+    if c is not None:
+        c[::2, 2] = 1
+    return SimpleNamespace(id=rid, mmm_joints=j, contacts=c, texts=list(texts), foot_heights=None,
+                           attrs={"split": split, "gtest": gtest, "discard": discard,
+                                  "amass_fps": 120.0})
+
+
+def test_load_eval_set_from_in_memory_records():
+    recs = {
+        "00002": _record("00002", 100),
+        "00001": _record("00001", 81, contacts=False, gtest=True),
+        "00003": _record("00003", 50, split="train"),
+        "00004": _record("00004", 60, texts=()),
+        "00005": _record("00005", 8),  # 1 frame at 12.5 fps
+        "00006": _record("00006", 40, discard=True),
+    }
+    es = E.load_eval_set(recs, "test")
+    assert es["ids"] == ["00001", "00002", "00006"]
+    assert [len(j) for j in es["joints"]] == [11, 13, 5]  # every 8th KIT-ML frame from 0
+    np.testing.assert_array_equal(es["joints"][1], recs["00002"].mmm_joints[::8])
+    assert es["contacts"][0] is None and es["contacts"][2] is None
+    np.testing.assert_array_equal(es["contacts"][1], recs["00002"].contacts[::8])
+    assert es["skipped"] == {"no_text": 1, "too_short": 1}
+    assert E.load_eval_set(recs, "gtest")["ids"] == ["00001"]
+
+
+def _fake_result():
+    rng = np.random.default_rng(4)
+    lengths = [6, 9]
+    ref, _ = batch([random_motion(rng, n) for n in lengths])
+    samples = [batch([random_motion(rng, n) for n in lengths], T=ref.shape[1])[0] for _ in range(2)]
+    res = E.evaluate_protocols(samples, ref, lengths, contacts=np.ones((2, ref.shape[1], 4)))
+    res.update(n_sequences=2, n_cwv=2, checkpoint="x.pt", configuration={"samples": 2})
+    return res
+
+
+def test_tables_files_and_compare(tmp_path):
+    res = _fake_result()
+    md = E.markdown_tables(res)
+    assert "| Average Positional Error (m) | root j | glob. traj. | mean loc. | mean glob |" in md
+    assert "| Contact Weighted Velocity (m/s) | left toe | right toe | left heel | right heel |" in md
+    assert f"| (iii) | {res['iii']['APE_root']:.3f} |" in md
+    assert "CWV on 2 of 2 sequences" in md
+    md_path, js_path = E.write_results(res, tmp_path / "run")
+    assert md_path.read_text() == md
+    back = E.read_results(tmp_path / "run")
+    assert back["ii"]["AVE_traj"] == pytest.approx(res["ii"]["AVE_traj"])
+    assert set(back["i"]["per_joint"]["APE_joints"]) == set(MMM_JOINTS)
+    other = json.loads(js_path.read_text())
+    other["i"]["APE_root"] += 0.25
+    table = E.compare_tables(back, other, "A", "B")
+    assert f"| (i) | APE_root | {back['i']['APE_root']:.3f} | {other['i']['APE_root']:.3f} | +0.250 |" in table
+    with pytest.raises(E.InputError):
+        E.read_results(tmp_path / "nothing")
+
+
+# --------------------------------------------------------------------------- end to end
+
+def _shard_record(i, split, T, discard=False):
+    """A labelled shard record: a body walking +z at 3 mm per KIT-ML frame (100 Hz)."""
+    j = np.zeros((T, 21, 3), np.float32)
+    j[..., 1] = np.linspace(30, 1600, 21)
+    j[:, [11, 5], 0], j[:, [16, 8], 0] = -100, 100
+    j[..., 2] += 3.0 * np.arange(T)[:, None]
+    c = np.zeros((T, 4), np.uint8)
+    c[::3, 2] = 1
+    return SimpleNamespace(
+        id=f"{i:05d}", mmm_joints=j, contacts=c, foot_heights=np.zeros((T, 4), np.float32),
+        texts=["a person walks forward"],
+        attrs=dict(amass_path="KIT/x.npz", amass_fps=100.0, amass_frames=T, n_frames=T,
+                   floor_height=0.0, discard=discard, split=split, gtest=split == "test",
+                   status="matched"))
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    """Shards with 4 train / 2 val / 3 test motions and a 2-step tiny model (owner E's trainer)."""
+    import torch
+
+    from contactprep import train
+    from contactprep.io.shards import write_shard
+
+    torch.set_num_threads(1)
+    root = tmp_path_factory.mktemp("e2e")
+    splits = ["train"] * 4 + ["val"] * 2 + ["test"] * 3
+    recs = [_shard_record(i, s, 100 + 8 * i, discard=(i == 8)) for i, s in enumerate(splits)]
+    write_shard(root / "shards" / "shard-00000.h5", recs, {"preset": "humor"})
+    train.train(root / "shards", root / "run", max_steps=2, batch_size=4, device="cpu", quiet=True,
+                model_config=dict(latent_dim=16, ff_size=32, num_layers=1, num_heads=2))
+    return root
+
+
+def test_evaluate_cli_end_to_end(tiny_run, tmp_path):
+    import torch
+    from click.testing import CliRunner
+
+    from contactprep.cli import main
+    from contactprep.io.shards import open_shards
+
+    ckpt = tiny_run / "run" / "best.pt"
+    args = ["evaluate", "--checkpoint", str(ckpt), "--shards", str(tiny_run / "shards"),
+            "--samples", "3", "--mean", "--seed", "7", "--batch-size", "2", "--quiet"]
+    r = CliRunner().invoke(main, args + ["--out", str(tmp_path / "a")])
+    assert r.exit_code == 0, r.output
+    for header in ("| Average Positional Error (m) | root j |", "| Average Variance Error (m) | root j |",
+                   "| Contact Weighted Velocity (m/s) | left toe | right toe | left heel | right heel |"):
+        assert header in r.output
+    assert "CWV on 2 of 3 sequences" in r.output  # the discarded one has no usable labels
+    res = E.read_results(tmp_path / "a")
+    assert (tmp_path / "a" / "metrics.md").read_text() in r.output
+    assert res["n_sequences"] == 3 and res["n_cwv"] == 2 and res["ids"] == ["00006", "00007", "00008"]
+    assert res["checkpoint"] == str(ckpt.resolve())
+    assert res["configuration"]["samples"] == 3 and res["configuration"]["model_config"]["latent_dim"] == 16
+    assert set(res) >= {"i", "ii", "iii", "mean"}
+    assert res["iii"]["APE_root"] <= res["ii"]["APE_root"] + 1e-12
+    assert len(res["i"]["per_joint"]["APE_joints"]) == 21 and len(res["i"]["per_joint"]["AVE_pose"]) == 20
+
+    # The library on the same records, same seed: the same numbers (batching differs: the
+    # noise differs unless the batches match, so use the same batch size).
+    lib = E.evaluate_checkpoint(ckpt, dict(open_shards(tiny_run / "shards").items()), samples=3,
+                                mean=True, seed=7, batch_size=2, progress=False)
+    for p in ("i", "ii", "iii", "mean"):
+        for k in E.METRIC_KEYS:
+            assert lib[p][k] == pytest.approx(res[p][k], rel=1e-6, abs=1e-12)
+
+    # Two runs side by side: a higher noise scale, then --compare.
+    r2 = CliRunner().invoke(main, args + ["--fact", "3", "--out", str(tmp_path / "b")])
+    assert r2.exit_code == 0, r2.output
+    b = E.read_results(tmp_path / "b")
+    rc = CliRunner().invoke(main, ["evaluate", "--compare", str(tmp_path / "a"), str(tmp_path / "b")])
+    assert rc.exit_code == 0, rc.output
+    diff = b["i"]["APE_root"] - res["i"]["APE_root"]
+    assert f"| (i) | APE_root | {res['i']['APE_root']:.3f} | {b['i']['APE_root']:.3f} | {diff:+.3f} |" in rc.output
+
+    # A checkpoint of another feature layout is refused, naming both layouts.
+    bad = torch.load(ckpt, weights_only=True)
+    bad["feature_layout"] = "other-layout-v9"
+    torch.save(bad, tmp_path / "bad.pt")
+    rb = CliRunner().invoke(main, ["evaluate", "--checkpoint", str(tmp_path / "bad.pt"),
+                                   "--shards", str(tiny_run / "shards"), "--quiet"])
+    assert rb.exit_code != 0
+    assert "other-layout-v9" in rb.output and "temos-rifke64-v1" in rb.output
+
+
+def test_temos_heading_option_uses_knees_and_elbows():
+    """gen's hips/shoulders face +z but its knee/elbow axis is turned 90 degrees; it walks +z
+    while ref (ordinary body) walks +x at the same speed. With our heading the rebuilt walks
+    differ by 90 degrees (offset sqrt(2) v t); with TEMOS's knee/elbow heading gen is
+    rebuilt turned onto ref's direction (offset 0)."""
+    T, v = 10, 20.0
+    body = BODY.copy()
+    for name, z in (("LK", -100), ("RK", 100), ("LE", -200), ("RE", 200)):
+        body[MMM_JOINTS.index(name), [0, 2]] = (0, z)
+    gen = np.repeat(body[None], T, axis=0)
+    gen[..., 2] += v * np.arange(T)[:, None]
+    ref = translating(T, v, axis=0)
+    ours = E.compute_metrics(gen[None], ref[None], [T])
+    assert ours["APE_traj"] == pytest.approx(math.sqrt(2) * v * (T - 1) / 2 / 1000, rel=1e-9)
+    temos = E.compute_metrics(gen[None], ref[None], [T], heading_joints=E.feat.TEMOS_HEADING_JOINTS)
+    assert temos["APE_traj"] == pytest.approx(0, abs=1e-12)

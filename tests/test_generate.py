@@ -1,0 +1,158 @@
+"""Generation: shapes, seeding, files, index, animation."""
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from contactprep import features as F
+from contactprep import generate as G
+
+
+class WalkModel:
+    """Stands in for a trained model with owner E's ``sample`` contract: a walk along +z whose
+    speed is perturbed by fact * noise from the generator; contact logits likewise."""
+
+    def __init__(self, contacts=True):
+        self.contacts = contacts
+
+    def sample(self, texts, lengths, *, fact=1.0, mean=False, generator=None):
+        B, T = len(texts), max(lengths)
+        body = torch.zeros(21, 3)
+        body[:, 1] = torch.linspace(50, 1600, 21)
+        body[[11, 5], 0], body[[16, 8], 0] = -100.0, 100.0  # hips/shoulders: heading 0
+        j = body.repeat(T, 1, 1)
+        j[..., 2] += 15.0 * torch.arange(T, dtype=torch.float32)[:, None]
+        feats = F.joints_to_features(j).repeat(B, 1, 1)
+        noise = torch.zeros(B, 1) if mean else torch.randn(B, 1, generator=generator)
+        feats[..., 62] += fact * noise  # sideways velocity
+        logits = torch.randn(B, T, 4, generator=generator) if self.contacts and not mean else None
+        if self.contacts and mean:
+            logits = torch.zeros(B, T, 4)
+        return feats, logits
+
+
+def test_frames_for():
+    assert G.frames_for() == 62  # 5 s at 12.5 fps, rounded
+    assert G.frames_for(seconds=2) == 25
+    assert G.frames_for(frames=7) == 7
+    with pytest.raises(ValueError):
+        G.frames_for(frames=7, seconds=1)
+    with pytest.raises(ValueError):
+        G.frames_for(frames=1)
+
+
+def test_generate_shapes_and_seed_repeatable():
+    texts = ["a person walks", "a person walks backwards"]
+    a = G.generate_motions(WalkModel(), texts, samples=3, frames=9, seed=5, batch_size=4, progress=False)
+    assert [(r["text_index"], r["sample"]) for r in a] == [(t, k) for t in range(2) for k in range(3)]
+    assert all(r["joints"].shape == (9, 21, 3) and r["joints"].dtype == np.float32 for r in a)
+    assert all(r["contact_prob"].shape == (9, 4) and (0 <= r["contact_prob"]).all()
+               and (r["contact_prob"] <= 1).all() for r in a)
+    b = G.generate_motions(WalkModel(), texts, samples=3, frames=9, seed=5, batch_size=4, progress=False)
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x["joints"], y["joints"])
+        np.testing.assert_array_equal(x["contact_prob"], y["contact_prob"])
+    c = G.generate_motions(WalkModel(), texts, samples=3, frames=9, seed=6, batch_size=4, progress=False)
+    assert not np.array_equal(a[0]["joints"], c[0]["joints"])
+    # Rebuilt from features: starts at the origin, walks +z at 15 mm/frame plus noise on x.
+    np.testing.assert_allclose(a[0]["joints"][:, 0, 2], 15.0 * np.arange(9), atol=1e-3)
+    assert a[0]["joints"][0, 0, 0] == 0
+    # fact 0: every sample the same
+    d = G.generate_motions(WalkModel(), texts[:1], samples=2, frames=9, fact=0.0, progress=False)
+    np.testing.assert_array_equal(d[0]["joints"], d[1]["joints"])
+
+
+def test_write_generations_files_and_index(tmp_path):
+    res = G.generate_motions(WalkModel(), ["a person walks", "jumps!"], samples=1, frames=5,
+                             seed=1, progress=False)
+    index = G.write_generations(res, tmp_path / "out", animation=True, progress=False)
+    on_disk = json.loads((tmp_path / "out" / "index.json").read_text())
+    assert on_disk == json.loads(json.dumps(index))
+    assert len(on_disk["motions"]) == 2
+    fmt = G.animation_format()
+    for m, r in zip(on_disk["motions"], res):
+        joints = np.load(tmp_path / "out" / m["joints"], allow_pickle=False)
+        np.testing.assert_array_equal(joints, r["joints"])
+        probs = np.load(tmp_path / "out" / m["contacts"], allow_pickle=False)
+        np.testing.assert_array_equal(probs, r["contact_prob"])
+        assert m["animation"].endswith("." + fmt) and (tmp_path / "out" / m["animation"]).stat().st_size > 0
+    assert on_disk["motions"][1]["joints"] == "001_s0_jumps.joints.npy"
+    assert not list((tmp_path / "out").glob(".*"))  # no temporary files left
+
+
+def test_no_contacts_and_no_animation(tmp_path):
+    res = G.generate_motions(WalkModel(contacts=False), ["walk"], samples=1, frames=4, progress=False)
+    assert res[0]["contact_prob"] is None
+    index = G.write_generations(res, tmp_path, animation=False, progress=False)
+    assert set(index["motions"][0]) == {"text", "text_index", "sample", "frames", "joints"}
+
+
+def test_animate_skeleton_gif(tmp_path):
+    from PIL import Image
+
+    j = np.zeros((4, 21, 3))
+    j[..., 1] = np.linspace(0, 1600, 21)
+    j[..., 2] += 30 * np.arange(4)[:, None]
+    probs = np.array([[1, 0, 1, 0]] * 4, dtype=float)
+    path = G.animate_skeleton(j, probs, tmp_path / "walk.gif", fps=12.5, title="walk")
+    with Image.open(path) as im:
+        assert im.n_frames == 4
+    with pytest.raises(ValueError):
+        G.animate_skeleton(j, probs[:2], tmp_path / "bad.gif")
+    with pytest.raises(ValueError):
+        G.animate_skeleton(j, probs, tmp_path / "bad.avi")
+
+
+def test_read_texts(tmp_path):
+    p = tmp_path / "t.txt"
+    p.write_text("a person walks\n\n  a person jumps \n")
+    assert G.read_texts(p) == ["a person walks", "a person jumps"]
+    (tmp_path / "e.txt").write_text("\n")
+    with pytest.raises(G.InputError):
+        G.read_texts(tmp_path / "e.txt")
+
+
+def test_generate_cli_end_to_end(tmp_path):
+    """A 2-step tiny model from owner E's trainer, then `contactprep generate` twice."""
+    from types import SimpleNamespace
+
+    from click.testing import CliRunner
+
+    from contactprep import train
+    from contactprep.cli import main
+
+    torch.set_num_threads(1)
+    recs = {}
+    for i, split in enumerate(["train"] * 3 + ["val"]):
+        T = 100 + 8 * i
+        j = np.zeros((T, 21, 3), np.float32)
+        j[..., 1] = np.linspace(30, 1600, 21)
+        j[..., 2] += 3.0 * np.arange(T)[:, None]
+        recs[f"{i:05d}"] = SimpleNamespace(
+            id=f"{i:05d}", mmm_joints=j, contacts=np.zeros((T, 4), np.uint8), texts=["a person walks"],
+            foot_heights=np.zeros((T, 4), np.float32), attrs={"split": split, "discard": False})
+    train.train(recs, tmp_path / "run", max_steps=1, batch_size=4, device="cpu", quiet=True,
+                model_config=dict(latent_dim=16, ff_size=32, num_layers=1, num_heads=2))
+    (tmp_path / "texts.txt").write_text("a person jumps\n")
+    args = ["generate", "A person is walking backwards", "--texts", str(tmp_path / "texts.txt"),
+            "--checkpoint", str(tmp_path / "run" / "best.pt"), "--samples", "2", "--seconds", "0.4",
+            "--seed", "3", "--quiet"]
+    r = CliRunner().invoke(main, args + ["--out", str(tmp_path / "a"), "--no-animation"])
+    assert r.exit_code == 0, r.output
+    index = json.loads((tmp_path / "a" / "index.json").read_text())
+    assert [(m["text"], m["sample"], m["frames"]) for m in index["motions"]] == [
+        ("A person is walking backwards", 0, 5), ("A person is walking backwards", 1, 5),
+        ("a person jumps", 0, 5), ("a person jumps", 1, 5)]
+    j0 = np.load(tmp_path / "a" / index["motions"][0]["joints"], allow_pickle=False)
+    c0 = np.load(tmp_path / "a" / index["motions"][0]["contacts"], allow_pickle=False)
+    assert j0.shape == (5, 21, 3) and c0.shape == (5, 4) and ((c0 >= 0) & (c0 <= 1)).all()
+    # Same seed -> same motions; animations written this time.
+    r2 = CliRunner().invoke(main, args + ["--out", str(tmp_path / "b")])
+    assert r2.exit_code == 0, r2.output
+    index_b = json.loads((tmp_path / "b" / "index.json").read_text())
+    for ma, mb in zip(index["motions"], index_b["motions"]):
+        np.testing.assert_array_equal(np.load(tmp_path / "a" / ma["joints"]), np.load(tmp_path / "b" / mb["joints"]))
+        assert (tmp_path / "b" / mb["animation"]).stat().st_size > 0
+    r3 = CliRunner().invoke(main, args[:1] + args[4:6])  # no TEXT at all
+    assert r3.exit_code != 0 and "at least one TEXT" in r3.output
