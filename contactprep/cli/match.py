@@ -1,0 +1,49 @@
+"""``contactprep match``: a thin wrapper over :func:`contactprep.match.match_all`."""
+from __future__ import annotations
+
+import click
+
+from contactprep.io import InputError
+
+
+@click.command("match", context_settings={"show_default": True})
+@click.option("--kitml", "kitml_dir", required=True,
+              type=click.Path(exists=True, file_okay=False, dir_okay=True),
+              help="KIT-ML folder (XXXXX_fke.csv, _meta.json, _annotations.json).")
+@click.option("--amass", "amass_dir", required=True,
+              type=click.Path(exists=True, file_okay=False, dir_okay=True),
+              help="AMASS root holding KIT/, CMU/, EKUT/ (SMPL+H G release).")
+@click.option("--manifest", type=click.Path(exists=True, dir_okay=False), default=None,
+              help="Own KIT-ML -> AMASS table (data_manifest/README.md format) "
+                   "instead of the bundled one.")
+@click.option("--ids", "ids_file", type=click.Path(exists=True, dir_okay=False), default=None,
+              help="Match only these ids (a file, one id per line). Default: every id in --kitml.")
+@click.option("--out", default="matches.jsonl", type=click.Path(dir_okay=False),
+              help="Output JSON Lines file, one record per id.")
+@click.option("--length-tolerance", default=0, type=click.IntRange(min=0),
+              help="Frame-count difference still accepted (status matched_resampled).")
+@click.option("--check-values/--header-only", default=True,
+              help="Scan every AMASS pose array for NaN/Inf (streamed), or read headers only.")
+@click.option("--strict", is_flag=True, help="Exit with status 1 if any id did not match.")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+def command(kitml_dir, amass_dir, manifest, ids_file, out, length_tolerance, check_values,
+            strict, quiet):
+    """Pair each KIT-ML motion with its AMASS sequence and compare frame counts.
+
+    Writes one record per id (status, AMASS path relative to --amass, frame counts, frame
+    rates, durations, reason) and prints a count per status.
+    """
+    from contactprep import match
+
+    try:
+        ids = match.read_ids_file(ids_file) if ids_file else None
+        records = match.match_all(kitml_dir, amass_dir, manifest=manifest, ids=ids,
+                                  length_tolerance=length_tolerance, progress=not quiet,
+                                  check_values=check_values)
+        match.write_matches(out, records)
+    except InputError as err:
+        raise click.ClickException(str(err)) from err
+    click.echo(match.format_summary(records))
+    click.echo(f"wrote {len(records)} records to {out}")
+    if strict and any(r["status"] not in match.MATCHED for r in records):
+        click.get_current_context().exit(1)

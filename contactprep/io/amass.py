@@ -1,0 +1,346 @@
+"""AMASS sequences: the SMPL+H G release (``*_poses.npz``) and the SMPL-X G one (``*_stageii.npz``).
+
+SMPL+H G keys: ``poses`` (T, 156) axis-angle (0:3 root, 3:66 body, 66:156 hands), ``trans``
+(T, 3) metres z up, ``betas`` (n,), ``gender`` (str or bytes), ``mocap_framerate``, ``dmpls``.
+SMPL-X G keys: the same with 165-dim ``poses`` (jaw and eyes added) and ``mocap_frame_rate``.
+Plain SMPL (72-dim poses, 24 joints) is refused: its joints 22/23 are hands, not the SMPL-H
+hand chains, and every later stage needs the SMPL-H body model.
+
+The npz is read member by member straight from the zip (never ``np.load`` of the whole
+archive), always without pickle: ``sequence_info`` parses only the ``.npy`` header of the pose
+array, which also lets a header that declares more data than the member holds be refused
+before anything is allocated. Every problem raises :class:`contactprep.io.InputError`.
+"""
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+import zipfile
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from contactprep.io import InputError
+
+LAYOUT_BY_WIDTH = {156: "smplh", 165: "smplx"}
+WIDTH_BY_LAYOUT = {v: k for k, v in LAYOUT_BY_WIDTH.items()}
+FPS_KEYS = ("mocap_framerate", "mocap_frame_rate")  # SMPL+H G, SMPL-X G
+GENDERS = ("male", "female", "neutral")
+MAX_FPS = 1000.0  # above any mocap system in AMASS; larger values are corrupt metadata
+_CHUNK_BYTES = 1 << 22
+
+# Errors the zip/npy layers raise on truncated or corrupt archives.
+_CORRUPT = (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError, KeyError,
+            NotImplementedError, RuntimeError, SyntaxError, OverflowError)
+
+
+@dataclass
+class AmassSequence:
+    """One AMASS sequence. ``poses`` (T, 156|165) float64, ``trans`` (T, 3) float64 metres z up,
+    ``betas`` (n,) float64 (n = 10, 16, 300, ... as stored)."""
+
+    path: str
+    poses: np.ndarray
+    trans: np.ndarray
+    betas: np.ndarray
+    gender: str   # 'male' | 'female' | 'neutral'
+    fps: float
+    layout: str   # 'smplh' | 'smplx'
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.poses.shape[0])
+
+    @property
+    def num_betas(self) -> int:
+        return int(self.betas.shape[0])
+
+
+@dataclass
+class AmassInfo:
+    """What ``sequence_info`` learns from the headers and small members only."""
+
+    path: str
+    n_frames: int
+    fps: float
+    gender: str
+    layout: str
+    num_betas: int = 0
+
+    @property
+    def seconds(self) -> float:
+        return self.n_frames / self.fps
+
+
+@dataclass
+class _Member:
+    name: str
+    shape: tuple
+    fortran: bool
+    dtype: np.dtype
+    nbytes: int
+
+
+def _open_zip(path: Path) -> zipfile.ZipFile:
+    try:
+        return zipfile.ZipFile(path)
+    except FileNotFoundError as err:
+        raise InputError(path, "file not found") from err
+    except IsADirectoryError as err:
+        raise InputError(path, "is a directory, not an .npz file") from err
+    except zipfile.BadZipFile as err:
+        raise InputError(path, f"not a valid .npz (zip) file, truncated or corrupt ({err})") from err
+    except OSError as err:
+        raise InputError(path, f"cannot read ({err.strerror or err})") from err
+
+
+def _keys(zf: zipfile.ZipFile) -> set[str]:
+    return {n[:-4] for n in zf.namelist() if n.endswith(".npy")}
+
+
+def _header(fh, path: Path, key: str, zinfo: zipfile.ZipInfo) -> _Member:
+    """Parse a member's .npy header from an open stream; refuse impossible declarations."""
+    try:
+        version = np.lib.format.read_magic(fh)
+        if version == (1, 0):
+            shape, fortran, dtype = np.lib.format.read_array_header_1_0(fh)
+        elif version == (2, 0):
+            shape, fortran, dtype = np.lib.format.read_array_header_2_0(fh)
+        else:
+            raise InputError(path, f"{key!r}: unsupported .npy format version {version}")
+        header_len = fh.tell()
+    except InputError:
+        raise
+    except _CORRUPT as err:
+        raise InputError(path, f"{key!r}: unreadable array header ({err})") from err
+    if dtype.hasobject:
+        raise InputError(path, f"{key!r} holds Python objects (pickle); refused")
+    nbytes = math.prod(shape) * dtype.itemsize
+    if nbytes > zinfo.file_size - header_len:
+        raise InputError(path, f"{key!r}: header declares {shape} {dtype} ({nbytes} bytes) but the "
+                               f"archive member holds {zinfo.file_size - header_len}: corrupt")
+    return _Member(key, tuple(shape), bool(fortran), dtype, nbytes)
+
+
+def _member_header(zf: zipfile.ZipFile, path: Path, key: str) -> _Member:
+    name = f"{key}.npy"
+    try:
+        zinfo = zf.getinfo(name)
+        with zf.open(zinfo) as fh:
+            return _header(fh, path, key, zinfo)
+    except InputError:
+        raise
+    except _CORRUPT as err:
+        raise InputError(path, f"{key!r}: cannot read ({err})") from err
+
+
+def _read_member(zf: zipfile.ZipFile, path: Path, key: str) -> np.ndarray:
+    """Read one array (header checked first, so a lying header allocates nothing)."""
+    name = f"{key}.npy"
+    try:
+        zinfo = zf.getinfo(name)
+        with zf.open(zinfo) as fh:
+            m = _header(fh, path, key, zinfo)
+            raw = fh.read(m.nbytes)
+            fh.read()  # to the end, so the zip CRC is checked
+    except InputError:
+        raise
+    except _CORRUPT as err:
+        raise InputError(path, f"{key!r}: truncated or corrupt data ({err})") from err
+    if len(raw) != m.nbytes:
+        raise InputError(path, f"{key!r}: truncated ({len(raw)} of {m.nbytes} bytes)")
+    arr = np.frombuffer(raw, dtype=m.dtype)
+    return arr.reshape(m.shape, order="F" if m.fortran else "C").copy()
+
+
+def _stream_finite(zf: zipfile.ZipFile, path: Path, key: str) -> None:
+    """Check every value of a float array is finite, reading it in bounded chunks."""
+    name = f"{key}.npy"
+    try:
+        zinfo = zf.getinfo(name)
+        with zf.open(zinfo) as fh:
+            m = _header(fh, path, key, zinfo)
+            step = max(m.dtype.itemsize, _CHUNK_BYTES // m.dtype.itemsize * m.dtype.itemsize)
+            left = m.nbytes
+            while left > 0:
+                raw = fh.read(min(step, left))
+                if not raw or len(raw) % m.dtype.itemsize:
+                    raise InputError(path, f"{key!r}: truncated data")
+                if not np.isfinite(np.frombuffer(raw, dtype=m.dtype)).all():
+                    raise InputError(path, f"{key!r} contains NaN or Inf")
+                left -= len(raw)
+            fh.read()
+    except InputError:
+        raise
+    except _CORRUPT as err:
+        raise InputError(path, f"{key!r}: truncated or corrupt data ({err})") from err
+
+
+def _require(keys: set[str], path: Path, key: str) -> None:
+    if key not in keys:
+        raise InputError(path, f"missing key {key!r} (keys present: {sorted(keys)})")
+
+
+def _fps_key(keys: set[str], path: Path) -> str:
+    for k in FPS_KEYS:
+        if k in keys:
+            return k
+    raise InputError(path, f"missing frame rate key ('mocap_framerate' or 'mocap_frame_rate'); "
+                           f"keys present: {sorted(keys)}")
+
+
+def _check_poses(m: _Member, path: Path) -> tuple[int, str]:
+    if m.dtype.kind != "f":
+        raise InputError(path, f"'poses' has dtype {m.dtype}, expected floating point")
+    if len(m.shape) != 2:
+        raise InputError(path, f"'poses' has shape {m.shape}, expected (T, 156) or (T, 165)")
+    n, width = m.shape
+    if width not in LAYOUT_BY_WIDTH:
+        hint = " (plain SMPL, 24 joints; SMPL+H or SMPL-X needed)" if width == 72 else ""
+        raise InputError(path, f"'poses' has width {width}{hint}, expected 156 (SMPL+H) "
+                               f"or 165 (SMPL-X)")
+    if n < 2:
+        raise InputError(path, f"{n} frame(s); a sequence needs at least 2")
+    return n, LAYOUT_BY_WIDTH[width]
+
+
+def _check_trans(m: _Member, path: Path, n: int) -> None:
+    if m.dtype.kind != "f":
+        raise InputError(path, f"'trans' has dtype {m.dtype}, expected floating point")
+    if m.shape != (n, 3):
+        raise InputError(path, f"'trans' has shape {m.shape}, expected ({n}, 3) like 'poses'")
+
+
+def _as_fps(value: np.ndarray, path: Path, key: str) -> float:
+    if value.size != 1 or value.dtype.kind not in "fiu":
+        raise InputError(path, f"{key!r} is {value.dtype} of shape {value.shape}, expected a number")
+    fps = float(value.reshape(()))
+    if not math.isfinite(fps) or fps <= 0 or fps > MAX_FPS:
+        raise InputError(path, f"frame rate {key}={fps!r} is not in (0, {MAX_FPS:g}]")
+    return fps
+
+
+def _as_gender(value: np.ndarray, path: Path) -> str:
+    if value.size != 1 or value.dtype.kind not in "SU":
+        raise InputError(path, f"'gender' is {value.dtype} of shape {value.shape}, expected a string")
+    g = value.reshape(()).item()
+    if isinstance(g, bytes):
+        try:
+            g = g.decode("utf-8")
+        except UnicodeDecodeError as err:
+            raise InputError(path, f"'gender' bytes {g!r} are not text") from err
+    g = g.strip().strip("\x00").lower()
+    if g not in GENDERS:
+        raise InputError(path, f"unknown gender {g!r}, expected one of {GENDERS}")
+    return g
+
+
+def _as_betas(value: np.ndarray, path: Path) -> np.ndarray:
+    if value.ndim == 2 and value.shape[0] == 1:
+        value = value[0]  # some exports keep a batch axis
+    if value.ndim != 1 or value.size == 0 or value.dtype.kind not in "fiu":
+        raise InputError(path, f"'betas' is {value.dtype} of shape {value.shape}, "
+                               f"expected a 1-D numeric array")
+    betas = value.astype(np.float64)
+    if not np.isfinite(betas).all():
+        raise InputError(path, "'betas' contains NaN or Inf")
+    return betas
+
+
+def sequence_info(path, *, check_values: bool = False) -> AmassInfo:
+    """Frame count, frame rate, gender and layout from headers and small members only.
+
+    The pose array is never loaded: its shape comes from the ``.npy`` header. ``trans`` (T, 3) is
+    small and checked for NaN/Inf; ``check_values=True`` also streams ``poses`` through a
+    NaN/Inf check in bounded chunks (reads the whole file, still no (T, 156) allocation).
+    """
+    path = Path(path)
+    with _open_zip(path) as zf:
+        keys = _keys(zf)
+        for key in ("poses", "trans", "betas", "gender"):
+            _require(keys, path, key)
+        fps_key = _fps_key(keys, path)
+        n, layout = _check_poses(_member_header(zf, path, "poses"), path)
+        _check_trans(_member_header(zf, path, "trans"), path, n)
+        fps = _as_fps(_read_member(zf, path, fps_key), path, fps_key)
+        gender = _as_gender(_read_member(zf, path, "gender"), path)
+        betas = _as_betas(_read_member(zf, path, "betas"), path)
+        if not np.isfinite(_read_member(zf, path, "trans")).all():
+            raise InputError(path, "'trans' contains NaN or Inf")
+        if check_values:
+            _stream_finite(zf, path, "poses")
+    return AmassInfo(str(path), n, fps, gender, layout, int(betas.shape[0]))
+
+
+def read_sequence(path) -> AmassSequence:
+    """Read and validate a whole sequence. ``poses`` (T, 156|165) float64, ``trans`` (T, 3)."""
+    path = Path(path)
+    with _open_zip(path) as zf:
+        keys = _keys(zf)
+        for key in ("poses", "trans", "betas", "gender"):
+            _require(keys, path, key)
+        fps_key = _fps_key(keys, path)
+        n, layout = _check_poses(_member_header(zf, path, "poses"), path)
+        _check_trans(_member_header(zf, path, "trans"), path, n)
+        fps = _as_fps(_read_member(zf, path, fps_key), path, fps_key)
+        gender = _as_gender(_read_member(zf, path, "gender"), path)
+        betas = _as_betas(_read_member(zf, path, "betas"), path)
+        poses = _read_member(zf, path, "poses").astype(np.float64, copy=False)
+        trans = _read_member(zf, path, "trans").astype(np.float64, copy=False)
+    for key, arr in (("poses", poses), ("trans", trans)):
+        bad = ~np.isfinite(arr)
+        if bad.any():
+            frame = int(np.argwhere(bad)[0, 0])
+            raise InputError(path, f"{key!r} contains NaN or Inf (first at frame {frame})")
+    return AmassSequence(str(path), poses, trans, betas, gender, fps, layout)
+
+
+def write_sequence(path, poses, trans, betas, gender, fps, *, layout: str = "smplh") -> Path:
+    """Write a sequence atomically in the AMASS layout (used by ``synth`` and tests).
+
+    ``layout="smplh"``: SMPL+H G ``*_poses.npz`` keys (poses (T, 156), trans, betas, gender,
+    mocap_framerate, dmpls (T, 8) zeros). ``layout="smplx"``: SMPL-X G ``*_stageii.npz`` keys
+    (poses (T, 165), mocap_frame_rate, surface_model_type, num_betas). Values are written as
+    given (NaNs included: synth makes faulty files on purpose); shapes must agree.
+    """
+    path = Path(path)
+    if layout not in WIDTH_BY_LAYOUT:
+        raise ValueError(f"layout must be 'smplh' or 'smplx', got {layout!r}")
+    poses = np.asarray(poses, dtype=np.float64)
+    trans = np.asarray(trans, dtype=np.float64)
+    betas = np.asarray(betas, dtype=np.float64)
+    width = WIDTH_BY_LAYOUT[layout]
+    if poses.ndim != 2 or poses.shape[1] != width:
+        raise ValueError(f"poses must be (T, {width}) for {layout}, got {poses.shape}")
+    if trans.shape != (poses.shape[0], 3):
+        raise ValueError(f"trans must be ({poses.shape[0]}, 3), got {trans.shape}")
+    if betas.ndim != 1:
+        raise ValueError(f"betas must be 1-D, got {betas.shape}")
+    if isinstance(gender, bytes):
+        gender = gender.decode("utf-8")
+    if gender.lower() not in GENDERS:
+        raise ValueError(f"gender must be one of {GENDERS}, got {gender!r}")
+    arrays = {"poses": poses, "trans": trans, "betas": betas, "gender": np.array(gender)}
+    if layout == "smplh":
+        arrays["mocap_framerate"] = np.array(float(fps))
+        arrays["dmpls"] = np.zeros((poses.shape[0], 8))
+    else:
+        arrays["mocap_frame_rate"] = np.array(float(fps))
+        arrays["surface_model_type"] = np.array("smplx")
+        arrays["num_betas"] = np.array(betas.shape[0])
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            np.savez(fh, **arrays)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+    return path

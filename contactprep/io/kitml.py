@@ -1,0 +1,240 @@
+"""KIT-ML as preprocessed for TEMOS / Language2Pose: one folder, three files per 5-digit id.
+
+- ``XXXXX_fke.csv``: MMM joint positions, one row per frame at 100 Hz: a frame index, then
+  63 columns = 21 joints x (x, y, z), millimetres ("MMM units"), **y up**. The real files
+  carry a header row (TEMOS reads them with ``pandas.read_csv(index_col=0)``); header-less
+  files are accepted too.
+- ``XXXXX_annotations.json``: JSON list of English descriptions (may be empty).
+- ``XXXXX_meta.json``: JSON object with at least ``nb_annotations`` (= the list's length).
+
+Every reader raises :class:`contactprep.io.InputError` naming the file and the problem.
+Imports nothing of ours but ``InputError`` (the import rule for io/).
+"""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from contactprep.io import InputError
+
+KITML_FPS = 100.0
+N_JOINTS = 21
+N_COLUMNS = 1 + 3 * N_JOINTS  # frame index + 21 x (x, y, z)
+FKE_SUFFIX = "_fke.csv"
+ANNOTATIONS_SUFFIX = "_annotations.json"
+META_SUFFIX = "_meta.json"
+# Header written by write_motion; readers only check that a header row is non-numeric.
+FKE_HEADER = "frame," + ",".join(f"j{j:02d}_{a}" for j in range(N_JOINTS) for a in "xyz")
+
+
+@dataclass
+class KitmlMotion:
+    """One KIT-ML motion. ``joints_mm`` is (T, 21, 3) float32, MMM mm, y up, 100 Hz."""
+
+    id: str
+    joints_mm: np.ndarray
+    texts: list[str]
+    meta: dict = field(default_factory=dict)
+    fps: float = KITML_FPS
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.joints_mm.shape[0])
+
+
+def paths(kitml_dir, kitml_id: str) -> tuple[Path, Path, Path]:
+    """(fke, annotations, meta) paths of one id."""
+    d = Path(kitml_dir)
+    return (d / f"{kitml_id}{FKE_SUFFIX}", d / f"{kitml_id}{ANNOTATIONS_SUFFIX}",
+            d / f"{kitml_id}{META_SUFFIX}")
+
+
+def _is_number(cell: str) -> bool:
+    try:
+        float(cell)
+    except ValueError:
+        return False
+    return True
+
+
+def _read_text(path: Path) -> str:
+    try:
+        return path.read_text(encoding="utf-8")
+    except FileNotFoundError as err:
+        raise InputError(path, "file not found") from err
+    except UnicodeDecodeError as err:
+        raise InputError(path, f"not UTF-8 text ({err.reason} at byte {err.start})") from err
+    except OSError as err:
+        raise InputError(path, f"cannot read ({err.strerror or err})") from err
+
+
+def read_fke(path) -> np.ndarray:
+    """Read an ``_fke.csv``. Returns (T, 21, 3) float32, MMM millimetres, y up, T >= 2."""
+    path = Path(path)
+    lines = [ln for ln in _read_text(path).splitlines() if ln.strip()]
+    if lines and not _is_number(lines[0].split(",")[0].strip() or "x"):
+        lines = lines[1:]  # header row
+    if len(lines) < 2:
+        raise InputError(path, f"{len(lines)} frame(s); a motion needs at least 2")
+    try:
+        data = np.loadtxt(lines, delimiter=",", dtype=np.float64, ndmin=2)
+    except ValueError as err:
+        # numpy names the row and the cell; keep its words (column count or non-number).
+        raise InputError(path, f"malformed CSV: {err}") from err
+    if data.shape[1] != N_COLUMNS:
+        raise InputError(path, f"{data.shape[1]} columns per row, expected {N_COLUMNS} "
+                               f"(frame index + 21 joints x 3)")
+    joints = data[:, 1:]
+    bad = ~np.isfinite(joints)
+    if bad.any():
+        row = int(np.argwhere(bad)[0, 0])
+        raise InputError(path, f"non-finite joint coordinate (NaN/Inf) in data row {row}")
+    if np.abs(joints).max() > np.finfo(np.float32).max:
+        raise InputError(path, "joint coordinate too large for float32")
+    return joints.reshape(-1, N_JOINTS, 3).astype(np.float32)
+
+
+def count_fke_frames(path) -> int:
+    """Number of frames of an ``_fke.csv`` without parsing the numbers.
+
+    Checks only what is cheap: the file reads, the first data row has 64 numeric cells,
+    there are at least 2 rows. ``read_fke`` does the full validation.
+    """
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError as err:
+        raise InputError(path, "file not found") from err
+    except OSError as err:
+        raise InputError(path, f"cannot read ({err.strerror or err})") from err
+    lines = [ln for ln in data.split(b"\n") if ln.strip()]  # same rule as read_fke
+    try:
+        first = [ln.decode("utf-8") for ln in lines[:2]]
+    except UnicodeDecodeError as err:
+        raise InputError(path, "not UTF-8 text") from err
+    header = bool(first) and not _is_number(first[0].split(",")[0].strip() or "x")
+    n_frames = len(lines) - int(header)
+    if n_frames < 2:
+        raise InputError(path, f"{max(n_frames, 0)} frame(s); a motion needs at least 2")
+    cells = first[int(header)].strip().split(",")
+    if len(cells) != N_COLUMNS or not all(_is_number(c) for c in cells):
+        raise InputError(path, f"first data row has {len(cells)} cells (or non-numeric ones), "
+                               f"expected {N_COLUMNS} numbers")
+    return n_frames
+
+
+def read_annotations(path) -> list[str]:
+    """Read an ``_annotations.json``: a JSON list of strings (possibly empty)."""
+    path = Path(path)
+    text = _read_text(path)
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise InputError(path, f"invalid JSON ({err.msg} at line {err.lineno})") from err
+    if not isinstance(data, list):
+        raise InputError(path, f"expected a JSON list of strings, got {type(data).__name__}")
+    for i, item in enumerate(data):
+        if not isinstance(item, str):
+            raise InputError(path, f"item {i} is {type(item).__name__}, expected a string")
+    return data
+
+
+def read_meta(path) -> dict:
+    """Read a ``_meta.json``: a JSON object with an integer ``nb_annotations`` >= 0."""
+    path = Path(path)
+    text = _read_text(path)
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise InputError(path, f"invalid JSON ({err.msg} at line {err.lineno})") from err
+    if not isinstance(data, dict):
+        raise InputError(path, f"expected a JSON object, got {type(data).__name__}")
+    nb = data.get("nb_annotations")
+    if nb is None:
+        raise InputError(path, "missing key 'nb_annotations'")
+    if isinstance(nb, bool) or not isinstance(nb, int) or nb < 0:
+        raise InputError(path, f"nb_annotations is {nb!r}, expected an integer >= 0")
+    return data
+
+
+def read_texts(kitml_dir, kitml_id: str) -> tuple[list[str], dict]:
+    """Annotations and meta of one id, cross-checked (``nb_annotations`` = list length)."""
+    _, ann_path, meta_path = paths(kitml_dir, kitml_id)
+    texts = read_annotations(ann_path)
+    meta = read_meta(meta_path)
+    if meta["nb_annotations"] != len(texts):
+        raise InputError(meta_path, f"nb_annotations is {meta['nb_annotations']} but "
+                                    f"{ann_path.name} holds {len(texts)} description(s)")
+    return texts, meta
+
+
+def read_motion(kitml_dir, kitml_id: str) -> KitmlMotion:
+    """Read all three files of one id. ``joints_mm`` (T, 21, 3) float32 mm, y up."""
+    fke_path, _, _ = paths(kitml_dir, kitml_id)
+    texts, meta = read_texts(kitml_dir, kitml_id)
+    return KitmlMotion(id=kitml_id, joints_mm=read_fke(fke_path), texts=texts, meta=meta)
+
+
+def list_ids(kitml_dir) -> list[str]:
+    """Sorted ids that have an ``_fke.csv`` in ``kitml_dir`` (temporary files ignored)."""
+    d = Path(kitml_dir)
+    if not d.is_dir():
+        raise InputError(d, "KIT-ML folder not found")
+    ids = []
+    for entry in os.scandir(d):
+        name = entry.name
+        if name.endswith(FKE_SUFFIX) and not name.startswith("."):
+            ids.append(name[: -len(FKE_SUFFIX)])
+    return sorted(ids)
+
+
+def _write_atomic(path: Path, write) -> None:
+    """Write through ``write(fh)`` to a hidden temporary file beside ``path``, then rename."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
+            write(fh)
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+
+
+def write_motion(kitml_dir, kitml_id: str, joints_mm, texts, meta=None) -> Path:
+    """Write one motion in the KIT-ML layout (used by ``synth`` and tests). Returns the fke path.
+
+    ``joints_mm`` (T, 21, 3) MMM mm y up. ``meta`` gets ``nb_annotations = len(texts)`` unless it
+    already has one (tests write inconsistent metas on purpose). Annotations and meta are written
+    before the fke file, so ``list_ids`` never sees a half-written motion.
+    """
+    joints = np.asarray(joints_mm, dtype=np.float32)
+    if joints.ndim != 3 or joints.shape[1:] != (N_JOINTS, 3):
+        raise ValueError(f"joints_mm must be (T, 21, 3), got {joints.shape}")
+    texts = list(texts)
+    if not all(isinstance(t, str) for t in texts):
+        raise ValueError("texts must be strings")
+    meta = dict(meta or {})
+    meta.setdefault("nb_annotations", len(texts))
+    fke_path, ann_path, meta_path = paths(kitml_dir, kitml_id)
+    _write_atomic(ann_path, lambda fh: json.dump(texts, fh, ensure_ascii=False))
+    _write_atomic(meta_path, lambda fh: json.dump(meta, fh, ensure_ascii=False, indent=1))
+    flat = joints.reshape(len(joints), -1)
+    # 9 significant digits round-trip float32 exactly.
+    row_fmt = "%d," + ",".join(["%.9g"] * (3 * N_JOINTS))
+
+    def write_fke(fh):
+        fh.write(FKE_HEADER + "\n")
+        for i, row in enumerate(flat.tolist()):
+            fh.write(row_fmt % (i, *row) + "\n")
+
+    _write_atomic(fke_path, write_fke)
+    return fke_path

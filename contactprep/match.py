@@ -1,0 +1,266 @@
+"""Pair each KIT-ML motion with its AMASS sequence (the first pipeline stage).
+
+For every KIT-ML id the bundled manifest (or a user's) names a path inside AMASS and the
+sub-dataset to try first; the others follow in AMASS-Annotation-Unifier's fallback order
+(``kit``: KIT, CMU, EKUT; ``cmu``: CMU, EKUT, KIT). A motion is usable when its KIT-ML frame
+count equals the AMASS frame count (that project's rule); ``length_tolerance`` admits small
+differences as ``matched_resampled`` (labels are then resampled by time).
+
+No array is loaded whole: ``amass.sequence_info`` parses the pose array's header and streams its
+values through a NaN/Inf check; ``kitml.count_fke_frames`` counts lines. 3911 ids take seconds. Paths never leave the AMASS root: ``..``, absolute paths and symlinks that resolve
+outside it are refused.
+
+Status of a record, first rule that applies:
+``not_in_manifest`` (id absent from the table), ``kitml_invalid`` (a KIT-ML file is missing or
+malformed), ``no_annotations`` (empty description list), ``amass_missing`` (no candidate file),
+``amass_invalid`` (file refused: corrupt, bad keys/shapes/values, or outside the root),
+``length_mismatch``, ``matched_resampled``, ``matched``.
+"""
+from __future__ import annotations
+
+import json
+import os
+import sys
+import tempfile
+from pathlib import Path, PurePosixPath
+
+from tqdm import tqdm
+
+from contactprep.io import InputError, amass, kitml
+from contactprep.manifest import Entry, load_manifest
+
+STATUSES = ("matched", "matched_resampled", "length_mismatch", "amass_missing",
+            "amass_invalid", "kitml_invalid", "no_annotations", "not_in_manifest")
+MATCHED = ("matched", "matched_resampled")
+# When several problems apply, the record reports the first of these.
+PRIORITY = ("not_in_manifest", "kitml_invalid", "no_annotations", "amass_missing",
+            "amass_invalid", "length_mismatch", "matched_resampled")
+FIELDS = ("id", "status", "amass_path", "subdatasets_tried", "subdataset", "kitml_frames",
+          "kitml_fps", "amass_frames", "amass_fps", "kitml_seconds", "amass_seconds", "reason")
+# Also in every record (null when unknown), for the later stages.
+EXTRA_FIELDS = ("split", "gtest", "gender", "layout")
+
+
+def safe_relative(rel: str) -> PurePosixPath | None:
+    """``rel`` as a POSIX relative path, or None when it could escape a root."""
+    if not rel or "\\" in rel or "\x00" in rel:
+        return None
+    p = PurePosixPath(rel)
+    if p.is_absolute() or ".." in p.parts or rel.startswith("~"):
+        return None
+    return p
+
+
+def resolve_in_root(root: Path, rel: str) -> tuple[Path | None, str | None]:
+    """Find ``root/rel`` without leaving ``root`` (which must already be resolved).
+
+    Returns ``(path, None)`` for a regular file inside the root, ``(None, None)`` when nothing is
+    there, ``(None, reason)`` when something is there but refused (escaping symlink, loop, not a
+    file, unsafe name).
+    """
+    p = safe_relative(rel)
+    if p is None:
+        return None, f"path {rel!r} is absolute or contains '..'; refused"
+    candidate = root.joinpath(*p.parts)
+    if not os.path.lexists(candidate):
+        return None, None
+    try:
+        real = candidate.resolve(strict=True)
+    except FileNotFoundError:
+        return None, f"{rel}: dangling symlink"
+    except (RuntimeError, OSError) as err:  # symlink loop (ELOOP), permissions
+        return None, f"{rel}: cannot resolve ({err.__class__.__name__}: {err})"
+    if not real.is_relative_to(root):
+        return None, f"{rel}: resolves outside the AMASS root ({real}); refused"
+    if not real.is_file():
+        return None, f"{rel}: not a regular file"
+    return real, None
+
+
+def _record(kitml_id: str) -> dict:
+    rec = dict.fromkeys(FIELDS + EXTRA_FIELDS)
+    rec.update(id=kitml_id, subdatasets_tried=[], kitml_fps=kitml.KITML_FPS)
+    return rec
+
+
+def match_one(kitml_dir, amass_root: Path, kitml_id: str, entry: Entry | None,
+              length_tolerance: int = 0, check_values: bool = True) -> dict:
+    """One match record: a JSON-able dict with FIELDS and EXTRA_FIELDS.
+
+    ``amass_root`` must be resolved (``Path.resolve()``).
+    """
+    rec = _record(kitml_id)
+    reasons: dict[str, str] = {}
+
+    # KIT-ML side: frame count (newline count) and descriptions (cross-checked with meta).
+    fke_path, _, _ = kitml.paths(kitml_dir, kitml_id)
+    texts = None
+    try:
+        rec["kitml_frames"] = kitml.count_fke_frames(fke_path)
+        rec["kitml_seconds"] = rec["kitml_frames"] / kitml.KITML_FPS
+        texts, _ = kitml.read_texts(kitml_dir, kitml_id)
+    except InputError as err:
+        reasons["kitml_invalid"] = str(err)
+    if texts is not None and not texts:
+        reasons["no_annotations"] = "the annotation list is empty"
+
+    # AMASS side, through the table's fallback order.
+    if entry is None:
+        reasons["not_in_manifest"] = f"id {kitml_id} is not in the manifest"
+    else:
+        rec["split"], rec["gtest"] = entry.split, entry.gtest
+        found, refused = None, []
+        for rel in entry.candidates():
+            rec["subdatasets_tried"].append(rel.split("/", 1)[0])
+            path, why = resolve_in_root(amass_root, rel)
+            if why:
+                refused.append(why)
+            if path is not None:
+                found = (rel, path)
+                break
+        if found is None:
+            if refused:
+                reasons["amass_invalid"] = "; ".join(refused)
+            else:
+                tried = ", ".join(entry.candidates())
+                note = " (known missing in AMASS-Annotation-Unifier)" if entry.known_missing else ""
+                reasons["amass_missing"] = f"none of {tried} exists{note}"
+        else:
+            rel, path = found
+            rec["amass_path"], rec["subdataset"] = rel, rel.split("/", 1)[0]
+            try:
+                info = amass.sequence_info(path, check_values=check_values)
+            except InputError as err:
+                reasons["amass_invalid"] = f"{rel}: {err.problem}"
+            else:
+                rec.update(amass_frames=info.n_frames, amass_fps=info.fps,
+                           amass_seconds=info.n_frames / info.fps, gender=info.gender,
+                           layout=info.layout)
+
+    if rec["kitml_frames"] is not None and rec["amass_frames"] is not None:
+        diff = abs(rec["kitml_frames"] - rec["amass_frames"])
+        if diff > length_tolerance:
+            reasons["length_mismatch"] = (
+                f"KIT-ML has {rec['kitml_frames']} frames, AMASS {rec['amass_frames']} "
+                f"(difference {diff} > tolerance {length_tolerance})")
+        elif diff:
+            reasons["matched_resampled"] = (
+                f"KIT-ML has {rec['kitml_frames']} frames, AMASS {rec['amass_frames']} "
+                f"(difference {diff} <= tolerance {length_tolerance}): resample by time")
+
+    for status in PRIORITY:
+        if status in reasons:
+            rec["status"], rec["reason"] = status, reasons[status]
+            break
+    else:
+        rec["status"] = "matched"
+    return rec
+
+
+def read_ids_file(path) -> list[str]:
+    """Ids from a text file, one per line (blank lines and ``#`` comments ignored)."""
+    path = Path(path)
+    try:
+        lines = path.read_text("utf-8").splitlines()
+    except (OSError, UnicodeDecodeError) as err:
+        raise InputError(path, f"cannot read id list ({err})") from err
+    ids = [ln.split("#", 1)[0].strip() for ln in lines]
+    ids = [i for i in ids if i]
+    for i in ids:
+        if "/" in i or "\\" in i or i.startswith(".") or any(c.isspace() for c in i):
+            raise InputError(path, f"{i!r} is not a KIT-ML id")
+    return list(dict.fromkeys(ids))
+
+
+def match_all(kitml_dir, amass_dir, manifest=None, ids=None, length_tolerance: int = 0,
+              progress: bool = True, *, check_values: bool = True) -> list[dict]:
+    """Match every KIT-ML id (those with an ``_fke.csv`` in ``kitml_dir``, or ``ids``).
+
+    ``manifest``: None (bundled), a path, or an id -> Entry mapping. ``check_values`` streams
+    every AMASS pose array through a NaN/Inf check in bounded chunks (never a (T, 156)
+    allocation; about 1.5x the header-only time); False reads only headers and small members.
+    Returns one record per id, sorted by id (see FIELDS and the module docstring).
+    """
+    if length_tolerance < 0:
+        raise ValueError(f"length_tolerance must be >= 0, got {length_tolerance}")
+    kitml_dir = Path(kitml_dir)
+    if not kitml_dir.is_dir():
+        raise InputError(kitml_dir, "KIT-ML folder not found")
+    root = Path(amass_dir)
+    if not root.is_dir():
+        raise InputError(root, "AMASS folder not found")
+    root = root.resolve()
+    if manifest is None or isinstance(manifest, (str, os.PathLike)):
+        manifest = load_manifest(manifest)
+    ids = kitml.list_ids(kitml_dir) if ids is None else sorted(dict.fromkeys(ids))
+    bar = tqdm(ids, desc="match", unit="id", disable=not progress or not sys.stderr.isatty())
+    return [match_one(kitml_dir, root, i, manifest.get(i), length_tolerance, check_values)
+            for i in bar]
+
+
+def summarize(records: list[dict]) -> dict:
+    """Counts per status (every status, zeros included), total, and hours matched."""
+    counts = dict.fromkeys(STATUSES, 0)
+    seconds = 0.0
+    for r in records:
+        counts[r["status"]] += 1
+        if r["status"] in MATCHED:
+            seconds += r["kitml_seconds"]
+    return {"counts": counts, "total": len(records),
+            "matched": counts["matched"] + counts["matched_resampled"],
+            "hours_matched": seconds / 3600.0}
+
+
+def format_summary(records: list[dict]) -> str:
+    """A plain-text table: one row per status, then the total and the hours matched."""
+    s = summarize(records)
+    width = max(len(k) for k in STATUSES)
+    lines = [f"{'status':<{width}}  {'count':>6}", "-" * (width + 8)]
+    lines += [f"{k:<{width}}  {v:>6}" for k, v in s["counts"].items()]
+    lines += ["-" * (width + 8), f"{'total':<{width}}  {s['total']:>6}",
+              f"usable: {s['matched']} motions, {s['hours_matched']:.2f} h (KIT-ML durations)"]
+    return "\n".join(lines)
+
+
+def write_matches(path, records: list[dict]) -> Path:
+    """Write records as JSON Lines, atomically (temporary file beside ``path``, then rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
+            for r in records:
+                fh.write(json.dumps(r, ensure_ascii=False) + "\n")
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+    return path
+
+
+def read_matches(path) -> list[dict]:
+    """Read a match table written by ``write_matches``; each line checked for id and status."""
+    path = Path(path)
+    try:
+        lines = path.read_text("utf-8").splitlines()
+    except FileNotFoundError as err:
+        raise InputError(path, "file not found") from err
+    except (OSError, UnicodeDecodeError) as err:
+        raise InputError(path, f"cannot read ({err})") from err
+    records = []
+    for lineno, line in enumerate(lines, start=1):
+        if not line.strip():
+            continue
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError as err:
+            raise InputError(path, f"line {lineno}: invalid JSON ({err.msg})") from err
+        if not isinstance(rec, dict) or not isinstance(rec.get("id"), str):
+            raise InputError(path, f"line {lineno}: not a match record (no string 'id')")
+        if rec.get("status") not in STATUSES:
+            raise InputError(path, f"line {lineno}: unknown status {rec.get('status')!r}")
+        records.append(rec)
+    return records

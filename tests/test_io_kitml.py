@@ -1,0 +1,237 @@
+"""KIT-ML readers and writer: valid files round-trip exactly; every malformed file raises
+InputError naming the file."""
+import json
+import os
+
+import numpy as np
+import pytest
+
+from contactprep.io import InputError, kitml
+
+ROW_CELLS = 64
+
+
+def _joints(t=30, seed=0):
+    rng = np.random.default_rng(seed)
+    return (rng.normal(size=(t, 21, 3)) * 700).astype(np.float32)
+
+
+def _write_csv(path, rows, header=True):
+    lines = [kitml.FKE_HEADER] if header else []
+    lines += [",".join(str(c) for c in row) for row in rows]
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return path
+
+
+def _rows(t=5, cells=ROW_CELLS):
+    return [[i] + [float(i * 100 + c) for c in range(cells - 1)] for i in range(t)]
+
+
+def _raises(path, func, *words):
+    with pytest.raises(InputError) as info:
+        func(path)
+    msg = str(info.value)
+    assert str(path) in msg
+    for w in words:
+        assert w in msg, msg
+    return msg
+
+
+# --- valid ---------------------------------------------------------------------------------
+
+def test_write_then_read_roundtrips_exactly(tmp_path):
+    joints = _joints(37)
+    texts = ["a person walks forward", "jemand läuft — vorwärts"]
+    meta = {"source": {"database": {"identifier": "kit", "motion_id": 4}}}
+    fke = kitml.write_motion(tmp_path, "00017", joints, texts, meta)
+    assert fke == tmp_path / "00017_fke.csv"
+    m = kitml.read_motion(tmp_path, "00017")
+    assert m.id == "00017" and m.fps == 100.0 and m.n_frames == 37
+    assert m.joints_mm.dtype == np.float32 and m.joints_mm.shape == (37, 21, 3)
+    np.testing.assert_array_equal(m.joints_mm, joints)  # 9 significant digits: exact float32
+    assert m.texts == texts
+    assert m.meta["nb_annotations"] == 2 and m.meta["source"]["database"]["motion_id"] == 4
+    assert kitml.count_fke_frames(fke) == 37
+    # a header row, then frame index + 63 numbers per row
+    lines = fke.read_text().splitlines()
+    assert len(lines) == 38 and lines[1].split(",")[0] == "0" and len(lines[1].split(",")) == 64
+    # nothing temporary left behind
+    assert sorted(os.listdir(tmp_path)) == ["00017_annotations.json", "00017_fke.csv",
+                                            "00017_meta.json"]
+
+
+def test_headerless_and_headed_csv_read_alike(tmp_path):
+    rows = _rows(4)
+    a = kitml.read_fke(_write_csv(tmp_path / "a_fke.csv", rows, header=True))
+    b = kitml.read_fke(_write_csv(tmp_path / "b_fke.csv", rows, header=False))
+    np.testing.assert_array_equal(a, b)
+    assert a.shape == (4, 21, 3)
+    # the frame index column is dropped; joint 0 of frame 2 is cells 1..3
+    np.testing.assert_array_equal(a[2, 0], [200.0, 201.0, 202.0])
+    np.testing.assert_array_equal(a[3, 20], [300.0 + 60, 300.0 + 61, 300.0 + 62])
+    assert kitml.count_fke_frames(tmp_path / "a_fke.csv") == 4
+    assert kitml.count_fke_frames(tmp_path / "b_fke.csv") == 4
+
+
+def test_crlf_and_blank_lines_counted_like_read(tmp_path):
+    body = "\r\n".join([kitml.FKE_HEADER] + [",".join(map(str, r)) for r in _rows(6)])
+    path = tmp_path / "c_fke.csv"
+    path.write_text(body + "\r\n\r\n", encoding="utf-8", newline="")
+    assert kitml.read_fke(path).shape == (6, 21, 3)
+    assert kitml.count_fke_frames(path) == 6
+
+
+def test_list_ids_only_fke_files(tmp_path):
+    kitml.write_motion(tmp_path, "00002", _joints(3), ["b"])
+    kitml.write_motion(tmp_path, "00001", _joints(3), ["a"])
+    (tmp_path / "00003_meta.json").write_text('{"nb_annotations": 0}')
+    (tmp_path / ".00004_fke.csv.abc.tmp").write_text("partial")
+    (tmp_path / ".00005_fke.csv").write_text("hidden")
+    assert kitml.list_ids(tmp_path) == ["00001", "00002"]
+    _raises(tmp_path / "nope", kitml.list_ids, "not found")
+
+
+def test_empty_annotations_are_valid(tmp_path):
+    kitml.write_motion(tmp_path, "00009", _joints(3), [])
+    assert kitml.read_motion(tmp_path, "00009").texts == []
+    assert kitml.read_meta(tmp_path / "00009_meta.json") == {"nb_annotations": 0}
+
+
+# --- invalid fke ---------------------------------------------------------------------------
+
+def test_fke_missing_file(tmp_path):
+    _raises(tmp_path / "x_fke.csv", kitml.read_fke, "not found")
+    _raises(tmp_path / "x_fke.csv", kitml.count_fke_frames, "not found")
+
+
+def test_fke_wrong_column_count(tmp_path):
+    path = _write_csv(tmp_path / "w_fke.csv", _rows(5, cells=61))
+    _raises(path, kitml.read_fke, "61 columns", "expected 64")
+    _raises(path, kitml.count_fke_frames, "61 cells")
+    path = _write_csv(tmp_path / "w2_fke.csv", _rows(5, cells=67))
+    _raises(path, kitml.read_fke, "67 columns")
+
+
+def test_fke_ragged_rows(tmp_path):
+    rows = _rows(5)
+    rows[3] = rows[3][:40]
+    path = _write_csv(tmp_path / "r_fke.csv", rows)
+    _raises(path, kitml.read_fke, "malformed CSV")
+
+
+def test_fke_non_numeric_cell(tmp_path):
+    rows = _rows(5)
+    rows[2][10] = "abc"
+    path = _write_csv(tmp_path / "n_fke.csv", rows)
+    _raises(path, kitml.read_fke, "malformed CSV")
+    rows = _rows(5)
+    rows[0][5] = "oops"  # the first data row is what the cheap counter inspects
+    path = _write_csv(tmp_path / "n2_fke.csv", rows)
+    _raises(path, kitml.count_fke_frames, "non-numeric")
+
+
+@pytest.mark.parametrize("n_rows", [0, 1])
+def test_fke_fewer_than_two_frames(tmp_path, n_rows):
+    path = _write_csv(tmp_path / "s_fke.csv", _rows(n_rows))
+    _raises(path, kitml.read_fke, "at least 2")
+    _raises(path, kitml.count_fke_frames, "at least 2")
+
+
+def test_fke_empty_file(tmp_path):
+    path = tmp_path / "e_fke.csv"
+    path.write_text("")
+    _raises(path, kitml.read_fke, "at least 2")
+    _raises(path, kitml.count_fke_frames, "at least 2")
+
+
+@pytest.mark.parametrize("bad", ["nan", "inf", "-inf", "NaN"])
+def test_fke_non_finite(tmp_path, bad):
+    rows = _rows(5)
+    rows[3][7] = bad
+    path = _write_csv(tmp_path / "f_fke.csv", rows)
+    _raises(path, kitml.read_fke, "non-finite", "row 3")
+
+
+def test_fke_not_utf8(tmp_path):
+    path = tmp_path / "u_fke.csv"
+    path.write_bytes(b"\xff\xfe\x00garbage\n" * 3)
+    _raises(path, kitml.read_fke, "UTF-8")
+    _raises(path, kitml.count_fke_frames, "UTF-8")
+
+
+# --- invalid annotations / meta ------------------------------------------------------------
+
+@pytest.mark.parametrize("content,words", [
+    ('{"a": 1}', ["JSON list", "dict"]),
+    ('"just a string"', ["JSON list", "str"]),
+    ('["ok", 3]', ["item 1", "int"]),
+    ('["ok", null]', ["item 1"]),
+    ('["unterminated', ["invalid JSON"]),
+    ("", ["invalid JSON"]),
+])
+def test_annotations_invalid(tmp_path, content, words):
+    path = tmp_path / "00001_annotations.json"
+    path.write_text(content, encoding="utf-8")
+    _raises(path, kitml.read_annotations, *words)
+
+
+def test_annotations_not_utf8_and_missing(tmp_path):
+    path = tmp_path / "00001_annotations.json"
+    path.write_bytes('["caf\u00e9"]'.encode("latin-1"))
+    _raises(path, kitml.read_annotations, "UTF-8")
+    _raises(tmp_path / "none.json", kitml.read_annotations, "not found")
+
+
+def test_annotations_utf8_read(tmp_path):
+    path = tmp_path / "00001_annotations.json"
+    path.write_text(json.dumps(["café", "naïve"], ensure_ascii=False), encoding="utf-8")
+    assert kitml.read_annotations(path) == ["café", "naïve"]
+
+
+@pytest.mark.parametrize("content,words", [
+    ("{}", ["missing key 'nb_annotations'"]),
+    ('{"nb_annotations": "2"}', ["nb_annotations is '2'"]),
+    ('{"nb_annotations": -1}', ["nb_annotations is -1"]),
+    ('{"nb_annotations": true}', ["nb_annotations is True"]),
+    ('{"nb_annotations": 1.5}', ["nb_annotations is 1.5"]),
+    ("[1, 2]", ["JSON object", "list"]),
+    ("{nope", ["invalid JSON"]),
+])
+def test_meta_invalid(tmp_path, content, words):
+    path = tmp_path / "00001_meta.json"
+    path.write_text(content, encoding="utf-8")
+    _raises(path, kitml.read_meta, *words)
+
+
+def test_meta_count_must_match_annotations(tmp_path):
+    kitml.write_motion(tmp_path, "00001", _joints(4), ["one", "two"], {"nb_annotations": 3})
+    msg = _raises(tmp_path / "00001_meta.json",
+                  lambda p: kitml.read_motion(tmp_path, "00001"), "nb_annotations is 3")
+    assert "2 description(s)" in msg
+
+
+def test_read_motion_reports_missing_meta(tmp_path):
+    kitml.write_motion(tmp_path, "00001", _joints(4), ["one"])
+    (tmp_path / "00001_meta.json").unlink()
+    _raises(tmp_path / "00001_meta.json", lambda p: kitml.read_motion(tmp_path, "00001"),
+            "not found")
+
+
+# --- writer arguments ----------------------------------------------------------------------
+
+def test_write_motion_rejects_bad_arguments(tmp_path):
+    with pytest.raises(ValueError, match=r"\(T, 21, 3\)"):
+        kitml.write_motion(tmp_path, "00001", np.zeros((5, 20, 3)), ["x"])
+    with pytest.raises(ValueError, match="strings"):
+        kitml.write_motion(tmp_path, "00001", np.zeros((5, 21, 3)), [1])
+    assert os.listdir(tmp_path) == []
+
+
+def test_write_motion_replaces_existing(tmp_path):
+    kitml.write_motion(tmp_path, "00001", _joints(10, seed=1), ["old"])
+    new = _joints(12, seed=2)
+    kitml.write_motion(tmp_path, "00001", new, ["new", "newer"])
+    m = kitml.read_motion(tmp_path, "00001")
+    np.testing.assert_array_equal(m.joints_mm, new)
+    assert m.texts == ["new", "newer"] and m.meta["nb_annotations"] == 2
+    assert len(os.listdir(tmp_path)) == 3

@@ -1,0 +1,104 @@
+"""The bundled KIT-ML -> AMASS manifest: the facts of TEMOS and AMASS-Annotation-Unifier
+(data_manifest/README.md), loaded as package data; and a user's table in the same format."""
+from importlib import resources
+
+import pytest
+
+from contactprep.io import InputError
+from contactprep.manifest import COLUMNS, FALLBACK_ORDER, load_manifest, split_ids
+
+
+@pytest.fixture(scope="module")
+def manifest():
+    return load_manifest()
+
+
+def test_package_data_via_importlib_resources():
+    pkg = resources.files("contactprep.data_manifest")
+    for name in ("kitml_amass.tsv", "README.md", "LICENSE-TEMOS",
+                 "LICENSE-AMASS-Annotation-Unifier"):
+        assert pkg.joinpath(name).is_file(), name
+    readme = pkg.joinpath("README.md").read_text("utf-8")
+    for lic in ("LICENSE-TEMOS", "LICENSE-AMASS-Annotation-Unifier"):
+        body = pkg.joinpath(lic).read_text("utf-8").strip()
+        assert body.startswith("MIT License") and body in readme  # licence text included
+    assert "TEMOS" in readme and "AMASS-Annotation-Unifier" in readme
+
+
+def test_all_ids_and_known_missing(manifest):
+    assert len(manifest) == 3911
+    assert list(manifest) == sorted(manifest)
+    assert all(len(k) == 5 and k.isdigit() for k in manifest)
+    assert sum(e.known_missing for e in manifest.values()) == 210
+    assert {e.identifier for e in manifest.values()} == {"kit", "cmu"}
+
+
+def test_split_sizes_disjoint_and_gtest_in_test(manifest):
+    sizes = {s: len(split_ids(manifest, s)) for s in ("train", "val", "test", "gtest")}
+    assert sizes == {"train": 1784, "val": 566, "test": 587, "gtest": 520}
+    train, val, test, gtest = (set(split_ids(manifest, s)) for s in ("train", "val", "test", "gtest"))
+    assert not (train & val) and not (train & test) and not (val & test)
+    assert gtest <= test
+    assert sum(e.split == "-" for e in manifest.values()) == 974
+    assert len(train | val | test) + 974 == 3911
+    with pytest.raises(ValueError, match="unknown split"):
+        split_ids(manifest, "dev")
+
+
+def test_known_rows_and_fallback_order(manifest):
+    e = manifest["02489"]
+    assert (e.identifier, e.amass_path) == ("cmu", "139/139_13_poses.npz")
+    assert e.candidates() == ("CMU/139/139_13_poses.npz", "EKUT/139/139_13_poses.npz",
+                              "KIT/139/139_13_poses.npz")
+    t = manifest["01583"]  # a name with a space, and one of the known missing
+    assert t.amass_path == "125/TPose 1_poses.npz" and t.known_missing
+    assert t.candidates()[0] == "KIT/125/TPose 1_poses.npz"
+    assert FALLBACK_ORDER == {"kit": ("KIT", "CMU", "EKUT"), "cmu": ("CMU", "EKUT", "KIT")}
+    for entry in manifest.values():
+        assert not entry.amass_path.startswith("/") and ".." not in entry.amass_path.split("/")
+        assert entry.amass_path.endswith("_poses.npz")
+        assert entry.splits == ((() if entry.split == "-" else (entry.split,))
+                                + (("gtest",) if entry.gtest else ()))
+
+
+def _table(tmp_path, *rows, header="\t".join(COLUMNS)):
+    path = tmp_path / "own.tsv"
+    path.write_text("\n".join(["# my table", header, *rows]) + "\n", encoding="utf-8")
+    return path
+
+
+def test_user_manifest(tmp_path):
+    path = _table(tmp_path, "00001\tkit\t1/a b_poses.npz\ttrain\t0\t0",
+                  "", "00002\tcmu\t2/x_poses.npz\t-\t0\t1")
+    m = load_manifest(path)
+    assert list(m) == ["00001", "00002"]
+    assert m["00002"].known_missing and m["00002"].split == "-"
+    assert m["00001"].candidates()[1] == "CMU/1/a b_poses.npz"
+
+
+@pytest.mark.parametrize("rows,header,words", [
+    (["00001\tkit\tx_poses.npz\ttrain\t0\t0"], "id\tpath", "header"),
+    (["00001\tkit\tx_poses.npz\ttrain\t0"], None, "5 columns"),
+    (["1\tkit\tx_poses.npz\ttrain\t0\t0"], None, "not 5 digits"),
+    (["00001\tbmlrub\tx_poses.npz\ttrain\t0\t0"], None, "identifier"),
+    (["00001\tkit\tx_poses.npz\tdev\t0\t0"], None, "split"),
+    (["00001\tkit\tx_poses.npz\ttrain\tyes\t0"], None, "0 or 1"),
+    (["00001\tkit\t../x_poses.npz\ttrain\t0\t0"], None, "escapes"),
+    (["00001\tkit\t/abs/x_poses.npz\ttrain\t0\t0"], None, "escapes"),
+    (["00001\tkit\ta_poses.npz\ttrain\t0\t0", "00001\tkit\tb_poses.npz\ttrain\t0\t0"], None,
+     "twice"),
+])
+def test_user_manifest_invalid(tmp_path, rows, header, words):
+    path = _table(tmp_path, *rows, header=header or "\t".join(COLUMNS))
+    with pytest.raises(InputError) as info:
+        load_manifest(path)
+    assert str(path) in str(info.value) and words in str(info.value)
+
+
+def test_user_manifest_unreadable(tmp_path):
+    with pytest.raises(InputError, match="cannot read manifest"):
+        load_manifest(tmp_path / "absent.tsv")
+    empty = tmp_path / "empty.tsv"
+    empty.write_text("# only a comment\n")
+    with pytest.raises(InputError, match="empty"):
+        load_manifest(empty)
