@@ -1,0 +1,361 @@
+"""contactprep.contacts: API, input checks, channel order, heel source, both presets on
+synthetic gaits with known contacts (F1), and frame-rate dependence of each preset.
+
+Two motion sources with ground truth, both continuous in time so that the same motion can
+be sampled at 30, 60, 100 and 120 fps: contactprep.synth's body-model motions, and
+``synthetic_gait``, which builds a walk / run / stroll of the foot joints alone:
+each ankle and toe joint rests on its footprint during its stance window (ground truth)
+and swings to the next footprint along a cubic that leaves and lands with a realistic
+speed. benchmarks/contacts_framerate.py reuses it for the BENCHMARKS.md numbers.
+"""
+import numpy as np
+import pytest
+
+from contactprep import body, synth
+from contactprep.contacts import (METRIC_VERTEX_HEEL_HEIGHT, PRESETS, Contacts, _hysteresis,
+                                  _run_filter, detect_contacts, make_config)
+from contactprep.skeletons import FOOT_JOINTS
+
+# period s, stride m, swing lift (ankle, toe) m, stance windows (phase of the cycle) of the
+# ankle and the toe, and (lift-off, touch-down) speeds in m/s of (ankle, toe)
+GAITS = {
+    "walk": dict(period=1.10, stride=1.40, lift=(0.10, 0.07), heel=(0.00, 0.42),
+                 toe=(0.08, 0.62), vel=((0.3, 0.6), (0.3, 0.3))),
+    "run": dict(period=0.72, stride=2.60, lift=(0.22, 0.15), heel=(0.00, 0.20),
+                toe=(0.03, 0.36), vel=((0.8, 1.5), (0.8, 0.8))),
+    "stroll": dict(period=1.70, stride=0.75, lift=(0.06, 0.05), heel=(0.00, 0.50),
+                   toe=(0.10, 0.70), vel=((0.2, 0.4), (0.2, 0.2))),
+}
+ANKLE_H, TOE_H, FOOT_LEN, HIP_W = 0.08, 0.03, 0.14, 0.09  # SMPL-like rest heights (m)
+RATES = (30, 60, 100, 120)
+
+
+def _hermite(tau, d, v0, v1):
+    """Cubic from 0 to d over tau in [0, 1] with end slopes v0, v1 (d per unit tau)."""
+    return ((tau ** 3 - 2 * tau ** 2 + tau) * v0 + (-2 * tau ** 3 + 3 * tau ** 2) * d
+            + (tau ** 3 - tau ** 2) * v1)
+
+
+def _point(t, on, off, prints, y, rest_h, lift, vel):
+    """(T, 3) positions and (T,) contact of a point resting on prints[k] in [on[k], off[k]]."""
+    pos = np.empty((t.shape[0], 3))
+    pos[:, 1], pos[:, 2] = y, rest_h
+    contact = np.zeros(t.shape[0], bool)
+    for k in range(len(on)):  # a few dozen steps, vectorised over frames
+        st = (t >= on[k]) & (t <= off[k])
+        pos[st, 0] = prints[k]
+        contact |= st
+        if k + 1 < len(on):
+            sw = (t > off[k]) & (t < on[k + 1])
+            dur = on[k + 1] - off[k]
+            tau = (t[sw] - off[k]) / dur
+            pos[sw, 0] = prints[k] + _hermite(tau, prints[k + 1] - prints[k],
+                                              vel[0] * dur, vel[1] * dur)
+            pos[sw, 2] = rest_h + lift * np.sin(np.pi * tau) ** 2
+    return pos, contact
+
+
+def synthetic_gait(kind, fps, seconds=8.0, noise=3e-4, floor=0.0, seed=0):
+    """The same continuous motion sampled at ``fps``.
+
+    Returns joints (T, 22, 3) float32 (z up, metres; only pelvis, ankles and toes move
+    meaningfully) and ground-truth contacts (T, 4) bool in FOOT_JOINTS order.
+    """
+    g = GAITS[kind]
+    rng = np.random.default_rng(seed)
+    n = int(round(seconds * fps))
+    t = np.arange(n) / fps
+    period = g["period"]
+    joints = np.zeros((n, 22, 3))
+    truth = np.zeros((n, 4), bool)
+    steps = np.arange(-2, int(seconds / period) + 3)
+    for side, (phase, y) in enumerate(((0.0, HIP_W), (0.5, -HIP_W))):
+        starts = (steps + phase) * period
+        prints = (steps + phase) * g["stride"]
+        for col, (joint, win, rest, lift, dx, vel) in enumerate((
+                (7 + side, g["heel"], ANKLE_H, g["lift"][0], 0.0, g["vel"][0]),
+                (10 + side, g["toe"], TOE_H, g["lift"][1], FOOT_LEN, g["vel"][1]))):
+            pos, c = _point(t, starts + win[0] * period, starts + win[1] * period,
+                            prints + dx, y, rest, lift, vel)
+            joints[:, joint] = pos
+            truth[:, side + 2 * col] = c
+    pelvis = np.stack([g["stride"] / period * t, np.zeros(n),
+                       0.93 + 0.02 * np.cos(4 * np.pi * t / period)], 1)
+    others = [j for j in range(22) if j not in (7, 8, 10, 11)]
+    joints[:, others] = pelvis[:, None] + np.linspace(0, 0.6, len(others))[None, :, None]
+    joints[..., 2] += floor
+    joints += rng.normal(0, noise, joints.shape)
+    return joints.astype(np.float32), truth
+
+
+def f1_per_joint(pred, truth):
+    """(4,) F1 of (T, 4) bool predictions against (T, 4) bool truth."""
+    tp = (pred & truth).sum(0)
+    wrong = (pred != truth).sum(0)
+    return 2 * tp / np.maximum(2 * tp + wrong, 1)
+
+
+_SYNTH = {}
+
+
+def synth_motion(kind, fps, seed, seconds=8.0):
+    """contactprep.synth's body-model motion: joints (T, 22, 3) float32, truth (T, 4) bool,
+    heel vertices (T, 2, 3). The same seed is the same continuous motion at every rate."""
+    key = (kind, fps, seed, seconds)
+    if key not in _SYNTH:
+        model = synth.synthetic_model()
+        poses, trans, betas, truth = synth.make_sequence(kind, fps, seconds,
+                                                         np.random.default_rng(seed), model)
+        joints, heels = body.joints_from_poses(model, poses, trans, betas, heels=True)
+        _SYNTH[key] = (joints, truth.astype(bool), heels)
+    return _SYNTH[key]
+
+
+def framerate_agreement(kind, rates=RATES, seconds=8.0, seed=0, noise=3e-4, source="gait",
+                        **kw):
+    """Agreement of the labels of one motion sampled at each rate, on a common time grid.
+
+    The grid is the coarsest rate's frame times; every rate contributes its nearest frame.
+    Returns (per-channel agreement, all-4-channels agreement), each the minimum over all
+    pairs of rates. ``source``: "gait" (synthetic_gait) or "synth" (contactprep.synth).
+    """
+    labels = {}
+    for r in rates:
+        if source == "synth":
+            joints = synth_motion(kind, r, seed, seconds)[0]
+        else:
+            joints, _ = synthetic_gait(kind, r, seconds=seconds, seed=seed, noise=noise)
+        labels[r] = detect_contacts(joints, r, **kw).contacts
+    grid = np.arange(int(seconds * min(rates))) / min(rates)
+    on_grid = {r: labels[r][np.minimum(np.round(grid * r).astype(int), len(labels[r]) - 1)]
+               for r in rates}
+    per_channel, all4 = [], []
+    for i, a in enumerate(rates):
+        for b in rates[i + 1:]:
+            same = on_grid[a] == on_grid[b]
+            per_channel.append(same.mean())
+            all4.append(same.all(axis=1).mean())
+    return min(per_channel), min(all4)
+
+
+# ----------------------------------------------------------------------------------- API
+
+
+def test_contacts_fields_and_config():
+    joints, _ = synthetic_gait("walk", 100, seconds=3)
+    for preset in PRESETS:
+        c = detect_contacts(joints, 100.0, preset=preset)
+        assert isinstance(c, Contacts)
+        assert c.contacts.shape == (300, 4) and c.contacts.dtype == bool
+        assert c.foot_heights.shape == (300, 4) and c.foot_heights.dtype == np.float32
+        assert isinstance(c.floor_height, float) and isinstance(c.discard, bool)
+        assert c.columns == FOOT_JOINTS == ("LMrot", "RMrot", "LF", "RF")
+        assert c.config == make_config(preset, "ankle")
+        assert c.config["preset"] == preset and c.config["heel"] == "ankle"
+        for key in ("floor_speed_thresh", "contact_speed_thresh", "heel_height_thresh",
+                    "toe_height_thresh", "terrain_height_thresh", "root_height_thresh",
+                    "cluster_size_thresh", "dbscan_eps", "dbscan_min_samples", "speed_unit"):
+            assert key in c.config
+        # heights are the joints' z minus the floor, in the input's dtype
+        expect = joints[:, [7, 8, 10, 11], 2] - np.float32(c.floor_height)
+        np.testing.assert_array_equal(c.foot_heights, expect)
+        assert c.humor_returned_floor == float(np.float32(c.floor_height) - np.float32(0.01))
+    assert make_config("humor")["speed_unit"] == "m/frame"
+    assert make_config("metric")["speed_unit"] == "m/s"
+
+
+def test_overrides_change_the_result_and_are_recorded():
+    joints, _ = synthetic_gait("walk", 100, seconds=3)
+    base = detect_contacts(joints, 100)
+    tight = detect_contacts(joints, 100, toe_height_thresh=-1.0)
+    assert tight.config["toe_height_thresh"] == -1.0
+    assert not tight.contacts[:, 2:].any() and base.contacts[:, 2:].any()
+    np.testing.assert_array_equal(tight.contacts[:, :2], base.contacts[:, :2])
+    with pytest.raises(ValueError, match="unknown threshold"):
+        detect_contacts(joints, 100, toe_thresh=0.1)
+    with pytest.raises(ValueError, match="unknown threshold"):
+        detect_contacts(joints, 100, min_contact_s=0.1)  # metric-only option
+    with pytest.raises(ValueError, match="release_speed_thresh"):
+        detect_contacts(joints, 100, preset="metric", release_speed_thresh=0.1)
+    with pytest.raises(ValueError, match="preset"):
+        detect_contacts(joints, 100, preset="fast")
+
+
+def test_channel_order_follows_foot_joints():
+    # one joint at a time stands still on the floor while everything else moves fast
+    t = 60
+    rng = np.random.default_rng(0)
+    for col, joint in enumerate((7, 8, 10, 11)):
+        joints = np.cumsum(rng.normal(0, 0.05, (t, 22, 3)), axis=0).astype(np.float32)
+        joints[..., 2] = 1.0 + np.abs(joints[..., 2])
+        joints[:, joint] = (0.1 * col, 0.0, 0.0)
+        c = detect_contacts(joints, 30)
+        # a still toe at z = 0 is the floor; with no still toe HuMoR's floor is 0 as well
+        assert c.floor_height == 0.0 and c.n_static == (t if joint in (10, 11) else 0)
+        expected = np.zeros((t, 4), bool)
+        expected[:, col] = True
+        np.testing.assert_array_equal(c.contacts, expected)
+
+
+def test_no_static_toe_gives_floor_zero():
+    joints, _ = synthetic_gait("walk", 100, seconds=2)
+    joints[:, [10, 11], 0] += np.arange(200, dtype=np.float32)[:, None] * 0.02
+    c = detect_contacts(joints, 100)
+    assert c.n_static == 0 and c.floor_height == 0.0 and c.humor_returned_floor == 0.0
+    assert not c.discard and not c.contacts[:, 2:].any()
+
+
+def test_heel_vertex_source():
+    joints, truth = synthetic_gait("walk", 100, seconds=4)
+    # ankles fly around; the heel vertices carry the real heel motion 7 cm lower
+    heel_vertices = joints[:, [7, 8]].copy()
+    heel_vertices[..., 2] -= 0.07
+    moved = joints.copy()
+    moved[:, [7, 8]] += np.float32(5.0) * np.sin(np.arange(400, dtype=np.float32))[:, None, None]
+    by_vertex = detect_contacts(moved, 100, heel="vertex", heel_vertices=heel_vertices)
+    by_ankle = detect_contacts(joints, 100)
+    assert by_vertex.config["heel"] == "vertex"
+    np.testing.assert_array_equal(by_vertex.contacts, by_ankle.contacts)
+    np.testing.assert_allclose(by_vertex.foot_heights[:, :2], by_ankle.foot_heights[:, :2] - 0.07,
+                               atol=1e-6)
+    assert not detect_contacts(moved, 100).contacts[:, :2].any()
+    with pytest.raises(ValueError, match="heel_vertices"):
+        detect_contacts(joints, 100, heel="vertex")
+    with pytest.raises(ValueError, match=r"\(400, 2, 3\)"):
+        detect_contacts(joints, 100, heel="vertex", heel_vertices=heel_vertices[:10])
+    with pytest.raises(ValueError, match="heel='ankle'"):
+        detect_contacts(joints, 100, heel_vertices=heel_vertices)
+    with pytest.raises(ValueError, match="heel must be"):
+        detect_contacts(joints, 100, heel="knee")
+    bad = heel_vertices.copy()
+    bad[3, 0, 1] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        detect_contacts(joints, 100, heel="vertex", heel_vertices=bad)
+
+
+def test_input_checks():
+    joints, _ = synthetic_gait("walk", 30, seconds=1)
+    with pytest.raises(ValueError, match="at least 2 frames"):
+        detect_contacts(joints[:1], 30)
+    with pytest.raises(ValueError, match="at least 2 frames"):
+        detect_contacts(joints[:0], 30)
+    for shape in ((30, 21, 3), (30, 22), (30, 22, 2), (22, 3)):
+        with pytest.raises(ValueError, match=r"\(T, 22, 3\)"):
+            detect_contacts(np.zeros(shape, np.float32), 30)
+    for value in (np.nan, np.inf, -np.inf):
+        bad = joints.copy()
+        bad[7, 3, 2] = value
+        with pytest.raises(ValueError, match="NaN or Inf.*frame 7"):
+            detect_contacts(bad, 30)
+    for fps in (0, -30, np.nan, np.inf, "30", None, True, [30.0]):
+        with pytest.raises(ValueError, match="fps"):
+            detect_contacts(joints, fps)
+    with pytest.raises(ValueError, match="real numbers"):
+        detect_contacts(joints.astype(np.complex64), 30)
+    # huge but finite coordinates overflow a float32 sum: that alone is not an error
+    far = joints.copy()
+    far[..., 0] = np.float32(3e38)
+    detect_contacts(far, 30)
+    # 2 frames is enough; integer joints are measured in float64; 0-d array fps works
+    assert detect_contacts(joints[:2], np.array(30.0)).contacts.shape == (2, 4)
+    assert detect_contacts(np.zeros((5, 22, 3), int), 30).dtype == "float64"
+
+
+def test_hysteresis_and_min_duration_helpers():
+    enter = np.array([0, 1, 0, 0, 0, 1, 0, 0], bool)[:, None]
+    leave = np.array([1, 0, 0, 1, 0, 0, 0, 1], bool)[:, None]
+    np.testing.assert_array_equal(_hysteresis(enter, leave)[:, 0],
+                                  [0, 1, 1, 0, 0, 1, 1, 0])
+    mask = np.array([1, 1, 0, 1, 0, 1, 1, 1, 0, 1], bool)[:, None].repeat(2, 1)
+    mask[:, 1] = ~mask[:, 1]
+    out = _run_filter(mask, 3)
+    np.testing.assert_array_equal(out[:, 0], [0, 0, 0, 0, 0, 1, 1, 1, 0, 0])
+    np.testing.assert_array_equal(out[:, 1], [0, 0, 0, 0, 0, 0, 0, 0, 0, 0])
+    np.testing.assert_array_equal(_run_filter(mask, 1), mask)
+
+
+def test_metric_options_hysteresis_and_min_contact():
+    joints, truth = synthetic_gait("walk", 120, seconds=4, noise=2e-3, seed=3)
+    plain = detect_contacts(joints, 120, preset="metric", release_speed_thresh=0.5)
+    hyst = detect_contacts(joints, 120, preset="metric")          # default release 0.6 m/s
+    assert hyst.config["release_speed_thresh"] == 0.6
+    # hysteresis only ever extends contacts, and with 2 mm jitter it closes flicker gaps
+    assert (hyst.contacts >= plain.contacts).all()
+    runs = lambda m: int((np.diff(m.astype(int), axis=0) == 1).sum())  # noqa: E731
+    assert runs(hyst.contacts) < runs(plain.contacts)
+    longer = detect_contacts(joints, 120, preset="metric", min_contact_s=0.1)
+    assert (longer.contacts <= hyst.contacts).all()
+    edges = np.diff(np.vstack([np.zeros((1, 4), int), longer.contacts.astype(int),
+                               np.zeros((1, 4), int)]), axis=0)
+    for j in range(4):
+        lengths = np.flatnonzero(edges[:, j] == -1) - np.flatnonzero(edges[:, j] == 1)
+        assert (lengths >= 12).all()  # 0.1 s at 120 fps
+
+
+# ------------------------------------------------------------------ accuracy and rate
+
+
+@pytest.mark.parametrize("preset", ["humor", "metric"])
+@pytest.mark.parametrize("kind", ["walk", "run"])
+def test_f1_on_synth_motions_at_100fps(kind, preset):
+    # body-model motions from contactprep.synth with their ground-truth contacts; measured
+    # (BENCHMARKS.md) 0.94-0.96 per joint for both presets, so 0.9 leaves room for the
+    # generator's randomness while catching any real regression of the rule
+    f1 = np.array([f1_per_joint(detect_contacts(synth_motion(kind, 100, seed)[0], 100,
+                                                preset=preset).contacts,
+                                synth_motion(kind, 100, seed)[1]) for seed in range(3)])
+    assert (f1 >= 0.9).all(), f1
+    # heel vertices as the heel source score as well
+    for seed in range(3):
+        joints, truth, heels = synth_motion(kind, 100, seed)
+        c = detect_contacts(joints, 100, preset=preset, heel="vertex", heel_vertices=heels)
+        assert (f1_per_joint(c.contacts, truth) >= 0.9).all()
+
+
+def test_synth_motions_at_four_rates_metric_agrees_humor_does_not():
+    # the same synth motion at 30/60/100/120 fps, compared on the 30 fps frame times
+    humor = []
+    for kind in ("walk", "walk_backwards", "run", "turn"):
+        for seed in range(3):
+            per_channel, _ = framerate_agreement(kind, seed=seed, source="synth",
+                                                 preset="metric")
+            assert per_channel >= 0.97, (kind, seed, per_channel)
+            humor.append(framerate_agreement(kind, seed=seed, source="synth", preset="humor")[0])
+    assert min(humor) < 0.95  # measured 0.939 (walk_backwards): HuMoR's rule fails it
+
+
+def test_metric_vertex_heel_threshold():
+    assert make_config("metric", "vertex")["heel_height_thresh"] == METRIC_VERTEX_HEEL_HEIGHT
+    assert make_config("metric", "ankle")["heel_height_thresh"] == 0.08
+    assert make_config("humor", "vertex")["heel_height_thresh"] == 0.08
+    assert make_config("metric", "vertex", heel_height_thresh=0.1)["heel_height_thresh"] == 0.1
+
+
+@pytest.mark.parametrize("preset", ["humor", "metric"])
+@pytest.mark.parametrize("kind", ["walk", "run"])
+def test_f1_on_synthetic_gait_at_100fps(kind, preset):
+    # the ankle/toe-only gaits of this file
+    f1 = np.zeros(4)
+    for seed in range(2):
+        joints, truth = synthetic_gait(kind, 100, seed=seed, floor=0.3 * seed - 0.1)
+        f1 += f1_per_joint(detect_contacts(joints, 100, preset=preset).contacts, truth) / 2
+    assert (f1 >= 0.9).all(), f1
+
+
+def test_gait_at_four_rates_metric_agrees_humor_does_not():
+    # same motion at 30/60/100/120 fps, labels compared on the 30 fps frame times
+    for kind in ("walk", "run", "stroll"):
+        per_channel, _ = framerate_agreement(kind, preset="metric")
+        assert per_channel >= 0.97, (kind, per_channel)
+    # HuMoR's per-frame thresholds mean 0.15 m/s at 30 fps and 0.6 m/s at 120 fps
+    humor_stroll, humor_stroll_all4 = framerate_agreement("stroll", preset="humor")
+    assert humor_stroll < 0.97
+    metric_stroll_all4 = framerate_agreement("stroll", preset="metric")[1]
+    assert humor_stroll_all4 < metric_stroll_all4 - 0.1
+
+
+def test_metric_floor_is_stable_across_rates():
+    floors = [detect_contacts(synthetic_gait("walk", r, floor=0.25)[0], r,
+                              preset="metric").floor_height for r in RATES]
+    assert max(floors) - min(floors) < 0.002
+    assert abs(np.mean(floors) - (0.25 + TOE_H)) < 0.002
