@@ -2,8 +2,8 @@
 
 The golden vectors (116 sequences, 78,818 frames) are the outputs of HuMoR's unchanged
 ``determine_floor_height_and_contacts`` (davrempe/humor fc6ef84, MIT). They live in the
-project's shared reference folder beside the clone (14 MB, too big to vendor):
-``<clone>/../shared/reference/humor_golden/``; ``CONTACTPREP_HUMOR_GOLDEN`` overrides.
+repository under ``tests/data/humor_golden/`` (with their attribution);
+``CONTACTPREP_HUMOR_GOLDEN`` points elsewhere.
 """
 import json
 import os
@@ -20,13 +20,14 @@ REPO = Path(__file__).resolve().parents[1]
 
 def _golden_dir():
     candidates = [os.environ.get("CONTACTPREP_HUMOR_GOLDEN"),
+                  REPO / "tests" / "data" / "humor_golden",
                   REPO.parent / "shared" / "reference" / "humor_golden",
                   REPO / "shared" / "reference" / "humor_golden"]
     for c in candidates:
         if c and (Path(c) / "humor_golden.npz").is_file():
             return Path(c)
     pytest.fail("HuMoR golden vectors not found: expected humor_golden.{npz,json} in "
-                f"{candidates[1]} (the shared/ folder beside the clone) or "
+                f"{candidates[1]} or "
                 "$CONTACTPREP_HUMOR_GOLDEN")
 
 
