@@ -1,0 +1,174 @@
+"""Body model loading and forward kinematics: the fast path equals smplx's full forward."""
+import pickle
+
+import numpy as np
+import pytest
+
+from contactprep import body, synth
+from contactprep.io import InputError
+from contactprep.skeletons import SMPLH_HEEL_VERTICES, SMPLH_PARENTS
+
+GENDERS = ("male", "female", "neutral")
+
+
+@pytest.fixture(scope="module")
+def models(tmp_path_factory):
+    root = tmp_path_factory.mktemp("body_models")
+    for g in GENDERS:
+        synth.make_body_model(root / "smplh" / g / "model.npz", g, seed=1)
+    return root
+
+
+@pytest.fixture
+def one_thread():
+    torch = pytest.importorskip("torch")
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
+
+
+def random_motion(rng, n, width=156, scale=0.6):
+    poses = rng.normal(scale=scale, size=(n, width))
+    poses[: n // 4, :66] *= 3.0            # some large angles, up to and beyond pi
+    poses[0] = 0.0                         # the rest pose (zero rotations) too
+    trans = rng.normal(scale=3.0, size=(n, 3))
+    betas = rng.normal(scale=1.0, size=16)
+    return poses, trans, betas
+
+
+@pytest.mark.parametrize("gender", GENDERS)
+def test_fast_path_equals_smplx(models, gender, one_thread):
+    path = body.find_model_file(models, gender)
+    model = body.load_model(path)
+    layer = body.smplx_layer(path, gender, num_betas=16)
+    rng = np.random.default_rng(GENDERS.index(gender))
+    poses, trans, betas = random_motion(rng, 96)
+    joints, heels = body.joints_from_poses(model, poses, trans, betas, heels=True, chunk=40)
+    ref_joints, ref_heels = body.joints_smplx(layer, poses, trans, betas, batch=50)
+    assert joints.shape == (96, 22, 3) and joints.dtype == np.float32
+    assert heels.shape == (96, 2, 3) and heels.dtype == np.float32
+    assert np.abs(joints - ref_joints).max() < 1e-5
+    assert np.abs(heels - ref_heels).max() < 1e-5
+    # The joints-only call gives the same joints; smplx with betas 16 uses all of them.
+    assert np.array_equal(body.joints_from_poses(model, poses, trans, betas, chunk=40), joints)
+    moved = body.joints_from_poses(model, poses, trans, betas + np.eye(16)[15], chunk=40)
+    assert np.abs(moved - joints).max() > 1e-4
+
+
+def test_general_model_heels_use_hand_joints(models, tmp_path, one_thread):
+    """Heel vertices skinned to hand joints and with dense pose blend shapes: still exact."""
+    arrays = body.read_model_arrays(body.find_model_file(models, "male"))
+    rng = np.random.default_rng(7)
+    arrays = {k: np.array(v, dtype=np.float64) if v.dtype.kind == "f" else v for k, v in arrays.items()}
+    for v in SMPLH_HEEL_VERTICES:
+        w = np.zeros(52)
+        w[[7, 10, 4, 25, 40]] = rng.dirichlet(np.ones(5))   # ankle, toe, knee, two finger joints
+        arrays["weights"][v] = w
+        arrays["posedirs"][v] = rng.normal(scale=0.01, size=(3, 459))
+    path = tmp_path / "general.npz"
+    np.savez(path, **arrays)
+    model = body.load_model(path)
+    layer = body.smplx_layer(path, "male")
+    poses, trans, betas = random_motion(rng, 64)
+    joints, heels = body.joints_from_poses(model, poses, trans, betas, heels=True, chunk=17)
+    ref_joints, ref_heels = body.joints_smplx(layer, poses, trans, betas)
+    assert np.abs(joints - ref_joints).max() < 1e-5
+    assert np.abs(heels - ref_heels).max() < 1e-5
+    # Hands now move the heels: the SMPL-X layout must read them from 75:165.
+    smplx_poses = np.concatenate([poses[:, :66], rng.normal(size=(64, 9)), poses[:, 66:]], axis=1)
+    j2, h2 = body.joints_from_poses(model, smplx_poses, trans, betas, heels=True)
+    assert np.abs(j2 - joints).max() < 1e-6 and np.abs(h2 - heels).max() < 1e-6
+    _, h_flat = body.joints_from_poses(model, poses[:, :66], trans, betas, heels=True)
+    hands_zero = poses.copy()
+    hands_zero[:, 66:] = 0.0
+    _, h_zero = body.joints_from_poses(model, hands_zero, trans, betas, heels=True)
+    assert np.abs(h_flat - h_zero).max() < 1e-6
+    assert np.abs(h_flat - heels).max() > 1e-4
+
+
+def test_layouts_and_chunking(models):
+    model = body.load_model(body.find_model_file(models, "female"))
+    rng = np.random.default_rng(3)
+    poses, trans, betas = random_motion(rng, 50)
+    ref = body.joints_from_poses(model, poses, trans, betas)
+    smplx_poses = np.concatenate([poses[:, :66], np.zeros((50, 9)), poses[:, 66:]], axis=1)
+    assert np.abs(body.joints_from_poses(model, smplx_poses, trans, betas) - ref).max() < 1e-6
+    assert np.abs(body.joints_from_poses(model, poses[:, :66], trans, betas) - ref).max() < 1e-6
+    for chunk in (1, 7, 50, 1000):
+        assert np.abs(body.joints_from_poses(model, poses, trans, betas, chunk=chunk) - ref).max() < 1e-6
+    # Fewer betas than shape directions: the rest count as zero.
+    short = body.joints_from_poses(model, poses, trans, betas[:10])
+    padded = body.joints_from_poses(model, poses, trans, np.r_[betas[:10], np.zeros(6)])
+    assert np.abs(short - padded).max() < 1e-6
+    with pytest.raises(ValueError, match="columns"):
+        body.joints_from_poses(model, poses[:, :72], trans, betas)
+    with pytest.raises(ValueError, match="trans"):
+        body.joints_from_poses(model, poses, trans[:-1], betas)
+    bad = poses.copy()
+    bad[10, 5] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        body.joints_from_poses(model, bad, trans, betas)
+
+
+def test_rest_pose_feet_on_the_ground(models):
+    """AMASS's root rotation (+90 deg about x) and trans = (0, 0, J0_y - J0_z - sole): soles at z=0."""
+    model = body.load_model(body.find_model_file(models, "neutral"))
+    rest = model.rest_joints()
+    sole = model.v_template[list(SMPLH_HEEL_VERTICES), 1].mean()
+    poses = np.zeros((2, 156))
+    poses[:, 0] = np.pi / 2
+    trans = np.tile([0.0, 0.0, rest[0, 1] - rest[0, 2] - sole], (2, 1))
+    joints, heels = body.joints_from_poses(model, poses, trans, np.zeros(16), heels=True)
+    assert np.abs(heels[..., 2]).max() < 1e-5
+    height = model.v_template[:, 1].max() - model.v_template[:, 1].min()
+    assert 1.6 < height < 1.8
+    assert 0.06 < joints[0, 7, 2] < 0.11 and 0.015 < joints[0, 10, 2] < 0.05   # ankle, toe joint
+    assert np.all(joints[0, [10, 11], 1] < joints[0, [7, 8], 1])               # toes point -y
+    # The heel vertices are behind (+y in this world) the ankles and below them.
+    assert np.all(heels[0, :, 1] > joints[0, [7, 8], 1])
+    assert np.all(heels[0, :, 2] < joints[0, [7, 8], 2] - 0.05)
+
+
+def test_find_model_file_layouts(tmp_path, models):
+    src = body.find_model_file(models, "male")
+    assert src == models / "smplh" / "male" / "model.npz"
+    assert body.find_model_file(models / "smplh", b"male") == src     # bytes gender, smplh folder
+    assert body.find_model_file(src, "female") == src                 # a file is used as given
+    sx = tmp_path / "smplx_layout"
+    (sx / "smplh").mkdir(parents=True)
+    (sx / "smplh" / "SMPLH_FEMALE.pkl").write_bytes(b"")
+    assert body.find_model_file(sx, "female").name == "SMPLH_FEMALE.pkl"   # only thing there
+    (sx / "smplh" / "SMPLH_FEMALE.npz").write_bytes(b"")
+    assert body.find_model_file(sx, "Female").name == "SMPLH_FEMALE.npz"   # npz preferred
+    with pytest.raises(InputError, match="no SMPL-H model for gender 'male'"):
+        body.find_model_file(sx, "male")
+    with pytest.raises(InputError, match="does not exist"):
+        body.find_model_file(tmp_path / "nowhere", "male")
+    with pytest.raises(ValueError, match="unknown gender"):
+        body.find_model_file(models, "robot")
+
+
+def test_load_model_pickle_and_errors(tmp_path, models):
+    src = body.find_model_file(models, "neutral")
+    ref = body.load_model(src)
+    arrays = body.read_model_arrays(src)
+    pkl = tmp_path / "SMPLH_NEUTRAL.pkl"
+    with open(pkl, "wb") as fh:
+        pickle.dump(dict(arrays), fh)
+    m = body.load_model(pkl)
+    assert np.array_equal(m.rest_joints(), ref.rest_joints())
+    assert np.array_equal(m.parents, SMPLH_PARENTS) and m.parents[0] == -1
+    missing = dict(arrays)
+    del missing["weights"]
+    np.savez(tmp_path / "missing.npz", **missing)
+    with pytest.raises(InputError, match=r"missing\.npz: body model lacks keys \['weights'\]"):
+        body.load_model(tmp_path / "missing.npz")
+    wrong = dict(arrays)
+    wrong["posedirs"] = wrong["posedirs"][:, :, :207]   # a plain SMPL posedirs
+    np.savez(tmp_path / "wrong.npz", **wrong)
+    with pytest.raises(InputError, match="posedirs has shape"):
+        body.load_model(tmp_path / "wrong.npz")
+    (tmp_path / "broken.npz").write_bytes(b"PK\x03\x04 not really")
+    with pytest.raises(InputError, match="broken.npz"):
+        body.load_model(tmp_path / "broken.npz")
