@@ -122,35 +122,13 @@ import os
 import sys
 import tempfile
 import time
-import zipfile
 from pathlib import Path
 
 import numpy as np
 
 from contactprep.body import normalise_gender
+from contactprep.io.amass import write_npz
 from contactprep.skeletons import N_SMPL_BODY, N_SMPLH_JOINTS, SMPLH_HEEL_VERTICES, SMPLH_PARENTS
-
-
-def _atomic_npz(path: Path, arrays: dict, compressed: bool = False) -> Path:
-    """Write an ``.npz`` atomically and reproducibly (fixed zip timestamps, unlike np.savez)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    method = zipfile.ZIP_DEFLATED if compressed else zipfile.ZIP_STORED
-    try:
-        with os.fdopen(fd, "wb") as fh, zipfile.ZipFile(fh, mode="w", compression=method) as zf:
-            for name, arr in arrays.items():
-                info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
-                info.compress_type = method
-                with zf.open(info, "w", force_zip64=True) as member:
-                    np.lib.format.write_array(member, np.asanyarray(arr), allow_pickle=False)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-    return path
 
 
 # ---------------------------------------------------------------------------------------------
@@ -454,7 +432,7 @@ def _pose_directions(v, joints, rng) -> np.ndarray:
 def make_body_model(path, gender: str = "neutral", seed: int = 0) -> Path:
     """Write one synthetic SMPL-H model in the AMASS ``model.npz`` layout (atomically)."""
     arrays = body_model_arrays(gender, seed)
-    return _atomic_npz(Path(path), arrays, compressed=True)
+    return write_npz(Path(path), arrays, compressed=True)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1422,7 +1400,7 @@ def _write_motion(out: Path, m: dict, seed: int, models: dict) -> dict:
             with open(amass_path, "r+b") as fh:
                 fh.truncate(size // 2)
     kitml.write_motion(out / "kitml", m["id"], mmm, texts, meta)
-    _atomic_npz(out / "truth" / f"{m['id']}.npz",
+    write_npz(out / "truth" / f"{m['id']}.npz",
                 {"contacts": contacts, "kind": np.array(m["kind"]), "fps": np.array(m["fps"]),
                  "amass_path": np.array(m["amass_rel"])})
     return {"frames": len(poses), "seconds": len(poses) / m["fps"]}
@@ -1469,7 +1447,7 @@ def make_universe(out_dir, n_motions: int = 24, seed: int = 0, with_faults: bool
     models = {}
     for g in GENDERS:
         arrays = body_model_arrays(g, seed)
-        _atomic_npz(out / "body_models" / "smplh" / g / "model.npz", arrays, compressed=True)
+        write_npz(out / "body_models" / "smplh" / g / "model.npz", arrays, compressed=True)
         models[g] = synthetic_model(g, seed, arrays)
     (out / "amass").mkdir(parents=True, exist_ok=True)
     for sub in FPS:

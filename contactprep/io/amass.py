@@ -331,11 +331,23 @@ def write_sequence(path, poses, trans, betas, gender, fps, *, layout: str = "smp
         arrays["mocap_frame_rate"] = np.array(float(fps))
         arrays["surface_model_type"] = np.array("smplx")
         arrays["num_betas"] = np.array(betas.shape[0])
+    return write_npz(path, arrays)
+
+
+def write_npz(path, arrays: dict, compressed: bool = False) -> Path:
+    """Write an ``.npz`` atomically and reproducibly: fixed zip timestamps (np.savez stamps
+    the current time), no pickled members, temp name in the same folder, then rename."""
+    path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    method = zipfile.ZIP_DEFLATED if compressed else zipfile.ZIP_STORED
     try:
-        with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, **arrays)
+        with os.fdopen(fd, "wb") as fh, zipfile.ZipFile(fh, mode="w", compression=method) as zf:
+            for name, arr in arrays.items():
+                info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+                info.compress_type = method
+                with zf.open(info, "w", force_zip64=True) as member:
+                    np.lib.format.write_array(member, np.asanyarray(arr), allow_pickle=False)
         os.replace(tmp, path)
     except BaseException:
         try:
