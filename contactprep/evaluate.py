@@ -544,7 +544,7 @@ def markdown_tables(res: Mapping) -> str:
         lines.append("")
     n_cwv = res.get("n_cwv")
     if any(res[p].get("CWV") is not None for p in rows):
-        lines += [f"| Contact Weighted Velocity (m/s) | " + " | ".join(CWV_COLUMNS) + " |",
+        lines += ["| Contact Weighted Velocity (m/s) | " + " | ".join(CWV_COLUMNS) + " |",
                   "|---|" + "---:|" * 4]
         for p in rows:
             c = res[p].get("CWV") or [None] * 4

@@ -23,18 +23,11 @@ import torch
 
 from . import features as feat
 from .io import InputError
-from .skeletons import FOOT_JOINTS, FOOT_MMM_INDICES, N_MMM
+from .skeletons import FOOT_JOINTS, FOOT_MMM_INDICES, MMM_BONES, N_MMM
 
 GENERATED_FPS = 12.5
 DEFAULT_SECONDS = 5.0
 CONTACT_THRESHOLD = 0.5
-# MMM bones (joint index pairs): spine and head, arms, legs, and the foot triangle.
-MMM_BONES = (
-    (0, 1), (1, 2), (2, 3), (3, 4),
-    (3, 5), (5, 6), (6, 7), (3, 8), (8, 9), (9, 10),
-    (0, 11), (11, 12), (12, 13), (13, 14), (14, 15), (13, 15),
-    (0, 16), (16, 17), (17, 18), (18, 19), (19, 20), (18, 20),
-)
 
 
 def frames_for(frames=None, seconds=None, fps=GENERATED_FPS) -> int:
@@ -278,4 +271,4 @@ def generate_from_checkpoint(checkpoint, texts, out_dir, *, samples=3, frames=No
 
 
 __all__ = ["generate_motions", "write_generations", "animate_skeleton", "animation_format",
-           "frames_for", "read_texts", "generate_from_checkpoint", "MMM_BONES"]
+           "frames_for", "read_texts", "generate_from_checkpoint"]

@@ -30,6 +30,15 @@ MMM_JOINTS = (
 )
 N_MMM = 21
 
+# Bones drawn in figures and animations (joint index pairs): spine and head, arms, and
+# legs with the foot triangle (ankle-heel-toe).
+MMM_BONES = (
+    (0, 1), (1, 2), (2, 3), (3, 4),
+    (3, 5), (5, 6), (6, 7), (3, 8), (8, 9), (9, 10),
+    (0, 11), (11, 12), (12, 13), (13, 14), (14, 15), (13, 15),
+    (0, 16), (16, 17), (17, 18), (18, 19), (19, 20), (18, 20),
+)
+
 # The four contact channels, in TEMOS's order, everywhere in the toolkit.
 FOOT_JOINTS = ("LMrot", "RMrot", "LF", "RF")
 FOOT_MMM_INDICES = (14, 19, 15, 20)

@@ -1,0 +1,108 @@
+"""``contactprep plot-contacts``: the report's Figure 4 (and a GLB view), over contactprep.plots."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from contactprep.io import InputError
+
+
+@click.command(name="plot-contacts", context_settings={"help_option_names": ["-h", "--help"]})
+@click.option("--shards", "shards_dir", type=click.Path(file_okay=False, path_type=Path),
+              help="Folder of HDF5 shards written by `contactprep label`.")
+@click.option("--id", "ids", multiple=True, metavar="ID",
+              help="KIT-ML id to plot (repeat for several; they share one figure).")
+@click.option("--grid", type=click.IntRange(min=1), metavar="N",
+              help="Plot N ids drawn at random from the shards, to audit a labelling run.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the --grid draw.")
+@click.option("--npy", "npy_path", type=click.Path(dir_okay=False, path_type=Path),
+              help="A generated motion instead of shards: MMM joints (T, 21, 3), "
+                   "millimetres, y up.")
+@click.option("--contacts", "contacts_path", type=click.Path(dir_okay=False, path_type=Path),
+              help="With --npy: predicted contact probabilities (T, 4), contact when >= 0.5.")
+@click.option("--title", help="With --npy: figure title (default: the file name).")
+@click.option("--fps", type=click.FloatRange(min=0, min_open=True),
+              help="Frame rate of the plotted frames [default: 100 for shards (KIT-ML), "
+                   "12.5 for --npy (generated)].")
+@click.option("--layout", type=click.Choice(["panels", "overlay"]), default="panels",
+              show_default=True, help="A panel per foot joint, or all four in one panel.")
+@click.option("--out", "out_path", type=click.Path(dir_okay=False, path_type=Path),
+              default="contacts.png", show_default=True,
+              help="Figure file; the format follows the extension: .png, .svg or .pdf.")
+@click.option("--glb", "glb_path", type=click.Path(dir_okay=False, path_type=Path),
+              help="Also write a 3-D view of the (first) motion as GLB: skeleton, floor, feet "
+                   "red in contact / blue not. Needs: pip install 'contactprep[glb]'.")
+@click.option("--frames", default="0", show_default=True, metavar="A[:B[:S]]",
+              help="With --glb: the frame, or Python-style slice of frames (B exclusive), "
+                   "e.g. 0:100:20 for a strip of 5.")
+@click.option("--spread", type=float, default=0.0, show_default=True,
+              help="With --glb: shift each successive frame of a strip by this many metres "
+                   "along x (0 = where the motion puts them).")
+def command(shards_dir, ids, grid, seed, npy_path, contacts_path, title, fps, layout,
+            out_path, glb_path, frames, spread):
+    """Plot foot-joint heights over time coloured by contact (red in contact, blue not).
+
+    \b
+    From labelled shards (heights and labels as stored; 100 Hz KIT-ML timeline):
+      contactprep plot-contacts --shards shards/ --id 00017 --out c.png
+      contactprep plot-contacts --shards shards/ --grid 9 --seed 1 --out audit.pdf
+    From a generated motion (floor = its lowest foot joint sample):
+      contactprep plot-contacts --npy gen/joints.npy --contacts gen/contacts.npy
+    A 3-D view as well:
+      contactprep plot-contacts --shards shards/ --id 00017 --glb c.glb --frames 0:200:25
+    """
+    from contactprep import plots
+
+    if (shards_dir is None) == (npy_path is None):
+        raise click.UsageError("give either --shards (with --id or --grid) or --npy")
+    try:
+        plots.figure_format(out_path)  # refuse a bad name before any work
+        if glb_path is not None and glb_path.suffix.lower() != ".glb":
+            raise ValueError(f"{glb_path}: a GLB file must end in .glb")
+        if npy_path is not None:
+            if ids or grid:
+                raise click.UsageError("--id/--grid go with --shards, not --npy")
+            joints, probs = plots.load_motion_npy(npy_path, contacts_path)
+            data = plots.motion_plot_data(
+                joints, probs, fps=plots.GENERATED_FPS if fps is None else fps,
+                title=title or npy_path.stem, ident=npy_path.stem)
+            items, glb_source = [data], (joints, probs)
+        else:
+            if contacts_path is not None or title is not None:
+                raise click.UsageError("--contacts/--title go with --npy")
+            items, glb_source = _shard_records(shards_dir, ids, grid, seed)
+            click.echo(f"plotting {len(items)} motion(s): {', '.join(r.id for r in items)}")
+        written = plots.plot_contacts(items, out_path, layout=layout, fps=fps)
+        click.echo(f"figure: {written}")
+        if glb_path is not None:
+            glb = plots.export_glb(glb_source[0], glb_source[1], glb_path, frames=frames,
+                                   spread=spread)
+            click.echo(f"glb: {glb}")
+    except InputError as err:
+        raise click.ClickException(str(err)) from None
+    except (ValueError, ImportError) as err:
+        raise click.ClickException(str(err)) from None
+
+
+def _shard_records(shards_dir, ids, grid, seed):
+    from contactprep import open_shards
+    from contactprep.plots import pick_ids
+
+    if not ids and not grid:
+        raise click.UsageError("with --shards, give --id ID (repeatable) or --grid N")
+    if ids and grid:
+        raise click.UsageError("give --id or --grid, not both")
+    shards = open_shards(shards_dir)
+    known = list(getattr(shards, "ids", None) or shards.keys())
+    if grid:
+        ids = pick_ids(known, grid, seed)
+    else:
+        known_set = set(known)
+        missing = [i for i in ids if i not in known_set]
+        if missing:
+            raise click.ClickException(f"{shards_dir}: no labelled motion with id "
+                                       f"{', '.join(missing)} ({len(known)} ids in the shards)")
+    records = [shards[i] for i in ids]
+    first = records[0]
+    return records, (first.mmm_joints, first.contacts)

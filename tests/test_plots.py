@@ -1,0 +1,279 @@
+"""Figure 4 (contact plots) and the GLB export: plotted arrays are the shard's; files written."""
+import sys
+import types
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from contactprep import plots
+from contactprep.cli.plot_contacts import command as plot_cli
+from contactprep.io import InputError
+from contactprep.skeletons import (FOOT_JOINTS, FOOT_LABELS, FOOT_MMM_INDICES,
+                                   MMM_UNITS_PER_METRE)
+
+
+def make_record(ident="00007", T=120, seed=0, texts=("a person walks forward", "someone walks")):
+    rng = np.random.default_rng(seed)
+    joints = rng.normal(0, 300, size=(T, 21, 3)).astype(np.float32)
+    heights = rng.uniform(0, 0.3, size=(T, 4)).astype(np.float32)
+    contacts = (heights < 0.08).astype(np.uint8)
+    return types.SimpleNamespace(id=ident, mmm_joints=joints, contacts=contacts,
+                                 foot_heights=heights, texts=list(texts), n_frames=T,
+                                 attrs={"amass_fps": 120.0, "n_frames": T})
+
+
+def standing_joints(T=30, walk_mm_per_frame=15.0):
+    """(T, 21, 3) crude MMM skeleton, mm, y up, feet 20-30 mm above y=0, walking along z."""
+    rest = np.array([[0, 900, 0], [0, 1050, 0], [0, 1250, 0], [0, 1450, 0], [0, 1600, 0],
+                     [-180, 1400, 0], [-200, 1130, 0], [-210, 870, 0],
+                     [180, 1400, 0], [200, 1130, 0], [210, 870, 0],
+                     [-100, 900, 0], [-100, 480, 0], [-100, 80, 0], [-100, 30, -50], [-100, 20, 120],
+                     [100, 900, 0], [100, 480, 0], [100, 80, 0], [100, 30, -50], [100, 20, 120]],
+                    dtype=np.float64)
+    j = np.repeat(rest[None], T, axis=0)
+    j[:, :, 2] += np.arange(T)[:, None] * walk_mm_per_frame
+    return j.astype(np.float32)
+
+
+# ----------------------------------------------------------------- plotted arrays
+
+def test_plot_data_equals_record_arrays():
+    rec = make_record(T=57)
+    d = plots.contact_plot_data(rec)
+    np.testing.assert_array_equal(d["heights"], rec.foot_heights)
+    np.testing.assert_array_equal(d["contacts"], rec.contacts.astype(bool))
+    assert d["contacts"].dtype == bool
+    np.testing.assert_allclose(d["times"], np.arange(57) / 100.0)  # KIT-ML timeline
+    assert d["times"].shape == (57,) and d["heights"].shape == (57, 4)
+    assert d["title"] == "a person walks forward"
+    assert d["id"] == "00007"
+    assert tuple(d["joints"]) == FOOT_JOINTS and tuple(d["labels"]) == FOOT_LABELS
+    assert d["labels"] == ("left heel", "right heel", "left toe", "right toe")
+
+
+def test_plot_data_equals_arrays_read_back_from_a_shard(tmp_path):
+    from contactprep import open_shards
+    from contactprep.io.shards import write_shard
+
+    recs = [make_record(ident=f"0001{i}", T=40 + i, seed=i) for i in range(2)]
+    for r in recs:
+        r.attrs = {"amass_path": f"KIT/x/{r.id}_poses.npz", "amass_fps": 100.0,
+                   "amass_frames": r.n_frames, "n_frames": r.n_frames, "floor_height": 0.01,
+                   "discard": False, "split": "train", "gtest": False, "status": "matched"}
+    write_shard(tmp_path / "shard-00000.h5", recs, {"preset": "humor"})
+    shard = open_shards(tmp_path)
+    for r in recs:
+        d = plots.contact_plot_data(shard[r.id])
+        np.testing.assert_array_equal(d["heights"], r.foot_heights)
+        np.testing.assert_array_equal(d["contacts"], r.contacts.astype(bool))
+        np.testing.assert_allclose(d["times"], np.arange(r.n_frames) / 100.0)
+        assert d["title"] == r.texts[0] and d["id"] == r.id
+
+
+def test_plot_data_fps_and_missing_description():
+    rec = make_record(T=10, texts=())
+    d = plots.contact_plot_data(rec, fps=12.5)
+    np.testing.assert_allclose(d["times"], np.arange(10) * 0.08)
+    assert d["title"] == "(no description)"
+
+
+def test_plot_data_rejects_inconsistent_record():
+    rec = make_record(T=10)
+    rec.contacts = rec.contacts[:9]
+    with pytest.raises(ValueError, match="contacts has shape"):
+        plots.contact_plot_data(rec)
+    rec = make_record(T=10)
+    rec.foot_heights = rec.foot_heights[:, :3]
+    with pytest.raises(ValueError, match="expected \\(T, 4\\)"):
+        plots.contact_plot_data(rec)
+    with pytest.raises(ValueError, match="fps"):
+        plots.contact_plot_data(make_record(), fps=0)
+
+
+def test_heights_from_generated_joints_floor_is_lowest_foot_sample():
+    j = standing_joints(T=5).astype(np.float64)
+    j[3, 15, 1] = -64.0  # left toe dips 64 mm below y=0 on frame 3: that is the floor
+    j[:, 0, 1] = -5000.0  # a non-foot joint below never moves the floor
+    heights, floor = plots.foot_heights_from_joints(j)
+    assert floor == pytest.approx(-64.0 / MMM_UNITS_PER_METRE)
+    expected = (j[:, list(FOOT_MMM_INDICES), 1] + 64.0) / MMM_UNITS_PER_METRE
+    np.testing.assert_allclose(heights, expected)
+    assert heights.shape == (5, 4) and heights.min() == 0.0
+    # FOOT_JOINTS order: LMrot (14), RMrot (19), LF (15), RF (20)
+    assert heights[0, 0] == pytest.approx((30 + 64) / MMM_UNITS_PER_METRE)
+    assert heights[0, 2] == pytest.approx((20 + 64) / MMM_UNITS_PER_METRE)
+
+
+def test_motion_plot_data_thresholds_at_half():
+    j = standing_joints(T=4)
+    probs = np.array([[0.5, 0.49999, 1.0, 0.0]] * 4)
+    d = plots.motion_plot_data(j, probs, title="walk")
+    np.testing.assert_array_equal(d["contacts"], np.array([[True, False, True, False]] * 4))
+    np.testing.assert_allclose(d["times"], np.arange(4) / 12.5)  # generated motions: 12.5 fps
+    assert d["title"] == "walk"
+    assert not plots.motion_plot_data(j, None)["contacts"].any()
+    with pytest.raises(ValueError, match="contact probabilities have shape"):
+        plots.motion_plot_data(j, probs[:3])
+    with pytest.raises(ValueError, match="expected \\(T, 21, 3\\)"):
+        plots.motion_plot_data(j[:, :20], None)
+
+
+def test_load_motion_npy_errors_name_the_file(tmp_path):
+    jp, cp = tmp_path / "joints.npy", tmp_path / "contacts.npy"
+    np.save(jp, standing_joints(T=6))
+    np.save(cp, np.zeros((5, 4)))
+    with pytest.raises(InputError, match="contacts.npy.*expected \\(6, 4\\)"):
+        plots.load_motion_npy(jp, cp)
+    with pytest.raises(InputError, match="missing.npy: file not found"):
+        plots.load_motion_npy(tmp_path / "missing.npy")
+    (tmp_path / "bad.npy").write_bytes(b"not numpy")
+    with pytest.raises(InputError, match="bad.npy"):
+        plots.load_motion_npy(tmp_path / "bad.npy")
+
+
+def test_pick_ids_is_repeatable_distinct_and_sorted():
+    ids = [f"{i:05d}" for i in range(50)]
+    a = plots.pick_ids(ids, 7, seed=3)
+    assert a == plots.pick_ids(list(reversed(ids)), 7, seed=3)  # index order does not matter
+    assert len(set(a)) == 7 and set(a) <= set(ids) and a == sorted(a)
+    assert plots.pick_ids(ids, 7, seed=4) != a
+    assert plots.pick_ids(ids[:3], 10) == ids[:3]
+
+
+# ----------------------------------------------------------------- figures
+
+MAGIC = {".png": b"\x89PNG\r\n\x1a\n", ".pdf": b"%PDF", ".svg": b"<?xml"}
+
+
+@pytest.mark.parametrize("ext,layout", [(".png", "panels"), (".svg", "overlay"), (".pdf", "panels")])
+def test_plot_contacts_writes_format_by_extension(tmp_path, ext, layout):
+    out = plots.plot_contacts(make_record(), tmp_path / "sub" / f"fig{ext}", layout=layout)
+    data = out.read_bytes()
+    assert out == tmp_path / "sub" / f"fig{ext}"
+    assert data.startswith(MAGIC[ext]) and len(data) > 5000
+    assert [p.name for p in out.parent.iterdir()] == [f"fig{ext}"]  # no temporary left behind
+
+
+def test_plot_contacts_grid_of_records_and_prepared_dicts(tmp_path):
+    items = [make_record(ident=f"{i:05d}", seed=i) for i in range(3)]
+    items.append(plots.motion_plot_data(standing_joints(), np.full((30, 4), 0.7), title="gen"))
+    out = plots.plot_contacts(items, tmp_path / "grid.png", layout="overlay")
+    assert out.read_bytes().startswith(MAGIC[".png"])
+
+
+def test_plot_contacts_bad_arguments(tmp_path):
+    with pytest.raises(ValueError, match="unknown figure format '.jpg'"):
+        plots.plot_contacts(make_record(), tmp_path / "f.jpg")
+    with pytest.raises(ValueError, match="layout"):
+        plots.plot_contacts(make_record(), tmp_path / "f.png", layout="stacked")
+    with pytest.raises(ValueError, match="no records"):
+        plots.plot_contacts([], tmp_path / "f.png")
+    assert list(tmp_path.iterdir()) == []
+
+
+# ----------------------------------------------------------------- GLB
+
+def test_parse_frames():
+    assert plots.parse_frames(None, 10).tolist() == [0]
+    assert plots.parse_frames("3", 10).tolist() == [3]
+    assert plots.parse_frames("-1", 10).tolist() == [9]
+    assert plots.parse_frames("2:8:3", 10).tolist() == [2, 5]
+    assert plots.parse_frames(":3", 10).tolist() == [0, 1, 2]
+    assert plots.parse_frames([1, 4], 10).tolist() == [1, 4]
+    for bad in ("10", "5:5", "a:b", "1:2:3:4"):
+        with pytest.raises(ValueError):
+            plots.parse_frames(bad, 10)
+
+
+def test_export_glb_round_trip(tmp_path):
+    trimesh = pytest.importorskip("trimesh", reason="GLB export is the optional [glb] extra")
+    j = standing_joints(T=30)
+    c = np.zeros((30, 4), dtype=np.uint8)
+    c[:10, [0, 2]] = 1  # left heel and toe in contact on frames 0-9
+    out = plots.export_glb(j, c, tmp_path / "v.glb", frames="0:30:10")
+    assert out.read_bytes()[:4] == b"glTF"
+    scene = trimesh.load(out)
+    names = set(scene.geometry)
+    assert {"frame00000_bones", "frame00010_bones", "frame00020_bones", "floor"} <= names
+    assert "frame00000_feet_contact" in names and "frame00010_feet_contact" not in names
+    red = list(scene.geometry["frame00000_feet_contact"].visual.material.baseColorFactor[:3])
+    blue = list(scene.geometry["frame00010_feet_free"].visual.material.baseColorFactor[:3])
+    assert red == [0xD6, 0x27, 0x28] and blue == [0x1F, 0x77, 0xB4]
+    # the floor lies at the lowest foot joint: 20 mm -> metres, y up
+    floor = scene.geometry["floor"].vertices
+    np.testing.assert_allclose(floor[:, 1], 20.0 / MMM_UNITS_PER_METRE, rtol=1e-6)
+    # the head joint (1600 mm) is on top: the scene is metres, y up, like glTF
+    assert scene.bounds[1][1] > 1600 / MMM_UNITS_PER_METRE
+    with pytest.raises(ValueError, match="at most"):
+        plots.export_glb(j[[0] * 201], None, tmp_path / "big.glb", frames=":")
+    with pytest.raises(ValueError, match=".glb"):
+        plots.export_glb(j, c, tmp_path / "v.gltf")
+
+
+def test_export_glb_without_trimesh_names_the_extra(tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "trimesh", None)  # makes `import trimesh` fail
+    with pytest.raises(ImportError, match=r"pip install 'contactprep\[glb\]'"):
+        plots.export_glb(standing_joints(), None, tmp_path / "v.glb")
+
+
+# ----------------------------------------------------------------- CLI
+
+def test_cli_npy_figure_and_glb(tmp_path):
+    jp, cp = tmp_path / "joints.npy", tmp_path / "contacts.npy"
+    np.save(jp, standing_joints(T=25))
+    np.save(cp, np.tile([0.9, 0.1, 0.6, 0.2], (25, 1)))
+    args = ["--npy", str(jp), "--contacts", str(cp), "--out", str(tmp_path / "g.svg")]
+    if _has_trimesh():
+        args += ["--glb", str(tmp_path / "g.glb"), "--frames", "0:25:12"]
+    res = CliRunner().invoke(plot_cli, args)
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "g.svg").stat().st_size > 5000
+    assert f"figure: {tmp_path / 'g.svg'}" in res.output
+    if "--glb" in args:
+        assert (tmp_path / "g.glb").read_bytes()[:4] == b"glTF"
+
+
+def test_cli_shards_ids_and_grid(tmp_path, monkeypatch):
+    import contactprep
+
+    records = {f"{i:05d}": make_record(ident=f"{i:05d}", seed=i) for i in range(6)}
+    seen = []
+
+    def fake_open_shards(path):
+        seen.append(path)
+        return records
+
+    monkeypatch.setitem(vars(contactprep), "open_shards", fake_open_shards)
+    runner = CliRunner()
+    res = runner.invoke(plot_cli, ["--shards", str(tmp_path), "--id", "00002", "--id", "00004",
+                                   "--out", str(tmp_path / "two.png")])
+    assert res.exit_code == 0, res.output
+    assert "plotting 2 motion(s): 00002, 00004" in res.output
+    assert (tmp_path / "two.png").stat().st_size > 5000
+    res = runner.invoke(plot_cli, ["--shards", str(tmp_path), "--grid", "4", "--seed", "1",
+                                   "--out", str(tmp_path / "grid.pdf")])
+    assert res.exit_code == 0, res.output
+    assert seen == [tmp_path, tmp_path]
+    picked = plots.pick_ids(records, 4, seed=1)
+    assert f"plotting 4 motion(s): {', '.join(picked)}" in res.output
+    res = runner.invoke(plot_cli, ["--shards", str(tmp_path), "--id", "99999"])
+    assert res.exit_code != 0 and "no labelled motion with id 99999" in res.output
+    res = runner.invoke(plot_cli, ["--shards", str(tmp_path)])
+    assert res.exit_code == 2 and "--id ID" in res.output
+    res = runner.invoke(plot_cli, ["--id", "00001"])
+    assert res.exit_code == 2 and "either --shards" in res.output
+    n_opened = len(seen)
+    res = runner.invoke(plot_cli, ["--shards", str(tmp_path), "--id", "00002", "--out", "f.jpg"])
+    assert res.exit_code == 1 and "unknown figure format '.jpg'" in res.output
+    res = runner.invoke(plot_cli, ["--shards", str(tmp_path), "--id", "00002", "--glb", "v.gltf"])
+    assert res.exit_code == 1 and "must end in .glb" in res.output
+    assert len(seen) == n_opened  # refused before opening the shards
+
+
+def _has_trimesh():
+    try:
+        import trimesh  # noqa: F401
+    except ImportError:
+        return False
+    return True
