@@ -1,0 +1,438 @@
+"""``contactprep label``: timeline, exact wiring, determinism, faults, kills, reruns, locks, parts."""
+import contextlib
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from fractions import Fraction
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from contactprep import body, label, match, open_shards, synth
+from contactprep.cli import main
+from contactprep.contacts import detect_contacts
+from contactprep.io import amass, kitml
+from contactprep.io import shards as S
+from contactprep.manifest import load_manifest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+# ------------------------------------------------------------------------------ pure parts
+
+def test_timeline_indices():
+    np.testing.assert_array_equal(label.timeline_indices(4, 4), [0, 1, 2, 3])
+    np.testing.assert_array_equal(label.timeline_indices(5, 3), [0, 2, 4])
+    np.testing.assert_array_equal(label.timeline_indices(3, 5), [0, 1, 1, 2, 2])  # halves up
+    np.testing.assert_array_equal(label.timeline_indices(7, 1), [0])
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        na, nk = (int(x) for x in rng.integers(2, 400, size=2))
+        want = [int(Fraction(k * (na - 1), nk - 1) + Fraction(1, 2)) for k in range(nk)]
+        got = label.timeline_indices(na, nk)
+        assert got.tolist() == want and got[0] == 0 and got[-1] == na - 1
+    with pytest.raises(ValueError):
+        label.timeline_indices(0, 3)
+
+
+def test_parts():
+    assert label.parse_part("2/8") == (2, 8) and label.parse_part("1/1") == (1, 1)
+    for bad in ("0/2", "3/2", "2", "a/b", "1/0"):
+        with pytest.raises(ValueError):
+            label.parse_part(bad)
+    ids = [f"{i:05d}" for i in range(1, 400)]
+    parts = [[i for i in ids if label.in_part(i, (k, 3))] for k in (1, 2, 3)]
+    assert sorted(sum(parts, [])) == ids                     # every id in exactly one part
+    assert all(len(p) > 80 for p in parts)                   # and the parts are balanced
+
+
+# ----------------------------------------------------------------------- a tiny universe
+
+LENGTHS = [150, 260, 173, 311, 120, 205, 230, 190, 140]
+
+
+@pytest.fixture(scope="module")
+def universe(tmp_path_factory):
+    """9 KIT-ML ids with AMASS sequences; statuses and faults set on purpose:
+
+    - index 2: KIT-ML has 40 more frames than AMASS -> matched_resampled (tolerance 50)
+    - index 4: NaN poses written after matching -> a label error
+    - index 6: its AMASS file is missing -> skipped (match status amass_missing)
+    - index 7: gender 'neutral' and no neutral body model -> a label error
+    - index 8: KIT-ML CSV damaged after matching (non-numeric cell) -> a label error
+    """
+    root = tmp_path_factory.mktemp("universe")
+    for g in ("male", "female"):
+        synth.make_body_model(root / "body_models/smplh" / g / "model.npz", g, seed=3)
+    man = load_manifest()
+    ids = [k for k, e in sorted(man.items()) if e.identifier == "kit"][: len(LENGTHS)]
+    rng = np.random.default_rng(11)
+    for i, (kid, t) in enumerate(zip(ids, LENGTHS, strict=True)):
+        poses = rng.normal(size=(t, 156)) * 0.05
+        phase = np.linspace(0, 6 * np.pi, t)
+        poses[:, 3 * 1 + 0] = 0.4 * np.sin(phase)            # swing the legs
+        poses[:, 3 * 2 + 0] = -0.4 * np.sin(phase)
+        trans = np.stack([np.linspace(0, 2, t), np.zeros(t), 0.93 + 0.01 * np.sin(phase)], 1)
+        still = t // 3  # stand still first (feet planted), then move (feet off)
+        poses[:still], trans[:still] = poses[still], trans[still]
+        gender = "neutral" if i == 7 else ("male", "female")[i % 2]
+        if i != 6:
+            amass.write_sequence(root / "amass/KIT" / man[kid].amass_path, poses, trans,
+                                 rng.normal(size=16) * 0.3, gender, 100.0 + 20 * (i == 3))
+        if i == 4:
+            poses[50, 7] = np.nan
+            nan_seq = (root / "amass/KIT" / man[kid].amass_path, poses, trans, gender)
+        tk = t + 40 if i == 2 else t
+        kitml.write_motion(root / "kitml", kid, rng.normal(size=(tk, 21, 3)) * 400,
+                           [f"a person does thing {i}", "ünïcode ✓"][: 1 + i % 2])
+    recs = match.match_all(root / "kitml", root / "amass", length_tolerance=50, progress=False)
+    match.write_matches(root / "matches.jsonl", recs)
+    # damaged after matching (match reads them and would refuse them)
+    path, poses, trans, gender = nan_seq
+    amass.write_sequence(path, poses, trans, np.zeros(16), gender, 100.0)
+    fke = kitml.paths(root / "kitml", ids[8])[0]
+    lines = fke.read_text().splitlines()
+    lines[5] = lines[5].replace(",", ",oops,", 1)
+    fke.write_text("\n".join(lines) + "\n")
+    return {"root": root, "ids": ids, "records": {r["id"]: r for r in recs}}
+
+
+def run_label(u, out, **kw):
+    r = u["root"]
+    kw.setdefault("shard_size", 2)
+    return label.label_all(r / "matches.jsonl", r / "kitml", r / "amass", r / "body_models", out,
+                           progress=False, quiet=True, log=lambda m: None, **kw)
+
+
+def label_args(u, out, *extra):
+    r = u["root"]
+    return ["label", "--matches", str(r / "matches.jsonl"), "--kitml", str(r / "kitml"),
+            "--amass", str(r / "amass"), "--body-models", str(r / "body_models"), "--out",
+            str(out), "--shard-size", "2", "--quiet", *extra]
+
+
+@pytest.fixture(scope="module")
+def reference(universe, tmp_path_factory):
+    """One uninterrupted run with default settings: the result every other run must equal."""
+    out = tmp_path_factory.mktemp("reference")
+    return out, run_label(universe, out)
+
+
+def shard_bytes(out):
+    return {p.name: p.read_bytes() for p in S.shard_files(out)}
+
+
+def assert_same_data(a, b):
+    sa, sb = open_shards(a), open_shards(b)
+    assert sa.ids == sb.ids
+    for rid in sa.ids:
+        x, y = sa[rid], sb[rid]
+        for name in ("mmm_joints", "contacts", "foot_heights"):
+            np.testing.assert_array_equal(getattr(x, name), getattr(y, name))
+        assert x.texts == y.texts and x.attrs == y.attrs
+
+
+# --------------------------------------------------------------------------------- tests
+
+def test_labels_equal_the_pipeline_by_hand(universe, reference):
+    out, summary = reference
+    u, ids = universe, universe["ids"]
+    good = [ids[i] for i in (0, 1, 2, 3, 5)]
+    assert summary.labelled == good and sorted(summary.errors) == [ids[4], ids[7], ids[8]]
+    assert list(summary.skipped) == [ids[6]]
+    assert u["records"][ids[2]]["status"] == "matched_resampled"
+    ss = open_shards(out)
+    assert ss.ids == good
+    assert ss.config == json.loads(json.dumps(label.label_config("humor", "ankle")))
+    models = {}
+    for rid in good:
+        m = u["records"][rid]
+        seq = amass.read_sequence(u["root"] / "amass" / m["amass_path"])
+        if seq.gender not in models:
+            models[seq.gender] = body.load_model(
+                body.find_model_file(u["root"] / "body_models", seq.gender))
+        joints = body.joints_from_poses(models[seq.gender], seq.poses, seq.trans, seq.betas)
+        c = detect_contacts(joints, seq.fps)
+        mmm = kitml.read_fke(kitml.paths(u["root"] / "kitml", rid)[0])
+        na, nk = seq.n_frames, len(mmm)
+        idx = [int(Fraction(k * (na - 1), nk - 1) + Fraction(1, 2)) for k in range(nk)]
+        rec = ss[rid]
+        np.testing.assert_array_equal(rec.mmm_joints, mmm)
+        np.testing.assert_array_equal(rec.contacts, c.contacts[idx].astype(np.uint8))
+        np.testing.assert_array_equal(rec.foot_heights, c.foot_heights[idx])
+        assert rec.texts == kitml.read_annotations(kitml.paths(u["root"] / "kitml", rid)[1])
+        e = load_manifest()[rid]
+        assert rec.attrs == {
+            "amass_path": m["amass_path"], "amass_fps": seq.fps, "amass_frames": na,
+            "n_frames": nk, "floor_height": c.floor_height, "discard": c.discard,
+            "split": e.split, "gtest": e.gtest, "status": m["status"], "gender": seq.gender,
+            "kitml_fps": 100.0}
+        assert 0 < rec.contacts.sum() < rec.contacts.size  # planted while still, not while moving
+    assert ss[ids[2]].n_frames == LENGTHS[2] + 40 and ss[ids[3]].attrs["amass_fps"] == 120.0
+
+
+def test_report_lists_every_id(universe, reference):
+    out, _ = reference
+    ids = universe["ids"]
+    rep = label.read_report(out)
+    assert sorted(rep) == sorted(ids)
+    assert {i: rep[i]["status"] for i in ids} == {
+        i: ("skipped" if n == 6 else "error" if n in (4, 7, 8) else "labelled")
+        for n, i in enumerate(ids)}
+    assert "NaN" in rep[ids[4]]["error"] and "_poses.npz" in rep[ids[4]]["error"]
+    assert "neutral" in rep[ids[7]]["error"]
+    assert "_fke.csv" in rep[ids[8]]["error"]
+    assert rep[ids[6]]["match_status"] == "amass_missing"
+    ss = open_shards(out)
+    for i in ss.ids:
+        assert rep[i]["shard"] == ss.info(i)["shard"]
+
+
+def test_workers_and_reruns_give_identical_output(universe, reference, tmp_path):
+    ref_out, _ = reference
+    s = run_label(universe, tmp_path, workers=2)
+    assert shard_bytes(tmp_path) == shard_bytes(ref_out)          # independent of --workers
+    assert (tmp_path / "index.json").read_bytes() == (ref_out / "index.json").read_bytes()
+    assert (tmp_path / "report.jsonl").read_bytes() == (ref_out / "report.jsonl").read_bytes()
+    assert len(s.errors) == 3
+    # a rerun labels nothing already done, retries the errors, changes no byte
+    s2 = run_label(universe, tmp_path)
+    assert s2.labelled == [] and s2.already == open_shards(ref_out).ids
+    assert sorted(s2.errors) == sorted(s.errors) and s2.shards_written == []
+    assert shard_bytes(tmp_path) == shard_bytes(ref_out)
+    assert (tmp_path / "report.jsonl").read_bytes() == (ref_out / "report.jsonl").read_bytes()
+    # another configuration is refused, --overwrite starts over
+    with pytest.raises(label.LabelError, match="another configuration.*preset"):
+        run_label(universe, tmp_path, preset="metric")
+    s3 = run_label(universe, tmp_path, preset="metric", overwrite=True)
+    assert s3.labelled == s.labelled and open_shards(tmp_path).config["preset"] == "metric"
+
+
+DRIVER = textwrap.dedent("""
+    import os, signal, sys
+    from contactprep.io import shards as S
+    from contactprep.cli import main
+    mode, n = sys.argv[1], int(sys.argv[2])
+    count = [0]
+    def die():
+        count[0] += 1
+        if count[0] == n:
+            os.kill(os.getpid(), signal.SIGKILL)
+    if mode == "mid_shard":          # after the n-th motion group written into a .partial
+        orig = S._write_group
+        def patched(f, rec):
+            orig(f, rec)
+            die()
+        S._write_group = patched
+    elif mode == "before_index":     # shard renamed complete, index.json not yet updated
+        orig = S.update_index_entries
+        def patched(*a, **k):
+            die()
+            return orig(*a, **k)
+        S.update_index_entries = patched
+    main(sys.argv[3:], prog_name="contactprep")
+""")
+
+
+@pytest.mark.parametrize("mode,n", [("mid_shard", 3), ("before_index", 2)])
+def test_kill_and_rerun(universe, reference, tmp_path, mode, n):
+    ref_out, _ = reference
+    out = tmp_path / "out"
+    proc = subprocess.run([sys.executable, "-c", DRIVER, mode, str(n), *label_args(universe, out)],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == -signal.SIGKILL, proc.stderr
+    names = sorted(p.name for p in out.iterdir())
+    if mode == "mid_shard":  # shard 0 complete; shard 1 half-written under its temporary name
+        assert "shard-00001.h5.partial" in names and "shard-00001.h5" not in names
+    else:                    # shard 1 complete on disk but not in the index
+        assert "shard-00001.h5" in names
+        assert list(json.loads((out / "index.json").read_text())["shards"]) == ["shard-00000.h5"]
+    done = open_shards(out)  # what a reader sees meanwhile: only complete shards
+    assert done.ids == open_shards(ref_out).ids[:2]
+    rerun = CliRunner().invoke(main, label_args(universe, out))
+    assert rerun.exit_code == 0, rerun.output
+    assert not any(p.name.endswith(".partial") for p in out.iterdir())
+    assert shard_bytes(out) == shard_bytes(ref_out)
+    assert (out / "report.jsonl").read_bytes() == (ref_out / "report.jsonl").read_bytes()
+    assert_same_data(out, ref_out)
+
+
+def _children(pid):
+    out = []
+    for d in Path("/proc").iterdir():
+        if d.name.isdigit():
+            try:
+                stat = (d / "stat").read_text()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid:
+                out.append(int(d.name))
+    return out
+
+
+def _alive(pid):
+    try:
+        return (Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def test_random_kills(universe, reference, tmp_path):
+    """SIGKILL at random moments (the whole process group, and the parent alone once its
+    workers run: they must not linger), then rerun: the result equals an uninterrupted run."""
+    ref_out, _ = reference
+    rnd = random.Random(5)
+    for trial in range(3):
+        out = tmp_path / f"t{trial}"
+        args = [sys.executable, "-m", "contactprep", *label_args(universe, out, "--workers", "2")]
+        proc = subprocess.Popen(args, start_new_session=True, stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL)
+        workers = []
+        if trial < 2:  # a full run takes ~1 s here
+            time.sleep(rnd.uniform(0.3, 0.9))
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGKILL)
+        else:
+            deadline = time.monotonic() + 30
+            while len(workers) < 2 and time.monotonic() < deadline and proc.poll() is None:
+                workers = [c for c in _children(proc.pid)
+                           if b"spawn_main" in Path(f"/proc/{c}/cmdline").read_bytes()]
+                time.sleep(0.02)
+            proc.kill()
+        proc.wait(timeout=30)
+        if trial == 2:
+            assert len(workers) == 2
+            deadline = time.monotonic() + 10
+            while any(_alive(w) for w in workers) and time.monotonic() < deadline:
+                time.sleep(0.1)
+            assert not any(_alive(w) for w in workers), "workers outlived their parent"
+        if out.exists():  # whatever it left is readable or refused, never wrong
+            try:
+                seen = open_shards(out).ids
+                assert set(seen) <= set(open_shards(ref_out).ids)
+            except S.InputError:
+                pass
+        s = run_label(universe, out)
+        assert shard_bytes(out) == shard_bytes(ref_out), f"trial {trial}: {s}"
+        assert_same_data(out, ref_out)
+
+
+def _dies_on_03(m):
+    if m["id"] == "03":
+        os._exit(3)  # what the OOM killer does to a worker
+    return "ok", m["id"]
+
+
+def test_a_dying_worker_costs_only_its_motion():
+    tasks = [{"id": f"{i:02d}", "amass_path": f"x/{i}.npz"} for i in range(8)]
+    settings = label.Settings("k", "a", "b")
+    got = list(label._results_pool(tasks, settings, workers=2, task=_dies_on_03))
+    assert [m["id"] for m, _ in got] == [t["id"] for t in tasks]  # order kept
+    for m, res in got:
+        if m["id"] == "03":
+            assert res[0] == "error" and "worker process died" in res[1] and "x/3.npz" in res[1]
+        else:
+            assert res == ("ok", m["id"])
+
+
+def test_damaged_shard_is_rebuilt(universe, reference, tmp_path):
+    ref_out, _ = reference
+    run_label(universe, tmp_path)
+    p = tmp_path / "shard-00001.h5"
+    p.write_bytes(p.read_bytes()[:1000])
+    with pytest.raises(S.InputError, match="shard-00001.h5"):
+        open_shards(tmp_path)
+    s = run_label(universe, tmp_path)
+    assert s.shards_removed == ["shard-00001.h5"] and s.labelled == open_shards(ref_out).ids[2:4]
+    assert_same_data(tmp_path, ref_out)
+
+
+def test_lock_refuses_a_second_run(universe, tmp_path):
+    tmp_path.mkdir(exist_ok=True)
+    holder = subprocess.Popen(
+        [sys.executable, "-c", textwrap.dedent("""
+            import sys, time
+            from contactprep.io.shards import FileLock
+            with FileLock(sys.argv[1], note="test holder"):
+                print("held", flush=True)
+                time.sleep(60)
+        """), str(tmp_path / "label.lock")], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        res = CliRunner().invoke(main, label_args(universe, tmp_path))
+        assert res.exit_code != 0
+        assert "label.lock" in res.output and f"process {holder.pid}" in res.output
+        with pytest.raises(label.LabelError, match="label.lock"):
+            run_label(universe, tmp_path, part="1/2")    # a part overlaps a full run too
+    finally:
+        holder.kill()
+        holder.wait()
+    # the holder died: its lock file remains, and is taken over
+    assert (tmp_path / "label.lock").exists()
+    s = run_label(universe, tmp_path)
+    assert len(s.labelled) == 5 and not (tmp_path / "label.lock").exists()
+
+
+def test_parts_share_one_folder(universe, reference, tmp_path):
+    ref_out, _ = reference
+    s1 = run_label(universe, tmp_path, part="1/2")
+    lock = S.FileLock(tmp_path / "label-p1of2.lock").acquire()  # part 1 "still running"
+    try:
+        s2 = run_label(universe, tmp_path, part="2/2")  # a disjoint part may run beside it
+        with pytest.raises(label.LabelError, match="label-p1of2.lock"):
+            run_label(universe, tmp_path)
+    finally:
+        lock.release()
+    assert sorted(s1.labelled + s2.labelled) == open_shards(ref_out).ids
+    names = [p.name for p in S.shard_files(tmp_path)]
+    assert names and all(n.startswith(("shard-p1of2-", "shard-p2of2-")) for n in names)
+    assert_same_data(tmp_path, ref_out)
+    assert sorted(label.read_report(tmp_path)) == sorted(universe["ids"])
+    # a full run afterwards finds everything done
+    assert run_label(universe, tmp_path).labelled == []
+
+
+def test_cli_synth_match_label(tmp_path):
+    """synth --with-faults -> match (headers only, so NaN poses reach the labeller) -> label
+    through the command line: every fault is in report.jsonl, every other motion labelled."""
+    u = tmp_path / "u"
+    r = CliRunner()
+    res = r.invoke(main, ["synth", "--out", str(u), "--motions", "5", "--with-faults", "--quiet"])
+    assert res.exit_code == 0, res.output
+    res = r.invoke(main, ["match", "--kitml", str(u / "kitml"), "--amass", str(u / "amass"),
+                          "--out", str(tmp_path / "m.jsonl"), "--header-only", "--quiet"])
+    assert res.exit_code == 0, res.output
+    args = ["label", "--matches", str(tmp_path / "m.jsonl"), "--kitml", str(u / "kitml"),
+            "--amass", str(u / "amass"), "--body-models", str(u / "body_models"),
+            "--out", str(tmp_path / "shards"), "--quiet"]
+    res = r.invoke(main, args)
+    assert res.exit_code == 0, res.output
+    expected = json.loads((u / "truth/expected.json").read_text())
+    faults = expected["faults"]
+    assert len(faults) == len(synth.FAULTS)
+    rep = label.read_report(tmp_path / "shards")
+    assert sorted(rep) == sorted(expected["status"])          # every id has its line
+    clean = sorted(i for i in expected["status"] if i not in faults)
+    assert sorted(i for i, x in rep.items() if x["status"] == "labelled") == clean
+    for i, fault in faults.items():
+        want = "error" if fault == "nan_poses" else "skipped"  # the labeller meets the NaNs
+        assert rep[i]["status"] == want, (fault, rep[i])
+    nan_id = next(i for i, f in faults.items() if f == "nan_poses")
+    assert "NaN" in rep[nan_id]["error"] and f"error {nan_id}:" in res.output
+    assert f"labelled {len(clean)} motion(s)" in res.output and "errors 1" in res.output
+    ss = open_shards(tmp_path / "shards")
+    assert ss.ids == clean
+    for i in clean:  # labels on the AMASS timeline of the truth (equal frame counts here)
+        truth = np.load(u / "truth" / f"{i}.npz")["contacts"]
+        assert ss[i].contacts.shape == truth.shape and ss[i].attrs["amass_frames"] == len(truth)
+        assert ss[i].attrs["split"] == expected["splits"][i]
+    # --strict turns the error into exit status 1; the rerun redoes only the failed id
+    res = r.invoke(main, args + ["--strict"])
+    assert res.exit_code == 1 and "labelled 0 motion(s) this run, 5 already" in res.output

@@ -1,0 +1,288 @@
+"""HDF5 shards: round trip, schema, determinism, index speed, damage detection, locks."""
+import json
+import os
+import pickle
+import subprocess
+import sys
+import textwrap
+import time
+import zlib
+
+import h5py
+import numpy as np
+import pytest
+
+from contactprep import open_shards, skeletons
+from contactprep.io import InputError
+from contactprep.io import shards as S
+
+CONFIG = {"preset": "humor", "heel": "ankle", "contact_speed_thresh": 0.005}
+
+
+def make_record(i, t, rng):
+    return S.ShardRecord(
+        id=f"{i:05d}",
+        mmm_joints=(rng.normal(size=(t, 21, 3)) * 300).astype(np.float32),
+        contacts=(rng.random((t, 4)) < 0.5).astype(np.uint8),
+        foot_heights=rng.random((t, 4)).astype(np.float32),
+        texts=["a person walks forward", "ünïcødé — “quotes”"][: i % 3],
+        attrs={"amass_path": f"KIT/{i}/x_poses.npz", "amass_fps": 100.0 + i, "amass_frames": t,
+               "n_frames": t, "floor_height": -0.01 * i, "discard": bool(i % 2),
+               "split": ("train", "val", "test", "-")[i % 4], "gtest": i % 4 == 2 and i % 8 == 2,
+               "status": "matched" if i % 5 else "matched_resampled",
+               "extra_int": np.int32(i), "extra_flag": np.bool_(True)},
+    )
+
+
+@pytest.fixture
+def records():
+    rng = np.random.default_rng(7)
+    # lengths straddle the 2048-frame chunk: 1, 2047, 2048, 2049, 4100 frames
+    lengths = [1, 5, 2047, 2048, 2049, 4100, 17, 300]
+    return [make_record(i, t, rng) for i, t in enumerate(lengths)]
+
+
+def test_round_trip(tmp_path, records):
+    S.write_shard(tmp_path / "shard-00000.h5", records[:5], CONFIG)
+    S.write_shard(tmp_path / "shard-00001.h5", records[5:], CONFIG)
+    ss = open_shards(tmp_path)
+    assert ss.ids == [r.id for r in records]
+    assert len(ss) == 8 and "00003" in ss and "99999" not in ss and 3 not in ss
+    assert ss.config == CONFIG
+    for r in records:
+        got = ss[r.id]
+        assert got.id == r.id
+        assert got.mmm_joints.dtype == np.float32 and got.mmm_joints.shape == (r.n_frames, 21, 3)
+        assert got.contacts.dtype == np.uint8 and got.foot_heights.dtype == np.float32
+        np.testing.assert_array_equal(got.mmm_joints, r.mmm_joints)
+        np.testing.assert_array_equal(got.contacts, r.contacts)
+        np.testing.assert_array_equal(got.foot_heights, r.foot_heights)
+        assert got.texts == r.texts
+        want = {k: (v.item() if isinstance(v, np.generic) else v) for k, v in r.attrs.items()}
+        assert got.attrs == want
+        assert {type(v) for v in got.attrs.values()} <= {str, int, float, bool}
+        assert type(got.attrs["discard"]) is bool and type(got.attrs["n_frames"]) is int
+    with pytest.raises(KeyError):
+        ss["99999"]
+    assert ss.split("train") == ["00000", "00004"]
+    assert ss.split("val") == ["00001", "00005"]
+    assert ss.split("test") == ["00002", "00006"]
+    assert ss.split("gtest") == ["00002"]
+    with pytest.raises(ValueError, match="unknown split"):
+        ss.split("dev")
+    assert ss.info("00005") == {"split": "val", "gtest": False, "n_frames": 4100,
+                                "discard": True, "status": "matched_resampled",
+                                "shard": "shard-00001.h5"}
+    assert ss.n_frames == sum(r.n_frames for r in records)
+    ss.close()
+
+
+def test_file_schema(tmp_path, records):
+    S.write_shard(tmp_path / "shard-00000.h5", records, CONFIG)
+    with h5py.File(tmp_path / "shard-00000.h5", "r") as f:
+        assert f.attrs["schema"] == "contactprep-shards"
+        assert int(f.attrs["schema_version"]) == 1
+        assert list(f.attrs["foot_joints"]) == list(skeletons.FOOT_JOINTS)
+        assert list(f.attrs["foot_mmm_indices"]) == list(skeletons.FOOT_MMM_INDICES)
+        assert json.loads(f.attrs["config"]) == CONFIG
+        assert isinstance(f.attrs["contactprep_version"], str)
+        assert int(f.attrs["n_records"]) == len(records)
+        assert sorted(f) == [r.id for r in records]
+        g = f["00005"]
+        assert sorted(g) == ["contacts", "foot_heights", "mmm_joints", "texts"]
+        for name in ("mmm_joints", "contacts", "foot_heights"):
+            assert g[name].chunks is not None and g[name].chunks[0] == 2048
+            assert g[name].compression == "gzip" and g[name].shuffle
+        assert g["texts"].dtype.kind == "O"
+        assert set(S.REQUIRED_ATTRS) <= set(g.attrs)
+    # the io layer's copies of the joint tables agree with skeletons
+    assert S.FOOT_JOINTS == skeletons.FOOT_JOINTS
+    assert S.FOOT_MMM_INDICES == skeletons.FOOT_MMM_INDICES
+
+
+def test_direct_chunks_equal_hdf5_filters(tmp_path, records):
+    """Worker-side compression stores what HDF5's own shuffle+deflate pipeline stores."""
+    r = records[5]  # 4100 frames: 3 chunks, the last padded
+    S.write_shard(tmp_path / "shard-00000.h5", [r], CONFIG)
+    ref = tmp_path / "ref.h5"
+    with h5py.File(ref, "w") as f:
+        for name in ("mmm_joints", "contacts"):
+            data = getattr(r, name)
+            f.create_dataset(name, data=data, chunks=(2048,) + data.shape[1:],
+                             compression="gzip", compression_opts=S.GZIP_LEVEL, shuffle=True)
+    with h5py.File(tmp_path / "shard-00000.h5", "r") as a, h5py.File(ref, "r") as b:
+        for name, nd in (("mmm_joints", 3), ("contacts", 2)):
+            da, db = a[f"{r.id}/{name}"], b[name]
+            assert da.id.get_create_plist().get_nfilters() == 2  # shuffle, deflate: standard
+            for t in (0, 2048, 4096):
+                off = (t,) + (0,) * (nd - 1)
+                mask_a, ours = da.id.read_direct_chunk(off)
+                mask_b, theirs = db.id.read_direct_chunk(off)
+                assert mask_a == mask_b == 0
+                # same shuffled, padded chunk inside the deflate stream
+                assert zlib.decompress(ours) == zlib.decompress(theirs)
+                if name == "contacts":  # same zlib settings there: the very same bytes
+                    assert ours == theirs
+
+
+def test_deterministic_bytes(tmp_path, records):
+    a, b = tmp_path / "a", tmp_path / "b"
+    S.write_shard(a / "shard-00000.h5", records, CONFIG)
+    time.sleep(1.1)  # HDF5 timestamps have 1 s resolution: none may be stored
+    S.write_shard(b / "shard-00000.h5", records[::-1], CONFIG)  # order given does not matter
+    assert (a / "shard-00000.h5").read_bytes() == (b / "shard-00000.h5").read_bytes()
+    assert (a / "index.json").read_bytes() == (b / "index.json").read_bytes()
+
+
+def test_index_of_4000_ids_opens_fast(tmp_path):
+    rng = np.random.default_rng(1)
+    recs = [make_record(i, 2, rng) for i in range(4000)]
+    entries = {}
+    for s in range(0, 4000, 1000):  # 4 shard files, index written once (fast to build)
+        name = f"shard-{s // 1000:05d}.h5"
+        entries[name] = S.write_shard_file(tmp_path / name, recs[s:s + 1000], CONFIG)
+    S.write_index(tmp_path, CONFIG, entries)
+    t0 = time.perf_counter()
+    ss = open_shards(tmp_path)
+    ids, train = ss.ids, ss.split("train")
+    first, last = ss["00000"], ss["03999"]
+    elapsed = time.perf_counter() - t0
+    assert len(ids) == 4000 and len(train) == 1000
+    np.testing.assert_array_equal(last.mmm_joints, recs[3999].mmm_joints)
+    assert first.id == "00000"
+    assert elapsed < 1.0, f"opening a 4000-id index took {elapsed:.2f} s"
+
+
+def test_truncated_and_corrupt_shards(tmp_path, records):
+    S.write_shard(tmp_path / "shard-00000.h5", records[:4], CONFIG)
+    S.write_shard(tmp_path / "shard-00001.h5", records[4:], CONFIG)
+    p = tmp_path / "shard-00001.h5"
+    data = p.read_bytes()
+    # truncated: caught at open from the recorded size, message names the file
+    p.write_bytes(data[: len(data) // 2])
+    with pytest.raises(InputError, match=r"shard-00001\.h5.*truncated"):
+        open_shards(tmp_path)
+    # truncated and the index gone: HDF5 itself refuses, still naming the file
+    idx = (tmp_path / "index.json").read_bytes()
+    (tmp_path / "index.json").unlink()
+    with pytest.raises(InputError, match=r"shard-00001\.h5.*truncated or corrupt"):
+        open_shards(tmp_path)
+    (tmp_path / "index.json").write_bytes(idx)
+    # same size, bytes altered inside a compressed chunk: reading it fails with InputError
+    with h5py.File(tmp_path / "shard-00000.h5", "r") as f:
+        offset = f["00002/mmm_joints"].id.get_chunk_info(0).byte_offset
+    p.write_bytes(data)
+    q = tmp_path / "shard-00000.h5"
+    raw = bytearray(q.read_bytes())
+    raw[offset + 100: offset + 140] = bytes(40)
+    q.write_bytes(bytes(raw))
+    ss = open_shards(tmp_path)
+    np.testing.assert_array_equal(ss["00001"].contacts, records[1].contacts)  # others fine
+    with pytest.raises(InputError, match=r"shard-00000\.h5.*00002"):
+        ss["00002"]
+    with pytest.raises(InputError, match=r"shard-00000\.h5"):
+        S.scan_shard(q)
+    assert S.scan_shard(p)["n_records"] == 4
+    # missing shard, broken index
+    p.unlink()
+    with pytest.raises(InputError, match=r"shard-00001\.h5.*missing"):
+        open_shards(tmp_path)
+    (tmp_path / "index.json").write_text("{not json")
+    with pytest.raises(InputError, match=r"index\.json.*invalid JSON"):
+        open_shards(tmp_path)
+    with pytest.raises(InputError, match="shard folder not found"):
+        open_shards(tmp_path / "nope")
+
+
+def test_partial_files_are_never_shards(tmp_path, records):
+    S.write_shard(tmp_path / "shard-00000.h5", records[:2], CONFIG)
+    # what a killed writer leaves: a half file under the temporary name
+    (tmp_path / "shard-00001.h5.partial").write_bytes(b"\x89HDF\r\n\x1a\n" + bytes(100))
+    assert [p.name for p in S.shard_files(tmp_path)] == ["shard-00000.h5"]
+    assert open_shards(tmp_path).ids == ["00000", "00001"]
+
+
+def test_without_index_scans(tmp_path, records):
+    S.write_shard(tmp_path / "shard-00000.h5", records[:3], CONFIG, update_index=False)
+    S.write_shard(tmp_path / "shard-p1of2-00000.h5", records[3:], CONFIG, update_index=False)
+    assert not (tmp_path / "index.json").exists()
+    ss = open_shards(tmp_path)
+    assert ss.ids == [r.id for r in records] and ss.config == CONFIG
+    np.testing.assert_array_equal(ss["00004"].mmm_joints, records[4].mmm_joints)
+
+
+def test_write_refusals(tmp_path, records):
+    S.write_shard(tmp_path / "shard-00000.h5", records[:2], CONFIG)
+    with pytest.raises(ValueError, match="another configuration"):
+        S.write_shard(tmp_path / "shard-00001.h5", records[2:3], dict(CONFIG, preset="metric"))
+    with pytest.raises(ValueError, match="already stored in another shard"):
+        S.write_shard(tmp_path / "shard-00001.h5", records[1:3], CONFIG)
+    with pytest.raises(ValueError, match="shard name"):
+        S.write_shard(tmp_path / "motions.h5", records[2:3], CONFIG)
+    with pytest.raises(ValueError, match="duplicate ids"):
+        S.write_shard(tmp_path / "shard-00002.h5", [records[3], records[3]], CONFIG)
+    r = records[2]
+    bad = [S.ShardRecord(r.id, r.mmm_joints[:, :20], r.contacts, r.foot_heights, [], r.attrs),
+           S.ShardRecord(r.id, r.mmm_joints, r.contacts * 2, r.foot_heights, [], r.attrs),
+           S.ShardRecord(r.id, r.mmm_joints, r.contacts[:-1], r.foot_heights, [], r.attrs),
+           S.ShardRecord(r.id, r.mmm_joints, r.contacts, r.foot_heights, [],
+                         {k: v for k, v in r.attrs.items() if k != "split"}),
+           S.ShardRecord(r.id, r.mmm_joints, r.contacts, r.foot_heights, [],
+                         dict(r.attrs, n_frames=3)),
+           S.ShardRecord("a/b", r.mmm_joints, r.contacts, r.foot_heights, [], r.attrs),
+           S.ShardRecord(r.id, r.mmm_joints, r.contacts, r.foot_heights, [],
+                         dict(r.attrs, extra=[1, 2]))]
+    for b in bad:
+        with pytest.raises(ValueError):
+            S.write_shard(tmp_path / "shard-00003.h5", [b], CONFIG)
+    # refused writes leave nothing behind, and the index is unchanged
+    assert [p.name for p in tmp_path.iterdir() if "shard" in p.name] == ["shard-00000.h5"]
+    assert open_shards(tmp_path).ids == ["00000", "00001"]
+
+
+def test_pickle_and_many_handles(tmp_path, records, monkeypatch):
+    monkeypatch.setattr(S, "MAX_OPEN_FILES", 2)
+    for i, r in enumerate(records):
+        S.write_shard(tmp_path / f"shard-{i:05d}.h5", [r], CONFIG)
+    ss = open_shards(tmp_path)
+    for r in records:  # more shards than cached handles
+        np.testing.assert_array_equal(ss[r.id].foot_heights, r.foot_heights)
+    assert len(ss._handles) == 2
+    clone = pickle.loads(pickle.dumps(ss))
+    np.testing.assert_array_equal(clone["00003"].mmm_joints, records[3].mmm_joints)
+    assert clone.ids == ss.ids
+
+
+def test_concurrent_writers_share_one_index(tmp_path):
+    """Two processes (e.g. two --part jobs) adding shards to one folder lose no entry."""
+    script = textwrap.dedent("""
+        import sys, numpy as np
+        from contactprep.io import shards as S
+        out, tag = sys.argv[1], sys.argv[2]
+        for n in range(6):
+            rid = f"{tag}{n:04d}"
+            rec = S.ShardRecord(rid, np.zeros((3, 21, 3), np.float32), np.zeros((3, 4), np.uint8),
+                                np.zeros((3, 4), np.float32), ["t"],
+                                dict(amass_path="a", amass_fps=100.0, amass_frames=3, n_frames=3,
+                                     floor_height=0.0, discard=False, split="train", gtest=False,
+                                     status="matched"))
+            S.write_shard(f"{out}/shard-p{tag}of2-{n:05d}.h5", [rec], {"preset": "humor"})
+    """)
+    procs = [subprocess.Popen([sys.executable, "-c", script, str(tmp_path), tag])
+             for tag in ("1", "2")]
+    assert [p.wait(timeout=60) for p in procs] == [0, 0]
+    ss = open_shards(tmp_path)
+    assert ss.ids == [f"{t}{n:04d}" for t in "12" for n in range(6)]
+
+
+def test_file_lock(tmp_path):
+    path = tmp_path / "x.lock"
+    with S.FileLock(path, note="first") as lock:
+        assert lock.held and S.lock_is_held(path)
+        with pytest.raises(S.LockHeld, match=r"x\.lock is held by process %d" % os.getpid()):
+            S.FileLock(path).acquire()
+    assert not S.lock_is_held(path)
+    # a lock file left by a dead process (no flock held any more) is simply taken over
+    path.write_text(json.dumps({"pid": 999999, "host": "h", "started": "s", "command": "c"}))
+    with S.FileLock(path):
+        assert S.read_lock_holder(path)["pid"] == os.getpid()
