@@ -1,0 +1,83 @@
+"""Every command of the README's walkthrough runs, in order, on a synthetic universe.
+
+The lines come from README.md itself (``$ contactprep ...`` in the ``console`` block), so the
+README cannot drift from the CLI. Training and evaluation are shrunk (a tiny model, two
+steps, two samples) by appending options; every option the README shows is still parsed and
+used.
+"""
+import json
+import re
+import shlex
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+
+from contactprep.cli import main
+
+README = Path(__file__).resolve().parents[1] / "README.md"
+
+# Appended to keep CI short; later options win in Click, so these override the README's.
+SHRINK = {
+    "train": ["--max-steps", "2", "--batch-size", "4", "--latent-dim", "16", "--ff-size", "32",
+              "--num-layers", "1", "--num-heads", "2", "--quiet"],
+    "evaluate": ["--samples", "2", "--quiet"],
+    "generate": ["--samples", "1", "--seconds", "1.6"],
+    "synth": ["--motions", "16", "--quiet"],
+    "label": ["--quiet"],
+    "match": ["--quiet"],
+}
+
+
+def walkthrough_commands():
+    text = README.read_text("utf-8")
+    blocks = re.findall(r"```console\n(.*?)```", text, flags=re.S)
+    assert blocks, "README.md has no console block"
+    return [shlex.split(line[2:]) for block in blocks for line in block.splitlines()
+            if line.startswith("$ contactprep ")]
+
+
+def test_readme_states_install_and_test_commands():
+    text = README.read_text("utf-8")
+    assert 'pip install -e ".[test]" torch==2.13.0' in text
+    assert "\n    pytest\n" in text
+    assert "\n    contactprep demo\n" in text
+    ci = (README.parent / ".ci" / "run").read_text("utf-8")
+    assert 'pip install -e ".[test]" torch==2.13.0' in ci and "\npytest" in ci
+
+
+def test_walkthrough_runs_in_order(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    commands = walkthrough_commands()
+    stages = [argv[1] for argv in commands]
+    for stage in ("synth", "match", "label", "plot-contacts", "train", "evaluate", "generate"):
+        assert stage in stages, f"README walkthrough misses `contactprep {stage}`"
+    runner = CliRunner()
+    for argv in commands:
+        args = argv[1:]
+        if "--compare" not in args:
+            args = args + SHRINK.get(args[0], [])
+        result = runner.invoke(main, args, catch_exceptions=False)
+        assert result.exit_code == 0, f"`{shlex.join(argv)}` failed:\n{result.output}"
+
+    # What the walkthrough promises exists and holds what it should.
+    records = [json.loads(line) for line in Path("matches.jsonl").read_text().splitlines()]
+    expected = json.loads(Path("data/truth/expected.json").read_text())["status"]
+    assert {r["id"]: r["status"] for r in records} == expected
+    from contactprep import open_shards
+    shards = open_shards("shards")
+    assert sorted(shards) == sorted(k for k, v in expected.items() if v == "matched")
+    assert Path("audit.png").stat().st_size > 0
+    for run in ("contact", "plain"):
+        assert Path(f"runs/{run}/best.pt").is_file()
+        metrics = json.loads(Path(f"eval/{run}/metrics.json").read_text())
+        assert "APE_root" in json.dumps(metrics)
+    index = json.loads(Path("generated/index.json").read_text())
+    assert index, "generate wrote no index entries"
+
+
+@pytest.mark.parametrize("stage", ["synth", "match", "label", "train", "evaluate", "generate",
+                                   "plot-contacts", "demo"])
+def test_every_stage_has_help(stage):
+    result = CliRunner().invoke(main, [stage, "--help"])
+    assert result.exit_code == 0 and "Usage: " in result.output and "--help" in result.output
