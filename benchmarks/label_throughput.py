@@ -101,6 +101,7 @@ def _cpu() -> float:
 
 def end_to_end(root: Path, workers: int, out: Path) -> dict:
     shutil.rmtree(out, ignore_errors=True)
+    load = os.getloadavg()[0]  # the machine is shared: what else was running matters
     cpu0 = _cpu()
     s, dt = timed(label.label_all, root / "matches.jsonl", root / "kitml", root / "amass",
                   root / "body_models", out, workers=workers, progress=False, quiet=True)
@@ -108,7 +109,7 @@ def end_to_end(root: Path, workers: int, out: Path) -> dict:
     assert not s.errors, s.errors
     return {"workers": workers, "motions": len(s.labelled), "amass_frames": s.amass_frames,
             "seconds": dt, "frames_per_s": s.amass_frames / dt, "cpu_seconds": cpu,
-            "frames_per_cpu_s": s.amass_frames / cpu,
+            "frames_per_cpu_s": s.amass_frames / cpu, "load_average_1min": load,
             "shard_mb": sum(p.stat().st_size for p in shards.shard_files(out)) / 1e6}
 
 
@@ -297,7 +298,8 @@ def main(argv=None):
         print(f"end to end, {e['workers']} worker(s): {e['amass_frames']} frames of "
               f"{e['motions']} motions in {e['seconds']:.2f} s = {e['frames_per_s']:,.0f} "
               f"frames/s; {e['cpu_seconds']:.1f} CPU s = {e['frames_per_cpu_s']:,.0f} frames "
-              f"per CPU second (shards {e['shard_mb']:.0f} MB)")
+              f"per CPU second (shards {e['shard_mb']:.0f} MB; load average "
+              f"{e['load_average_1min']:.2f} at the start)")
     if args.e2e_only:
         return _finish(res, args, work)
     st, recs, models = stages(root, work / "shards_stages")

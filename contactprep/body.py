@@ -50,6 +50,7 @@ class BodyModel:
     v_template: np.ndarray   # (V, 3) rest vertices, SMPL's y-up rest frame
     shapedirs: np.ndarray    # (V, 3, S) shape directions (S=16 for AMASS models)
     posedirs: np.ndarray     # (V, 3, 9*(J-1)) pose blend shapes on (R_j - I), j = 1..J-1
+    #                          (None until needed after load_model(posedirs=False))
     J_regressor: np.ndarray  # (J, V)
     weights: np.ndarray      # (V, J) skinning weights
     parents: np.ndarray      # (J,) int64, parents[0] == -1, parents[j] < j
@@ -145,8 +146,29 @@ def _as_array(x) -> np.ndarray:
     return np.asarray(x)
 
 
-def read_model_arrays(path) -> dict:
-    """The raw arrays of a model file (npz without pickle; .pkl only because the user chose it)."""
+@dataclass(frozen=True)
+class _Deferred:
+    """Shape and dtype of an npz member that was not read (``read_model_arrays(defer=...)``)."""
+
+    shape: tuple
+    dtype: np.dtype
+
+
+def _npz_header(npz, key: str) -> _Deferred:
+    # Only the .npy header of the member: its shape is checked, its data not read.
+    with npz.zip.open(f"{key}.npy") as fh:
+        version = np.lib.format.read_magic(fh)
+        read = (np.lib.format.read_array_header_1_0 if version == (1, 0)
+                else np.lib.format.read_array_header_2_0)
+        shape, _, dtype = read(fh)
+    return _Deferred(tuple(shape), dtype)
+
+
+def read_model_arrays(path, defer=()) -> dict:
+    """The raw arrays of a model file (npz without pickle; .pkl only because the user chose it).
+
+    ``defer``: npz keys returned as :class:`_Deferred` (shape and dtype only, data not read).
+    """
     path = Path(path)
     if not path.is_file():
         raise InputError(path, "body model file does not exist")
@@ -170,22 +192,34 @@ def read_model_arrays(path) -> dict:
             missing = [k for k in MODEL_KEYS if k not in npz.files]
             if missing:
                 raise InputError(path, f"body model lacks keys {missing}")
-            return {k: npz[k] for k in npz.files if k in MODEL_KEYS or k.startswith("hands_")}
+            return {k: (_npz_header(npz, k) if k in defer else npz[k])
+                    for k in npz.files if k in MODEL_KEYS or k.startswith("hands_")}
     except InputError:
         raise
     except (OSError, ValueError, EOFError, zipfile.BadZipFile) as err:
         raise InputError(path, f"cannot read body model ({err})") from err
 
 
-def load_model(path) -> BodyModel:
-    """Load and validate a SMPL-H model file (either layout) -> :class:`BodyModel`."""
-    arrays = read_model_arrays(path)
+def load_model(path, *, posedirs: bool = True) -> BodyModel:
+    """Load and validate a SMPL-H model file (either layout) -> :class:`BodyModel`.
+
+    ``posedirs=False`` (the labeller without heel vertices: joints never need them): the
+    76 MB pose blend shapes of an npz are not read, only their shape is checked from the
+    member's header; ``BodyModel.posedirs`` is then None and the first use that needs them
+    (``joints_from_poses(heels=True)``) loads and validates the whole model.
+    """
+    arrays = read_model_arrays(path, defer=() if posedirs else ("posedirs",))
     try:
         v = np.asarray(arrays["v_template"], dtype=np.float64)
         shapedirs = np.asarray(arrays["shapedirs"], dtype=np.float64)
-        posedirs = np.asarray(arrays["posedirs"])  # 76 MB in float64: kept as stored
-        if posedirs.dtype.kind != "f":
-            posedirs = posedirs.astype(np.float64)
+        posedirs = arrays["posedirs"]
+        if isinstance(posedirs, _Deferred):
+            if posedirs.dtype.kind not in "biuf":
+                raise ValueError(f"posedirs has dtype {posedirs.dtype}")
+        else:
+            posedirs = np.asarray(posedirs)  # 76 MB in float64: kept as stored
+            if posedirs.dtype.kind != "f":
+                posedirs = posedirs.astype(np.float64)
         jreg = np.asarray(arrays["J_regressor"], dtype=np.float64)
         weights = np.asarray(arrays["weights"], dtype=np.float64)
         kintree = np.asarray(arrays["kintree_table"]).astype(np.int64)
@@ -213,13 +247,22 @@ def load_model(path) -> BodyModel:
         raise InputError(path, "faces 'f' are not (F, 3) vertex indices")
     for name, arr in (("v_template", v), ("shapedirs", shapedirs), ("posedirs", posedirs),
                       ("J_regressor", jreg), ("weights", weights)):
-        if not np.isfinite(arr).all():
+        if not isinstance(arr, _Deferred) and not np.isfinite(arr).all():
             raise InputError(path, f"{name} contains NaN or Inf")
     parents = kintree[0].copy()
     parents[0] = -1  # stored as -1 or as uint32 max, depending on the release
     if np.any(parents[1:] < 0) or np.any(parents[1:] >= np.arange(1, nj)):
         raise InputError(path, "kintree_table parents are not in topological order")
+    if isinstance(posedirs, _Deferred):
+        posedirs = None  # loaded on first use, by _posedirs()
     return BodyModel(v, shapedirs, posedirs, jreg, weights, parents, faces, path=str(path))
+
+
+def _posedirs(model: BodyModel) -> np.ndarray:
+    """``model.posedirs``, loading them (whole model validated) if load_model skipped them."""
+    if model.posedirs is None:
+        model.posedirs = load_model(model.path).posedirs
+    return model.posedirs
 
 
 # --------------------------------------------------------------------------------------------
@@ -252,7 +295,7 @@ def _fk_plan(model: BodyModel, heels: bool) -> dict:
     if heels:
         hv = list(SMPLH_HEEL_VERTICES)
         skin_joints = np.nonzero(np.any(model.weights[hv] != 0, axis=0))[0]
-        pd = model.posedirs[hv].reshape(len(hv), 3, nj - 1, 9)
+        pd = _posedirs(model)[hv].reshape(len(hv), 3, nj - 1, 9)
         blend_joints = np.nonzero(np.any(pd != 0, axis=(0, 1, 3)))[0] + 1
         for j in skin_joints:  # a skinning joint needs its whole chain
             while j >= 0 and j not in nodes:
@@ -380,7 +423,7 @@ def joints_from_poses(model: BodyModel, poses, trans, betas, *, heels: bool = Fa
         w = model.weights[hv][:, skin].astype(np.float32)                      # (2, k)
         blend = plan["blend_joints"]
         pcols = (9 * (blend[:, None] - 1) + np.arange(9)).reshape(-1)
-        pdirs = model.posedirs[hv][:, :, pcols].astype(np.float32)             # (2, 3, 9m)
+        pdirs = _posedirs(model)[hv][:, :, pcols].astype(np.float32)             # (2, 3, 9m)
         v_shaped = model.shaped_vertices(hv, b).astype(np.float32)             # (2, 3)
         rest32 = rest.astype(np.float32)
         eye = np.eye(3, dtype=np.float32)[:, :, None]

@@ -135,13 +135,15 @@ class Settings:
 _MODELS: dict = {}   # (body_models_dir, gender) -> BodyModel or the exception it raised
 
 
-def _model_for(body_models_dir: str, gender: str):
+def _model_for(body_models_dir: str, gender: str, heels: bool = False):
     from contactprep import body
 
-    key = (body_models_dir, gender)
+    key = (body_models_dir, gender, heels)
     if key not in _MODELS:
         try:
-            _MODELS[key] = body.load_model(body.find_model_file(body_models_dir, gender))
+            # Without heel vertices the joints never use posedirs (76 MB per model): not read.
+            _MODELS[key] = body.load_model(body.find_model_file(body_models_dir, gender),
+                                           posedirs=heels)
         except Exception as err:  # remembered: a missing model fails each id fast, same words
             _MODELS[key] = err
     m = _MODELS[key]
@@ -177,8 +179,8 @@ def label_record(match: dict, settings: Settings) -> tuple[shards.ShardRecord, i
     if match.get("amass_frames") is not None and match["amass_frames"] != na:
         raise InputError(seq.path, f"{na} frames but the match table says "
                                    f"{match['amass_frames']}: the file changed, rerun match")
-    model = _model_for(settings.body_models_dir, seq.gender)
     heels = settings.heel == "vertex"
+    model = _model_for(settings.body_models_dir, seq.gender, heels)
     try:
         out = body.joints_from_poses(model, seq.poses, seq.trans, seq.betas, heels=heels)
     except ValueError as err:  # non-finite joints from extreme values, mismatched betas
@@ -258,10 +260,17 @@ def _results_inline(tasks, settings: Settings):
         yield m, _task(m)
 
 
+# Tasks in flight per worker. Writing a 64-motion shard takes the parent ~0.1 s, while a
+# worker labels a typical motion in ~10 ms: with only 3 queued each, workers sat idle during
+# every shard write. A result is ~200 kB per 1000 frames, so 8 per worker stays small.
+WINDOW_PER_WORKER = 8
+
+
 def _results_pool(tasks, settings: Settings, workers: int, task=None):
     """Yield (match, result) in task order from a pool of spawned workers.
 
-    At most ``3 * workers`` tasks are in flight (bounded memory). If a worker dies (killed,
+    At most ``WINDOW_PER_WORKER * workers`` tasks are in flight (bounded memory; enough that
+    the workers keep busy while the parent writes a shard). If a worker dies (killed,
     out of memory) the pool is rebuilt and the tasks that were in flight are rerun one at a
     time, so only the one that kills a worker on its own is reported as an error.
     """
@@ -270,7 +279,7 @@ def _results_pool(tasks, settings: Settings, workers: int, task=None):
     task = task or _task  # (tests pass a task that kills its worker)
     ctx = mp.get_context("spawn")
     pending = list(tasks)[::-1]   # stack: pop() gives the next task in order
-    window = 3 * workers
+    window = WINDOW_PER_WORKER * workers
     suspects: list = []           # tasks to rerun alone after a crash
 
     def new_pool():
@@ -420,7 +429,9 @@ def _reconcile(out: Path, config: dict, log) -> tuple[dict, list]:
                 info = dict(entry, records={i: index["records"][i] for i, s in
                                             index["index"].items() if s == path.name},
                             config=index.get("config"))
-            else:
+            elif entry:  # indexed with another size/digest: altered or damaged since written
+                raise InputError(path, "size or SHA-256 differs from index.json: altered or damaged")
+            else:  # complete but never indexed (killed between its rename and the index update)
                 info = shards.scan_shard(path)
         except InputError as err:
             log(f"warning: {err}: removing it, its motions will be relabelled")

@@ -64,8 +64,8 @@ def _parse(text: str, source: str) -> dict[str, Entry]:
             raise InputError(source, f"row {lineno}: gtest/known_missing must be 0 or 1")
         if kid in entries:
             raise InputError(source, f"row {lineno}: id {kid} appears twice")
-        if Path(path).is_absolute() or ".." in Path(path).parts or "\\" in path:
-            raise InputError(source, f"row {lineno}: path {path!r} escapes the AMASS root")
+        # Paths that would escape the AMASS root ("..", absolute) load here and are refused per
+        # id by match (status amass_invalid), so one bad row does not stop a whole batch.
         entries[kid] = Entry(kid, ident, path, split, gtest == "1", missing == "1")
     return entries
 

@@ -62,8 +62,12 @@ def resolve_in_root(root: Path, rel: str) -> tuple[Path | None, str | None]:
     if p is None:
         return None, f"path {rel!r} is absolute or contains '..'; refused"
     candidate = root.joinpath(*p.parts)
-    if not os.path.lexists(candidate):
+    try:
+        os.lstat(candidate)
+    except (FileNotFoundError, NotADirectoryError):
         return None, None
+    except OSError as err:  # ELOOP in a parent folder, permissions: something is there
+        return None, f"{rel}: cannot resolve ({err.__class__.__name__}: {err.strerror})"
     try:
         real = candidate.resolve(strict=True)
     except FileNotFoundError:
@@ -75,6 +79,17 @@ def resolve_in_root(root: Path, rel: str) -> tuple[Path | None, str | None]:
     if not real.is_file():
         return None, f"{rel}: not a regular file"
     return real, None
+
+
+def _unsafe_manifest_path(path: str) -> str | None:
+    """Why a manifest's AMASS path is refused (absolute, ``..``, ``~``...), or None."""
+    if safe_relative(path) is not None:
+        return None
+    if path.startswith(("/", "~")) or PurePosixPath(path).is_absolute():
+        return f"manifest path {path!r} is absolute; refused (paths are relative to the AMASS root)"
+    if ".." in PurePosixPath(path).parts:
+        return f"manifest path {path!r} contains '..' and could leave the AMASS root; refused"
+    return f"manifest path {path!r} is not a plain relative path; refused"
 
 
 def _record(kitml_id: str) -> dict:
@@ -110,7 +125,11 @@ def match_one(kitml_dir, amass_root: Path, kitml_id: str, entry: Entry | None,
     else:
         rec["split"], rec["gtest"] = entry.split, entry.gtest
         found, refused = None, []
-        for rel in entry.candidates():
+        # Judge the table's own path: "KIT/" + an absolute path would look relative.
+        unsafe = _unsafe_manifest_path(entry.amass_path)
+        if unsafe:
+            refused.append(unsafe)
+        for rel in () if unsafe else entry.candidates():
             rec["subdatasets_tried"].append(rel.split("/", 1)[0])
             path, why = resolve_in_root(amass_root, rel)
             if why:

@@ -83,8 +83,6 @@ def test_user_manifest(tmp_path):
     (["00001\tbmlrub\tx_poses.npz\ttrain\t0\t0"], None, "identifier"),
     (["00001\tkit\tx_poses.npz\tdev\t0\t0"], None, "split"),
     (["00001\tkit\tx_poses.npz\ttrain\tyes\t0"], None, "0 or 1"),
-    (["00001\tkit\t../x_poses.npz\ttrain\t0\t0"], None, "escapes"),
-    (["00001\tkit\t/abs/x_poses.npz\ttrain\t0\t0"], None, "escapes"),
     (["00001\tkit\ta_poses.npz\ttrain\t0\t0", "00001\tkit\tb_poses.npz\ttrain\t0\t0"], None,
      "twice"),
 ])
@@ -93,6 +91,13 @@ def test_user_manifest_invalid(tmp_path, rows, header, words):
     with pytest.raises(InputError) as info:
         load_manifest(path)
     assert str(path) in str(info.value) and words in str(info.value)
+
+
+def test_user_manifest_keeps_escaping_rows_for_match_to_refuse(tmp_path):
+    path = _table(tmp_path, "00001\tkit\t../x_poses.npz\ttrain\t0\t0",
+                  "00002\tkit\t/abs/x_poses.npz\ttrain\t0\t0")
+    m = load_manifest(path)
+    assert m["00001"].amass_path == "../x_poses.npz" and m["00002"].amass_path == "/abs/x_poses.npz"
 
 
 def test_user_manifest_unreadable(tmp_path):

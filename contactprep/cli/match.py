@@ -43,6 +43,10 @@ def command(kitml_dir, amass_dir, manifest, ids_file, out, length_tolerance, che
         match.write_matches(out, records)
     except InputError as err:
         raise click.ClickException(str(err)) from err
+    # One line per id that cannot be used, naming the file and the problem (also in --out).
+    for r in records:
+        if r["status"] not in match.MATCHED:
+            click.echo(f"{r['id']} {r['status']}: {r['reason']}", err=True)
     click.echo(match.format_summary(records))
     click.echo(f"wrote {len(records)} records to {out}")
     if strict and any(r["status"] not in match.MATCHED for r in records):

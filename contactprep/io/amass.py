@@ -13,8 +13,10 @@ before anything is allocated. Every problem raises :class:`contactprep.io.InputE
 """
 from __future__ import annotations
 
+import io
 import math
 import os
+import struct
 import tempfile
 import zipfile
 import zlib
@@ -31,6 +33,7 @@ FPS_KEYS = ("mocap_framerate", "mocap_frame_rate")  # SMPL+H G, SMPL-X G
 GENDERS = ("male", "female", "neutral")
 MAX_FPS = 1000.0  # above any mocap system in AMASS; larger values are corrupt metadata
 _CHUNK_BYTES = 1 << 22
+_MAX_DEFLATE_RATIO = 1100  # deflate expands at most ~1032x: larger claims are corrupt
 
 # Errors the zip/npy layers raise on truncated or corrupt archives.
 _CORRUPT = (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError, KeyError,
@@ -125,10 +128,28 @@ def _header(fh, path: Path, key: str, zinfo: zipfile.ZipInfo) -> _Member:
     return _Member(key, tuple(shape), bool(fortran), dtype, nbytes)
 
 
+def _check_sizes(zf: zipfile.ZipFile, path: Path, key: str, zinfo: zipfile.ZipInfo) -> None:
+    """Refuse a zip entry whose sizes cannot be true, before reading it: the sizes bound
+    every later allocation, so a lying directory must not reach ``read``."""
+    try:
+        archive = os.fstat(zf.fp.fileno()).st_size
+    except (AttributeError, OSError, ValueError):
+        return  # not a plain file: nothing to compare with
+    if zinfo.header_offset + zinfo.compress_size > archive:
+        raise InputError(path, f"{key!r}: the zip entry claims {zinfo.compress_size} bytes but the "
+                               f"file holds {archive}: truncated or corrupt")
+    if zinfo.compress_type == zipfile.ZIP_STORED and zinfo.file_size != zinfo.compress_size:
+        raise InputError(path, f"{key!r}: stored zip entry with two different sizes: corrupt")
+    if zinfo.file_size > _MAX_DEFLATE_RATIO * zinfo.compress_size + (1 << 16):
+        raise InputError(path, f"{key!r}: the zip entry claims {zinfo.file_size} bytes from "
+                               f"{zinfo.compress_size} compressed (deflate cannot): corrupt")
+
+
 def _member_header(zf: zipfile.ZipFile, path: Path, key: str) -> _Member:
     name = f"{key}.npy"
     try:
         zinfo = zf.getinfo(name)
+        _check_sizes(zf, path, key, zinfo)
         with zf.open(zinfo) as fh:
             return _header(fh, path, key, zinfo)
     except InputError:
@@ -137,11 +158,65 @@ def _member_header(zf: zipfile.ZipFile, path: Path, key: str) -> _Member:
         raise InputError(path, f"{key!r}: cannot read ({err})") from err
 
 
+_HEADER_PREFIX = 4096  # bytes read for a member's .npy header (numpy writes 128)
+
+
+def _read_stored(zf: zipfile.ZipFile, path: Path, key: str, zinfo: zipfile.ZipInfo):
+    """Fast path of ``_read_member`` for an uncompressed member (what np.savez writes):
+    read the array straight from the member's data offset into its final buffer (one copy
+    instead of zipfile's chunked reads, join and ``.copy()``), then check the zip CRC-32 over
+    the whole member as zipfile does. Returns None whenever anything is unusual (compressed
+    or encrypted member, short read, bad CRC, odd header), so that ``_read_member``'s zipfile
+    path reads it again and raises its precise InputError.
+    """
+    if zinfo.compress_type != zipfile.ZIP_STORED or zinfo.flag_bits & 0x1:
+        return None
+    fp = zf.fp
+    try:
+        fp.seek(zinfo.header_offset)
+        local = fp.read(zipfile.sizeFileHeader)
+        if len(local) != zipfile.sizeFileHeader:
+            return None
+        fields = struct.unpack(zipfile.structFileHeader, local)
+        if fields[0] != zipfile.stringFileHeader:
+            return None
+        n_name, n_extra = fields[zipfile._FH_FILENAME_LENGTH], fields[zipfile._FH_EXTRA_FIELD_LENGTH]
+        if fp.read(n_name) != zinfo.orig_filename.encode("utf-8" if zinfo.flag_bits & 0x800
+                                                          else "cp437"):
+            return None
+        fp.seek(n_extra, 1)
+        size = zinfo.file_size
+        prefix = fp.read(min(size, _HEADER_PREFIX))
+        head = io.BytesIO(prefix)
+        m = _header(head, path, key, zinfo)
+        start = head.tell()
+        if start + m.nbytes > size:
+            return None
+        buf = np.empty(m.nbytes, dtype=np.uint8)
+        have = min(len(prefix) - start, m.nbytes)
+        buf[:have] = np.frombuffer(prefix, dtype=np.uint8, count=have, offset=start)
+        if have < m.nbytes and fp.readinto(memoryview(buf)[have:]) != m.nbytes - have:
+            return None
+        tail = prefix[start + have:] + fp.read(size - len(prefix) - (m.nbytes - have))
+        if start + m.nbytes + len(tail) != size:
+            return None
+        crc = zlib.crc32(tail, zlib.crc32(buf, zlib.crc32(prefix[:start])))
+        if crc != zinfo.CRC:
+            return None
+    except (InputError, *_CORRUPT):
+        return None
+    return buf.view(m.dtype).reshape(m.shape, order="F" if m.fortran else "C")
+
+
 def _read_member(zf: zipfile.ZipFile, path: Path, key: str) -> np.ndarray:
     """Read one array (header checked first, so a lying header allocates nothing)."""
     name = f"{key}.npy"
     try:
         zinfo = zf.getinfo(name)
+        _check_sizes(zf, path, key, zinfo)
+        arr = _read_stored(zf, path, key, zinfo)
+        if arr is not None:
+            return arr
         with zf.open(zinfo) as fh:
             m = _header(fh, path, key, zinfo)
             raw = fh.read(m.nbytes)
@@ -161,6 +236,7 @@ def _stream_finite(zf: zipfile.ZipFile, path: Path, key: str) -> None:
     name = f"{key}.npy"
     try:
         zinfo = zf.getinfo(name)
+        _check_sizes(zf, path, key, zinfo)
         with zf.open(zinfo) as fh:
             m = _header(fh, path, key, zinfo)
             step = max(m.dtype.itemsize, _CHUNK_BYTES // m.dtype.itemsize * m.dtype.itemsize)

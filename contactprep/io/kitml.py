@@ -73,9 +73,84 @@ def _read_text(path: Path) -> str:
         raise InputError(path, f"cannot read ({err.strerror or err})") from err
 
 
+_ARROW = None  # (pyarrow, pyarrow.csv, options...) once looked up; False: not installed
+# Line breaks of str.splitlines other than "\n" and "\r" (which pyarrow also breaks on).
+_ODD_BREAKS = "\x0b\x0c\x1c\x1d\x1e\x85\u2028\u2029"
+
+
+def _arrow():
+    global _ARROW
+    if _ARROW is None:
+        try:
+            import pyarrow as pa
+            import pyarrow.csv as pacsv
+        except Exception:  # optional: absent (or broken) pyarrow means the numpy parser
+            _ARROW = False
+        else:
+            _ARROW = (pa, pacsv,
+                      pacsv.ReadOptions(use_threads=False, autogenerate_column_names=True,
+                                        block_size=1 << 22),
+                      pacsv.ParseOptions(quote_char=False, double_quote=False,
+                                         escape_char=False, newlines_in_values=False),
+                      pacsv.ConvertOptions(
+                          column_types={f"f{i}": pa.float64() for i in range(N_COLUMNS)},
+                          null_values=[], strings_can_be_null=False,
+                          quoted_strings_can_be_null=False))
+    return _ARROW
+
+
+def _read_fke_arrow(path: Path):
+    """``read_fke``'s fast path: pyarrow's CSV parser (strict, single-threaded, ~1.4x numpy's
+    ``loadtxt`` on these files). Float64 parsing is correctly rounded in both, so the float32
+    result is bit-equal. Returns None whenever the file is not plainly valid (any parse error,
+    odd line breaks, too few rows, NaN/Inf/float32 overflow, no pyarrow): the numpy path then
+    decides and words the InputError exactly as before.
+    """
+    lib = _arrow()
+    if not lib:
+        return None
+    pa, pacsv, read_opts, parse_opts, convert_opts = lib
+    try:
+        data = path.read_bytes()
+    except OSError:
+        return None
+    end = data.find(b"\n")
+    try:
+        first = data[:end].decode("utf-8") if end >= 0 else ""
+    except UnicodeDecodeError:
+        return None
+    # The header rule of the numpy path, on a first line both parsers see as one line.
+    if not first.strip() or "\r" in first[:-1] or any(c in first for c in _ODD_BREAKS):
+        return None
+    header = not _is_number(first.split(",")[0].strip() or "x")
+    body = pa.py_buffer(data)[end + 1:] if header else pa.py_buffer(data)
+    try:
+        table = pacsv.read_csv(pa.BufferReader(body), read_options=read_opts,
+                               parse_options=parse_opts, convert_options=convert_opts)
+    except Exception:  # pyarrow.ArrowInvalid and friends: let numpy name the problem
+        return None
+    n = table.num_rows
+    if n < 2 or table.num_columns != N_COLUMNS:
+        return None
+    out = np.empty((n, N_COLUMNS - 1), dtype=np.float32)
+    with np.errstate(over="ignore", invalid="ignore"):
+        for j in range(1, N_COLUMNS):
+            col = table.column(j)
+            if col.null_count:
+                return None
+            out[:, j - 1] = col.to_numpy()
+        top = np.abs(out).max()
+    if not top < np.finfo(np.float32).max:  # NaN, Inf or beyond float32: numpy path's message
+        return None
+    return out.reshape(n, N_JOINTS, 3)
+
+
 def read_fke(path) -> np.ndarray:
     """Read an ``_fke.csv``. Returns (T, 21, 3) float32, MMM millimetres, y up, T >= 2."""
     path = Path(path)
+    fast = _read_fke_arrow(path)
+    if fast is not None:
+        return fast
     lines = [ln for ln in _read_text(path).splitlines() if ln.strip()]
     if lines and not _is_number(lines[0].split(",")[0].strip() or "x"):
         lines = lines[1:]  # header row
@@ -103,7 +178,9 @@ def count_fke_frames(path) -> int:
     """Number of frames of an ``_fke.csv`` without parsing the numbers.
 
     Checks only what is cheap: the file reads, the first data row has 64 numeric cells,
-    there are at least 2 rows. ``read_fke`` does the full validation.
+    there are at least 2 rows, every row has 64 cells and no character a finite number
+    cannot hold (a bad row deep in the file is found here, not only when labelling). Only
+    when one of those fails is the file parsed, by ``read_fke``, for its exact message.
     """
     path = Path(path)
     try:
@@ -125,7 +202,18 @@ def count_fke_frames(path) -> int:
     if len(cells) != N_COLUMNS or not all(_is_number(c) for c in cells):
         raise InputError(path, f"first data row has {len(cells)} cells (or non-numeric ones), "
                                f"expected {N_COLUMNS} numbers")
+    # Every other row, still without parsing numbers: the comma count, and no character a
+    # finite number cannot contain (this also catches nan/inf). On a hit the full parser
+    # names the row and the cell.
+    body = lines[int(header):]
+    start = data.find(body[0])
+    if any(ln.count(b",") != N_COLUMNS - 1 for ln in body) or \
+            data[start:].translate(None, _NUMBER_BYTES):
+        read_fke(path)
     return n_frames
+
+
+_NUMBER_BYTES = b"0123456789eE+-.,\r\n\t "  # every byte a row of finite numbers may hold
 
 
 def read_annotations(path) -> list[str]:

@@ -76,7 +76,7 @@ INDEX_FIELDS = ("split", "gtest", "n_frames", "discard", "status")
 SPLIT_NAMES = ("train", "val", "test", "gtest")
 
 CHUNK_FRAMES = 2048      # frames per chunk: 2048 x 252 B = 516 kB for mmm_joints
-GZIP_LEVEL = 1           # deflate level (floats use Huffman-only coding, see _encode_array)
+GZIP_LEVEL = 1           # deflate level (floats: plane by plane, see _deflate_planes)
 MAX_OPEN_FILES = 32      # cached read handles of a ShardSet
 
 
@@ -201,14 +201,52 @@ def _encode_array(arr: np.ndarray) -> _EncodedArray:
             pad[: block.shape[0]] = block
             block = pad
         raw = np.ascontiguousarray(block).view(np.uint8).reshape(-1, size).T.tobytes()
-        # Floats: Huffman coding only. After shuffling, the gain is in the repetitive sign /
-        # exponent bytes, which entropy coding captures; LZ77 matching on the noisy mantissa
-        # bytes costs 2x the time for a few % (measured in BENCHMARKS.md). 0/1 contacts are
-        # long runs, where LZ77 is what compresses. Any zlib stream is valid HDF5 deflate.
-        strategy = zlib.Z_HUFFMAN_ONLY if arr.dtype.kind == "f" else zlib.Z_DEFAULT_STRATEGY
-        z = zlib.compressobj(GZIP_LEVEL, zlib.DEFLATED, 15, 8, strategy)
-        out.append((start, z.compress(raw) + z.flush()))
+        if arr.dtype.kind == "f":
+            out.append((start, _deflate_planes(raw, size)))
+        else:  # 0/1 contacts: long runs, where LZ77 is what compresses (HDF5's own settings)
+            z = zlib.compressobj(GZIP_LEVEL, zlib.DEFLATED, 15, 8, zlib.Z_DEFAULT_STRATEGY)
+            out.append((start, z.compress(raw) + z.flush()))
     return _EncodedArray(tuple(arr.shape), arr.dtype.str, chunk, out)
+
+
+PLANE_MAX_BITS = 6.4     # code a float byte plane only when it should shrink by >= 20%
+_ZLIB_HEADER = b"\x78\x01"  # deflate, 32 KiB window, "fastest" flag: (0x7801 % 31 == 0)
+
+
+def _plane_bits(plane: np.ndarray) -> float:
+    """Shannon entropy (bits per byte) of a byte plane, from every 16th byte of long ones."""
+    sample = plane[::16] if plane.size >= 1 << 16 else plane
+    counts = np.bincount(sample, minlength=256)
+    p = counts[counts > 0] / sample.size
+    return float(-(p * np.log2(p)).sum())
+
+
+def _deflate_planes(raw: bytes, size: int) -> bytes:
+    """One zlib stream of a shuffled float chunk, byte plane by byte plane.
+
+    After shuffling, a chunk is ``size`` planes (byte k of every value). The sign/exponent
+    plane of coordinates is very repetitive; the low mantissa planes of real data are close
+    to random, and entropy-coding them costs ~0.6 us per frame each for nothing. So each
+    plane is coded on its own: run-length + Huffman (``Z_RLE``, faster and smaller than
+    Huffman-only on these planes) when its estimated entropy is <= PLANE_MAX_BITS, stored
+    otherwise. The raw-deflate pieces are joined with sync flushes (byte-aligned, no
+    back-references between them) under one zlib header and Adler-32: a standard zlib
+    stream, so HDF5's deflate filter decodes it. Deterministic: the choice depends on the
+    data only.
+    """
+    n = len(raw) // size
+    planes = np.frombuffer(raw, dtype=np.uint8).reshape(size, n)
+    view = memoryview(raw)
+    parts = [_ZLIB_HEADER]
+    for k in range(size):
+        if _plane_bits(planes[k]) <= PLANE_MAX_BITS:
+            z = zlib.compressobj(GZIP_LEVEL, zlib.DEFLATED, -15, 8, zlib.Z_RLE)
+        else:
+            z = zlib.compressobj(0, zlib.DEFLATED, -15)
+        parts.append(z.compress(view[k * n:(k + 1) * n]))
+        parts.append(z.flush(zlib.Z_FINISH if k == size - 1 else zlib.Z_SYNC_FLUSH))
+    parts.append(zlib.adler32(raw).to_bytes(4, "big"))
+    return b"".join(parts)
 
 
 def encode_record(rec) -> EncodedRecord:
@@ -270,13 +308,32 @@ def _write_group(f: h5py.File, rec: EncodedRecord) -> None:
     for k in sorted(rec.attrs):
         v = rec.attrs[k]
         if isinstance(v, bool):
-            g.attrs[k] = np.bool_(v)
+            _write_attr(g, k, np.bool_(v))
         elif isinstance(v, int):
-            g.attrs[k] = np.int64(v)
+            _write_attr(g, k, np.int64(v))
         elif isinstance(v, float):
-            g.attrs[k] = np.float64(v)
+            _write_attr(g, k, np.float64(v))
         else:
-            g.attrs.create(k, v, dtype=h5py.string_dtype("utf-8"))
+            _write_attr(g, k, np.array(v, dtype=h5py.string_dtype("utf-8")))
+
+
+_ATTR_TYPES: dict = {}  # numpy dtype -> (logical HDF5 type, in-memory HDF5 type)
+
+
+def _write_attr(g: h5py.Group, name: str, value: np.ndarray) -> None:
+    """A scalar attribute of a new group: the very HDF5 calls ``g.attrs.create`` makes (same
+    file bytes), minus its per-call Python work (type building, existence check), which was
+    ~0.1 ms an attribute: most of the parent's writing time."""
+    dt = value.dtype
+    key = (dt.str, repr(dt.metadata))  # vlen str and plain object differ only in metadata
+    types = _ATTR_TYPES.get(key)
+    if types is None:
+        types = _ATTR_TYPES[key] = (h5py.h5t.py_create(dt, logical=True), h5py.h5t.py_create(dt))
+    attr = h5py.h5a.create(g.id, name.encode("utf-8"), types[0], h5py.h5s.create_simple(()))
+    try:
+        attr.write(np.asarray(value), mtype=types[1])
+    finally:
+        attr.close()
 
 
 def _index_entry(rec) -> dict:
