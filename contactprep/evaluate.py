@@ -38,7 +38,6 @@ import json
 import math
 import os
 import sys
-import tempfile
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -46,7 +45,7 @@ import numpy as np
 import torch
 
 from . import features as feat
-from .io import InputError
+from .io import InputError, atomic_output
 from .skeletons import FOOT_JOINTS, FOOT_MMM_INDICES, KITML_FPS, MMM_JOINTS
 
 METRIC_KEYS = (
@@ -557,19 +556,8 @@ def markdown_tables(res: Mapping) -> str:
 
 
 def _atomic_write_text(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)  # mkstemp's 0600 -> the usual permissions
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_output(path) as tmp:
+        tmp.write_text(text, encoding="utf-8")
 
 
 def write_results(res: Mapping, out_dir) -> tuple[Path, Path]:

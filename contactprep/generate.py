@@ -12,17 +12,15 @@ and the floor drawn; ``index.json`` lists what was written. A seed makes a run r
 from __future__ import annotations
 
 import json
-import os
 import re
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
 import torch
 
 from . import features as feat
-from .io import InputError
+from .io import InputError, atomic_output
 from .skeletons import FOOT_JOINTS, FOOT_MMM_INDICES, MMM_BONES, N_MMM
 
 GENERATED_FPS = 12.5
@@ -86,26 +84,9 @@ def _slug(text: str, n=40) -> str:
     return s[:n].strip("-") or "text"
 
 
-def _mkstemp(folder: Path, name: str, suffix: str) -> tuple[int, str]:
-    """A temporary file next to the target, with the usual umask permissions (mkstemp's
-    are 0600)."""
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{name}.", suffix=suffix)
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(tmp, 0o666 & ~umask)
-    return fd, tmp
-
-
 def _atomic_save_npy(path: Path, arr: np.ndarray) -> None:
-    fd, tmp = _mkstemp(path.parent, path.name, ".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            np.save(fh, arr, allow_pickle=False)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_output(path) as tmp, open(tmp, "wb") as fh:
+        np.save(fh, arr, allow_pickle=False)
 
 
 def animation_format() -> str:
@@ -188,16 +169,9 @@ def animate_skeleton(joints_mm, contact_prob, path, fps=GENERATED_FPS, title=Non
 
     anim = animation.FuncAnimation(fig, draw, frames=len(j), interval=1000.0 / fps, blit=False)
     writer = animation.FFMpegWriter(fps=fps) if suffix == ".mp4" else animation.PillowWriter(fps=fps)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = _mkstemp(path.parent, path.stem, suffix)
-    os.close(fd)
     try:
-        anim.save(tmp, writer=writer)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+        with atomic_output(path, suffix=suffix) as tmp:  # the writer picks the format by suffix
+            anim.save(str(tmp), writer=writer)
     finally:
         plt.close(fig)
     return path
@@ -232,10 +206,8 @@ def write_generations(results: list[dict], out_dir, *, animation=True, fps=GENER
         "checkpoint": None if checkpoint is None else str(checkpoint),
         "config": config or {}, "motions": entries,
     }
-    fd, tmp = _mkstemp(out, "index.json", ".tmp")
-    with os.fdopen(fd, "w", encoding="utf-8") as fh:
+    with atomic_output(out / "index.json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
         json.dump(index, fh, indent=1)
-    os.replace(tmp, out / "index.json")
     return index
 
 

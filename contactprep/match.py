@@ -21,12 +21,11 @@ from __future__ import annotations
 import json
 import os
 import sys
-import tempfile
 from pathlib import Path, PurePosixPath
 
 from tqdm import tqdm
 
-from contactprep.io import InputError, amass, kitml
+from contactprep.io import InputError, amass, atomic_output, kitml
 from contactprep.manifest import Entry, load_manifest
 
 STATUSES = ("matched", "matched_resampled", "length_mismatch", "amass_missing",
@@ -244,19 +243,9 @@ def format_summary(records: list[dict]) -> str:
 def write_matches(path, records: list[dict]) -> Path:
     """Write records as JSON Lines, atomically (temporary file beside ``path``, then rename)."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
-            for r in records:
-                fh.write(json.dumps(r, ensure_ascii=False) + "\n")
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    with atomic_output(path) as tmp, open(tmp, "w", encoding="utf-8", newline="\n") as fh:
+        for r in records:
+            fh.write(json.dumps(r, ensure_ascii=False) + "\n")
     return path
 
 

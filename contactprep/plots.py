@@ -16,15 +16,13 @@ nothing here touches pyplot's global state or needs a display.
 """
 from __future__ import annotations
 
-import os
 import random
-import tempfile
 import textwrap
 from pathlib import Path
 
 import numpy as np
 
-from contactprep.io import InputError
+from contactprep.io import InputError, atomic_output
 from contactprep.skeletons import (
     FOOT_JOINTS,
     FOOT_LABELS,
@@ -312,19 +310,8 @@ def _save_figure(fig, out_path, fmt, dpi):
 def _write_atomic(out_path, write):
     """Call ``write(binary file)`` on a temporary file beside ``out_path``, then rename it."""
     out_path = Path(out_path)
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{out_path.name}.", suffix=".tmp", dir=out_path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            write(fh)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; give the usual permissions
-        os.replace(tmp, out_path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_output(out_path) as tmp, open(tmp, "wb") as fh:
+        write(fh)
     return out_path
 
 

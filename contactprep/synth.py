@@ -118,15 +118,14 @@ gait longer than a minute follows a circle of 10-20 m rather than walking kilome
 from __future__ import annotations
 
 import json
-import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 
 from contactprep.body import normalise_gender
+from contactprep.io import atomic_output
 from contactprep.io.amass import write_npz
 from contactprep.skeletons import N_SMPL_BODY, N_SMPLH_JOINTS, SMPLH_HEEL_VERTICES, SMPLH_PARENTS
 
@@ -1408,19 +1407,9 @@ def _write_motion(out: Path, m: dict, seed: int, models: dict) -> dict:
 
 
 def _write_json(path: Path, data) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            json.dump(data, fh, indent=1, sort_keys=True)
-            fh.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    with atomic_output(path) as tmp, open(tmp, "w", encoding="utf-8") as fh:
+        json.dump(data, fh, indent=1, sort_keys=True)
+        fh.write("\n")
 
 
 def make_universe(out_dir, n_motions: int = 24, seed: int = 0, with_faults: bool = False,

@@ -17,7 +17,6 @@ import io
 import math
 import os
 import struct
-import tempfile
 import zipfile
 import zlib
 from dataclasses import dataclass
@@ -25,7 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from contactprep.io import InputError
+from contactprep.io import InputError, atomic_output
 
 LAYOUT_BY_WIDTH = {156: "smplh", 165: "smplx"}
 WIDTH_BY_LAYOUT = {v: k for k, v in LAYOUT_BY_WIDTH.items()}
@@ -414,21 +413,11 @@ def write_npz(path, arrays: dict, compressed: bool = False) -> Path:
     """Write an ``.npz`` atomically and reproducibly: fixed zip timestamps (np.savez stamps
     the current time), no pickled members, temp name in the same folder, then rename."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     method = zipfile.ZIP_DEFLATED if compressed else zipfile.ZIP_STORED
-    try:
-        with os.fdopen(fd, "wb") as fh, zipfile.ZipFile(fh, mode="w", compression=method) as zf:
-            for name, arr in arrays.items():
-                info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
-                info.compress_type = method
-                with zf.open(info, "w", force_zip64=True) as member:
-                    np.lib.format.write_array(member, np.asanyarray(arr), allow_pickle=False)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    with atomic_output(path) as tmp, zipfile.ZipFile(tmp, mode="w", compression=method) as zf:
+        for name, arr in arrays.items():
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=(1980, 1, 1, 0, 0, 0))
+            info.compress_type = method
+            with zf.open(info, "w", force_zip64=True) as member:
+                np.lib.format.write_array(member, np.asanyarray(arr), allow_pickle=False)
     return path

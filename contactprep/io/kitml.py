@@ -14,13 +14,12 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from contactprep.io import InputError
+from contactprep.io import InputError, atomic_output
 
 KITML_FPS = 100.0
 N_JOINTS = 21
@@ -283,18 +282,8 @@ def list_ids(kitml_dir) -> list[str]:
 
 def _write_atomic(path: Path, write) -> None:
     """Write through ``write(fh)`` to a hidden temporary file beside ``path``, then rename."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="\n") as fh:
-            write(fh)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
+    with atomic_output(path) as tmp, open(tmp, "w", encoding="utf-8", newline="\n") as fh:
+        write(fh)
 
 
 def write_motion(kitml_dir, kitml_id: str, joints_mm, texts, meta=None) -> Path:
