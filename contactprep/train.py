@@ -39,7 +39,7 @@ from contactprep import __version__
 from contactprep.data import (BucketBatchSampler, Collate, MotionDataset, feature_stats,
                               load_motions, to_device)
 from contactprep.features import FEATURE_LAYOUT, features_to_joints
-from contactprep.io import InputError
+from contactprep.io import InputError, atomic_output
 from contactprep.model.temos import MM_PER_METRE, TemosConfig, build_model, temos_losses
 from contactprep.model.text import DEFAULT_TEXT_ENCODER, FrozenTextEncoder, TextEncoderError
 
@@ -109,15 +109,16 @@ def seed_everything(seed: int) -> None:
 
 
 def atomic_torch_save(obj, path: Path) -> None:
-    """torch.save to a temporary name in the same folder, then rename into place."""
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
+    """torch.save to a temporary name in the same folder, flushed to disk, then renamed."""
+    with atomic_output(path, fsync=True) as tmp:
         torch.save(obj, tmp)
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
+
+
+def remove_stale_temporaries(out_dir: Path) -> None:
+    """Temporary checkpoint files a killed run left behind (never complete: delete them)."""
+    for name in ("last.pt", "best.pt"):
+        for tmp in Path(out_dir).glob(f".{name}.*.tmp"):
+            tmp.unlink(missing_ok=True)
 
 
 class MetricsLog:
@@ -306,6 +307,7 @@ def train(shards, out_dir, *, epochs=1000, max_steps=None, batch_size=32, lr=1e-
     main = rank == 0
     if main:
         out_dir.mkdir(parents=True, exist_ok=True)
+        remove_stale_temporaries(out_dir)
     last_path, best_path = out_dir / "last.pt", out_dir / "best.pt"
     if last_path.exists() and not resume:
         raise InputError(last_path, "this run folder already has a checkpoint: pass --resume to "
