@@ -325,6 +325,20 @@ def _as_betas(value: np.ndarray, path: Path) -> np.ndarray:
     return betas
 
 
+def _read_small_members(zf, path: Path):
+    """Checks every key and header, reads the small members: (T, layout, fps, gender, betas)."""
+    keys = _keys(zf)
+    for key in ("poses", "trans", "betas", "gender"):
+        _require(keys, path, key)
+    fps_key = _fps_key(keys, path)
+    n, layout = _check_poses(_member_header(zf, path, "poses"), path)
+    _check_trans(_member_header(zf, path, "trans"), path, n)
+    fps = _as_fps(_read_member(zf, path, fps_key), path, fps_key)
+    gender = _as_gender(_read_member(zf, path, "gender"), path)
+    betas = _as_betas(_read_member(zf, path, "betas"), path)
+    return n, layout, fps, gender, betas
+
+
 def sequence_info(path, *, check_values: bool = False) -> AmassInfo:
     """Frame count, frame rate, gender and layout from headers and small members only.
 
@@ -334,15 +348,7 @@ def sequence_info(path, *, check_values: bool = False) -> AmassInfo:
     """
     path = Path(path)
     with _open_zip(path) as zf:
-        keys = _keys(zf)
-        for key in ("poses", "trans", "betas", "gender"):
-            _require(keys, path, key)
-        fps_key = _fps_key(keys, path)
-        n, layout = _check_poses(_member_header(zf, path, "poses"), path)
-        _check_trans(_member_header(zf, path, "trans"), path, n)
-        fps = _as_fps(_read_member(zf, path, fps_key), path, fps_key)
-        gender = _as_gender(_read_member(zf, path, "gender"), path)
-        betas = _as_betas(_read_member(zf, path, "betas"), path)
+        n, layout, fps, gender, betas = _read_small_members(zf, path)
         if not np.isfinite(_read_member(zf, path, "trans")).all():
             raise InputError(path, "'trans' contains NaN or Inf")
         if check_values:
@@ -354,15 +360,7 @@ def read_sequence(path) -> AmassSequence:
     """Read and validate a whole sequence. ``poses`` (T, 156|165) float64, ``trans`` (T, 3)."""
     path = Path(path)
     with _open_zip(path) as zf:
-        keys = _keys(zf)
-        for key in ("poses", "trans", "betas", "gender"):
-            _require(keys, path, key)
-        fps_key = _fps_key(keys, path)
-        n, layout = _check_poses(_member_header(zf, path, "poses"), path)
-        _check_trans(_member_header(zf, path, "trans"), path, n)
-        fps = _as_fps(_read_member(zf, path, fps_key), path, fps_key)
-        gender = _as_gender(_read_member(zf, path, "gender"), path)
-        betas = _as_betas(_read_member(zf, path, "betas"), path)
+        n, layout, fps, gender, betas = _read_small_members(zf, path)
         poses = _read_member(zf, path, "poses").astype(np.float64, copy=False)
         trans = _read_member(zf, path, "trans").astype(np.float64, copy=False)
     for key, arr in (("poses", poses), ("trans", trans)):

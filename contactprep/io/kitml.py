@@ -215,14 +215,17 @@ def count_fke_frames(path) -> int:
 _NUMBER_BYTES = b"0123456789eE+-.,\r\n\t "  # every byte a row of finite numbers may hold
 
 
+def _read_json(path: Path):
+    try:
+        return json.loads(_read_text(path))
+    except json.JSONDecodeError as err:
+        raise InputError(path, f"invalid JSON ({err.msg} at line {err.lineno})") from err
+
+
 def read_annotations(path) -> list[str]:
     """Read an ``_annotations.json``: a JSON list of strings (possibly empty)."""
     path = Path(path)
-    text = _read_text(path)
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as err:
-        raise InputError(path, f"invalid JSON ({err.msg} at line {err.lineno})") from err
+    data = _read_json(path)
     if not isinstance(data, list):
         raise InputError(path, f"expected a JSON list of strings, got {type(data).__name__}")
     for i, item in enumerate(data):
@@ -234,11 +237,7 @@ def read_annotations(path) -> list[str]:
 def read_meta(path) -> dict:
     """Read a ``_meta.json``: a JSON object with an integer ``nb_annotations`` >= 0."""
     path = Path(path)
-    text = _read_text(path)
-    try:
-        data = json.loads(text)
-    except json.JSONDecodeError as err:
-        raise InputError(path, f"invalid JSON ({err.msg} at line {err.lineno})") from err
+    data = _read_json(path)
     if not isinstance(data, dict):
         raise InputError(path, f"expected a JSON object, got {type(data).__name__}")
     nb = data.get("nb_annotations")
