@@ -75,6 +75,19 @@ def test_walkthrough_runs_in_order(tmp_path, monkeypatch):
     index = json.loads(Path("generated/index.json").read_text())
     assert index, "generate wrote no index entries"
 
+    # The README's Python API block runs as written, here, on what the walkthrough made.
+    import numpy as np
+    from contactprep.body import joints_from_poses
+    from contactprep.synth import make_sequence, synthetic_model
+    model = synthetic_model("neutral", 0)
+    poses, trans, betas, _ = make_sequence("walk", 100.0, 2.0, np.random.default_rng(0), model)
+    namespace = {"joints": joints_from_poses(model, poses, trans, betas)}
+    block = re.search(r"```python\n(.*?)```", README.read_text("utf-8"), flags=re.S).group(1)
+    exec(compile(block, "README.md", "exec"), namespace)
+    assert namespace["c"].contacts.shape == (200, 4)
+    assert namespace["feats"].shape == (1, 100, 64)
+    assert namespace["rec"].mmm_joints.shape[1:] == (21, 3)
+
 
 @pytest.mark.parametrize("stage", ["synth", "match", "label", "train", "evaluate", "generate",
                                    "plot-contacts", "demo"])
