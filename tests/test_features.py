@@ -6,18 +6,8 @@ import pytest
 import torch
 
 from contactprep import features as F
-from contactprep.skeletons import MMM_JOINTS
+from mmm_body import STANDING as BODY_NP
 
-# A standing MMM body (mm, y up) facing +z in the features' convention (right side at +x).
-BODY = {
-    "root": (0, 950, 0), "BP": (0, 1050, 0), "BT": (0, 1250, 0), "BLN": (0, 1450, 0),
-    "BUN": (0, 1600, 10), "LS": (-180, 1400, 0), "LE": (-200, 1150, 0), "LW": (-210, 900, 30),
-    "RS": (180, 1400, 0), "RE": (200, 1150, 0), "RW": (210, 900, 30), "LH": (-100, 900, 0),
-    "LK": (-100, 500, 20), "LA": (-100, 80, 0), "LMrot": (-100, 40, -40), "LF": (-100, 30, 120),
-    "RH": (100, 900, 0), "RK": (100, 500, 20), "RA": (100, 80, 0), "RMrot": (100, 40, -40),
-    "RF": (100, 30, 120),
-}
-BODY_NP = np.array([BODY[n] for n in MMM_JOINTS], dtype=np.float64)  # (21, 3)
 
 
 def place(body, theta, root_xz, lift=0.0):

@@ -18,21 +18,12 @@ from contactprep import features as F
 from contactprep import train as T
 from contactprep.io import InputError
 from contactprep.skeletons import MMM_JOINTS
+from mmm_body import STANDING as REST
 
 torch.set_num_threads(1)
 
 TINY = {"latent_dim": 32, "ff_size": 64, "num_layers": 1, "num_heads": 2}
 
-# A standing MMM body, mm, y up, facing +z (right side at +x).
-BODY = {
-    "root": (0, 950, 0), "BP": (0, 1050, 0), "BT": (0, 1250, 0), "BLN": (0, 1450, 0),
-    "BUN": (0, 1600, 10), "LS": (-180, 1400, 0), "LE": (-200, 1150, 0), "LW": (-210, 900, 30),
-    "RS": (180, 1400, 0), "RE": (200, 1150, 0), "RW": (210, 900, 30), "LH": (-100, 900, 0),
-    "LK": (-100, 500, 20), "LA": (-100, 80, 0), "LMrot": (-100, 40, -40), "LF": (-100, 30, 120),
-    "RH": (100, 900, 0), "RK": (100, 500, 20), "RA": (100, 80, 0), "RMrot": (100, 40, -40),
-    "RF": (100, 30, 120),
-}
-REST = np.array([BODY[n] for n in MMM_JOINTS], dtype=np.float64)
 LEFT_LEG = [MMM_JOINTS.index(n) for n in ("LA", "LMrot", "LF")]
 RIGHT_LEG = [MMM_JOINTS.index(n) for n in ("RA", "RMrot", "RF")]
 KNEES = (MMM_JOINTS.index("LK"), MMM_JOINTS.index("RK"))
@@ -257,7 +248,7 @@ def test_random_text_seeded_first_text_in_val(records):
 # ---------------------------------------------------------------------------- loop
 def test_same_seed_same_loss_curve_and_resume_is_exact(records, text_dir, tmp_path):
     a = run(records, tmp_path / "a", text_dir, max_steps=8, seed=5)
-    b = run(records, tmp_path / "b", text_dir, max_steps=8, seed=5)
+    run(records, tmp_path / "b", text_dir, max_steps=8, seed=5)
     la = [r["total"] for r in read_metrics(tmp_path / "a" / "metrics.jsonl")]
     lb = [r["total"] for r in read_metrics(tmp_path / "b" / "metrics.jsonl")]
     assert len(la) == 8 and la == lb
@@ -392,7 +383,7 @@ def test_cli_train_from_a_shard_folder(records, text_dir, tmp_path):
 def test_it_learns(text_dir, tmp_path):
     recs = make_records(40, seed=1, min_frames=200,
                         max_frames=320)
-    s = run(recs, tmp_path / "l", text_dir, epochs=100, batch_size=8, lr=1e-3,
+    run(recs, tmp_path / "l", text_dir, epochs=100, batch_size=8, lr=1e-3,
             model_config={**TINY, "latent_dim": 48, "ff_size": 96, "dropout": 0.0}, log_every=1000)
     val = read_metrics(tmp_path / "l" / "metrics.jsonl", "val")
     first, last = val[0], val[-1]

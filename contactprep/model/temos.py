@@ -296,17 +296,9 @@ class SelfAttention(nn.Module):
         return self.out_proj(out.transpose(1, 2).flatten(2))
 
 
-class SingleKeyCrossAttention(nn.Module):
-    """Cross-attention to ONE memory vector per sequence, exactly (see module docstring)."""
-
-    def __init__(self, dim, heads, dropout):
-        super().__init__()
-        self.heads, self.dropout = heads, dropout
-        self.in_proj_weight = nn.Parameter(torch.empty(3 * dim, dim))
-        self.in_proj_bias = nn.Parameter(torch.zeros(3 * dim))
-        self.out_proj = nn.Linear(dim, dim)
-        nn.init.xavier_uniform_(self.in_proj_weight)
-        nn.init.zeros_(self.out_proj.bias)
+class SingleKeyCrossAttention(SelfAttention):
+    """Cross-attention to ONE memory vector per sequence, exactly (see module docstring).
+    Same parameters as SelfAttention (and nn.MultiheadAttention), another forward."""
 
     def forward(self, x, memory):
         """x (B, T, D) queries, memory (B, D) -> (B, T, D), or (B, 1, D) broadcastable when
