@@ -839,7 +839,11 @@ def test_label_survives_random_sigkills(clean, tmp_path, reliability):
     landed, partial_seen, shards_at_kill, litter = 0, 0, [], []
     n_shards = len(ref_bytes)
     t_start = time.monotonic()
-    for trial in range(20):
+    trial = -1
+    # 20 kills must land; a kill that comes after the run finished (timing) is a trial that
+    # still checks its rerun, and another one follows (at most 40 in all).
+    while landed < 20 and trial < 39:
+        trial += 1
         out = tmp_path / f"t{trial:02d}"
         proc = subprocess.Popen([sys.executable, "-m", "contactprep", *label_args(clean["root"], out)],
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
@@ -857,13 +861,13 @@ def test_label_survives_random_sigkills(clean, tmp_path, reliability):
                     (out / "label.lock").exists() and len(S.shard_files(out)) >= k):
                 time.sleep(0.0005)
             time.sleep(rnd.uniform(0.0, 0.8 * clean["t_label"] / n_shards))
-        with reliability.fault("SIGKILL label"):
-            try:
-                os.killpg(proc.pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
-            rc = proc.wait(timeout=30)
-            landed += rc == -signal.SIGKILL
+        try:
+            os.killpg(proc.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        killed = proc.wait(timeout=30) == -signal.SIGKILL
+        landed += killed
+        with reliability.fault("SIGKILL label" if killed else "label rerun after a finished run"):
             if out.exists():
                 partial_seen += any(p.name.endswith(S.PARTIAL_SUFFIX) for p in out.iterdir())
                 complete = S.shard_files(out)
@@ -886,10 +890,11 @@ def test_label_survives_random_sigkills(clean, tmp_path, reliability):
             if extra:
                 litter.append((trial, extra))
     elapsed = time.monotonic() - t_start
-    print(f"\nlabel kills: {landed}/20 landed, partial shard present {partial_seen}x, complete "
-          f"shards at kill {shards_at_kill}, left-over files after rerun {litter}, {elapsed:.1f} s")
-    assert landed >= 14, f"only {landed} kills landed before the run finished"
-    assert elapsed < 120
+    print(f"\nlabel kills: {landed}/{trial + 1} landed, partial shard present {partial_seen}x, "
+          f"complete shards at kill {shards_at_kill}, left-over files after rerun {litter}, "
+          f"{elapsed:.1f} s")
+    assert landed == 20, f"only {landed} of {trial + 1} kills landed before the run finished"
+    assert elapsed < 180
 
 
 def _train_args(shards, out, *extra):
