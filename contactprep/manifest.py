@@ -12,7 +12,19 @@ from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
 
-from contactprep.io import InputError
+
+
+class ManifestError(ValueError):
+    """A manifest file is unreadable or malformed. ``str(err)`` names the file and the row.
+
+    Its own type because the manifest comes before io/ in the stages (it imports nothing of
+    ours but skeletons); ``contactprep.match`` re-raises it as io's InputError.
+    """
+
+    def __init__(self, path, problem):
+        self.path = str(path)
+        self.problem = problem
+        super().__init__(f"{self.path}: {problem}")
 
 COLUMNS = ("kitml_id", "identifier", "amass_path", "split", "gtest", "known_missing")
 SPLITS = ("train", "val", "test", "gtest")
@@ -44,26 +56,26 @@ class Entry:
 def _parse(text: str, source: str) -> dict[str, Entry]:
     lines = [ln for ln in text.splitlines() if ln.strip() and not ln.startswith("#")]
     if not lines:
-        raise InputError(source, "manifest is empty")
+        raise ManifestError(source, "manifest is empty")
     reader = csv.reader(io.StringIO("\n".join(lines)), delimiter="\t", quoting=csv.QUOTE_NONE)
     header = tuple(next(reader))
     if header != COLUMNS:
-        raise InputError(source, f"manifest header is {header}, expected {COLUMNS}")
+        raise ManifestError(source, f"manifest header is {header}, expected {COLUMNS}")
     entries: dict[str, Entry] = {}
     for lineno, row in enumerate(reader, start=2):
         if len(row) != len(COLUMNS):
-            raise InputError(source, f"row {lineno}: {len(row)} columns, expected {len(COLUMNS)}")
+            raise ManifestError(source, f"row {lineno}: {len(row)} columns, expected {len(COLUMNS)}")
         kid, ident, path, split, gtest, missing = row
         if not (len(kid) == 5 and kid.isdigit()):
-            raise InputError(source, f"row {lineno}: id {kid!r} is not 5 digits")
+            raise ManifestError(source, f"row {lineno}: id {kid!r} is not 5 digits")
         if ident not in FALLBACK_ORDER:
-            raise InputError(source, f"row {lineno}: identifier {ident!r} is not 'kit' or 'cmu'")
+            raise ManifestError(source, f"row {lineno}: identifier {ident!r} is not 'kit' or 'cmu'")
         if split not in ("train", "val", "test", "-"):
-            raise InputError(source, f"row {lineno}: split {split!r} is not train/val/test/-")
+            raise ManifestError(source, f"row {lineno}: split {split!r} is not train/val/test/-")
         if gtest not in ("0", "1") or missing not in ("0", "1"):
-            raise InputError(source, f"row {lineno}: gtest/known_missing must be 0 or 1")
+            raise ManifestError(source, f"row {lineno}: gtest/known_missing must be 0 or 1")
         if kid in entries:
-            raise InputError(source, f"row {lineno}: id {kid} appears twice")
+            raise ManifestError(source, f"row {lineno}: id {kid} appears twice")
         # Paths that would escape the AMASS root ("..", absolute) load here and are refused per
         # id by match (status amass_invalid), so one bad row does not stop a whole batch.
         entries[kid] = Entry(kid, ident, path, split, gtest == "1", missing == "1")
@@ -79,7 +91,7 @@ def load_manifest(path: str | Path | None = None) -> dict[str, Entry]:
     try:
         text = path.read_text("utf-8")
     except (OSError, UnicodeDecodeError) as err:
-        raise InputError(path, f"cannot read manifest ({err})") from err
+        raise ManifestError(path, f"cannot read manifest ({err})") from err
     return _parse(text, str(path))
 
 

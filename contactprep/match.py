@@ -26,7 +26,7 @@ from pathlib import Path, PurePosixPath
 from tqdm import tqdm
 
 from contactprep.io import InputError, amass, atomic_output, kitml
-from contactprep.manifest import Entry, load_manifest
+from contactprep.manifest import Entry, ManifestError, load_manifest
 
 STATUSES = ("matched", "matched_resampled", "length_mismatch", "amass_missing",
             "amass_invalid", "kitml_invalid", "no_annotations", "not_in_manifest")
@@ -209,7 +209,10 @@ def match_all(kitml_dir, amass_dir, manifest=None, ids=None, length_tolerance: i
         raise InputError(root, "AMASS folder not found")
     root = root.resolve()
     if manifest is None or isinstance(manifest, (str, os.PathLike)):
-        manifest = load_manifest(manifest)
+        try:
+            manifest = load_manifest(manifest)
+        except ManifestError as err:
+            raise InputError(err.path, err.problem) from err
     ids = kitml.list_ids(kitml_dir) if ids is None else sorted(dict.fromkeys(ids))
     bar = tqdm(ids, desc="match", unit="id", disable=not progress or not sys.stderr.isatty())
     return [match_one(kitml_dir, root, i, manifest.get(i), length_tolerance, check_values)

@@ -4,7 +4,7 @@ from importlib import resources
 
 import pytest
 
-from contactprep.io import InputError
+from contactprep.manifest import ManifestError
 from contactprep.manifest import COLUMNS, FALLBACK_ORDER, load_manifest, split_ids
 
 
@@ -88,7 +88,7 @@ def test_user_manifest(tmp_path):
 ])
 def test_user_manifest_invalid(tmp_path, rows, header, words):
     path = _table(tmp_path, *rows, header=header or "\t".join(COLUMNS))
-    with pytest.raises(InputError) as info:
+    with pytest.raises(ManifestError) as info:
         load_manifest(path)
     assert str(path) in str(info.value) and words in str(info.value)
 
@@ -101,9 +101,9 @@ def test_user_manifest_keeps_escaping_rows_for_match_to_refuse(tmp_path):
 
 
 def test_user_manifest_unreadable(tmp_path):
-    with pytest.raises(InputError, match="cannot read manifest"):
+    with pytest.raises(ManifestError, match="cannot read manifest"):
         load_manifest(tmp_path / "absent.tsv")
     empty = tmp_path / "empty.tsv"
     empty.write_text("# only a comment\n")
-    with pytest.raises(InputError, match="empty"):
+    with pytest.raises(ManifestError, match="empty"):
         load_manifest(empty)
