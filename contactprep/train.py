@@ -243,7 +243,8 @@ def load_checkpoint(path, device="cpu", *, text_encoder=None, cache_dir=None, re
     try:
         ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:
-        raise InputError(path, f"not a readable checkpoint ({type(err).__name__}: {err})") from err
+        raise InputError(path, f"not a checkpoint written by contactprep train "
+                               f"({_refusal(err)})") from err
     if not isinstance(ckpt, dict) or "model" not in ckpt or "config" not in ckpt:
         raise InputError(path, "not a contactprep checkpoint (no 'model'/'config' entries)")
     layout = ckpt.get("feature_layout")
@@ -274,11 +275,17 @@ def load_checkpoint(path, device="cpu", *, text_encoder=None, cache_dir=None, re
     return model, ckpt
 
 
+def _refusal(err: Exception) -> str:
+    # Not torch's own text: it suggests weights_only=False, i.e. running the file's code.
+    return (f"torch.load(weights_only=True) refused it: {type(err).__name__}; files that "
+            "need unpickling are never loaded")
+
+
 def _read_resume_checkpoint(path: Path) -> dict:
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:
-        raise InputError(path, f"cannot resume from this checkpoint ({type(err).__name__}: {err})") from err
+        raise InputError(path, f"cannot resume from this checkpoint ({_refusal(err)})") from err
 
 
 # --------------------------------------------------------------------------------------
@@ -320,6 +327,12 @@ def train(shards, out_dir, *, epochs=1000, max_steps=None, batch_size=32, lr=1e-
                 fh.write(msg + "\n")
             if not quiet:
                 print(msg, file=sys.stderr, flush=True)
+
+    if resume and ckpt is None:
+        # Allowed (a job killed before its first checkpoint reruns with the same command), but
+        # said on the terminal even with --quiet: a mistyped --out must not pass unnoticed.
+        print(f"--resume: no checkpoint at {last_path}: starting a new run", file=sys.stderr,
+              flush=True)
 
     seed_everything(seed)
 

@@ -436,3 +436,22 @@ def test_cli_synth_match_label(tmp_path):
     # --strict turns the error into exit status 1; the rerun redoes only the failed id
     res = r.invoke(main, args + ["--strict"])
     assert res.exit_code == 1 and "labelled 0 motion(s) this run, 5 already" in res.output
+
+
+def test_cli_fails_when_nothing_could_be_labelled(tmp_path):
+    """A setup mistake (no body models where --body-models points) makes every motion fail:
+    the command says so and exits non-zero instead of reporting success."""
+    u = tmp_path / "u"
+    r = CliRunner()
+    assert r.invoke(main, ["synth", "--out", str(u), "--motions", "3", "--quiet"]).exit_code == 0
+    res = r.invoke(main, ["match", "--kitml", str(u / "kitml"), "--amass", str(u / "amass"),
+                          "--out", str(tmp_path / "m.jsonl"), "--quiet"])
+    assert res.exit_code == 0, res.output
+    (tmp_path / "empty").mkdir()
+    res = r.invoke(main, ["label", "--matches", str(tmp_path / "m.jsonl"), "--kitml",
+                          str(u / "kitml"), "--amass", str(u / "amass"), "--body-models",
+                          str(tmp_path / "empty"), "--out", str(tmp_path / "shards"), "--quiet"])
+    assert res.exit_code == 1, res.output
+    assert "no motion could be labelled (3 errors" in res.output
+    rep = label.read_report(tmp_path / "shards")
+    assert len(rep) == 3 and all(x["status"] == "error" for x in rep.values())

@@ -395,3 +395,20 @@ def test_it_learns(text_dir, tmp_path):
     p = c.mean(0).clamp(1e-6, 1 - 1e-6)
     entropy = float((-(p * p.log() + (1 - p) * (1 - p).log())).mean())
     assert last["bce_text"] < entropy and last["bce_motion"] < entropy
+
+
+def test_resume_without_a_checkpoint_says_it_starts_anew(records, text_dir, tmp_path, capsys):
+    s = run(records, tmp_path / "typo", text_dir, max_steps=1, resume=True)
+    assert s["steps"] == 1
+    assert f"--resume: no checkpoint at {tmp_path / 'typo' / 'last.pt'}: starting a new run" \
+        in capsys.readouterr().err
+
+
+def test_unreadable_checkpoint_error_gives_no_unsafe_advice(tmp_path):
+    bad = tmp_path / "m.pt"
+    bad.write_text('{"not": "a checkpoint"}\n')
+    with pytest.raises(InputError) as info:
+        T.load_checkpoint(bad)
+    msg = str(info.value)
+    assert str(bad) in msg and "not a checkpoint written by contactprep train" in msg
+    assert "weights_only` set to `False`" not in msg and "\n" not in msg

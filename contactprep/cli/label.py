@@ -67,5 +67,9 @@ def command(matches, kitml_dir, amass_dir, body_models_dir, out_dir, workers, pr
     except OSError as err:  # disk full, permissions: no traceback, the message says it
         raise click.ClickException(f"cannot write into {out_dir}: {err}") from err
     click.echo(format_summary(summary))
+    if summary.errors and not (summary.labelled or summary.already):
+        # Nothing usable at all: a setup mistake (wrong --body-models, --amass), not bad files.
+        raise click.ClickException(f"no motion could be labelled ({len(summary.errors)} errors, "
+                                   "listed above and in report.jsonl)")
     if strict and summary.errors:
         click.get_current_context().exit(1)
