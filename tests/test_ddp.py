@@ -56,3 +56,33 @@ def test_two_gloo_ranks_end_with_identical_weights(tmp_path):
     lines = [json.loads(ln) for ln in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     train_steps = [r["step"] for r in lines if r["split"] == "train"]
     assert train_steps == sorted(set(train_steps)) and train_steps[-1] == 4
+
+
+def test_torchrun_console_path(tmp_path):
+    """The README's `torchrun --nproc-per-node N -m contactprep train ...`, as written (through
+    torch's launcher module, 2 CPU processes), on shards made by synth -> match -> label."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    from contactprep import label, match, synth
+
+    u = tmp_path / "u"
+    synth.make_universe(u, n_motions=16, seed=1, progress=False)
+    label.label_all(match.match_all(u / "kitml", u / "amass", progress=False), u / "kitml",
+                    u / "amass", u / "body_models", tmp_path / "shards", progress=False, quiet=True)
+    text_dir = tiny_text_encoder(tmp_path / "tinybert")
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2",
+           "--master-port", str(_free_port()), "-m", "contactprep", "train",
+           "--shards", str(tmp_path / "shards"), "--out", str(tmp_path / "run"),
+           "--max-steps", "2", "--batch-size", "2", "--device", "cpu", "--text-encoder", text_dir,
+           "--latent-dim", "16", "--ff-size", "32", "--num-layers", "1", "--num-heads", "2",
+           "--quiet"]
+    res = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    ckpt = torch.load(tmp_path / "run" / "last.pt", weights_only=True)
+    assert ckpt["step"] == 2
+    lines = [json.loads(x) for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert lines, "rank 0 wrote no metrics"
