@@ -72,7 +72,7 @@ def _read_text(path: Path) -> str:
         raise InputError(path, f"cannot read ({err.strerror or err})") from err
 
 
-_ARROW = None  # (pyarrow, pyarrow.csv, options...) once looked up; False: not installed
+_ARROW = None  # (pyarrow, pyarrow.csv, options...), built on first use (a dependency)
 # Line breaks of str.splitlines other than "\n" and "\r" (which pyarrow also breaks on).
 _ODD_BREAKS = "\x0b\x0c\x1c\x1d\x1e\x85\u2028\u2029"
 
@@ -80,21 +80,18 @@ _ODD_BREAKS = "\x0b\x0c\x1c\x1d\x1e\x85\u2028\u2029"
 def _arrow():
     global _ARROW
     if _ARROW is None:
-        try:
-            import pyarrow as pa
-            import pyarrow.csv as pacsv
-        except Exception:  # optional: absent (or broken) pyarrow means the numpy parser
-            _ARROW = False
-        else:
-            _ARROW = (pa, pacsv,
-                      pacsv.ReadOptions(use_threads=False, autogenerate_column_names=True,
-                                        block_size=1 << 22),
-                      pacsv.ParseOptions(quote_char=False, double_quote=False,
-                                         escape_char=False, newlines_in_values=False),
-                      pacsv.ConvertOptions(
-                          column_types={f"f{i}": pa.float64() for i in range(N_COLUMNS)},
-                          null_values=[], strings_can_be_null=False,
-                          quoted_strings_can_be_null=False))
+        import pyarrow as pa  # imported here: match and most stages never parse a CSV
+        import pyarrow.csv as pacsv
+
+        _ARROW = (pa, pacsv,
+                  pacsv.ReadOptions(use_threads=False, autogenerate_column_names=True,
+                                    block_size=1 << 22),
+                  pacsv.ParseOptions(quote_char=False, double_quote=False,
+                                     escape_char=False, newlines_in_values=False),
+                  pacsv.ConvertOptions(
+                      column_types={f"f{i}": pa.float64() for i in range(N_COLUMNS)},
+                      null_values=[], strings_can_be_null=False,
+                      quoted_strings_can_be_null=False))
     return _ARROW
 
 
@@ -102,13 +99,10 @@ def _read_fke_arrow(path: Path):
     """``read_fke``'s fast path: pyarrow's CSV parser (strict, single-threaded, ~1.4x numpy's
     ``loadtxt`` on these files). Float64 parsing is correctly rounded in both, so the float32
     result is bit-equal. Returns None whenever the file is not plainly valid (any parse error,
-    odd line breaks, too few rows, NaN/Inf/float32 overflow, no pyarrow): the numpy path then
+    odd line breaks, too few rows, NaN/Inf/float32 overflow): the numpy path then
     decides and words the InputError exactly as before.
     """
-    lib = _arrow()
-    if not lib:
-        return None
-    pa, pacsv, read_opts, parse_opts, convert_opts = lib
+    pa, pacsv, read_opts, parse_opts, convert_opts = _arrow()
     try:
         data = path.read_bytes()
     except OSError:
