@@ -13,6 +13,7 @@ epoch, split across DDP ranks like ``DistributedSampler``); ``Collate`` pads.
 from __future__ import annotations
 
 import logging
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from os import PathLike
@@ -155,6 +156,15 @@ def feature_stats(items: list[MotionItem]) -> tuple[torch.Tensor, torch.Tensor]:
     return mean.float(), std.float()
 
 
+def channel_mean_bce(items: list[MotionItem]) -> float:
+    """BCE (nats, mean over the 4 channels) of predicting each contact channel's frame mean
+    over ``items``: the bar a contact head has to beat (it equals the channels' entropy)."""
+    if not items:
+        return math.nan
+    p = torch.cat([it.contacts for it in items]).double().mean(0).clamp(1e-6, 1 - 1e-6)
+    return float((-(p * p.log() + (1 - p) * (1 - p).log())).mean())
+
+
 class MotionDataset(torch.utils.data.Dataset):
     """Normalised motions. Index with ``i`` (first description) or ``(i, u)`` (description
     ``u % n_texts``: the sampler's seeded random pick). Items are dicts: id, feats (T, 64)
@@ -290,5 +300,6 @@ def padding_share(lengths_per_batch) -> float:
 
 
 __all__ = ["MotionItem", "MotionData", "load_motions", "record_split", "feature_stats",
+           "channel_mean_bce",
            "MotionDataset", "BucketBatchSampler", "Collate", "to_device", "padding_share",
            "MIN_FRAMES", "MAX_FRAMES", "FPS"]

@@ -36,8 +36,8 @@ import torch
 import torch.distributed as dist
 
 from contactprep import __version__
-from contactprep.data import (BucketBatchSampler, Collate, MotionDataset, feature_stats,
-                              load_motions, to_device)
+from contactprep.data import (BucketBatchSampler, Collate, MotionDataset, channel_mean_bce,
+                              feature_stats, load_motions, to_device)
 from contactprep.features import FEATURE_LAYOUT, features_to_joints
 from contactprep.io import InputError, atomic_output
 from contactprep.model.temos import MM_PER_METRE, TemosConfig, build_model, temos_losses
@@ -306,7 +306,8 @@ def train(shards, out_dir, *, epochs=1000, max_steps=None, batch_size=32, lr=1e-
     num_heads, dropout, contact_velocity_unit). ``reference``: the TEMOS-way implementation
     (stock layers, random batches, per-step text encoding; slower, for the benchmark).
     Returns a summary dict: steps, epochs_done, best_val, last_val, interrupted, out_dir /
-    last / best paths, n_train, n_val, config, and ``model`` (the trained Temos, train mode).
+    last / best paths, n_train, n_val, config, ``model`` (the trained Temos, train mode) and
+    ``bce_baseline`` (data.channel_mean_bce of the val split; NaN without a contact head).
     """
     out_dir = Path(out_dir)
     device = resolve_device(str(device))
@@ -397,6 +398,10 @@ def train(shards, out_dir, *, epochs=1000, max_steps=None, batch_size=32, lr=1e-
         f"{'reference (TEMOS-way)' if reference else 'fast'} mode, contact head "
         f"{'on, weight %g' % contact_weight if n_contacts else 'off (plain TEMOS)'}, device {device}"
         f"{', %d processes' % world if world > 1 else ''}")
+    bce_baseline = channel_mean_bce(val_items) if n_contacts else math.nan
+    if n_contacts and val_items:
+        say(f"val contact BCE of predicting each channel's mean (the bar for bce_*): "
+            f"{bce_baseline:.4f}")
 
     # ---- loaders ---------------------------------------------------------------------
     sampler = BucketBatchSampler(train_set.lengths, batch_size, seed=seed, bucketed=not reference,
@@ -502,7 +507,8 @@ def train(shards, out_dir, *, epochs=1000, max_steps=None, batch_size=32, lr=1e-
     return {"steps": step, "epochs_done": epoch, "best_val": best_val, "last_val": val,
             "interrupted": interrupted, "out_dir": str(out_dir), "last": str(last_path),
             "best": str(best_path) if best_path.exists() else None,
-            "n_train": len(train_set), "n_val": len(val_set), "config": config, "model": model}
+            "n_train": len(train_set), "n_val": len(val_set), "config": config, "model": model,
+            "bce_baseline": bce_baseline}
 
 
 __all__ = ["train", "train_step", "validate", "load_checkpoint", "ape_root_m", "resolve_device",

@@ -133,6 +133,16 @@ def read_metrics(path, split="train"):
 
 
 # ---------------------------------------------------------------------------- data
+def test_channel_mean_bce_is_the_channels_entropy():
+    # Channel means 1/2, 1/4, 1 and 0: entropies ln 2, H(1/4), 0 and 0 (clamped at 1e-6).
+    c = torch.tensor([[1, 1, 1, 0], [0, 0, 1, 0], [1, 0, 1, 0], [0, 0, 1, 0]], dtype=torch.float32)
+    items = [D.MotionItem("a", "val", torch.zeros(2, 64), c[:2], ["x"]),
+             D.MotionItem("b", "val", torch.zeros(2, 64), c[2:], ["x"])]
+    h = -(0.25 * math.log(0.25) + 0.75 * math.log(0.75))
+    assert D.channel_mean_bce(items) == pytest.approx((math.log(2) + h) / 4, abs=1e-4)
+    assert math.isnan(D.channel_mean_bce([]))
+
+
 def test_synthetic_walk_is_planted():
     j, c = make_motion("walk", 300, np.random.default_rng(0))
     feet = j[:, [14, 19, 15, 20]]  # (T, 4, 3)
@@ -390,11 +400,38 @@ def test_it_learns(text_dir, tmp_path):
     assert last["recon_text"] < 0.5 * first["recon_text"]
     assert last["recon_motion"] < 0.5 * first["recon_motion"]
     # BCE below predicting each channel's mean (its entropy) on the val set.
-    data = D.load_motions(recs, manifest={})
-    c = torch.cat([it.contacts for it in data.splits["val"]])
-    p = c.mean(0).clamp(1e-6, 1 - 1e-6)
-    entropy = float((-(p * p.log() + (1 - p) * (1 - p).log())).mean())
+    entropy = D.channel_mean_bce(D.load_motions(recs, manifest={}).splits["val"])
     assert last["bce_text"] < entropy and last["bce_motion"] < entropy
+
+
+def test_it_learns_on_synth_shards(tmp_path):
+    """Issue #4 §7 on the pipeline's own data: synth -> match -> label -> train, the default
+    (MiniLM) text encoder, a 1-layer model, 60 epochs on 1 thread (~20 s).
+
+    The contact weight is 0.1, not the report's 1e-6. At 1e-6 the contact terms are about a
+    millionth of the loss: they never shape the decoder, and after a run this short the
+    contact BCE sits at the channel-mean bar (median of 3 seeds 0.57 against 0.563, with
+    recon the same as with weight 0). benchmarks/contact_weight.py has the sweep
+    (BENCHMARKS.md); at 0.1 the recon still falls to about 0.47x (motion) and 0.64x (text)."""
+    from contactprep import label, match, synth
+
+    u = tmp_path / "u"
+    synth.make_universe(u, n_motions=128, seed=0, progress=False)
+    shards_dir = tmp_path / "shards"
+    label.label_all(match.match_all(u / "kitml", u / "amass", progress=False), u / "kitml",
+                    u / "amass", u / "body_models", shards_dir, progress=False, quiet=True)
+    res = T.train(shards_dir, tmp_path / "run", epochs=60, batch_size=16, lr=1e-3,
+                  contact_weight=0.1, seed=0, device="cpu", quiet=True, log_every=1000,
+                  model_config={**TINY, "latent_dim": 48, "ff_size": 96, "dropout": 0.0})
+    val = read_metrics(tmp_path / "run" / "metrics.jsonl", "val")
+    first, last = val[0], val[-1]
+    assert last["recon_motion"] < 0.55 * first["recon_motion"]
+    assert last["recon_text"] < 0.75 * first["recon_text"]
+    baseline = res["bce_baseline"]
+    assert baseline == pytest.approx(D.channel_mean_bce(D.load_motions(shards_dir).splits["val"]))
+    assert f"{baseline:.4f}" in (tmp_path / "run" / "train.log").read_text()
+    # Measured over 3 seeds: 0.12-0.14 below the bar for both branches.
+    assert last["bce_text"] < baseline - 0.06 and last["bce_motion"] < baseline - 0.06
 
 
 def test_resume_without_a_checkpoint_says_it_starts_anew(records, text_dir, tmp_path, capsys):

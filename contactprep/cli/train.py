@@ -31,7 +31,9 @@ def _open_source(path):
 @click.option("--batch-size", default=32, type=click.IntRange(min=1), help="Batch size per process.")
 @click.option("--lr", default=1e-4, type=float, help="AdamW learning rate.")
 @click.option("--contact-weight", default=1e-6, type=click.FloatRange(min=0),
-              help="Weight of the 4 contact terms; 0 trains plain TEMOS (64 outputs).")
+              help="Weight of the 4 contact terms (1e-6: the report's; it leaves the motion "
+                   "as plain TEMOS learns it, 1e-2 reduces foot sliding: README); 0 trains "
+                   "plain TEMOS (64 outputs).")
 @click.option("--contact-velocity-unit", default="m/s", type=click.Choice(["m/s", "mm/frame"]),
               help="Units of the foot velocity in the contact term (see model/temos.py).")
 @click.option("--seed", default=0, type=int, help="Seed: same seed + data on CPU -> same curve.")
