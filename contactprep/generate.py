@@ -4,9 +4,9 @@
 (text, sample) pairs; ``write_generations`` writes, per text and sample,
 ``NNN_sK.joints.npy`` (T, 21, 3) float32 MMM millimetres y up (like KIT-ML's files, at
 12.5 fps), ``NNN_sK.contacts.npy`` (T, 4) float32 probabilities in FOOT_JOINTS order
-(LMrot, RMrot, LF, RF) when the model predicts contacts, and ``NNN_sK.mp4`` (when
-matplotlib finds ffmpeg) or ``.gif`` (Pillow) with the feet coloured by predicted contact
-and the floor drawn; ``index.json`` lists what was written. A seed makes a run repeatable
+(LMrot, RMrot, LF, RF) when the model predicts contacts, and ``NNN_sK.mp4`` (when ffmpeg
+is found: on PATH or from ``pip install contactprep[mp4]``) or ``.gif`` (Pillow) with the
+feet coloured by predicted contact and the floor drawn; ``index.json`` lists what was written. A seed makes a run repeatable
 (same seed, texts, lengths, samples and batch size -> the same motions).
 """
 from __future__ import annotations
@@ -89,11 +89,30 @@ def _atomic_save_npy(path: Path, arr: np.ndarray) -> None:
         np.save(fh, arr, allow_pickle=False)
 
 
-def animation_format() -> str:
-    """'mp4' when matplotlib can find ffmpeg, else 'gif'."""
+def ffmpeg_available() -> bool:
+    """Whether matplotlib can write MP4: ffmpeg on PATH (or in matplotlib's
+    ``animation.ffmpeg_path``), else the binary of the optional ``imageio-ffmpeg`` package
+    (``pip install contactprep[mp4]``), which is then handed to matplotlib."""
+    import matplotlib
     from matplotlib import animation
 
-    return "mp4" if animation.FFMpegWriter.isAvailable() else "gif"
+    if animation.FFMpegWriter.isAvailable():
+        return True
+    try:
+        import imageio_ffmpeg
+    except ImportError:
+        return False
+    try:
+        exe = imageio_ffmpeg.get_ffmpeg_exe()
+    except RuntimeError:  # the package is there but has no binary for this platform
+        return False
+    matplotlib.rcParams["animation.ffmpeg_path"] = exe
+    return animation.FFMpegWriter.isAvailable()
+
+
+def animation_format() -> str:
+    """'mp4' when ffmpeg is available (``ffmpeg_available``), else 'gif'."""
+    return "mp4" if ffmpeg_available() else "gif"
 
 
 def animate_skeleton(joints_mm, contact_prob, path, fps=GENERATED_FPS, title=None,
@@ -122,6 +141,9 @@ def animate_skeleton(joints_mm, contact_prob, path, fps=GENERATED_FPS, title=Non
     suffix = path.suffix.lower()
     if suffix not in (".mp4", ".gif"):
         raise ValueError(f"animation path must end in .mp4 or .gif: {path}")
+    if suffix == ".mp4" and not ffmpeg_available():
+        raise RuntimeError(f"cannot write {path}: MP4 needs ffmpeg (install it, or "
+                           "`pip install contactprep[mp4]`); a .gif path needs nothing more")
 
     # Plot z up without mirroring: MMM (x, y, z) -> (x, -z, y), the inverse of skeletons'
     # SMPL -> MMM axis change.
@@ -243,4 +265,4 @@ def generate_from_checkpoint(checkpoint, texts, out_dir, *, samples=3, frames=No
 
 
 __all__ = ["generate_motions", "write_generations", "animate_skeleton", "animation_format",
-           "frames_for", "read_texts", "generate_from_checkpoint"]
+           "ffmpeg_available", "frames_for", "read_texts", "generate_from_checkpoint"]

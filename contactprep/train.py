@@ -141,10 +141,9 @@ class MetricsLog:
             self.path.unlink()
         try:
             from torch.utils.tensorboard import SummaryWriter
-
-            self.tb = SummaryWriter(str(out_dir / "tensorboard"))
-        except Exception:  # tensorboard not installed: JSON Lines only
-            self.tb = None
+        except ImportError:  # the tensorboard package is optional: JSON Lines only
+            return
+        self.tb = SummaryWriter(str(out_dir / "tensorboard"))
 
     def write(self, record: dict) -> None:
         if not self.enabled:
@@ -420,6 +419,8 @@ def train(shards, out_dir, *, epochs=1000, max_steps=None, batch_size=32, lr=1e-
     total_steps = epochs * steps_per_epoch if max_steps is None else min(max_steps, epochs * steps_per_epoch)
 
     metrics = MetricsLog(out_dir, keep_until_step=step if ckpt is not None else None, enabled=main)
+    say(f"metrics: {metrics.path}" + (f" and TensorBoard {out_dir / 'tensorboard'}" if metrics.tb
+                                       else " (TensorBoard: pip install tensorboard)"))
     data_counts = {"train": len(train_set), "val": len(val_set), "skipped": dict(data.skipped)}
 
     def checkpoint(path, val, interrupted=False):

@@ -1,5 +1,6 @@
 """Generation: shapes, seeding, files, index, animation."""
 import json
+import sys
 
 import numpy as np
 import pytest
@@ -102,6 +103,33 @@ def test_animate_skeleton_gif(tmp_path):
         G.animate_skeleton(j, probs[:2], tmp_path / "bad.gif")
     with pytest.raises(ValueError):
         G.animate_skeleton(j, probs, tmp_path / "bad.avi")
+
+
+def test_animate_skeleton_mp4(tmp_path):
+    """MP4 through matplotlib's ffmpeg writer; ffmpeg comes from imageio-ffmpeg (the [mp4]
+    and [test] extras) when none is installed. The decoded file has one frame per pose."""
+    imageio_ffmpeg = pytest.importorskip("imageio_ffmpeg")
+    assert G.ffmpeg_available() and G.animation_format() == "mp4"
+    j = np.zeros((6, 21, 3))
+    j[..., 1] = np.linspace(0, 1600, 21)
+    j[..., 2] += 30 * np.arange(6)[:, None]
+    path = G.animate_skeleton(j, np.ones((6, 4)), tmp_path / "walk.mp4", fps=12.5)
+    assert path.read_bytes()[4:8] == b"ftyp"  # an MP4 container
+    n_frames, seconds = imageio_ffmpeg.count_frames_and_secs(str(path))
+    assert n_frames == 6 and seconds == pytest.approx(6 / 12.5, abs=0.05)
+    assert not list(tmp_path.glob(".*tmp*"))  # written under a temporary name, then renamed
+
+
+def test_mp4_without_ffmpeg_says_what_to_install(tmp_path, monkeypatch):
+    from matplotlib import animation
+
+    monkeypatch.setattr(animation.FFMpegWriter, "isAvailable", classmethod(lambda cls: False))
+    monkeypatch.setitem(sys.modules, "imageio_ffmpeg", None)  # import fails
+    assert G.animation_format() == "gif"
+    j = np.zeros((2, 21, 3))
+    with pytest.raises(RuntimeError, match=r"MP4 needs ffmpeg .*contactprep\[mp4\]"):
+        G.animate_skeleton(j, None, tmp_path / "x.mp4")
+    assert not (tmp_path / "x.mp4").exists()
 
 
 def test_read_texts(tmp_path):

@@ -339,6 +339,36 @@ def test_plain_temos_when_contact_weight_zero(records, text_dir, tmp_path):
     assert "bce_text" not in rec and "recon_text" in rec
 
 
+def test_tensorboard_scalars_match_metrics_jsonl(records, text_dir, tmp_path):
+    """With tensorboard installed (the [tensorboard] and [test] extras) every numeric field
+    of metrics.jsonl is also a TensorBoard scalar "<split>/<name>" at its step."""
+    pytest.importorskip("tensorboard")
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    run(records, tmp_path / "tb", text_dir, max_steps=3)
+    assert "and TensorBoard" in (tmp_path / "tb" / "train.log").read_text()
+    acc = EventAccumulator(str(tmp_path / "tb" / "tensorboard"))
+    acc.Reload()
+    rows = [json.loads(ln) for ln in (tmp_path / "tb" / "metrics.jsonl").read_text().splitlines()]
+    assert {r["split"] for r in rows} == {"train", "val"}
+    for r in rows:
+        for k, v in r.items():
+            if k in ("split", "step", "epoch") or not isinstance(v, (int, float)):
+                continue
+            events = {e.step: e.value for e in acc.Scalars(f"{r['split']}/{k}")}
+            assert events[r["step"]] == pytest.approx(v, rel=1e-6)  # stored as float32
+
+
+def test_without_tensorboard_the_log_says_how_to_get_it(records, text_dir, tmp_path, monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "torch.utils.tensorboard", None)  # import fails
+    run(records, tmp_path / "notb", text_dir, max_steps=1)
+    assert "(TensorBoard: pip install tensorboard)" in (tmp_path / "notb" / "train.log").read_text()
+    assert not (tmp_path / "notb" / "tensorboard").exists()
+    assert (tmp_path / "notb" / "metrics.jsonl").stat().st_size > 0
+
+
 def test_interrupt_writes_checkpoint_and_resumes(records, text_dir, tmp_path, monkeypatch):
     calls = {"n": 0}
     real = T.train_step
