@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import click
 
+from contactprep.cli._options import KITML_HELP, input_folder
 from contactprep.io import InputError
 
 
@@ -18,16 +19,11 @@ def _part(ctx, param, value):
 @click.command("label", context_settings={"show_default": True})
 @click.option("--matches", required=True, type=click.Path(exists=True, dir_okay=False),
               help="Match table written by `contactprep match`.")
-@click.option("--kitml", "kitml_dir", required=True,
-              type=click.Path(exists=True, file_okay=False, dir_okay=True),
-              help="KIT-ML folder (XXXXX_fke.csv, _meta.json, _annotations.json).")
-@click.option("--amass", "amass_dir", required=True,
-              type=click.Path(exists=True, file_okay=False, dir_okay=True),
-              help="AMASS root the match table's paths are relative to.")
-@click.option("--body-models", "body_models_dir", required=True,
-              type=click.Path(exists=True, file_okay=False, dir_okay=True),
-              help="Folder with smplh/{male,female,neutral}/model.npz (AMASS layout) or "
-                   "smplh/SMPLH_{MALE,FEMALE,NEUTRAL}.npz.")
+@input_folder("--kitml", "kitml_dir", KITML_HELP)
+@input_folder("--amass", "amass_dir", "AMASS root the match table's paths are relative to.")
+@input_folder("--body-models", "body_models_dir",
+              "Folder with smplh/{male,female,neutral}/model.npz (AMASS layout) or "
+              "smplh/SMPLH_{MALE,FEMALE,NEUTRAL}.npz.")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False),
               help="Shard folder (created): shard-*.h5, index.json, report.jsonl.")
 @click.option("--workers", default=1, type=click.IntRange(min=1),

@@ -3,16 +3,13 @@ from __future__ import annotations
 
 import click
 
+from contactprep.cli._options import KITML_HELP, input_folder
 from contactprep.io import InputError
 
 
 @click.command("match", context_settings={"show_default": True})
-@click.option("--kitml", "kitml_dir", required=True,
-              type=click.Path(exists=True, file_okay=False, dir_okay=True),
-              help="KIT-ML folder (XXXXX_fke.csv, _meta.json, _annotations.json).")
-@click.option("--amass", "amass_dir", required=True,
-              type=click.Path(exists=True, file_okay=False, dir_okay=True),
-              help="AMASS root holding KIT/, CMU/, EKUT/ (SMPL+H G release).")
+@input_folder("--kitml", "kitml_dir", KITML_HELP)
+@input_folder("--amass", "amass_dir", "AMASS root holding KIT/, CMU/, EKUT/ (SMPL+H G release).")
 @click.option("--manifest", type=click.Path(exists=True, dir_okay=False), default=None,
               help="Own KIT-ML -> AMASS table (data_manifest/README.md format) "
                    "instead of the bundled one.")

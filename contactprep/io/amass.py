@@ -144,11 +144,16 @@ def _check_sizes(zf: zipfile.ZipFile, path: Path, key: str, zinfo: zipfile.ZipIn
                                f"{zinfo.compress_size} compressed (deflate cannot): corrupt")
 
 
+def _entry(zf: zipfile.ZipFile, path: Path, key: str) -> zipfile.ZipInfo:
+    """The zip entry of array ``key``, its sizes checked (KeyError when it is missing)."""
+    zinfo = zf.getinfo(f"{key}.npy")
+    _check_sizes(zf, path, key, zinfo)
+    return zinfo
+
+
 def _member_header(zf: zipfile.ZipFile, path: Path, key: str) -> _Member:
-    name = f"{key}.npy"
     try:
-        zinfo = zf.getinfo(name)
-        _check_sizes(zf, path, key, zinfo)
+        zinfo = _entry(zf, path, key)
         with zf.open(zinfo) as fh:
             return _header(fh, path, key, zinfo)
     except InputError:
@@ -209,10 +214,8 @@ def _read_stored(zf: zipfile.ZipFile, path: Path, key: str, zinfo: zipfile.ZipIn
 
 def _read_member(zf: zipfile.ZipFile, path: Path, key: str) -> np.ndarray:
     """Read one array (header checked first, so a lying header allocates nothing)."""
-    name = f"{key}.npy"
     try:
-        zinfo = zf.getinfo(name)
-        _check_sizes(zf, path, key, zinfo)
+        zinfo = _entry(zf, path, key)
         arr = _read_stored(zf, path, key, zinfo)
         if arr is not None:
             return arr
@@ -232,10 +235,8 @@ def _read_member(zf: zipfile.ZipFile, path: Path, key: str) -> np.ndarray:
 
 def _stream_finite(zf: zipfile.ZipFile, path: Path, key: str) -> None:
     """Check every value of a float array is finite, reading it in bounded chunks."""
-    name = f"{key}.npy"
     try:
-        zinfo = zf.getinfo(name)
-        _check_sizes(zf, path, key, zinfo)
+        zinfo = _entry(zf, path, key)
         with zf.open(zinfo) as fh:
             m = _header(fh, path, key, zinfo)
             step = max(m.dtype.itemsize, _CHUNK_BYTES // m.dtype.itemsize * m.dtype.itemsize)
