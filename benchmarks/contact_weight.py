@@ -8,15 +8,18 @@ Two runs go side by side (one per core). Printed per weight, medians over the se
 
 - val recon (text / motion branch, SmoothL1 on normalised features) at the last epoch,
 - val contact BCE (text / motion) and the BCE of predicting each channel's mean,
+- ``vel``: the velocity term of the motion branch (m/s, contact-weighted decoded foot speed),
+- ``contact_share``: weight x (the 4 contact terms) / (the 2 recon terms) at the last epoch,
+  i.e. how large the contact loss is next to TEMOS's own,
 - CWV (mean over the 4 foot joints, m/s; lower = less foot sliding) and APE / AVE of
   the root joint (m), all of generated motions against the validation set.
 
 The report chose its weight (1e-6) "so that original loss and contact loss have the same
-order of magnitude" in its own units; this sweep shows where that holds in ours (velocity in
-m/s): the contact terms only shape the motion from about 1e-2 up.
+order of magnitude" in its own units; ``contact_share`` shows where that holds in ours
+(velocity in m/s), and the other columns what each weight does to the motion.
 
     python benchmarks/contact_weight.py              # 6 weights x 3 seeds, ~5 minutes
-    python benchmarks/contact_weight.py --quick      # 2 weights x 1 seed, 10 epochs
+    python benchmarks/contact_weight.py --quick      # 2 weights x 1 seed, 10 epochs, 48 motions
 """
 from __future__ import annotations
 
@@ -63,7 +66,10 @@ def one_run(shards: str, out: str, weight: float, seed: int, epochs: int) -> dic
                                       progress=False)["ii"]
     row = {k: val[-1].get(k, float("nan")) for k in
            ("recon_text", "recon_motion", "bce_text", "bce_motion")}
+    contact = sum(val[-1].get(k, 0.0) for k in ("bce_text", "vel_text", "bce_motion", "vel_motion"))
     row.update(recon_text_0=val[0]["recon_text"], recon_motion_0=val[0]["recon_motion"],
+               vel=val[-1].get("vel_motion", float("nan")),
+               contact_share=weight * contact / (row["recon_text"] + row["recon_motion"]),
                cwv=statistics.fmean(ev["CWV"]), ape_root=ev["APE_root"], ave_root=ev["AVE_root"],
                train_s=seconds)
     return row
@@ -76,7 +82,8 @@ def main(argv=None) -> int:
     ap.add_argument("--motions", type=int, default=128)
     ap.add_argument("--epochs", type=int, default=60)
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--quick", action="store_true", help="weights 0,1e-1, seed 0, 10 epochs")
+    ap.add_argument("--quick", action="store_true",
+                    help="a smoke run: weights 0,1e-1, seed 0, 10 epochs, 48 motions")
     a = ap.parse_args(argv)
     if a.quick:
         a.weights, a.seeds, a.epochs, a.motions = "0,1e-1", "0", 10, 48
@@ -103,12 +110,13 @@ def main(argv=None) -> int:
     print(f"{a.epochs} epochs, seeds {a.seeds}, medians; val contact BCE of the channel means: "
           f"{baseline:.3f}; val recon at epoch 0: text {med(weights[0], 'recon_text_0'):.3f}, "
           f"motion {med(weights[0], 'recon_motion_0'):.3f}")
-    cols = ("recon_text", "recon_motion", "bce_text", "bce_motion", "cwv", "ape_root", "ave_root",
-            "train_s")
+    cols = ("recon_text", "recon_motion", "bce_text", "bce_motion", "vel", "contact_share", "cwv",
+            "ape_root", "ave_root", "train_s")
     print("| weight | " + " | ".join(cols) + " |")
     print("|---" * (len(cols) + 1) + "|")
     for w in weights:
-        cells = (f"{med(w, c):.0f}" if c == "train_s" else f"{med(w, c):.3f}" for c in cols)
+        fmt = {"train_s": "{:.0f}", "contact_share": "{:.2g}"}
+        cells = (fmt.get(c, "{:.3f}").format(med(w, c)) for c in cols)
         print(f"| {w:g} | " + " | ".join(cells) + " |")
     print("per seed (" + ", ".join(map(str, seeds)) + "):")
     for w in weights:

@@ -59,18 +59,22 @@ def run_epoch(mode, items, device, warmup):
     def step(batch):
         return train_step(model, to_device(batch, device), opt, contact_weight=1e-6, device=device)
 
+    # Warm-up on epoch 0's first batches (at most one epoch of them); the timed pass is all
+    # of epoch 1.
     it = iter(loader)
-    for _ in range(warmup):
+    for _ in range(min(warmup, sampler.batches_per_epoch())):
         step(next(it))
     sync()
     if device.type == "cuda":
         torch.cuda.reset_peak_memory_stats(device)
     sampler.set_epoch(1)
     t0 = time.perf_counter()
-    n = 0
+    n, losses = 0, None
     for batch in loader:
         losses = step(batch)
         n += 1
+    if losses is None:
+        raise SystemExit(f"{mode}: no batches (fewer than {BATCH} motions?)")
     float(losses["total"])
     sync()
     seconds = time.perf_counter() - t0

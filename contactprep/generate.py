@@ -6,8 +6,9 @@
 12.5 fps), ``NNN_sK.contacts.npy`` (T, 4) float32 probabilities in FOOT_JOINTS order
 (LMrot, RMrot, LF, RF) when the model predicts contacts, and ``NNN_sK.mp4`` (when ffmpeg
 is found: on PATH or from ``pip install contactprep[mp4]``) or ``.gif`` (Pillow) with the
-feet coloured by predicted contact and the floor drawn; ``index.json`` lists what was written. A seed makes a run repeatable
-(same seed, texts, lengths, samples and batch size -> the same motions).
+feet coloured by predicted contact and the floor drawn; ``index.json`` lists what was
+written. A seed makes a run repeatable (same seed, texts, lengths, samples and batch size ->
+the same motions).
 """
 from __future__ import annotations
 

@@ -128,6 +128,7 @@ class MetricsLog:
         self.path = out_dir / "metrics.jsonl"
         self.enabled = enabled
         self.tb = None
+        self.tb_problem = None
         if not enabled:
             return
         if keep_until_step is not None and self.path.exists():
@@ -139,9 +140,13 @@ class MetricsLog:
             os.replace(tmp, self.path)
         elif keep_until_step is None and self.path.exists():
             self.path.unlink()
+        self.tb_problem = "pip install tensorboard"
         try:
             from torch.utils.tensorboard import SummaryWriter
         except ImportError:  # the tensorboard package is optional: JSON Lines only
+            return
+        except Exception as err:  # installed but broken (e.g. a protobuf mismatch): say why
+            self.tb_problem = f"installed but failed to import: {type(err).__name__}: {err}"
             return
         self.tb = SummaryWriter(str(out_dir / "tensorboard"))
 
@@ -420,7 +425,7 @@ def train(shards, out_dir, *, epochs=1000, max_steps=None, batch_size=32, lr=1e-
 
     metrics = MetricsLog(out_dir, keep_until_step=step if ckpt is not None else None, enabled=main)
     say(f"metrics: {metrics.path}" + (f" and TensorBoard {out_dir / 'tensorboard'}" if metrics.tb
-                                       else " (TensorBoard: pip install tensorboard)"))
+                                       else f" (TensorBoard: {metrics.tb_problem})"))
     data_counts = {"train": len(train_set), "val": len(val_set), "skipped": dict(data.skipped)}
 
     def checkpoint(path, val, interrupted=False):

@@ -105,10 +105,15 @@ def test_animate_skeleton_gif(tmp_path):
         G.animate_skeleton(j, probs, tmp_path / "bad.avi")
 
 
-def test_animate_skeleton_mp4(tmp_path):
+def test_animate_skeleton_mp4(tmp_path, monkeypatch):
     """MP4 through matplotlib's ffmpeg writer; ffmpeg comes from imageio-ffmpeg (the [mp4]
     and [test] extras) when none is installed. The decoded file has one frame per pose."""
-    imageio_ffmpeg = pytest.importorskip("imageio_ffmpeg")
+    import matplotlib
+
+    imageio_ffmpeg = pytest.importorskip("imageio_ffmpeg")  # in [test]: also counts frames
+    # ffmpeg_available may point matplotlib at imageio-ffmpeg's binary: undone after the test.
+    monkeypatch.setitem(matplotlib.rcParams, "animation.ffmpeg_path",
+                        matplotlib.rcParams["animation.ffmpeg_path"])
     assert G.ffmpeg_available() and G.animation_format() == "mp4"
     j = np.zeros((6, 21, 3))
     j[..., 1] = np.linspace(0, 1600, 21)

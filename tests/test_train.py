@@ -369,6 +369,23 @@ def test_without_tensorboard_the_log_says_how_to_get_it(records, text_dir, tmp_p
     assert (tmp_path / "notb" / "metrics.jsonl").stat().st_size > 0
 
 
+def test_a_broken_tensorboard_install_does_not_stop_training(records, text_dir, tmp_path,
+                                                             monkeypatch):
+    import builtins
+
+    real_import = builtins.__import__
+
+    def fake_import(name, *args, **kwargs):
+        if name == "torch.utils.tensorboard":
+            raise TypeError("Descriptors cannot be created directly")  # protobuf mismatch
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", fake_import)
+    run(records, tmp_path / "bad", text_dir, max_steps=1)
+    assert ("(TensorBoard: installed but failed to import: TypeError: Descriptors cannot be "
+            "created directly)") in (tmp_path / "bad" / "train.log").read_text()
+
+
 def test_interrupt_writes_checkpoint_and_resumes(records, text_dir, tmp_path, monkeypatch):
     calls = {"n": 0}
     real = T.train_step
@@ -436,7 +453,8 @@ def test_it_learns(text_dir, tmp_path):
 
 def test_it_learns_on_synth_shards(tmp_path):
     """Issue #4 §7 on the pipeline's own data: synth -> match -> label -> train, the default
-    (MiniLM) text encoder, a 1-layer model, 60 epochs on 1 thread (~20 s).
+    (MiniLM) text encoder, a 1-layer model, 60 epochs on 1 thread (~45 s in all, 20 s of it
+    training).
 
     The contact weight is 0.1, not the report's 1e-6. At 1e-6 the contact terms are about a
     millionth of the loss: they never shape the decoder, and after a run this short the

@@ -6,7 +6,7 @@ import click
 KITML_HELP = "KIT-ML folder (XXXXX_fke.csv, _meta.json, _annotations.json)."
 
 
-def input_folder(flag: str, dest: str, help: str):
+def input_folder(flag: str, dest: str, text: str):
     """A required option naming an existing folder (Click refuses a file or a missing path)."""
-    return click.option(flag, dest, required=True, help=help,
+    return click.option(flag, dest, required=True, help=text,
                         type=click.Path(exists=True, file_okay=False, dir_okay=True))

@@ -71,12 +71,11 @@ walks: BCE 2.4 vs 0.65 for predicting the channel means; 0.36 in m/s, and 0.22 i
 In m/s the velocity term still wins where a foot moves faster than ~1 m/s (not a contact by
 HuMoR's 0.5 m/s rule either). The term's pull on the motion itself is
 ``contact_weight * sigmoid(c)`` times the velocity gradient; ``contact_weight = 1e-6`` is
-the report's, and in these units it does not reach the motion at all: the contact terms are
-about a millionth of the loss, and runs with 0 and 1e-6 give the same recon and CWV
-(``benchmarks/contact_weight.py`` on synthetic shards, BENCHMARKS.md). The report's own rule,
-both losses "of the same order of magnitude", points to 1e-2..1e-1 here: 1e-2 lowered CWV by
-a third with APE unchanged; 1e-1 by 88%, but by slowing the whole body (APE/AVE of the root
-+40%/+70%).
+the report's. In these units the contact terms are then about 4e-6 of the loss, and runs with
+0 and 1e-6 give the same recon and CWV within seed noise (``benchmarks/contact_weight.py`` on
+synthetic shards, BENCHMARKS.md). There, 1e-2 (contact terms ~3% of recon) lowered CWV by a
+third with APE unchanged; 1e-1 (19%, closer to the report's rule of "the same order of
+magnitude") by 88%, but by slowing the whole body (APE/AVE of the root +40%/+70%).
 
 Generation API (evaluate / generate use it)::
 
