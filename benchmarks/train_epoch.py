@@ -10,7 +10,7 @@ so their ratio is side by side; the report's 37 s is from other hardware and is 
 for orientation. Peak GPU memory per mode from ``torch.cuda.max_memory_allocated``.
 
     python benchmarks/train_epoch.py                         # cuda when available, else cpu
-    python benchmarks/train_epoch.py --device cpu --motions 48 --warmup 1   # a smoke run
+    python benchmarks/train_epoch.py --device cpu --motions 16 --warmup 1 --tiny   # smoke run
 """
 from __future__ import annotations
 
@@ -26,7 +26,10 @@ BATCH = 16
 SEED = 1234
 
 
-def run_epoch(mode, items, device, warmup):
+TINY = {"latent_dim": 32, "ff_size": 64, "num_layers": 1, "num_heads": 2}  # --tiny: smoke runs
+
+
+def run_epoch(mode, items, device, warmup, model_config=None):
     """Seconds of one epoch and the peak memory (MB; CUDA only) of one mode."""
     import torch
 
@@ -42,7 +45,8 @@ def run_epoch(mode, items, device, warmup):
     if not reference:
         text.precompute(ds.all_texts())
         text.release()
-    model = build_model(TemosConfig(text_hidden=text.hidden_size, reference=reference))
+    model = build_model(TemosConfig(**(model_config or {}), text_hidden=text.hidden_size,
+                                    reference=reference))
     model.attach_text_model(text)
     model.to(device).train()
     opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
@@ -88,6 +92,8 @@ def main(argv=None) -> int:
     ap.add_argument("--motions", type=int, default=1589)
     ap.add_argument("--warmup", type=int, default=5)
     ap.add_argument("--modes", default="fast,reference")
+    ap.add_argument("--tiny", action="store_true",
+                    help="a 1-layer width-32 model instead of the full size (smoke runs only)")
     a = ap.parse_args(argv)
 
     import torch
@@ -101,11 +107,11 @@ def main(argv=None) -> int:
     items = make_items(a.motions, SEED)
     name = torch.cuda.get_device_name(device) if device.type == "cuda" else "cpu"
     print(f"one epoch: {a.motions} motions, batch {BATCH}, lengths U(20, 200) @ 12.5 fps, "
-          f"full-size TEMOS + contact head, {a.warmup} warm-up steps; device {name}, "
-          f"torch {torch.__version__}")
+          f"{'TINY' if a.tiny else 'full-size'} TEMOS + contact head, {a.warmup} warm-up steps; "
+          f"device {name}, torch {torch.__version__}")
     results = {}
     for mode in a.modes.split(","):
-        seconds, steps, peak = run_epoch(mode, items, device, a.warmup)
+        seconds, steps, peak = run_epoch(mode, items, device, a.warmup, TINY if a.tiny else None)
         results[mode] = seconds
         mem = f", peak GPU memory {peak:.0f} MB" if device.type == "cuda" else ""
         print(f"({'a' if mode == 'fast' else 'b'}) {mode:<9} epoch {seconds:8.2f} s, {steps} steps, "

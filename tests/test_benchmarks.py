@@ -1,0 +1,49 @@
+"""The benchmark scripts of this session's sections in BENCHMARKS.md run, in their smallest
+settings, and print what their sections quote (a figure per line, the closing key=value).
+
+Timing and quality figures themselves are not asserted here: they come from full runs on
+a stated machine (BENCHMARKS.md). These runs keep the scripts from rotting."""
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def run_script(name, *args, timeout=300):
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    res = subprocess.run([sys.executable, str(ROOT / "benchmarks" / name), *args], cwd=ROOT,
+                         env=env, capture_output=True, text=True, timeout=timeout)
+    assert res.returncode == 0, res.stdout + res.stderr
+    return res.stdout
+
+
+def test_contact_weight_quick():
+    out = run_script("contact_weight.py", "--quick")
+    rows = {m.group(1): m.group(2).split(" | ") for m in
+            re.finditer(r"^\| ([0-9.e-]+) \| (.*) \|$", out, re.M)}
+    assert set(rows) == {"0", "0.1"}
+    header = re.search(r"^\| weight \| (.*) \|$", out, re.M).group(1).split(" | ")
+    zero, weighted = dict(zip(header, rows["0"])), dict(zip(header, rows["0.1"]))
+    assert zero["bce_text"] == "nan" and zero["contact_share"] == "0"  # plain TEMOS
+    assert 0 < float(weighted["bce_motion"]) < 1 and float(weighted["contact_share"]) > 0
+    bar = float(re.search(r"channel means: ([0-9.]+)", out).group(1))
+    assert 0.3 < bar < 0.7  # ln 2 is the most a channel can cost
+
+
+def test_pipeline_timings_quick():
+    out = run_script("pipeline_timings.py", "--quick")
+    for stage in ("synth --motions 100", "match, 107 ids, NaN/Inf scan",
+                  "match, 107 ids, --header-only", "demo --quick"):
+        assert re.search(rf"^{re.escape(stage)}.* median +[0-9.]+ s wall", out, re.M), out
+
+
+def test_train_epoch_cpu_smoke():
+    out = run_script("train_epoch.py", "--device", "cpu", "--motions", "16", "--warmup", "1",
+                     "--tiny")
+    assert re.search(r"^\(a\) fast +epoch +[0-9.]+ s, 1 steps", out, re.M), out
+    assert re.search(r"^\(b\) reference +epoch +[0-9.]+ s, 1 steps", out, re.M), out
+    assert re.search(r"^speed-up \(a\)/\(b\): [0-9.]+x$", out, re.M)
+    assert re.search(r"^train_epoch_s=[0-9.]+$", out, re.M)
