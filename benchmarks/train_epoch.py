@@ -82,7 +82,8 @@ def run_epoch(mode, items, device, warmup, model_config=None):
     float(losses["total"])
     sync()
     seconds = time.perf_counter() - t0
-    peak = torch.cuda.max_memory_allocated(device) / 2**20 if device.type == "cuda" else float("nan")
+    cuda = device.type == "cuda"
+    peak = torch.cuda.max_memory_allocated(device) / 2**20 if cuda else float("nan")
     return seconds, n, peak
 
 
@@ -114,7 +115,8 @@ def main(argv=None) -> int:
         seconds, steps, peak = run_epoch(mode, items, device, a.warmup, TINY if a.tiny else None)
         results[mode] = seconds
         mem = f", peak GPU memory {peak:.0f} MB" if device.type == "cuda" else ""
-        print(f"({'a' if mode == 'fast' else 'b'}) {mode:<9} epoch {seconds:8.2f} s, {steps} steps, "
+        tag = "a" if mode == "fast" else "b"
+        print(f"({tag}) {mode:<9} epoch {seconds:8.2f} s, {steps} steps, "
               f"{a.motions / seconds:8.1f} samples/s{mem}")
     if "fast" in results and "reference" in results:
         print(f"speed-up (a)/(b): {results['reference'] / results['fast']:.2f}x")

@@ -26,7 +26,8 @@ def test_contact_weight_quick():
             re.finditer(r"^\| ([0-9.e-]+) \| (.*) \|$", out, re.M)}
     assert set(rows) == {"0", "0.1"}
     header = re.search(r"^\| weight \| (.*) \|$", out, re.M).group(1).split(" | ")
-    zero, weighted = dict(zip(header, rows["0"])), dict(zip(header, rows["0.1"]))
+    zero = dict(zip(header, rows["0"], strict=True))
+    weighted = dict(zip(header, rows["0.1"], strict=True))
     assert zero["bce_text"] == "nan" and zero["contact_share"] == "0"  # plain TEMOS
     assert 0 < float(weighted["bce_motion"]) < 1 and float(weighted["contact_share"]) > 0
     bar = float(re.search(r"channel means: ([0-9.]+)", out).group(1))
