@@ -49,7 +49,14 @@ CHECKPOINT_FORMAT = "contactprep-temos-v1"
 # Model settings a resumed run must share with its checkpoint.
 _RESUME_MUST_MATCH = ("nfeats", "n_contacts", "latent_dim", "ff_size", "num_layers", "num_heads",
                       "dropout", "activation", "text_hidden", "text_encoder", "contact_weight",
-                      "contact_velocity_unit")
+                      "contact_velocity_unit", "reference")
+# Loop settings likewise: the optimizer state carries the old lr, and the epoch in progress is
+# replayed batch by batch from a sampler built with the seed and batch size (and world size).
+_RESUME_LOOP_MUST_MATCH = ("lr", "seed", "batch_size")
+# What temos_losses returns (validation sums them across ranks under these names).
+_LOSS_KEYS = ("recon_text", "recon_motion", "kl_text", "kl_motion", "kl_text_motion",
+              "kl_motion_text", "latent", "total")
+_CONTACT_KEYS = ("bce_text", "vel_text", "bce_motion", "vel_motion")
 
 
 # --------------------------------------------------------------------------------------
@@ -224,11 +231,14 @@ def validate(model, loader, *, contact_weight, device, seed=0, world=1) -> dict:
             sums[k] = sums.get(k, 0.0) + float(v) * B
         sums["ape_root_m"] = sums.get("ape_root_m", 0.0) + float(ape_root_m(core, out, batch).sum())
         n += B
-    keys = sorted(sums)
     if world > 1:  # ranks validated disjoint parts: add them up
-        t = torch.tensor([sums.get(k, 0.0) for k in keys] + [n], dtype=torch.float64)
+        # The same keys on every rank, even one that got no validation batch.
+        keys = sorted(_LOSS_KEYS + (_CONTACT_KEYS if core.cfg.n_contacts else ()) + ("ape_root_m",))
+        # On the process group's own device: NCCL reduces CUDA tensors only.
+        t = torch.tensor([sums.get(k, 0.0) for k in keys] + [n], dtype=torch.float64,
+                         device=device)
         dist.all_reduce(t)
-        sums, n = dict(zip(keys, t[:-1].tolist())), int(t[-1])
+        sums, n = dict(zip(keys, t[:-1].tolist())), int(t[-1].item())
     core.train(was_training)
     return {k: v / max(n, 1) for k, v in sums.items()}
 
@@ -380,6 +390,12 @@ def train(shards, out_dir, *, epochs=1000, max_steps=None, batch_size=32, lr=1e-
     if ckpt is not None:
         diffs = [f"{k}: {ckpt['config'].get(k)!r} -> {config.get(k)!r}" for k in _RESUME_MUST_MATCH
                  if ckpt["config"].get(k) != config.get(k)]
+        old_loop = ckpt.get("train_config") or {}
+        diffs += [f"{k}: {old_loop[k]!r} -> {train_config[k]!r}" for k in _RESUME_LOOP_MUST_MATCH
+                  if k in old_loop and old_loop[k] != train_config[k]]
+        if ckpt["batch_in_epoch"] and old_loop.get("world_size", world) != world:
+            diffs.append(f"world_size: {old_loop['world_size']} -> {world} in the middle of "
+                         f"epoch {ckpt['epoch']} (change it only at an epoch boundary)")
         if diffs:
             raise InputError(last_path, "cannot resume with different settings: " + "; ".join(diffs))
         model.load_state_dict(ckpt["model"])

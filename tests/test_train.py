@@ -482,6 +482,21 @@ def test_it_learns_on_synth_shards(tmp_path):
     assert last["bce_text"] < baseline - 0.06 and last["bce_motion"] < baseline - 0.06
 
 
+def test_resume_refuses_changed_loop_settings(records, text_dir, tmp_path):
+    """The optimizer state would keep the old lr and the epoch in progress would be replayed
+    from a different sampler: such a resume is refused, naming every difference."""
+    run(records, tmp_path / "r", text_dir, max_steps=2, seed=3, lr=1e-4)
+    with pytest.raises(InputError) as info:
+        run(records, tmp_path / "r", text_dir, max_steps=4, seed=4, lr=1e-3, batch_size=5,
+            resume=True)
+    msg = str(info.value)
+    assert str(tmp_path / "r" / "last.pt") in msg and "cannot resume with different settings" in msg
+    for diff in ("lr: 0.0001 -> 0.001", "seed: 3 -> 4", "batch_size: 4 -> 5"):
+        assert diff in msg
+    # Only the stopping point changed: accepted.
+    assert run(records, tmp_path / "r", text_dir, max_steps=4, seed=3, lr=1e-4, resume=True)["steps"] == 4
+
+
 def test_resume_without_a_checkpoint_says_it_starts_anew(records, text_dir, tmp_path, capsys):
     s = run(records, tmp_path / "typo", text_dir, max_steps=1, resume=True)
     assert s["steps"] == 1

@@ -46,7 +46,9 @@ def _open_source(path):
               help="Keep encoded descriptions on disk here (keyed by encoder and text hash).")
 @click.option("--manifest", default=None, type=click.Path(exists=True, dir_okay=False),
               help="Splits for records without attrs['split'] (default: the bundled table).")
-@click.option("--resume", is_flag=True, help="Continue RUN/last.pt exactly where it stopped.")
+@click.option("--resume", is_flag=True,
+              help="Continue RUN/last.pt exactly where it stopped (same model, --lr, --seed and "
+                   "--batch-size; --epochs / --max-steps may change).")
 @click.option("--num-workers", default=0, type=click.IntRange(min=0),
               help="DataLoader workers (features are in memory: 0 is usually fastest).")
 @click.option("--latent-dim", default=256, type=click.IntRange(min=2), help="Model width.")

@@ -530,7 +530,9 @@ class Temos(nn.Module):
         (B, T, 4) or None, mu/logvar_text/motion (B, D), z_text / z_motion (B, D)."""
         mask = batch["mask"]
         if self.cfg.reference:  # TEMOS: tokenise and run the language model every step
-            hidden, tmask = self.text_model.encode_uncached(batch["texts"])
+            # In float32 like the fast mode's cache, even under the trainer's CUDA bf16 autocast.
+            with torch.autocast(mask.device.type, enabled=False):
+                hidden, tmask = self.text_model.encode_uncached(batch["texts"])
         else:
             hidden, tmask = batch["text_hidden"], batch["text_mask"]
         mu_t, lv_t = self.encode_text(hidden.to(mask.device), tmask.to(mask.device))

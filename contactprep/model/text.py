@@ -132,9 +132,10 @@ class FrozenTextEncoder:
         self.lm.to(self.device)
         self.hidden_size = int(self.lm.config.hidden_size)
         self._cache: dict[str, torch.Tensor] = {}  # text key -> (L, H) float32 on CPU
-        self.cache_file = None
+        self.cache_file, self.fingerprint = None, None
         if cache_dir is not None:
             self.cache_file = Path(cache_dir) / f"text-{_slug(self.name)}.pt"
+            self.fingerprint = weights_fingerprint(self.lm)
             self._load_disk_cache()
 
     def to(self, device):
@@ -202,13 +203,27 @@ class FrozenTextEncoder:
             blob = torch.load(self.cache_file, map_location="cpu", weights_only=True)
         except Exception:  # a corrupt/foreign cache is only a cache: recompute
             return
-        if blob.get("encoder") == self.name and blob.get("hidden_size") == self.hidden_size:
+        if (blob.get("encoder") == self.name and blob.get("hidden_size") == self.hidden_size
+                and blob.get("fingerprint") == self.fingerprint):
             self._cache.update(blob["states"])
 
     def _save_disk_cache(self):
         with atomic_output(self.cache_file) as tmp:
             torch.save({"encoder": self.name, "hidden_size": self.hidden_size,
-                        "states": self._cache}, tmp)
+                        "fingerprint": self.fingerprint, "states": self._cache}, tmp)
+
+
+def weights_fingerprint(lm) -> str:
+    """A short hash of a language model's config and a sample of its weights: the disk cache
+    is reused only for the same weights, not merely the same name (a folder can be
+    overwritten, a hub id can move to new weights)."""
+    import json
+
+    cfg = {k: v for k, v in lm.config.to_dict().items() if k != "_name_or_path"}
+    h = hashlib.sha256(json.dumps(cfg, sort_keys=True, default=str).encode())
+    for p in lm.state_dict().values():  # every tensor, a strided sample of each (fast)
+        h.update(p.detach().flatten()[::1009].to("cpu", torch.float32).numpy().tobytes())
+    return h.hexdigest()[:16]
 
 
 def pad_states(states: list[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
@@ -220,4 +235,4 @@ def pad_states(states: list[torch.Tensor]) -> tuple[torch.Tensor, torch.Tensor]:
 
 
 __all__ = ["DEFAULT_TEXT_ENCODER", "FrozenTextEncoder", "TextEncoderError", "pad_states",
-           "resolve_text_encoder", "text_key"]
+           "resolve_text_encoder", "text_key", "weights_fingerprint"]
