@@ -332,15 +332,20 @@ def record_step(record) -> int:
     return feat.subsample_step(attrs.get("kitml_fps") or KITML_FPS, GENERATED_FPS)
 
 
-def load_eval_set(records: Mapping, split: str = "test", max_frames: int | None = None) -> dict:
+def load_eval_set(records: Mapping, split: str = "test", max_frames: int | None = None,
+                  labelled_only: bool = False) -> dict:
     """The evaluation set from any Mapping id -> record (ShardSet or in-memory).
 
     Returns {"ids", "texts" (first description), "joints" (list of (T_i, 21, 3) float32 mm at
     12.5 fps), "contacts" (list of (T_i, 4) uint8 or None), "skipped": {reason: count}}.
-    Sequences shorter than 2 frames (after subsampling) or without descriptions are skipped.
+    Sequences shorter than 2 frames (after subsampling) or without descriptions are skipped;
+    with ``labelled_only`` also those without contact labels (the report's Tables 2-3 are on
+    the labelled test motions only, APE/AVE included).
     """
     ids, texts, joints, contacts = [], [], [], []
     skipped = {"no_text": 0, "too_short": 0}
+    if labelled_only:
+        skipped["unlabelled"] = 0
     # A ShardSet answers splits from its index without opening shards.
     fast = callable(getattr(records, "split", None)) and hasattr(records, "index")
     manifest = None
@@ -368,6 +373,9 @@ def load_eval_set(records: Mapping, split: str = "test", max_frames: int | None 
         c = None
         if record_has_labels(rec):
             c = np.asarray(rec.contacts, dtype=np.uint8)[::step][: len(j)]
+        elif labelled_only:
+            skipped["unlabelled"] += 1
+            continue
         ids.append(str(rid))
         texts.append(rec_texts[0])
         joints.append(j)
@@ -392,23 +400,41 @@ def check_checkpoint(ckpt: Mapping, path) -> None:
                                f"this toolkit's {feat.FEATURE_LAYOUT!r}")
 
 
-def sample_joints(model, texts, lengths, *, fact=1.0, mean=False, generator=None):
+def sample_joints(model, texts, lengths, *, fact=1.0, mean=False, generator=None, noise=None):
     """One call of the model: -> (joints (B, T, 21, 3) float64 mm y up, contact
-    probabilities (B, T, 4) or None). Uses ``model.sample`` (owner E's contract)."""
+    probabilities (B, T, 4) or None). Uses ``model.sample`` (owner E's contract); ``noise``
+    (B, D) is passed on only when given."""
+    extra = {} if noise is None else {"noise": noise}
     with torch.no_grad():
         feats, logits = model.sample(list(texts), [int(n) for n in lengths], fact=fact, mean=mean,
-                                     generator=generator)
+                                     generator=generator, **extra)
     joints = feat.features_to_joints(feats.detach().to("cpu", torch.float64))
     probs = None if logits is None else torch.sigmoid(logits.detach().float().cpu())
     return joints, probs
 
 
+def sample_noise(n_seq: int, dim: int, samples: int, seed: int) -> list[torch.Tensor]:
+    """Latent noise per sample k: (n_seq, dim) standard normal, row i for sequence i, from
+    a CPU generator seeded by (seed, k). So sample k of a text depends on the seed, k and the
+    text's place in the evaluation set only, not on --batch-size or --samples: protocol (i)
+    is the same whatever N (ii)/(iii) use."""
+    out = []
+    for k in range(samples):
+        g = torch.Generator().manual_seed(int(seed) * 1_000_003 + k)
+        out.append(torch.randn(n_seq, dim, generator=g))
+    return out
+
+
 def evaluate_model(model, eval_set: dict, *, samples=10, fact=1.0, mean=False, batch_size=32,
-                   seed=0, fps=GENERATED_FPS, device="cpu", progress=True) -> dict:
+                   seed=0, fps=GENERATED_FPS, device="cpu", progress=True,
+                   heading_joints=feat.HEADING_JOINTS) -> dict:
     """Run the protocols for ``model`` on ``eval_set`` (from ``load_eval_set``).
 
-    Batches are formed from length-sorted sequences. Returns ``protocol_results``'s dict
-    plus "n_sequences", "n_cwv" (sequences with labels), "skipped"."""
+    Batches are formed from length-sorted sequences. A contactprep model (``cfg.latent_dim``)
+    gets its noise from ``sample_noise``; other models with the ``sample`` contract draw from
+    one generator seeded with ``seed``. ``heading_joints``: features.TEMOS_HEADING_JOINTS
+    rebuilds both motions with TEMOS's knee/elbow heading. Returns ``protocol_results``'s
+    dict plus "n_sequences", "n_cwv" (sequences with labels), "skipped"."""
     from tqdm import tqdm
 
     if samples < 1:
@@ -420,6 +446,8 @@ def evaluate_model(model, eval_set: dict, *, samples=10, fact=1.0, mean=False, b
     if str(device) == "auto":
         device = "cuda" if torch.cuda.is_available() else "cpu"
     gen = torch.Generator(device=device).manual_seed(int(seed))
+    dim = getattr(getattr(model, "cfg", None), "latent_dim", None)
+    noise = sample_noise(n_seq, dim, samples, seed) if dim else None
     stats = [[] for _ in range(samples)]
     cwvs = [[] for _ in range(samples)]
     mean_stats, mean_cwvs = [], []
@@ -435,18 +463,21 @@ def evaluate_model(model, eval_set: dict, *, samples=10, fact=1.0, mean=False, b
         labelled = np.array([c is not None for c in cons])
         cpad = _pad([c if c is not None else np.zeros((n, 4), np.uint8) for c, n in zip(cons, lengths)], T)
         texts = [eval_set["texts"][i] for i in idx]
-        ref_rebuilt = rebuild_references(ref, lengths)
+        ref_rebuilt = rebuild_references(ref, lengths, heading_joints)
 
-        def run(mean_flag):
-            joints, _ = sample_joints(model, texts, lengths, fact=fact, mean=mean_flag, generator=gen)
-            s = sequence_stats(joints, ref, lengths, rebuilt_reference=ref_rebuilt)
+        def run(mean_flag, k=None):
+            eps = None if (mean_flag or noise is None) else noise[k][torch.as_tensor(idx)]
+            joints, _ = sample_joints(model, texts, lengths, fact=fact, mean=mean_flag,
+                                      generator=gen, noise=eps)
+            s = sequence_stats(joints, ref, lengths, rebuilt_reference=ref_rebuilt,
+                               heading_joints=heading_joints)
             c = contact_weighted_velocity_per_sequence(joints, cpad, lengths, fps)
             c[~labelled] = np.nan
             bar.update(1)
             return s, c
 
         for k in range(samples):
-            s, c = run(False)
+            s, c = run(False, k)
             stats[k].append(s)
             cwvs[k].append(c)
         if mean:
@@ -471,10 +502,13 @@ def evaluate_model(model, eval_set: dict, *, samples=10, fact=1.0, mean=False, b
 
 
 def evaluate_checkpoint(checkpoint, shards, *, split="test", samples=10, fact=1.0, mean=False,
-                        batch_size=32, seed=0, device="cpu", progress=True, max_frames=None) -> dict:
+                        batch_size=32, seed=0, device="cpu", progress=True, max_frames=None,
+                        labelled_only=False, temos_heading=False) -> dict:
     """Evaluate a checkpoint on shards (a directory or any Mapping of records). Returns the
-    full result: protocols, counts, ids, the checkpoint path and the configuration."""
-    from .train import load_checkpoint
+    full result: protocols, counts, ids, the checkpoint path and the configuration.
+    ``labelled_only``: only motions with contact labels (the report's Tables 2-3);
+    ``temos_heading``: rebuild motions with TEMOS's knee/elbow heading (its published code)."""
+    from .train import load_checkpoint, resolve_device
 
     if isinstance(shards, (str, os.PathLike)):
         from .io.shards import open_shards
@@ -482,19 +516,30 @@ def evaluate_checkpoint(checkpoint, shards, *, split="test", samples=10, fact=1.
         shards_desc = str(shards)
     else:
         records, shards_desc = shards, "<in-memory records>"
+    # The evaluation set first: an empty one is a mistake to report before loading a model.
+    eval_set = load_eval_set(records, split, max_frames=max_frames, labelled_only=labelled_only)
+    if not eval_set["ids"]:
+        left = ", ".join(f"{k} {v}" for k, v in eval_set["skipped"].items() if v) or "none"
+        what = f"{split!r} motions with contact labels" if labelled_only else f"{split!r} motions"
+        raise InputError(shards_desc, f"no usable {what} to evaluate (left out: {left}); "
+                                      f"is it the right --split?")
+    device = resolve_device(str(device))
     model, ckpt = load_checkpoint(checkpoint, device=device)
     check_checkpoint(ckpt, checkpoint)
     if hasattr(model, "eval"):
         model.eval()
-    eval_set = load_eval_set(records, split, max_frames=max_frames)
+    heading = feat.TEMOS_HEADING_JOINTS if temos_heading else feat.HEADING_JOINTS
     res = evaluate_model(model, eval_set, samples=samples, fact=fact, mean=mean,
-                         batch_size=batch_size, seed=seed, device=device, progress=progress)
+                         batch_size=batch_size, seed=seed, device=device, progress=progress,
+                         heading_joints=heading)
     res["ids"] = eval_set["ids"]
     res["checkpoint"] = str(Path(checkpoint).resolve())
     res["shards"] = shards_desc
     res["configuration"] = {
         "split": split, "samples": samples, "fact": fact, "mean": mean, "batch_size": batch_size,
         "seed": seed, "device": str(device), "fps": GENERATED_FPS, "units": "m, m/s",
+        "labelled_only": bool(labelled_only),
+        "heading": "temos (knees, elbows)" if temos_heading else "hips, shoulders",
         "feature_layout": feat.FEATURE_LAYOUT, "cwv_columns": list(CWV_COLUMNS),
         "model_config": _jsonable(ckpt.get("config", {})),
         "checkpoint_epoch": _jsonable(ckpt.get("epoch")), "checkpoint_step": _jsonable(ckpt.get("step")),
@@ -612,6 +657,7 @@ __all__ = [
     "aggregate_stats", "foot_speeds", "contact_weighted_velocity",
     "contact_weighted_velocity_per_sequence", "protocol_results", "evaluate_protocols",
     "load_eval_set", "record_has_labels", "evaluate_model", "evaluate_checkpoint",
-    "check_checkpoint", "sample_joints", "markdown_tables", "write_results", "read_results",
+    "check_checkpoint", "sample_joints", "sample_noise", "markdown_tables", "write_results",
+    "read_results",
     "compare_tables",
 ]

@@ -29,8 +29,9 @@ DEFAULT_SECONDS = 5.0
 CONTACT_THRESHOLD = 0.5
 
 
-def frames_for(frames=None, seconds=None, fps=GENERATED_FPS) -> int:
-    """Number of frames from --frames or --seconds (default 5 s) at ``fps``."""
+def frames_for(frames=None, seconds=None, fps=GENERATED_FPS, max_frames=None) -> int:
+    """Number of frames from --frames or --seconds (default 5 s) at ``fps``; at most
+    ``max_frames`` (the model's positional-encoding table) when given."""
     if frames is not None and seconds is not None:
         raise ValueError("give frames or seconds, not both")
     if frames is None:
@@ -39,6 +40,9 @@ def frames_for(frames=None, seconds=None, fps=GENERATED_FPS) -> int:
     frames = int(frames)
     if frames < 2:
         raise ValueError(f"need at least 2 frames, got {frames}")
+    if max_frames is not None and frames > max_frames:
+        raise ValueError(f"{frames} frames ({frames / fps:g} s) is more than the model's "
+                         f"{max_frames} ({max_frames / fps:g} s at {fps:g} fps)")
     return frames
 
 
@@ -254,10 +258,13 @@ def generate_from_checkpoint(checkpoint, texts, out_dir, *, samples=3, frames=No
     from .evaluate import check_checkpoint
     from .train import load_checkpoint
 
+    from .train import resolve_device
+
+    device = resolve_device(str(device))
     model, ckpt = load_checkpoint(checkpoint, device=device)
     check_checkpoint(ckpt, checkpoint)
     fps = float((ckpt.get("config") or {}).get("fps", GENERATED_FPS))
-    n = frames_for(frames, seconds, fps)
+    n = frames_for(frames, seconds, fps, max_frames=(ckpt.get("config") or {}).get("max_frames"))
     results = generate_motions(model, texts, samples=samples, frames=n, fact=fact, seed=seed,
                                batch_size=batch_size, device=device, progress=progress)
     config = {"samples": samples, "frames": n, "fact": fact, "seed": seed, "batch_size": batch_size}

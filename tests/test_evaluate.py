@@ -282,10 +282,10 @@ def test_evaluate_cli_end_to_end(tiny_run, tmp_path):
     assert res["iii"]["APE_root"] <= res["ii"]["APE_root"] + 1e-12
     assert len(res["i"]["per_joint"]["APE_joints"]) == 21 and len(res["i"]["per_joint"]["AVE_pose"]) == 20
 
-    # The library on the same records, same seed: the same numbers (batching differs: the
-    # noise differs unless the batches match, so use the same batch size).
+    # The library on the same records, same seed: the same numbers (the noise is seeded per
+    # text and sample, so another batch size changes nothing but float rounding).
     lib = E.evaluate_checkpoint(ckpt, dict(open_shards(tiny_run / "shards").items()), samples=3,
-                                mean=True, seed=7, batch_size=2, progress=False)
+                                mean=True, seed=7, batch_size=1, progress=False)
     for p in ("i", "ii", "iii", "mean"):
         for k in E.METRIC_KEYS:
             assert lib[p][k] == pytest.approx(res[p][k], rel=1e-6, abs=1e-12)
@@ -325,3 +325,44 @@ def test_temos_heading_option_uses_knees_and_elbows():
     assert ours["APE_traj"] == pytest.approx(math.sqrt(2) * v * (T - 1) / 2 / 1000, rel=1e-9)
     temos = E.compute_metrics(gen[None], ref[None], [T], heading_joints=E.feat.TEMOS_HEADING_JOINTS)
     assert temos["APE_traj"] == pytest.approx(0, abs=1e-12)
+
+
+def test_protocol_i_does_not_depend_on_samples_or_batch_size(tiny_run):
+    ckpt, shards = tiny_run / "run" / "best.pt", tiny_run / "shards"
+    one = E.evaluate_checkpoint(ckpt, shards, samples=1, seed=5, batch_size=32, progress=False)
+    many = E.evaluate_checkpoint(ckpt, shards, samples=4, seed=5, batch_size=32, progress=False)
+    small = E.evaluate_checkpoint(ckpt, shards, samples=4, seed=5, batch_size=1, progress=False)
+    for k in E.METRIC_KEYS:
+        assert many["i"][k] == one["i"][k]  # same draws, same batches: bit-equal
+        assert small["i"][k] == pytest.approx(one["i"][k], rel=1e-5, abs=1e-9)
+        assert small["ii"][k] == pytest.approx(many["ii"][k], rel=1e-5, abs=1e-9)
+    other = E.evaluate_checkpoint(ckpt, shards, samples=1, seed=6, progress=False)
+    assert other["i"]["APE_root"] != one["i"]["APE_root"]
+
+
+def test_labelled_only_and_temos_heading_are_recorded(tiny_run):
+    ckpt, shards = tiny_run / "run" / "best.pt", tiny_run / "shards"
+    everything = E.evaluate_checkpoint(ckpt, shards, samples=1, progress=False)
+    labelled = E.evaluate_checkpoint(ckpt, shards, samples=1, progress=False, labelled_only=True)
+    # Test motion 8 carries HuMoR's discard flag: no usable labels.
+    assert everything["n_sequences"] == 3 and everything["n_cwv"] == 2
+    assert labelled["n_sequences"] == labelled["n_cwv"] == 2
+    assert labelled["skipped"]["unlabelled"] == 1 and "00008" not in labelled["ids"]
+    assert labelled["configuration"]["labelled_only"] is True
+    temos = E.evaluate_checkpoint(ckpt, shards, samples=1, progress=False, temos_heading=True)
+    assert temos["configuration"]["heading"].startswith("temos")
+    assert everything["configuration"]["heading"] == "hips, shoulders"
+
+
+def test_an_empty_evaluation_set_is_reported_before_loading_the_model(tmp_path):
+    from contactprep.io import InputError
+    from contactprep.io.shards import write_shard
+
+    write_shard(tmp_path / "shards" / "shard-00000.h5",
+                [_shard_record(i, "train", 40) for i in range(2)], {"preset": "humor"})
+    with pytest.raises(InputError) as info:  # the checkpoint does not even exist
+        E.evaluate_checkpoint(tmp_path / "nope.pt", tmp_path / "shards", split="test",
+                              progress=False)
+    msg = str(info.value)
+    assert str(tmp_path / "shards") in msg and "no usable 'test' motions" in msg
+    assert "--split" in msg

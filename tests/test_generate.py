@@ -41,6 +41,24 @@ def test_frames_for():
         G.frames_for(frames=7, seconds=1)
     with pytest.raises(ValueError):
         G.frames_for(frames=1)
+    assert G.frames_for(frames=5000, max_frames=5000) == 5000
+    with pytest.raises(ValueError, match=r"5001 frames \(400.08 s\) is more than the model's 5000"):
+        G.frames_for(frames=5001, max_frames=5000)
+
+
+@pytest.mark.parametrize("command", ["evaluate", "generate"])
+def test_an_unknown_device_is_a_usage_error(command, tmp_path):
+    from click.testing import CliRunner
+
+    from contactprep.cli import main
+
+    ckpt = tmp_path / "m.pt"
+    ckpt.write_bytes(b"")
+    args = {"evaluate": ["evaluate", "--checkpoint", str(ckpt), "--shards", str(tmp_path)],
+            "generate": ["generate", "a person walks", "--checkpoint", str(ckpt)]}[command]
+    res = CliRunner().invoke(main, args + ["--device", "gpu"])
+    assert res.exit_code == 2 and "Invalid value for '--device'" in res.output
+    assert "Traceback" not in res.output
 
 
 def test_generate_shapes_and_seed_repeatable():

@@ -24,14 +24,21 @@ from contactprep.io import InputError
                    "eval-SPLIT-fFACT/).")
 @click.option("--batch-size", default=32, type=click.IntRange(min=1), help="Texts per model call.")
 @click.option("--seed", default=0, type=int, help="Seed of the sampling noise.")
-@click.option("--device", default="cpu", help="cpu, cuda, or auto.")
+@click.option("--device", default="cpu", type=click.Choice(["cpu", "cuda", "auto"]),
+              help="auto = cuda when available.")
+@click.option("--labelled-only", is_flag=True,
+              help="Only motions with contact labels, APE/AVE included (the report's Tables "
+                   "2-3: its 472 labelled test motions).")
+@click.option("--temos-heading", is_flag=True,
+              help="Rebuild motions with the knee/elbow heading TEMOS's code really uses "
+                   "(to compare with published numbers); default: hips and shoulders.")
 @click.option("--compare", nargs=2, type=click.Path(exists=True), default=None,
               metavar="RUN_A RUN_B",
               help="Instead of evaluating: print two evaluations (metrics.json or their "
                    "folders) side by side with B - A.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def command(checkpoint, shards, split, samples, fact, mean, out_dir, batch_size, seed, device,
-            compare, quiet):
+            labelled_only, temos_heading, compare, quiet):
     """APE, AVE and CWV of a checkpoint in the layout of the report's Tables 1-4.
 
     Protocols: (i) one random sample per text, (ii) the average over --samples samples,
@@ -53,13 +60,11 @@ def command(checkpoint, shards, split, samples, fact, mean, out_dir, batch_size,
         return
     if checkpoint is None or shards is None:
         raise click.UsageError("--checkpoint and --shards are required (or use --compare A B)")
-    if device == "auto":
-        import torch
-        device = "cuda" if torch.cuda.is_available() else "cpu"
     try:
         res = ev.evaluate_checkpoint(checkpoint, shards, split=split, samples=samples, fact=fact,
                                      mean=mean, batch_size=batch_size, seed=seed, device=device,
-                                     progress=not quiet)
+                                     progress=not quiet, labelled_only=labelled_only,
+                                     temos_heading=temos_heading)
     except (InputError, ValueError) as err:
         raise click.ClickException(str(err)) from err
     if out_dir is None:

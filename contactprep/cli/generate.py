@@ -22,7 +22,8 @@ from contactprep.io import InputError
               help="Output folder.")
 @click.option("--seed", default=0, type=int, help="Seed: same seed and arguments, same motions.")
 @click.option("--batch-size", default=32, type=click.IntRange(min=1), help="Motions per model call.")
-@click.option("--device", default="cpu", help="cpu, cuda, or auto.")
+@click.option("--device", default="cpu", type=click.Choice(["cpu", "cuda", "auto"]),
+              help="auto = cuda when available.")
 @click.option("--no-animation", is_flag=True, help="Write only the .npy files.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def command(texts, checkpoint, texts_file, samples, fact, frames, seconds, out_dir, seed,
@@ -38,9 +39,6 @@ def command(texts, checkpoint, texts_file, samples, fact, frames, seconds, out_d
         sentences = list(texts) + (gen.read_texts(texts_file) if texts_file else [])
         if not sentences:
             raise click.UsageError("give at least one TEXT or --texts FILE")
-        if device == "auto":
-            import torch
-            device = "cuda" if torch.cuda.is_available() else "cpu"
         index = gen.generate_from_checkpoint(
             checkpoint, sentences, out_dir, samples=samples, frames=frames, seconds=seconds,
             fact=fact, seed=seed, batch_size=batch_size, device=device,

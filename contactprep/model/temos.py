@@ -553,9 +553,10 @@ class Temos(nn.Module):
 
     # -- generation ----------------------------------------------------------------------
     @torch.no_grad()
-    def sample(self, texts, lengths, *, fact=1.0, mean=False, generator=None):
+    def sample(self, texts, lengths, *, fact=1.0, mean=False, generator=None, noise=None):
         """Generate motions; see the module docstring. -> (feats (B, T, 64) de-normalised,
-        contact_logits (B, T, 4) or None), padded frames 0."""
+        contact_logits (B, T, 4) or None), padded frames 0. ``noise`` (B, D): standard-normal
+        draws to use instead of the generator's (evaluate seeds them per text and sample)."""
         if self.text_model is None:
             raise RuntimeError("attach a text encoder first (model.attach_text_model)")
         if len(texts) != len(lengths):
@@ -568,7 +569,14 @@ class Temos(nn.Module):
             dev = self.feature_mean.device
             hidden, tmask = self.text_model.encode(list(texts))
             mu, logvar = self.encode_text(hidden.to(dev), tmask.to(dev))
-            z = mu if mean else self._draw(mu, logvar, generator, fact)
+            if mean:
+                z = mu
+            elif noise is not None:
+                if tuple(noise.shape) != tuple(mu.shape):
+                    raise ValueError(f"noise must be {tuple(mu.shape)}, got {tuple(noise.shape)}")
+                z = mu + fact * torch.exp(0.5 * logvar) * noise.to(mu.device, mu.dtype)
+            else:
+                z = self._draw(mu, logvar, generator, fact)
             lengths = torch.as_tensor(list(lengths), device=dev)
             mask = torch.arange(int(lengths.max()), device=dev)[None, :] < lengths[:, None]
             feats, logits = self.decode(z, mask)
