@@ -649,7 +649,16 @@ def compare_tables(a: Mapping, b: Mapping, name_a="A", name_b="B") -> str:
                          f"{'-' if diff is None else f'{diff:+.{d}f}'} |")
     for key in ("n_sequences", "n_cwv"):
         lines.append(f"| | {key} | {a.get(key, '-')} | {b.get(key, '-')} | |")
+    # Settings that make two tables incomparable (or explain a difference): shown when they differ.
+    conf_a, conf_b = a.get("configuration") or {}, b.get("configuration") or {}
+    for key in COMPARE_SETTINGS:
+        va, vb = conf_a.get(key, "-"), conf_b.get(key, "-")
+        if va != vb:
+            lines.append(f"| | {key} (differs) | {va} | {vb} | |")
     return "\n".join(lines) + "\n"
+
+
+COMPARE_SETTINGS = ("split", "samples", "fact", "mean", "seed", "labelled_only", "heading")
 
 
 __all__ = [

@@ -298,6 +298,8 @@ def test_evaluate_cli_end_to_end(tiny_run, tmp_path):
     assert rc.exit_code == 0, rc.output
     diff = b["i"]["APE_root"] - res["i"]["APE_root"]
     assert f"| (i) | APE_root | {res['i']['APE_root']:.3f} | {b['i']['APE_root']:.3f} | {diff:+.3f} |" in rc.output
+    assert "| | fact (differs) | 1.0 | 3.0 | |" in rc.output  # what explains the difference
+    assert "seed (differs)" not in rc.output
 
     # A checkpoint of another feature layout is refused, naming both layouts.
     bad = torch.load(ckpt, weights_only=True)

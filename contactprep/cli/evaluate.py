@@ -21,7 +21,7 @@ from contactprep.io import InputError
 @click.option("--mean", is_flag=True, help="Add the distribution-mean protocol (no noise).")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
               help="Folder for metrics.md and metrics.json (default: next to the checkpoint, "
-                   "eval-SPLIT-fFACT/).")
+                   "eval-SPLIT-fFACT[-labelled][-temos-heading]/).")
 @click.option("--batch-size", default=32, type=click.IntRange(min=1), help="Texts per model call.")
 @click.option("--seed", default=0, type=int, help="Seed of the sampling noise.")
 @click.option("--device", default="cpu", type=click.Choice(["cpu", "cuda", "auto"]),
@@ -68,7 +68,9 @@ def command(checkpoint, shards, split, samples, fact, mean, out_dir, batch_size,
     except (InputError, ValueError) as err:
         raise click.ClickException(str(err)) from err
     if out_dir is None:
-        out_dir = Path(checkpoint).resolve().parent / f"eval-{split}-f{fact:g}"
+        name = (f"eval-{split}-f{fact:g}" + ("-labelled" if labelled_only else "")
+                + ("-temos-heading" if temos_heading else ""))
+        out_dir = Path(checkpoint).resolve().parent / name
     md, js = ev.write_results(res, out_dir)
     click.echo(ev.markdown_tables(res))
     click.echo(f"wrote {md} and {js}")
