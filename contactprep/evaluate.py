@@ -443,8 +443,9 @@ def evaluate_model(model, eval_set: dict, *, samples=10, fact=1.0, mean=False, b
     if n_seq == 0:
         raise ValueError("the evaluation set is empty")
     order = np.argsort([len(j) for j in eval_set["joints"]], kind="stable")
-    if str(device) == "auto":
-        device = "cuda" if torch.cuda.is_available() else "cpu"
+    from .train import resolve_device
+
+    device = resolve_device(str(device))
     gen = torch.Generator(device=device).manual_seed(int(seed))
     dim = getattr(getattr(model, "cfg", None), "latent_dim", None)
     noise = sample_noise(n_seq, dim, samples, seed) if dim else None

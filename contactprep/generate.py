@@ -61,8 +61,9 @@ def generate_motions(model, texts, *, samples=3, frames=62, fact=1.0, mean=False
     if samples < 1 or batch_size < 1:
         raise ValueError("samples and batch_size must be >= 1")
     pairs = [(ti, k) for ti in range(len(texts)) for k in range(samples)]
-    if str(device) == "auto":
-        device = "cuda" if torch.cuda.is_available() else "cpu"
+    from .train import resolve_device
+
+    device = resolve_device(str(device))
     gen = torch.Generator(device=device).manual_seed(int(seed))
     out = []
     if hasattr(model, "eval"):
@@ -256,9 +257,7 @@ def generate_from_checkpoint(checkpoint, texts, out_dir, *, samples=3, frames=No
                              progress=True) -> dict:
     """Load a checkpoint, generate, write the files; returns the index dict."""
     from .evaluate import check_checkpoint
-    from .train import load_checkpoint
-
-    from .train import resolve_device
+    from .train import load_checkpoint, resolve_device
 
     device = resolve_device(str(device))
     model, ckpt = load_checkpoint(checkpoint, device=device)

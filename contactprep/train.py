@@ -40,7 +40,8 @@ from contactprep.data import (BucketBatchSampler, Collate, MotionDataset, channe
                               feature_stats, load_motions, to_device)
 from contactprep.features import FEATURE_LAYOUT, features_to_joints
 from contactprep.io import InputError, atomic_output
-from contactprep.model.temos import MM_PER_METRE, TemosConfig, build_model, temos_losses
+from contactprep.model.temos import (CONTACT_TERMS, LOSS_TERMS, MM_PER_METRE, TemosConfig,
+                                     build_model, temos_losses)
 from contactprep.model.text import DEFAULT_TEXT_ENCODER, FrozenTextEncoder, TextEncoderError
 
 log = logging.getLogger("contactprep.train")
@@ -53,10 +54,6 @@ _RESUME_MUST_MATCH = ("nfeats", "n_contacts", "latent_dim", "ff_size", "num_laye
 # Loop settings likewise: the optimizer state carries the old lr, and the epoch in progress is
 # replayed batch by batch from a sampler built with the seed and batch size (and world size).
 _RESUME_LOOP_MUST_MATCH = ("lr", "seed", "batch_size")
-# What temos_losses returns (validation sums them across ranks under these names).
-_LOSS_KEYS = ("recon_text", "recon_motion", "kl_text", "kl_motion", "kl_text_motion",
-              "kl_motion_text", "latent", "total")
-_CONTACT_KEYS = ("bce_text", "vel_text", "bce_motion", "vel_motion")
 
 
 # --------------------------------------------------------------------------------------
@@ -233,7 +230,7 @@ def validate(model, loader, *, contact_weight, device, seed=0, world=1) -> dict:
         n += B
     if world > 1:  # ranks validated disjoint parts: add them up
         # The same keys on every rank, even one that got no validation batch.
-        keys = sorted(_LOSS_KEYS + (_CONTACT_KEYS if core.cfg.n_contacts else ()) + ("ape_root_m",))
+        keys = sorted(LOSS_TERMS + (CONTACT_TERMS if core.cfg.n_contacts else ()) + ("ape_root_m",))
         # On the process group's own device: NCCL reduces CUDA tensors only.
         t = torch.tensor([sums.get(k, 0.0) for k in keys] + [n], dtype=torch.float64,
                          device=device)

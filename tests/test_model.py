@@ -78,6 +78,9 @@ def test_full_size_shapes_and_parameter_layout():
     L = M.temos_losses(o, batch, contact_weight=0.0, feature_mean=plain.feature_mean,
                        feature_std=plain.feature_std)
     assert "bce_text" not in L and torch.isfinite(L["total"])
+    # The published term names are what the loss returns (training sums them across ranks).
+    assert set(L) == set(M.LOSS_TERMS)
+    assert set(losses(model, out, batch)) == set(M.LOSS_TERMS + M.CONTACT_TERMS)
 
 
 def test_fast_and_reference_modes_agree():

@@ -515,11 +515,15 @@ class Temos(nn.Module):
         return out[..., :nf], (out[..., nf:] if self.cfg.n_contacts else None)
 
     @staticmethod
-    def _draw(mu, logvar, generator=None, fact=1.0):
-        """mu + fact * sigma * eps (the reparameterised sample): (B, D)."""
-        dev = generator.device if generator is not None else mu.device
-        eps = torch.randn(mu.shape, generator=generator, device=dev, dtype=mu.dtype).to(mu.device)
-        return mu + fact * torch.exp(0.5 * logvar) * eps
+    def _draw(mu, logvar, generator=None, fact=1.0, eps=None):
+        """mu + fact * sigma * eps (the reparameterised sample): (B, D). ``eps`` (B, D): given
+        standard-normal draws; otherwise drawn from ``generator``."""
+        if eps is None:
+            dev = generator.device if generator is not None else mu.device
+            eps = torch.randn(mu.shape, generator=generator, device=dev, dtype=mu.dtype)
+        elif tuple(eps.shape) != tuple(mu.shape):
+            raise ValueError(f"noise must be {tuple(mu.shape)}, got {tuple(eps.shape)}")
+        return mu + fact * torch.exp(0.5 * logvar) * eps.to(mu.device, mu.dtype)
 
     # -- training forward ----------------------------------------------------------------
     def forward(self, batch, generator=None):
@@ -569,14 +573,7 @@ class Temos(nn.Module):
             dev = self.feature_mean.device
             hidden, tmask = self.text_model.encode(list(texts))
             mu, logvar = self.encode_text(hidden.to(dev), tmask.to(dev))
-            if mean:
-                z = mu
-            elif noise is not None:
-                if tuple(noise.shape) != tuple(mu.shape):
-                    raise ValueError(f"noise must be {tuple(mu.shape)}, got {tuple(noise.shape)}")
-                z = mu + fact * torch.exp(0.5 * logvar) * noise.to(mu.device, mu.dtype)
-            else:
-                z = self._draw(mu, logvar, generator, fact)
+            z = mu if mean else self._draw(mu, logvar, generator, fact, eps=noise)
             lengths = torch.as_tensor(list(lengths), device=dev)
             mask = torch.arange(int(lengths.max()), device=dev)[None, :] < lengths[:, None]
             feats, logits = self.decode(z, mask)
@@ -626,6 +623,12 @@ def contact_terms(feats, logits, target, mask, mean, std, unit="m/s"):
     return bce, _masked_mean(weighted, mask[:, 2:])
 
 
+# The names of the terms temos_losses returns (CONTACT_TERMS only with a contact head).
+LOSS_TERMS = ("recon_text", "recon_motion", "kl_text", "kl_motion", "kl_text_motion",
+              "kl_motion_text", "latent", "total")
+CONTACT_TERMS = ("bce_text", "vel_text", "bce_motion", "vel_motion")
+
+
 def temos_losses(out, batch, *, contact_weight, feature_mean, feature_std, velocity_unit="m/s"):
     """Every loss term (scalars) and their weighted sum ``total``; see the module docstring.
     ``out`` from Temos.forward, ``batch`` with feats (B, T, 64), mask (B, T), contacts (B, T, 4)."""
@@ -660,5 +663,5 @@ def build_model(cfg: TemosConfig | dict) -> Temos:
 
 
 __all__ = ["TemosConfig", "Temos", "build_model", "temos_losses", "kl_normal", "foot_speeds",
-           "contact_terms", "sinusoidal_table", "KL_WEIGHT", "LATENT_WEIGHT", "FPS",
-           "VELOCITY_UNITS"]
+           "contact_terms", "sinusoidal_table", "LOSS_TERMS", "CONTACT_TERMS", "KL_WEIGHT",
+           "LATENT_WEIGHT", "FPS", "VELOCITY_UNITS"]
