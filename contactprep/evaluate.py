@@ -1,36 +1,50 @@
 """APE / AVE (TEMOS's ``ComputeMetrics``) and CWV (the report's contact metric), the sampling
-protocols of the report's Tables 1-4, and the evaluation of a checkpoint on shards.
+rows of the report's Tables 1-4, and the evaluation of a checkpoint or of a sample folder.
 
-DESIGN.md §4. Metric inputs are MMM joints in millimetres, y up, ``(B, T, 21, 3)`` padded,
-with a list of lengths; results are in metres (TEMOS divides MMM units by 1000) and metres
-per second. As TEMOS's evaluation does, both motions are first rebuilt through the feature
-transform and its inverse (``features.joints_to_features`` then ``features.rebuild_motion``:
-trajectory starting at 0, heading 0 at frame 0, floor at 0). Where we differ from TEMOS's
-code (both fixes of bugs): each sequence is cut to its length first, so padding never enters
-its floor estimate; the heading comes from the hips and shoulders, not the knees and elbows
-TEMOS's shifted indices pick (``heading_joints=features.TEMOS_HEADING_JOINTS`` restores it,
-to compare with published numbers). The angle-wrap fix of the features changes no metric.
+Metric inputs are MMM joints in millimetres, y up; results are in TEMOS's metres (MMM units
+/ 1000) and metres per second. Both motions are rebuilt through the feature transform and its
+inverse (``features.joints_to_features`` then ``features.rebuild_motion``: trajectory from 0,
+heading 0 at frame 0, floor at 0) before they are compared, as TEMOS's evaluation does.
 
-Definitions, per sequence of length T (sums over frames, then pooled):
-- APE_root: ||root_gen - root_ref|| (root = trajectory x, z and root height), averaged
-  over all frames of all sequences; APE_traj: the same on the 2-D ground trajectory;
+Two protocols (``PROTOCOLS_BY_NAME``), both with TEMOS's formulas:
+
+- ``"temos"`` (the default): what TEMOS's ``sample.py`` + ``evaluate.py`` compute, so the
+  numbers sit beside the published tables. Generated 12.5 fps motions are upsampled to 100 Hz
+  with TEMOS's blend (``features.upsample``) and compared with the KIT-ML joints at 100 Hz;
+  each motion is rebuilt whole and then both are cut to the shorter length (so frames past
+  the cut still enter each motion's floor estimate); the heading comes from the knees and
+  elbows (``features.TEMOS_HEADING_JOINTS``: TEMOS's shifted indices); float32 arithmetic
+  and accumulation as TEMOS's; the description of a text is the first on split ``test`` and
+  TEMOS's seeded random pick on other splits (``description_index``).
+- ``"contactprep"``: the same formulas with TEMOS's evaluation bugs fixed: motions compared at
+  the model's 12.5 fps (the frames it really generated, no interpolated ones), cut to the
+  common length before rebuilding (the floor comes from compared frames only), the heading
+  from the hips and shoulders, float64, always the first description.
+
+Definitions, per sequence of length T (sums over frames, then pooled over sequences):
+- APE_root: ||root_gen - root_ref|| (root = trajectory x, z and root height), averaged over
+  all frames of all sequences; APE_traj: the same on the 2-D ground trajectory;
   APE_mean_pose: per local joint (the 20 root-relative heading-frame joints of the
   features), averaged over frames, then the mean over the 20 joints; APE_mean_joints: the
   same on the 21 global joints.
 - AVE_*: per sequence, the per-coordinate temporal variance sum((x - mean)^2) / (T - 1) of
   each quantity; the L2 distance between the generated and the reference variance vectors;
   averaged over sequences (and, for the two "mean" keys, over joints).
-- CWV_j = (1/T) sum_t c_t^j ||v_t^j|| per sequence, v the generated joint's velocity by
-  central differences (x[t+1] - x[t-1]) / 2 * fps (one-sided at the two ends), c the
-  ground-truth label; averaged over the sequences that have labels (records the labeller
-  marked ``discard`` count as unlabelled: they still enter APE/AVE). Columns in the
-  report's order: left toe (LF), right toe (RF), left heel (LMrot), right heel (RMrot),
-  which is NOT the FOOT_JOINTS channel order (LMrot, RMrot, LF, RF): see ``CWV_CHANNELS``.
+- CWV_j = (1/T) sum_t c_t^j ||v_t^j|| per sequence, in both protocols at the model's 12.5 fps
+  (a 100 Hz sample is read at every 8th frame, which are the model's frames for a TEMOS
+  upsampled file), v the generated joint's velocity by central differences (x[t+1] -
+  x[t-1]) / 2 * fps (one-sided at the two ends), c the ground-truth label; averaged over the
+  sequences that have labels (records the labeller marked ``discard`` count as unlabelled:
+  they still enter APE/AVE). Columns in the report's order: left toe (LF), right toe (RF),
+  left heel (LMrot), right heel (RMrot), which is NOT the FOOT_JOINTS channel order (LMrot,
+  RMrot, LF, RF): see ``CWV_CHANNELS``. The report prints rows (i)/(ii) of its Tables 2-3 in
+  MMM millimetres per 12.5 fps frame (``CWV_REPORT_FACTOR`` = 80 times our m/s) and row (iii)
+  1000 times smaller (0.08 times our m/s): ``cwv_report_units``.
 
-Protocols (the report's rows): (i) one random sample per text (the first of the N drawn);
-(ii) N samples per text, every metric averaged over the N; (iii) N samples per text, per
-text the sample with the lowest APE root joint kept; "mean": the mean of the text's latent
-distribution (no noise).
+Sampling rows (the report's): (i) one random sample per text (sample 0, or the one-sample
+folder); (ii) N samples per text, the mean of the N per-sample aggregates (TEMOS's
+``evaluate.py``); (iii) per text the sample with the lowest summed APE root joint (TEMOS's
+``ComputeMetricsBest``); "mean": the mean of the text's latent distribution (no noise).
 """
 from __future__ import annotations
 
@@ -39,6 +53,7 @@ import math
 import os
 import sys
 from collections.abc import Mapping
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -57,10 +72,13 @@ METRIC_COLUMNS = ("root j", "glob. traj.", "mean loc.", "mean glob")
 CWV_COLUMNS = ("left toe", "right toe", "left heel", "right heel")
 # Report column -> FOOT_JOINTS channel: left toe = LF, right toe = RF, left heel = LMrot, ...
 CWV_CHANNELS = tuple(FOOT_JOINTS.index(n) for n in ("LF", "RF", "LMrot", "RMrot"))  # (2, 3, 0, 1)
-PROTOCOLS = ("i", "ii", "iii", "mean")
+PROTOCOLS = ("i", "ii", "iii", "mean")  # the sampling rows
 PROTOCOL_LABELS = {"i": "(i)", "ii": "(ii)", "iii": "(iii)", "mean": "mean"}
 MM_PER_METRE = 1000.0  # TEMOS's factor for MMM joints in its evaluation
 GENERATED_FPS = 12.5
+# m/s -> the report's MMM millimetres per 12.5 fps frame (its rows (i)/(ii)).
+CWV_REPORT_FACTOR = MM_PER_METRE / GENERATED_FPS
+TEMOS_SAMPLE_SEED = 1234  # TEMOS's sample.yaml seed (it only reaches the first description)
 LOCAL_JOINT_NAMES = MMM_JOINTS[1:]
 
 # Per-sequence statistics: sums over frames for APE, per-sequence distances for AVE.
@@ -68,11 +86,67 @@ _SEQ_KEYS = ("APE_root", "APE_traj", "APE_pose", "APE_joints",
              "AVE_root", "AVE_traj", "AVE_pose", "AVE_joints")
 
 
+# --------------------------------------------------------------------------- protocols
+
+@dataclass(frozen=True)
+class Protocol:
+    """How generated and reference motions are compared (module docstring)."""
+
+    name: str
+    heading_joints: tuple  # (LH, RH, LS, RS)-like indices for the feature round trip
+    compare_fps: float     # rate of the compared frames: KIT-ML's 100 Hz or the model's 12.5
+    rebuild_whole: bool    # rebuild each motion whole, then cut (TEMOS); else cut, then rebuild
+    float32: bool          # TEMOS's float32 arithmetic and accumulation (else float64)
+    description: str       # "temos": TEMOS's rule (description_index); "first": always the first
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return torch.float32 if self.float32 else torch.float64
+
+
+PROTOCOLS_BY_NAME = {
+    "temos": Protocol("temos", feat.TEMOS_HEADING_JOINTS, KITML_FPS, True, True, "temos"),
+    "contactprep": Protocol("contactprep", feat.HEADING_JOINTS, GENERATED_FPS, False, False, "first"),
+}
+DEFAULT_PROTOCOL = "temos"
+
+
+def get_protocol(protocol: str | Protocol = DEFAULT_PROTOCOL) -> Protocol:
+    """A Protocol from its name ("temos", "contactprep") or itself."""
+    if isinstance(protocol, Protocol):
+        return protocol
+    try:
+        return PROTOCOLS_BY_NAME[str(protocol)]
+    except KeyError:
+        raise ValueError(f"unknown protocol {protocol!r}; expected one of "
+                         f"{', '.join(PROTOCOLS_BY_NAME)}") from None
+
+
+def description_index(split: str, n_texts: int, k: int, n_samples: int, position: int,
+                      seed: int = TEMOS_SAMPLE_SEED) -> int:
+    """Which of an id's ``n_texts`` descriptions TEMOS's ``sample.py`` gives its sample k.
+
+    On split "test": the first. On any other split (gtest included) the dataset draws
+    ``np.random.randint(n_texts)`` from numpy's global state each time it loads the id, which
+    ``sample.py`` re-seeds with the sample index k after loading and before sampling: so
+    sample k >= 1 draws the first number of seed k - 1, and sample 0 of every id but the first
+    (``position`` > 0 in the split's order) the first number of seed n_samples - 1. Sample 0
+    of the first id draws from TEMOS's start-up state (its ``seed``, 1234, after the data
+    module's own draws): here the first number of ``seed``.
+    """
+    if n_texts < 1:
+        raise ValueError("an id needs at least one description")
+    if split == "test" or n_texts == 1:
+        return 0
+    state = k - 1 if k > 0 else (n_samples - 1 if position > 0 else seed)
+    return int(np.random.RandomState(state).randint(n_texts))
+
+
 # --------------------------------------------------------------------------- metrics
 
-def _as_batch(x, name) -> torch.Tensor:
+def _as_batch(x, name, dtype=torch.float64) -> torch.Tensor:
     t = torch.as_tensor(np.asarray(x) if not isinstance(x, torch.Tensor) else x)
-    t = t.detach().to(torch.float64)
+    t = t.detach().to(dtype)
     if t.ndim != 4 or t.shape[-2:] != (21, 3):
         raise ValueError(f"{name}: expected (B, T, 21, 3) MMM joints, got {tuple(t.shape)}")
     return t
@@ -88,10 +162,11 @@ def _check_lengths(lengths, B, T):
     return lengths
 
 
-def _rebuild(joints_mm: torch.Tensor, heading_joints=feat.HEADING_JOINTS):
-    """One unpadded motion (T, 21, 3) mm -> (joints (T,21,3), local (T,20,3), root (T,3),
-    trajectory (T,2)) in metres, as TEMOS's ComputeMetrics.transform returns them."""
-    m = feat.rebuild_motion(feat.joints_to_features(joints_mm, heading_joints=heading_joints))
+def _rebuild(joints_mm: torch.Tensor, proto: Protocol) -> tuple:
+    """One motion (T, 21, 3) mm -> (joints (T,21,3), local (T,20,3), root (T,3), trajectory
+    (T,2)) in metres, as TEMOS's ComputeMetrics.transform returns them (all T frames)."""
+    j = torch.as_tensor(joints_mm).to(proto.dtype)
+    m = feat.rebuild_motion(feat.joints_to_features(j, heading_joints=proto.heading_joints))
     return (m.joints / MM_PER_METRE, m.local_joints / MM_PER_METRE,
             m.root / MM_PER_METRE, m.trajectory / MM_PER_METRE)
 
@@ -101,82 +176,97 @@ def _variance(x: torch.Tensor) -> torch.Tensor:
     return ((x - x.mean(0)) ** 2).sum(0) / (x.shape[0] - 1)
 
 
-def rebuild_references(reference, lengths, heading_joints=feat.HEADING_JOINTS) -> list[tuple]:
-    """``_rebuild`` of each reference motion, cut to its length (to reuse across samples)."""
-    ref = _as_batch(reference, "reference")
-    lengths = _check_lengths(lengths, ref.shape[0], ref.shape[1])
-    return [_rebuild(ref[i, :n], heading_joints) for i, n in enumerate(lengths)]
+def _pair_stats(gen: tuple, ref: tuple, n: int) -> dict:
+    """Statistics of one pair of rebuilt motions over their first n frames (tensors)."""
+    jg, pg, rg, tg = (a[:n] for a in gen)
+    jr, pr, rr, tr = (a[:n] for a in ref)
+    norm = torch.linalg.vector_norm
+    return {
+        "APE_root": norm(rg - rr, dim=-1).sum(), "APE_traj": norm(tg - tr, dim=-1).sum(),
+        "APE_pose": norm(pg - pr, dim=-1).sum(0), "APE_joints": norm(jg - jr, dim=-1).sum(0),
+        "AVE_root": norm(_variance(rg) - _variance(rr)), "AVE_traj": norm(_variance(tg) - _variance(tr)),
+        "AVE_pose": norm(_variance(pg) - _variance(pr), dim=-1),
+        "AVE_joints": norm(_variance(jg) - _variance(jr), dim=-1),
+    }
 
 
-def sequence_stats(generated, reference, lengths, *, rebuilt_reference=None,
-                   heading_joints=feat.HEADING_JOINTS) -> dict[str, np.ndarray]:
-    """Per-sequence statistics that the metrics pool (float64 numpy, metres):
-    ``APE_root`` (B,), ``APE_traj`` (B,) sums over frames of the distances; ``APE_pose``
-    (B, 20), ``APE_joints`` (B, 21) per-joint sums over frames; ``AVE_root`` (B,),
-    ``AVE_traj`` (B,), ``AVE_pose`` (B, 20), ``AVE_joints`` (B, 21) variance distances;
-    ``n_frames`` (B,). Inputs as in ``compute_metrics``; ``rebuilt_reference`` optionally
-    ``rebuild_references(reference, lengths)`` computed once for many samples."""
-    gen = _as_batch(generated, "generated")
-    ref = _as_batch(reference, "reference")
-    if gen.shape[0] != ref.shape[0]:
-        raise ValueError(f"generated has {gen.shape[0]} motions, reference {ref.shape[0]}")
-    lengths = _check_lengths(lengths, gen.shape[0], min(gen.shape[1], ref.shape[1]))
-    refs = (rebuilt_reference if rebuilt_reference is not None
-            else rebuild_references(ref, lengths, heading_joints))
-    out = {k: [] for k in _SEQ_KEYS}
-    for i, n in enumerate(lengths):
-        jg, pg, rg, tg = _rebuild(gen[i, :n], heading_joints)
-        jr, pr, rr, tr = refs[i]
-        out["APE_root"].append(torch.linalg.vector_norm(rg - rr, dim=-1).sum())
-        out["APE_traj"].append(torch.linalg.vector_norm(tg - tr, dim=-1).sum())
-        out["APE_pose"].append(torch.linalg.vector_norm(pg - pr, dim=-1).sum(0))
-        out["APE_joints"].append(torch.linalg.vector_norm(jg - jr, dim=-1).sum(0))
-        out["AVE_root"].append(torch.linalg.vector_norm(_variance(rg) - _variance(rr)))
-        out["AVE_traj"].append(torch.linalg.vector_norm(_variance(tg) - _variance(tr)))
-        out["AVE_pose"].append(torch.linalg.vector_norm(_variance(pg) - _variance(pr), dim=-1))
-        out["AVE_joints"].append(torch.linalg.vector_norm(_variance(jg) - _variance(jr), dim=-1))
-    stats = {k: torch.stack(v).numpy() for k, v in out.items()}
+def _compare(gen, ref, n: int, proto: Protocol, ref_rebuilt=None) -> dict:
+    """Pair statistics of two unpadded-or-longer motions over n frames, by the protocol's
+    rule: rebuild whole then cut (TEMOS), or cut then rebuild. ``ref_rebuilt``: the
+    reference's whole rebuild, reused across samples (rebuild_whole only)."""
+    if proto.rebuild_whole:
+        return _pair_stats(_rebuild(gen, proto), ref_rebuilt or _rebuild(ref, proto), n)
+    return _pair_stats(_rebuild(gen[:n], proto), _rebuild(ref[:n], proto), n)
+
+
+def _stack_stats(per_seq: list[dict], lengths) -> dict[str, np.ndarray]:
+    stats = {k: torch.stack([s[k] for s in per_seq]).numpy() for k in _SEQ_KEYS}
     stats["n_frames"] = np.asarray(lengths, dtype=np.int64)
     return stats
 
 
-def aggregate_stats(stats: Mapping[str, np.ndarray]) -> dict:
+def sequence_stats(generated, reference, lengths, *, protocol=DEFAULT_PROTOCOL) -> dict[str, np.ndarray]:
+    """Per-sequence statistics that the metrics pool (numpy, metres; float32 under the
+    "temos" protocol): ``APE_root`` (B,), ``APE_traj`` (B,) sums over frames of the
+    distances; ``APE_pose`` (B, 20), ``APE_joints`` (B, 21) per-joint sums over frames;
+    ``AVE_root`` (B,), ``AVE_traj`` (B,), ``AVE_pose`` (B, 20), ``AVE_joints`` (B, 21) variance
+    distances; ``n_frames`` (B,). Inputs as in ``compute_metrics``."""
+    proto = get_protocol(protocol)
+    gen = _as_batch(generated, "generated", proto.dtype)
+    ref = _as_batch(reference, "reference", proto.dtype)
+    if gen.shape[0] != ref.shape[0]:
+        raise ValueError(f"generated has {gen.shape[0]} motions, reference {ref.shape[0]}")
+    lengths = _check_lengths(lengths, gen.shape[0], min(gen.shape[1], ref.shape[1]))
+    return _stack_stats([_compare(gen[i], ref[i], n, proto) for i, n in enumerate(lengths)], lengths)
+
+
+def _pool(values: np.ndarray, proto: Protocol) -> torch.Tensor:
+    """Sum over sequences (dim 0) one by one in the protocol's dtype: TEMOS's running
+    float32 ``+=`` of each sequence's statistic."""
+    t = torch.as_tensor(values).to(proto.dtype)
+    acc = torch.zeros(t.shape[1:], dtype=proto.dtype)
+    for row in t:
+        acc = acc + row
+    return acc
+
+
+def aggregate_stats(stats: Mapping[str, np.ndarray], protocol=DEFAULT_PROTOCOL) -> dict:
     """Pool per-sequence statistics into TEMOS's metrics: the 8 ``METRIC_KEYS`` (floats, m)
     plus ``per_joint``: ``APE_pose``/``AVE_pose`` (20 local joints) and ``APE_joints``/
     ``AVE_joints`` (21 joints) as {joint name: metres}."""
-    count = float(np.sum(stats["n_frames"]))
-    count_seq = float(len(stats["n_frames"]))
-    ape_pose = np.sum(stats["APE_pose"], 0) / count
-    ape_joints = np.sum(stats["APE_joints"], 0) / count
-    ave_pose = np.sum(stats["AVE_pose"], 0) / count_seq
-    ave_joints = np.sum(stats["AVE_joints"], 0) / count_seq
-    return {
-        "APE_root": float(np.sum(stats["APE_root"]) / count),
-        "APE_traj": float(np.sum(stats["APE_traj"]) / count),
-        "APE_mean_pose": float(ape_pose.mean()),
-        "APE_mean_joints": float(ape_joints.mean()),
-        "AVE_root": float(np.sum(stats["AVE_root"]) / count_seq),
-        "AVE_traj": float(np.sum(stats["AVE_traj"]) / count_seq),
-        "AVE_mean_pose": float(ave_pose.mean()),
-        "AVE_mean_joints": float(ave_joints.mean()),
-        "per_joint": {
-            "APE_pose": dict(zip(LOCAL_JOINT_NAMES, map(float, ape_pose))),
-            "APE_joints": dict(zip(MMM_JOINTS, map(float, ape_joints))),
-            "AVE_pose": dict(zip(LOCAL_JOINT_NAMES, map(float, ave_pose))),
-            "AVE_joints": dict(zip(MMM_JOINTS, map(float, ave_joints))),
-        },
+    proto = get_protocol(protocol)
+    count = torch.tensor(int(np.sum(stats["n_frames"])))
+    count_seq = torch.tensor(len(stats["n_frames"]))
+    sums = {k: _pool(stats[k], proto) for k in _SEQ_KEYS}
+    # TEMOS's compute(): the "mean" keys average the per-joint sums, then divide.
+    out = {
+        "APE_root": sums["APE_root"] / count, "APE_traj": sums["APE_traj"] / count,
+        "APE_mean_pose": sums["APE_pose"].mean() / count,
+        "APE_mean_joints": sums["APE_joints"].mean() / count,
+        "AVE_root": sums["AVE_root"] / count_seq, "AVE_traj": sums["AVE_traj"] / count_seq,
+        "AVE_mean_pose": sums["AVE_pose"].mean() / count_seq,
+        "AVE_mean_joints": sums["AVE_joints"].mean() / count_seq,
     }
+    out = {k: float(v) for k, v in out.items()}
+    per = {"APE_pose": sums["APE_pose"] / count, "APE_joints": sums["APE_joints"] / count,
+           "AVE_pose": sums["AVE_pose"] / count_seq, "AVE_joints": sums["AVE_joints"] / count_seq}
+    out["per_joint"] = {k: dict(zip(LOCAL_JOINT_NAMES if k.endswith("pose") else MMM_JOINTS,
+                                    map(float, v))) for k, v in per.items()}
+    return out
 
 
-def compute_metrics(generated, reference, lengths, *, heading_joints=feat.HEADING_JOINTS) -> dict[str, float]:
-    """TEMOS's APE/AVE of generated vs reference motions, in metres.
+def compute_metrics(generated, reference, lengths, *, protocol=DEFAULT_PROTOCOL) -> dict[str, float]:
+    """TEMOS's APE/AVE of generated vs reference motions, in metres: exactly the 8
+    ``METRIC_KEYS`` as floats.
 
-    generated, reference: (B, T, 21, 3) MMM joints, mm, y up, padded (tensors or arrays);
-    lengths: B ints (2..T). Returns exactly the 8 ``METRIC_KEYS`` as floats.
-    ``heading_joints=features.TEMOS_HEADING_JOINTS`` rebuilds with the knee/elbow heading
-    TEMOS's code really uses (its published numbers); the default is the hips/shoulders.
+    generated, reference: (B, T, 21, 3) MMM joints, mm, y up (tensors or arrays; the two T may
+    differ); lengths: B ints (2..min T), the frames compared. By default this is TEMOS's
+    ``ComputeMetrics.update`` + ``compute`` on these arrays: each motion is rebuilt over all
+    the frames it is given (padding included, as TEMOS does) and then cut to its length, with
+    the knee/elbow heading, in float32. ``protocol="contactprep"`` cuts first, uses the
+    hips/shoulders heading and float64.
     """
-    agg = aggregate_stats(sequence_stats(generated, reference, lengths, heading_joints=heading_joints))
+    agg = aggregate_stats(sequence_stats(generated, reference, lengths, protocol=protocol), protocol)
     return {k: agg[k] for k in METRIC_KEYS}
 
 
@@ -216,15 +306,14 @@ def contact_weighted_velocity(generated, contacts, lengths, fps=GENERATED_FPS) -
     return contact_weighted_velocity_per_sequence(generated, contacts, lengths, fps).mean(0)
 
 
-# --------------------------------------------------------------------------- protocols
+def cwv_report_units(cwv_m_s, row: str):
+    """CWV in our m/s -> the units the report prints: rows (i)/(ii) in MMM millimetres per
+    12.5 fps frame (x 80), row (iii) 1000 times smaller (x 0.08). Same shape."""
+    factor = CWV_REPORT_FACTOR / (MM_PER_METRE if row == "iii" else 1.0)
+    return np.asarray(cwv_m_s, dtype=np.float64) * factor
 
-def _concat_stats(parts: list[dict]) -> dict:
-    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
-
-def _select(stats: dict, idx: np.ndarray) -> dict:
-    return {k: v[idx] for k, v in stats.items()}
-
+# --------------------------------------------------------------------------- sampling rows
 
 def _cwv_summary(cwv: np.ndarray | None) -> list[float] | None:
     """Mean over the labelled rows of a (n, 4) array with NaN rows for unlabelled ones."""
@@ -234,64 +323,115 @@ def _cwv_summary(cwv: np.ndarray | None) -> list[float] | None:
     return rows.mean(0).tolist() if len(rows) else None
 
 
-def protocol_results(sample_stats: list[dict], sample_cwv: list[np.ndarray] | None = None,
-                     mean_stats: dict | None = None, mean_cwv: np.ndarray | None = None) -> dict:
-    """Protocols (i), (ii), (iii) [and "mean"] from per-sample, per-sequence statistics.
+def protocol_results(sample_stats: list[dict] | None, sample_cwv: list[np.ndarray] | None = None,
+                     mean_stats: dict | None = None, mean_cwv: np.ndarray | None = None, *,
+                     protocol=DEFAULT_PROTOCOL, single_stats: dict | None = None,
+                     single_cwv: np.ndarray | None = None) -> dict:
+    """Rows (i), (ii), (iii) [and "mean"] from per-sample, per-sequence statistics.
 
     sample_stats: N dicts from ``sequence_stats`` (sample k of every text, same texts in the
-    same order); sample_cwv: N arrays (n_seq, 4) from ``contact_weighted_velocity_per_sequence``
-    with NaN rows for sequences without labels (or None). Returns {protocol: {8 metric keys,
-    "per_joint", "CWV": [4 floats] or None}}.
+    same order), or None when only a one-sample set exists; sample_cwv: N arrays (n_seq, 4)
+    from ``contact_weighted_velocity_per_sequence`` with NaN rows for sequences without labels
+    (or None). ``single_stats``/``single_cwv``: a separate one-sample set for row (i) (TEMOS's
+    ``<id>.npy`` folder); else (i) is sample 0. Returns {row: {8 metric keys, "per_joint",
+    "CWV": [4 floats] or None}} ("iii" also "best_sample": per text the chosen k).
     """
-    n = len(sample_stats)
-    if n < 1:
+    proto = get_protocol(protocol)
+    if single_stats is None and not sample_stats:
         raise ValueError("need at least one sample")
-    cwv = sample_cwv if sample_cwv is not None else [None] * n
     res = {}
-    res["i"] = {**aggregate_stats(sample_stats[0]), "CWV": _cwv_summary(cwv[0])}
-
-    per = [aggregate_stats(s) for s in sample_stats]
-    avg = {k: float(np.mean([p[k] for p in per])) for k in METRIC_KEYS}
-    avg["per_joint"] = {g: {j: float(np.mean([p["per_joint"][g][j] for p in per])) for j in names}
-                        for g, names in per[0]["per_joint"].items()}
-    sums = [_cwv_summary(c) for c in cwv]
-    avg["CWV"] = np.mean(sums, 0).tolist() if sums[0] is not None else None
-    res["ii"] = avg
-
-    # Best of N per text by APE root joint (per-sequence frame sums: same argmin as the mean).
-    best = np.argmin(np.stack([s["APE_root"] for s in sample_stats]), axis=0)  # (n_seq,)
-    rows = np.arange(len(best))
-    chosen = {k: np.stack([s[k] for s in sample_stats])[best, rows] for k in sample_stats[0]}
-    best_cwv = None if cwv[0] is None else np.stack(cwv)[best, rows]
-    res["iii"] = {**aggregate_stats(chosen), "CWV": _cwv_summary(best_cwv), "best_sample": best.tolist()}
-
+    if single_stats is None:
+        single_stats, single_cwv = sample_stats[0], (sample_cwv[0] if sample_cwv else None)
+    res["i"] = {**aggregate_stats(single_stats, proto), "CWV": _cwv_summary(single_cwv)}
+    if sample_stats:
+        cwv = sample_cwv if sample_cwv is not None else [None] * len(sample_stats)
+        per = [aggregate_stats(s, proto) for s in sample_stats]
+        # TEMOS: np.mean over the N per-sample float32 aggregates.
+        mean_of = (lambda v: float(np.mean(np.asarray(v, dtype=np.float32)))) if proto.float32 \
+            else (lambda v: float(np.mean(v)))
+        avg = {k: mean_of([p[k] for p in per]) for k in METRIC_KEYS}
+        avg["per_joint"] = {g: {j: mean_of([p["per_joint"][g][j] for p in per]) for j in names}
+                            for g, names in per[0]["per_joint"].items()}
+        sums = [_cwv_summary(c) for c in cwv]
+        avg["CWV"] = np.mean(sums, 0).tolist() if sums[0] is not None else None
+        res["ii"] = avg
+        # Best of N per text by the summed APE root joint (TEMOS's ComputeMetricsBest, first
+        # on ties), counting the frames of sample 0 as it does.
+        best = np.argmin(np.stack([s["APE_root"] for s in sample_stats]), axis=0)  # (n_seq,)
+        rows = np.arange(len(best))
+        chosen = {k: np.stack([s[k] for s in sample_stats])[best, rows] for k in _SEQ_KEYS}
+        chosen["n_frames"] = sample_stats[0]["n_frames"]
+        best_cwv = None if cwv[0] is None else np.stack(cwv)[best, rows]
+        res["iii"] = {**aggregate_stats(chosen, proto), "CWV": _cwv_summary(best_cwv),
+                      "best_sample": best.tolist()}
     if mean_stats is not None:
-        res["mean"] = {**aggregate_stats(mean_stats), "CWV": _cwv_summary(mean_cwv)}
+        res["mean"] = {**aggregate_stats(mean_stats, proto), "CWV": _cwv_summary(mean_cwv)}
     return res
 
 
-def evaluate_protocols(samples, reference, lengths, contacts=None, labelled=None,
-                       mean_sample=None, fps=GENERATED_FPS) -> dict:
-    """In-memory protocols: samples = N generated batches (B, T, 21, 3) mm (sample k of every
-    text), reference (B, T, 21, 3) mm, lengths B ints, contacts (B, T, 4) FOOT_JOINTS labels
-    or None, labelled (B,) bools (which rows have labels; default all), mean_sample an
-    optional (B, T, 21, 3). Returns ``protocol_results``'s dict."""
-    def cwv_of(gen):
-        if contacts is None:
-            return None
-        c = contact_weighted_velocity_per_sequence(gen, contacts, lengths, fps)
-        if labelled is not None:
-            c[~np.asarray(labelled, dtype=bool)] = np.nan
-        return c
+# --------------------------------------------------------------------------- scoring 100 Hz motions
 
-    refs = rebuild_references(reference, lengths)
-    stats = [sequence_stats(s, reference, lengths, rebuilt_reference=refs) for s in samples]
-    cwvs = [cwv_of(s) for s in samples]
-    mean_stats = mean_cwv = None
-    if mean_sample is not None:
-        mean_stats = sequence_stats(mean_sample, reference, lengths, rebuilt_reference=refs)
-        mean_cwv = cwv_of(mean_sample)
-    return protocol_results(stats, cwvs if contacts is not None else None, mean_stats, mean_cwv)
+def score_samples(samples: Mapping[str, list] | None, references: Mapping[str, np.ndarray],
+                  contacts: Mapping[str, np.ndarray | None] | None = None, *,
+                  protocol=DEFAULT_PROTOCOL, single: Mapping[str, np.ndarray] | None = None,
+                  mean: Mapping[str, np.ndarray] | None = None, step: int = 8) -> dict:
+    """The rows for motions in TEMOS's sample format, as TEMOS's ``evaluate.py`` loop does.
+
+    samples: {id: [N arrays (T, 21, 3)]} at 100 Hz (sample k of each id), or None;
+    references: {id: (T_ref, 21, 3)} KIT-ML joints at 100 Hz (every id of ``samples``);
+    contacts: {id: (T_ref, 4) FOOT_JOINTS labels at 100 Hz, or None}; single: {id: array}, a
+    one-sample set for row (i); mean: {id: array} for the "mean" row; step: KIT-ML frames
+    per model frame (8: 100 Hz -> 12.5 fps). Each pair is cut to the common length, and
+    compared at 100 Hz ("temos") or at every step-th frame ("contactprep"); CWV always at
+    every step-th frame (module docstring). Ids are scored in sorted order. Returns
+    ``protocol_results``'s dict plus "ids", "n_sequences", "n_cwv", "n_samples".
+    """
+    proto = get_protocol(protocol)
+    sets = samples if samples is not None else single
+    if not sets:
+        raise ValueError("no samples to score")
+    ids = sorted(sets)
+    contacts = contacts or {}
+    sub = 1 if proto.compare_fps >= KITML_FPS else step
+    rebuilt = {}
+
+    def score(kid, motion):
+        ref = references[kid]
+        gen = torch.as_tensor(np.asarray(motion, dtype=np.float32)).to(proto.dtype)
+        r = torch.as_tensor(np.asarray(ref, dtype=np.float32)).to(proto.dtype)
+        g_cmp, r_cmp = gen[::sub], r[::sub]
+        n = min(len(g_cmp), len(r_cmp))
+        if n < 2:
+            raise ValueError(f"{kid}: {n} common frame(s); the metrics need 2")
+        if proto.rebuild_whole and kid not in rebuilt:
+            rebuilt[kid] = _rebuild(r_cmp, proto)
+        s = _compare(g_cmp, r_cmp, n, proto, rebuilt.get(kid))
+        n12 = min(len(gen[::step]), len(r[::step]))
+        c = contacts.get(kid)
+        cwv = np.full(4, np.nan)
+        if c is not None and n12 >= 2:
+            cwv = contact_weighted_velocity_per_sequence(
+                gen[::step][None, :n12], np.asarray(c)[::step][None, :n12], [n12],
+                KITML_FPS / step)[0]
+        return s, n, cwv
+
+    def score_set(motions: Mapping[str, np.ndarray]):
+        out = [score(kid, motions[kid]) for kid in ids]
+        return _stack_stats([o[0] for o in out], [o[1] for o in out]), np.stack([o[2] for o in out])
+
+    n_samples = 0 if samples is None else len(samples[ids[0]])
+    if samples is not None and any(len(samples[kid]) != n_samples for kid in ids):
+        raise ValueError("every id needs the same number of samples")
+    per_k = [score_set({kid: samples[kid][k] for kid in ids}) for k in range(n_samples)]
+    one = score_set(single) if single is not None else (None, None)
+    avg = score_set(mean) if mean is not None else (None, None)
+    n_cwv = int(sum(contacts.get(kid) is not None for kid in ids))
+    res = protocol_results([p[0] for p in per_k] or None,
+                           [p[1] for p in per_k] if n_cwv and per_k else None,
+                           avg[0], avg[1] if n_cwv else None, protocol=proto,
+                           single_stats=one[0], single_cwv=one[1] if n_cwv else None)
+    res.update(ids=ids, n_sequences=len(ids), n_cwv=n_cwv, n_samples=n_samples or 1)
+    return res
 
 
 # --------------------------------------------------------------------------- shards -> eval set
@@ -332,24 +472,26 @@ def record_step(record) -> int:
     return feat.subsample_step(attrs.get("kitml_fps") or KITML_FPS, GENERATED_FPS)
 
 
-def load_eval_set(records: Mapping, split: str = "test", max_frames: int | None = None,
+def load_eval_set(records: Mapping, split: str = "gtest", max_frames: int | None = None,
                   labelled_only: bool = False) -> dict:
     """The evaluation set from any Mapping id -> record (ShardSet or in-memory).
 
-    Returns {"ids", "texts" (first description), "joints" (list of (T_i, 21, 3) float32 mm at
-    12.5 fps), "contacts" (list of (T_i, 4) uint8 or None), "skipped": {reason: count}}.
-    Sequences shorter than 2 frames (after subsampling) or without descriptions are skipped;
-    with ``labelled_only`` also those without contact labels (the report's Tables 2-3 are on
-    the labelled test motions only, APE/AVE included).
+    Returns {"ids" (sorted), "texts" (every description of each id), "joints" (list of
+    (T_i, 21, 3) float32 KIT-ML joints, mm, 100 Hz), "contacts" (list of (T_i, 4) uint8 at
+    100 Hz, or None), "steps" (KIT-ML frames per model frame, 8), "skipped": {reason: count}}.
+    Motions of fewer than 2 model frames or without descriptions are skipped; with
+    ``labelled_only`` also those without contact labels (the report's Tables 2-3 are on the
+    labelled test motions only, APE/AVE included). ``max_frames``: at most this many model
+    frames per motion.
     """
-    ids, texts, joints, contacts = [], [], [], []
+    ids, texts, joints, contacts, steps = [], [], [], [], []
     skipped = {"no_text": 0, "too_short": 0}
     if labelled_only:
         skipped["unlabelled"] = 0
     # A ShardSet answers splits from its index without opening shards.
     fast = callable(getattr(records, "split", None)) and hasattr(records, "index")
     manifest = None
-    for rid in (records.split(split) if fast else sorted(records)):
+    for rid in sorted(records.split(split) if fast else records):
         rec = records[rid]
         if not fast:
             attrs = getattr(rec, "attrs", None) or {}
@@ -364,23 +506,25 @@ def load_eval_set(records: Mapping, split: str = "test", max_frames: int | None 
             skipped["no_text"] += 1
             continue
         step = record_step(rec)
-        j = np.asarray(rec.mmm_joints, dtype=np.float32)[::step]
+        j = np.asarray(rec.mmm_joints, dtype=np.float32)
         if max_frames is not None:
-            j = j[:max_frames]
-        if len(j) < 2:
+            j = j[: max_frames * step]
+        if len(j[::step]) < 2:
             skipped["too_short"] += 1
             continue
         c = None
         if record_has_labels(rec):
-            c = np.asarray(rec.contacts, dtype=np.uint8)[::step][: len(j)]
+            c = np.asarray(rec.contacts, dtype=np.uint8)[: len(j)]
         elif labelled_only:
             skipped["unlabelled"] += 1
             continue
         ids.append(str(rid))
-        texts.append(rec_texts[0])
+        texts.append(rec_texts)
         joints.append(j)
         contacts.append(c)
-    return {"ids": ids, "texts": texts, "joints": joints, "contacts": contacts, "skipped": skipped}
+        steps.append(step)
+    return {"ids": ids, "texts": texts, "joints": joints, "contacts": contacts, "steps": steps,
+            "skipped": skipped}
 
 
 def _pad(arrays: list[np.ndarray], T: int) -> np.ndarray:
@@ -390,7 +534,7 @@ def _pad(arrays: list[np.ndarray], T: int) -> np.ndarray:
     return out
 
 
-# --------------------------------------------------------------------------- checkpoint eval
+# --------------------------------------------------------------------------- sampling a split
 
 def check_checkpoint(ckpt: Mapping, path) -> None:
     """InputError naming both layouts when the checkpoint's features are not ours."""
@@ -402,8 +546,8 @@ def check_checkpoint(ckpt: Mapping, path) -> None:
 
 def sample_joints(model, texts, lengths, *, fact=1.0, mean=False, generator=None, noise=None):
     """One call of the model: -> (joints (B, T, 21, 3) float64 mm y up, contact
-    probabilities (B, T, 4) or None). Uses ``model.sample`` (owner E's contract); ``noise``
-    (B, D) is passed on only when given."""
+    probabilities (B, T, 4) or None). Uses ``model.sample``; ``noise`` (B, D) is passed on
+    only when given."""
     extra = {} if noise is None else {"noise": noise}
     with torch.no_grad():
         feats, logits = model.sample(list(texts), [int(n) for n in lengths], fact=fact, mean=mean,
@@ -416,8 +560,8 @@ def sample_joints(model, texts, lengths, *, fact=1.0, mean=False, generator=None
 def sample_noise(n_seq: int, dim: int, samples: int, seed: int) -> list[torch.Tensor]:
     """Latent noise per sample k: (n_seq, dim) standard normal, row i for sequence i, from
     a CPU generator seeded by (seed, k). So sample k of a text depends on the seed, k and the
-    text's place in the evaluation set only, not on --batch-size or --samples: protocol (i)
-    is the same whatever N (ii)/(iii) use."""
+    text's place in the evaluation set only, not on --batch-size or --samples: row (i) is the
+    same whatever N rows (ii)/(iii) use."""
     out = []
     for k in range(samples):
         g = torch.Generator().manual_seed(int(seed) * 1_000_003 + k)
@@ -425,125 +569,219 @@ def sample_noise(n_seq: int, dim: int, samples: int, seed: int) -> list[torch.Te
     return out
 
 
-def evaluate_model(model, eval_set: dict, *, samples=10, fact=1.0, mean=False, batch_size=32,
-                   seed=0, fps=GENERATED_FPS, device="cpu", progress=True,
-                   heading_joints=feat.HEADING_JOINTS) -> dict:
-    """Run the protocols for ``model`` on ``eval_set`` (from ``load_eval_set``).
+def sample_split(model, eval_set: dict, *, split="gtest", samples=10, fact=1.0, mean=False,
+                 batch_size=32, seed=0, device="cpu", progress=True, description="temos",
+                 postprocess=None) -> dict:
+    """Generate TEMOS-format samples of every motion of ``eval_set`` (``load_eval_set``).
 
-    Batches are formed from length-sorted sequences. A contactprep model (``cfg.latent_dim``)
-    gets its noise from ``sample_noise``; other models with the ``sample`` contract draw from
-    one generator seeded with ``seed``. ``heading_joints``: features.TEMOS_HEADING_JOINTS
-    rebuilds both motions with TEMOS's knee/elbow heading. Returns ``protocol_results``'s
-    dict plus "n_sequences", "n_cwv" (sequences with labels), "skipped"."""
+    Sample k of a motion has the motion's length at the model's 12.5 fps (ceil(T / 8)), the
+    description ``description_index`` picks ("temos") or the first ("first"), and noise from
+    ``sample_noise`` (models without ``cfg.latent_dim`` draw from one generator seeded with
+    ``seed``); its 12.5 fps joints, passed through ``postprocess(joints (n, 21, 3) float32,
+    contact_prob (n, 4) or None) -> joints`` when given (foot clean-up), are upsampled to
+    100 Hz with TEMOS's blend. Returns {"samples": {id: [N (T', 21, 3) float32]}, "mean":
+    {id: array} or None, "texts": {id: [N texts]}}, T' = (ceil(T / 8) - 1) * 8 + 1.
+    """
     from tqdm import tqdm
+
+    from .train import resolve_device
 
     if samples < 1:
         raise ValueError("samples must be >= 1")
-    n_seq = len(eval_set["ids"])
+    ids = eval_set["ids"]
+    n_seq = len(ids)
     if n_seq == 0:
         raise ValueError("the evaluation set is empty")
-    order = np.argsort([len(j) for j in eval_set["joints"]], kind="stable")
-    from .train import resolve_device
-
+    frames = [len(j[::s]) for j, s in zip(eval_set["joints"], eval_set["steps"])]
+    order = np.argsort(frames, kind="stable")
+    batches = [order[i: i + batch_size] for i in range(0, n_seq, batch_size)]
     device = resolve_device(str(device))
     gen = torch.Generator(device=device).manual_seed(int(seed))
     dim = getattr(getattr(model, "cfg", None), "latent_dim", None)
     noise = sample_noise(n_seq, dim, samples, seed) if dim else None
-    stats = [[] for _ in range(samples)]
-    cwvs = [[] for _ in range(samples)]
-    mean_stats, mean_cwvs = [], []
-    batches = [order[i: i + batch_size] for i in range(0, n_seq, batch_size)]
-    bar = tqdm(total=len(batches) * (samples + int(mean)), desc="evaluate", unit="batch",
+
+    def text(i, k):
+        ts = eval_set["texts"][i]
+        if description == "first":
+            return ts[0]
+        return ts[description_index(split, len(ts), k, samples, i)]
+
+    bar = tqdm(total=len(batches) * (samples + int(mean)), desc="sample", unit="batch",
                disable=not progress or not sys.stderr.isatty())
 
-    for idx in batches:
-        lengths = [len(eval_set["joints"][i]) for i in idx]
-        T = max(lengths)
-        ref = _pad([eval_set["joints"][i] for i in idx], T)
-        cons = [eval_set["contacts"][i] for i in idx]
-        labelled = np.array([c is not None for c in cons])
-        cpad = _pad([c if c is not None else np.zeros((n, 4), np.uint8) for c, n in zip(cons, lengths)], T)
-        texts = [eval_set["texts"][i] for i in idx]
-        ref_rebuilt = rebuild_references(ref, lengths, heading_joints)
-
-        def run(mean_flag, k=None):
-            eps = None if (mean_flag or noise is None) else noise[k][torch.as_tensor(idx)]
-            joints, _ = sample_joints(model, texts, lengths, fact=fact, mean=mean_flag,
-                                      generator=gen, noise=eps)
-            s = sequence_stats(joints, ref, lengths, rebuilt_reference=ref_rebuilt,
-                               heading_joints=heading_joints)
-            c = contact_weighted_velocity_per_sequence(joints, cpad, lengths, fps)
-            c[~labelled] = np.nan
+    def run(k):  # k None: the distribution mean
+        out = {}
+        for idx in batches:
+            eps = None if (k is None or noise is None) else noise[k][torch.as_tensor(idx)]
+            joints, probs = sample_joints(model, [text(i, k or 0) for i in idx], [frames[i] for i in idx],
+                                          fact=fact, mean=k is None, generator=gen, noise=eps)
+            for b, i in enumerate(idx):
+                j = joints[b, : frames[i]].numpy().astype(np.float32)
+                if postprocess is not None:
+                    j = postprocess(j, None if probs is None else probs[b, : frames[i]].numpy())
+                step = eval_set["steps"][i]
+                out[ids[i]] = feat.upsample(j, GENERATED_FPS, GENERATED_FPS * step).astype(np.float32)
             bar.update(1)
-            return s, c
+        return out
 
-        for k in range(samples):
-            s, c = run(False, k)
-            stats[k].append(s)
-            cwvs[k].append(c)
-        if mean:
-            s, c = run(True)
-            mean_stats.append(s)
-            mean_cwvs.append(c)
+    per_k = [run(k) for k in range(samples)]
+    mean_set = run(None) if mean else None
     bar.close()
+    return {"samples": {kid: [p[kid] for p in per_k] for kid in ids}, "mean": mean_set,
+            "texts": {kid: [text(i, k) for k in range(samples)] for i, kid in enumerate(ids)}}
 
-    # Back to the eval set's order (ids sorted), so "best_sample" lines up with "ids".
-    inv = np.empty(n_seq, dtype=np.int64)
-    inv[np.concatenate(batches)] = np.arange(n_seq)
-    stats = [_select(_concat_stats(s), inv) for s in stats]
-    cwvs = [np.concatenate(c)[inv] for c in cwvs]
-    ms = _select(_concat_stats(mean_stats), inv) if mean else None
-    mc = np.concatenate(mean_cwvs)[inv] if mean else None
-    n_cwv = int(sum(c is not None for c in eval_set["contacts"]))
-    res = protocol_results(stats, cwvs if n_cwv else None, ms, mc)
-    res["n_sequences"] = n_seq
-    res["n_cwv"] = n_cwv
+
+def _eval_references(eval_set: dict) -> tuple[dict, dict]:
+    return (dict(zip(eval_set["ids"], eval_set["joints"])),
+            dict(zip(eval_set["ids"], eval_set["contacts"])))
+
+
+def evaluate_model(model, eval_set: dict, *, split="gtest", samples=10, fact=1.0, mean=False,
+                   batch_size=32, seed=0, device="cpu", progress=True, protocol=DEFAULT_PROTOCOL,
+                   postprocess=None) -> dict:
+    """``sample_split`` then ``score_samples``: the rows for ``model`` on ``eval_set``.
+    Returns ``score_samples``'s dict plus "skipped" and "texts" (the descriptions used)."""
+    proto = get_protocol(protocol)
+    drawn = sample_split(model, eval_set, split=split, samples=samples, fact=fact, mean=mean,
+                         batch_size=batch_size, seed=seed, device=device, progress=progress,
+                         description=proto.description, postprocess=postprocess)
+    refs, cons = _eval_references(eval_set)
+    res = score_samples(drawn["samples"], refs, cons, protocol=proto, mean=drawn["mean"],
+                        step=eval_set["steps"][0])
     res["skipped"] = dict(eval_set.get("skipped", {}))
+    res["texts"] = drawn["texts"]
     return res
 
 
-def evaluate_checkpoint(checkpoint, shards, *, split="test", samples=10, fact=1.0, mean=False,
-                        batch_size=32, seed=0, device="cpu", progress=True, max_frames=None,
-                        labelled_only=False, temos_heading=False) -> dict:
-    """Evaluate a checkpoint on shards (a directory or any Mapping of records). Returns the
-    full result: protocols, counts, ids, the checkpoint path and the configuration.
-    ``labelled_only``: only motions with contact labels (the report's Tables 2-3);
-    ``temos_heading``: rebuild motions with TEMOS's knee/elbow heading (its published code)."""
-    from .train import load_checkpoint, resolve_device
-
+def _open_records(shards):
     if isinstance(shards, (str, os.PathLike)):
         from .io.shards import open_shards
-        records = open_shards(shards)
-        shards_desc = str(shards)
-    else:
-        records, shards_desc = shards, "<in-memory records>"
-    # The evaluation set first: an empty one is a mistake to report before loading a model.
+        return open_shards(shards), str(shards)
+    return shards, "<in-memory records>"
+
+
+def load_split_model(checkpoint, shards, *, split="gtest", device="cpu", max_frames=None,
+                     labelled_only=False):
+    """(model, checkpoint dict, eval set, shards description) for a split of shards; the
+    evaluation set is checked first: an empty one is a mistake to report before loading."""
+    from .train import load_checkpoint, resolve_device
+
+    records, shards_desc = _open_records(shards)
     eval_set = load_eval_set(records, split, max_frames=max_frames, labelled_only=labelled_only)
     if not eval_set["ids"]:
         left = ", ".join(f"{k} {v}" for k, v in eval_set["skipped"].items() if v) or "none"
         what = f"{split!r} motions with contact labels" if labelled_only else f"{split!r} motions"
         raise InputError(shards_desc, f"no usable {what} to evaluate (left out: {left}); "
                                       f"is it the right --split?")
-    device = resolve_device(str(device))
-    model, ckpt = load_checkpoint(checkpoint, device=device)
+    model, ckpt = load_checkpoint(checkpoint, device=resolve_device(str(device)))
     check_checkpoint(ckpt, checkpoint)
     if hasattr(model, "eval"):
         model.eval()
-    heading = feat.TEMOS_HEADING_JOINTS if temos_heading else feat.HEADING_JOINTS
-    res = evaluate_model(model, eval_set, samples=samples, fact=fact, mean=mean,
+    return model, ckpt, eval_set, shards_desc
+
+
+def _protocol_config(proto: Protocol) -> dict:
+    d = asdict(proto)
+    d["heading_joints"] = [MMM_JOINTS[i] for i in proto.heading_joints]
+    return d
+
+
+def evaluate_checkpoint(checkpoint, shards, *, split="gtest", samples=10, fact=1.0, mean=False,
+                        batch_size=32, seed=0, device="cpu", progress=True, max_frames=None,
+                        labelled_only=False, protocol=DEFAULT_PROTOCOL, postprocess=None) -> dict:
+    """Evaluate a checkpoint on shards (a directory or any Mapping of records). Returns the
+    full result: rows, counts, ids, the checkpoint path and the configuration (the protocol
+    included). ``labelled_only``: only motions with contact labels (the report's Tables 2-3);
+    ``protocol``: "temos" (default) or "contactprep" (module docstring); ``postprocess``: see
+    ``sample_split`` (``clean_feet`` in the configuration names it)."""
+    proto = get_protocol(protocol)
+    model, ckpt, eval_set, shards_desc = load_split_model(
+        checkpoint, shards, split=split, device=device, max_frames=max_frames,
+        labelled_only=labelled_only)
+    res = evaluate_model(model, eval_set, split=split, samples=samples, fact=fact, mean=mean,
                          batch_size=batch_size, seed=seed, device=device, progress=progress,
-                         heading_joints=heading)
-    res["ids"] = eval_set["ids"]
+                         protocol=proto, postprocess=postprocess)
     res["checkpoint"] = str(Path(checkpoint).resolve())
     res["shards"] = shards_desc
     res["configuration"] = {
+        "protocol": proto.name, "protocol_settings": _protocol_config(proto),
         "split": split, "samples": samples, "fact": fact, "mean": mean, "batch_size": batch_size,
         "seed": seed, "device": str(device), "fps": GENERATED_FPS, "units": "m, m/s",
-        "labelled_only": bool(labelled_only),
-        "heading": "temos (knees, elbows)" if temos_heading else "hips, shoulders",
+        "labelled_only": bool(labelled_only), "clean_feet": postprocess is not None,
         "feature_layout": feat.FEATURE_LAYOUT, "cwv_columns": list(CWV_COLUMNS),
         "model_config": _jsonable(ckpt.get("config", {})),
         "checkpoint_epoch": _jsonable(ckpt.get("epoch")), "checkpoint_step": _jsonable(ckpt.get("step")),
+    }
+    return res
+
+
+# --------------------------------------------------------------------------- sample folders
+
+def split_keyids(split: str, ids_file=None, manifest=None) -> list[str]:
+    """The ids of a split in TEMOS's order (its kit-splits files are sorted): from
+    ``ids_file`` (one id per line, e.g. a TEMOS kit-splits file) when given, else the
+    bundled manifest's (or ``manifest``'s)."""
+    if ids_file is not None:
+        p = Path(ids_file)
+        try:
+            ids = [ln.strip() for ln in p.read_text(encoding="utf-8").splitlines() if ln.strip()]
+        except (OSError, UnicodeDecodeError) as err:
+            raise InputError(p, f"cannot read the id list ({err})") from None
+        if not ids:
+            raise InputError(p, "the id list is empty")
+        return ids
+    from .manifest import load_manifest, split_ids
+
+    return split_ids(manifest if manifest is not None else load_manifest(), split)
+
+
+def evaluate_motions(motions, kitml, *, split="gtest", ids_file=None, shards=None,
+                     protocol=DEFAULT_PROTOCOL, manifest=None) -> dict:
+    """Score sample folders in TEMOS's format (``io.temos_samples``) against KIT-ML.
+
+    motions: one folder or a list of at most two, one per layout: ``<id>.npy`` (one sample:
+    row (i)) and/or ``<id>_<k>.npy`` (N samples: rows (ii) and (iii), and (i) from k = 0 when
+    no one-sample folder is given). The references are the KIT-ML joints
+    (``<kitml>/<id>_fke.csv``, 100 Hz) of every id of the split (or of ``ids_file``); CWV on
+    the ids that ``shards`` holds with labels. A missing or bad file is an InputError naming
+    it. Returns the rows as ``score_samples`` does, with "configuration" and "motions"."""
+    from .io.kitml import paths, read_fke
+    from .io.temos_samples import read_sample_folder
+
+    proto = get_protocol(protocol)
+    folders = [motions] if isinstance(motions, (str, os.PathLike)) else list(motions)
+    if not 1 <= len(folders) <= 2:
+        raise ValueError("give one or two sample folders (one per layout)")
+    keyids = split_keyids(split, ids_file, manifest)
+    layouts = {}
+    for folder in folders:
+        n, sets = read_sample_folder(folder, keyids)
+        kind = "single" if n == 0 else "multi"
+        if kind in layouts:
+            raise InputError(folder, f"a second {kind}-sample folder (the first: {layouts[kind][0]})")
+        layouts[kind] = (str(folder), sets)
+    refs = {kid: read_fke(paths(kitml, kid)[0]) for kid in keyids}
+    contacts, step = {}, feat.subsample_step(KITML_FPS, GENERATED_FPS)
+    if shards is not None:
+        records, _ = _open_records(shards)
+        for kid in keyids:
+            rec = records.get(kid)
+            if rec is not None and record_has_labels(rec):
+                if len(rec.contacts) != len(refs[kid]):
+                    raise InputError(paths(kitml, kid)[0], f"{len(refs[kid])} frames, but the "
+                                     f"shards' labels of {kid} have {len(rec.contacts)}")
+                contacts[kid] = np.asarray(rec.contacts, dtype=np.uint8)
+                step = record_step(rec)
+    single = layouts.get("single", (None, None))[1]
+    multi = layouts.get("multi", (None, None))[1]
+    res = score_samples(multi, refs, contacts, protocol=proto,
+                        single={k: v[0] for k, v in single.items()} if single else None, step=step)
+    res["motions"] = {kind: path for kind, (path, _) in layouts.items()}
+    res["configuration"] = {
+        "protocol": proto.name, "protocol_settings": _protocol_config(proto), "split": split,
+        "ids_file": None if ids_file is None else str(ids_file), "samples": res["n_samples"],
+        "kitml": str(kitml), "shards": None if shards is None else str(shards),
+        "units": "m, m/s", "cwv_columns": list(CWV_COLUMNS),
     }
     return res
 
@@ -576,10 +814,14 @@ def markdown_tables(res: Mapping) -> str:
     rows = [p for p in PROTOCOLS if p in res]
     lines = []
     cfg = res.get("configuration") or {}
-    if res.get("checkpoint") and cfg:
-        lines += [f"Checkpoint `{res['checkpoint']}`: {res.get('n_sequences')} {cfg.get('split')} "
-                  f"sequences, {cfg.get('samples')} samples per text, fact {cfg.get('fact')}, "
-                  f"seed {cfg.get('seed')}.", ""]
+    if cfg:
+        source = (f"Checkpoint `{res['checkpoint']}`" if res.get("checkpoint")
+                  else "Samples " + ", ".join(f"`{v}`" for v in (res.get("motions") or {}).values()))
+        lines += [f"{source}: {res.get('n_sequences')} {cfg.get('split')} sequences, "
+                  f"{cfg.get('samples')} sample(s) per text"
+                  + (f", fact {cfg.get('fact')}, seed {cfg.get('seed')}" if "seed" in cfg else "")
+                  + f"; protocol {cfg.get('protocol', DEFAULT_PROTOCOL)}"
+                  + (", feet cleaned" if cfg.get("clean_feet") else "") + ".", ""]
     for block, title in (("APE", "Average Positional Error (m)"), ("AVE", "Average Variance Error (m)")):
         keys = [f"{block}_root", f"{block}_traj", f"{block}_mean_pose", f"{block}_mean_joints"]
         lines += [f"| {title} | " + " | ".join(METRIC_COLUMNS) + " |",
@@ -595,7 +837,10 @@ def markdown_tables(res: Mapping) -> str:
             c = res[p].get("CWV") or [None] * 4
             lines.append(f"| {PROTOCOL_LABELS[p]} | " + " | ".join(_fmt(v, 4) for v in c) + " |")
         lines.append("")
-        lines.append(f"CWV on {n_cwv} of {res.get('n_sequences')} sequences that have contact labels.")
+        lines.append(f"CWV on {n_cwv} of {res.get('n_sequences')} sequences that have contact labels, "
+                     f"in m/s at 12.5 fps; the report's Tables 2-3 print rows (i)/(ii) in MMM mm "
+                     f"per 12.5 fps frame (x {CWV_REPORT_FACTOR:g}) and row (iii) 1000 times "
+                     f"smaller (x {CWV_REPORT_FACTOR / MM_PER_METRE:g}).")
     else:
         lines.append(f"CWV: no contact labels among the {res.get('n_sequences')} sequences.")
     return "\n".join(lines) + "\n"
@@ -659,15 +904,16 @@ def compare_tables(a: Mapping, b: Mapping, name_a="A", name_b="B") -> str:
     return "\n".join(lines) + "\n"
 
 
-COMPARE_SETTINGS = ("split", "samples", "fact", "mean", "seed", "labelled_only", "heading")
+COMPARE_SETTINGS = ("protocol", "split", "samples", "fact", "mean", "seed", "labelled_only", "clean_feet")
 
 
 __all__ = [
-    "METRIC_KEYS", "CWV_COLUMNS", "CWV_CHANNELS", "PROTOCOLS", "compute_metrics", "sequence_stats",
+    "METRIC_KEYS", "CWV_COLUMNS", "CWV_CHANNELS", "PROTOCOLS", "Protocol", "PROTOCOLS_BY_NAME",
+    "DEFAULT_PROTOCOL", "get_protocol", "description_index", "compute_metrics", "sequence_stats",
     "aggregate_stats", "foot_speeds", "contact_weighted_velocity",
-    "contact_weighted_velocity_per_sequence", "protocol_results", "evaluate_protocols",
-    "load_eval_set", "record_has_labels", "evaluate_model", "evaluate_checkpoint",
-    "check_checkpoint", "sample_joints", "sample_noise", "markdown_tables", "write_results",
-    "read_results",
+    "contact_weighted_velocity_per_sequence", "cwv_report_units", "protocol_results",
+    "score_samples", "load_eval_set", "record_has_labels", "sample_split", "evaluate_model",
+    "evaluate_checkpoint", "evaluate_motions", "split_keyids", "check_checkpoint",
+    "sample_joints", "sample_noise", "markdown_tables", "write_results", "read_results",
     "compare_tables",
 ]

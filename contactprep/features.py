@@ -247,6 +247,24 @@ def subsample(joints, fps_in, fps_out=12.5):
     return joints[:: subsample_step(fps_in, fps_out)]
 
 
+def upsample(motion, fps_in=12.5, fps_out=100.0) -> np.ndarray:
+    """TEMOS's upsampler (``temos.data.sampling.upsample``, what its ``sample.py`` saves):
+    between consecutive frames a and b, ``step = int(fps_out / fps_in)`` frames
+    ``(1 - alpha_s) a + alpha_s b`` with alpha = linspace(0, 1, step + 1)[:step], then the
+    last frame. (L, ...) -> ((L - 1) * step + 1, ...) float64, computed in float64 as TEMOS's
+    float64 blend weights make it; frame ``i * step`` is frame i exactly, so
+    ``upsample(m)[::step]`` gives ``m`` back. An L = 1 motion stays one frame."""
+    m = np.asarray(motion, dtype=np.float64)
+    step = int(float(fps_out) / float(fps_in))
+    if step < 1:
+        raise ValueError(f"cannot upsample {fps_in} fps to a lower rate {fps_out} fps")
+    if len(m) < 1:
+        raise ValueError("cannot upsample an empty motion")
+    alpha = np.linspace(0.0, 1.0, step + 1)[:step].reshape((1, step) + (1,) * (m.ndim - 1))
+    blend = (1 - alpha) * m[:-1, None] + alpha * m[1:, None]  # (L - 1, step, ...)
+    return np.concatenate([blend.reshape((-1,) + m.shape[1:]), m[-1:]])
+
+
 def as_numpy(x) -> np.ndarray:
     """Detached float32 numpy copy of a tensor/array (same shape)."""
     if isinstance(x, torch.Tensor):
@@ -257,7 +275,7 @@ def as_numpy(x) -> np.ndarray:
 __all__ = [
     "FEATURE_LAYOUT", "N_FEATURES", "ROOT_Y", "LOCAL_JOINTS", "VEL_ANGLE", "VEL_TRAJ",
     "HEADING_JOINTS", "TEMOS_HEADING_JOINTS", "FLOOR_SOFTNESS",
-    "subsample_step", "subsample", "temos_softmin", "floor_height", "forward_direction",
+    "subsample_step", "subsample", "upsample", "temos_softmin", "floor_height", "forward_direction",
     "heading_angles", "wrap_angle", "joints_to_features", "split_features", "SplitFeatures",
     "rebuild_motion", "Motion", "features_to_joints", "canonicalize", "as_numpy",
 ]

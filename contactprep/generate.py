@@ -271,5 +271,38 @@ def generate_from_checkpoint(checkpoint, texts, out_dir, *, samples=3, frames=No
                              checkpoint=Path(checkpoint).resolve(), config=config, progress=progress)
 
 
-__all__ = ["generate_motions", "write_generations", "animate_skeleton", "animation_format",
+def generate_split_samples(checkpoint, shards, out_dir, *, split="gtest", samples=10, fact=1.0,
+                           seed=0, batch_size=32, device="cpu", protocol="temos",
+                           postprocess=None, progress=True) -> dict:
+    """A sample folder in TEMOS's format for a split of shards, so TEMOS's own ``evaluate.py``
+    (or ``contactprep evaluate --motions``) scores our model unchanged.
+
+    For every usable motion of the split: ``<id>.npy`` (``samples`` = 1) or ``<id>_<k>.npy``
+    (k = 0..samples-1), (T, 21, 3) float32 MMM mm y up at 100 Hz (the model's 12.5 fps output
+    upsampled with TEMOS's blend), exactly the motions ``evaluate_checkpoint`` scores with the
+    same arguments (``evaluate.sample_split``: same noise, same descriptions under the
+    protocol's rule). Also ``keyids.txt`` (the ids written, one per line, for ``--ids``) and
+    ``samples.json`` (the descriptions used and the settings). Returns samples.json's dict."""
+    from .evaluate import get_protocol, load_split_model, sample_split
+    from .io.temos_samples import write_sample_folder
+
+    proto = get_protocol(protocol)
+    model, _, eval_set, shards_desc = load_split_model(checkpoint, shards, split=split, device=device)
+    drawn = sample_split(model, eval_set, split=split, samples=samples, fact=fact,
+                         batch_size=batch_size, seed=seed, device=device, progress=progress,
+                         description=proto.description, postprocess=postprocess)
+    out = Path(out_dir)
+    write_sample_folder(out, drawn["samples"])
+    with atomic_output(out / "keyids.txt") as tmp:
+        tmp.write_text("".join(f"{kid}\n" for kid in eval_set["ids"]), encoding="utf-8")
+    info = {"checkpoint": str(Path(checkpoint).resolve()), "shards": shards_desc, "split": split,
+            "samples": samples, "fact": fact, "seed": seed, "batch_size": batch_size,
+            "protocol": proto.name, "clean_feet": postprocess is not None, "fps": 100.0,
+            "units": "MMM millimetres, y up", "ids": eval_set["ids"], "texts": drawn["texts"]}
+    with atomic_output(out / "samples.json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
+        json.dump(info, fh, indent=1)
+    return info
+
+
+__all__ = ["generate_motions", "generate_split_samples", "write_generations", "animate_skeleton", "animation_format",
            "ffmpeg_available", "frames_for", "read_texts", "generate_from_checkpoint"]

@@ -1,4 +1,5 @@
-"""APE/AVE/CWV on hand-computable motions; protocols; tables and files."""
+"""APE/AVE/CWV on hand-computable motions, under both protocols; sampling rows; tables and
+files; checkpoint evaluation end to end. TEMOS's own numbers: tests/test_temos_protocol.py."""
 import json
 import math
 from types import SimpleNamespace
@@ -40,23 +41,45 @@ def batch(motions, T=None):
     return out, [len(m) for m in motions]
 
 
+# Tolerances: the "contactprep" protocol computes in float64 (relative 1e-9 holds with room);
+# "temos" in TEMOS's float32, whose rounding of millimetre coordinates of a few metres
+# (ulp 2.4e-4 mm at 2 m) accumulates to a few 1e-7 relative over these short motions.
+REL = {"contactprep": 1e-9, "temos": 2e-6}
+BOTH = pytest.mark.parametrize("protocol", ["temos", "contactprep"])
+
+
 def random_motion(rng, T):
     j = standing(T) + rng.normal(0, 30, (T, 21, 3))
     j[..., 0] += np.cumsum(rng.normal(0, 10, T))[:, None]
     return j
 
 
-def test_identical_motions_give_zero():
+@BOTH
+def test_identical_motions_give_zero(protocol):
     rng = np.random.default_rng(0)
     ref, lengths = batch([random_motion(rng, 12), random_motion(rng, 20)])
-    m = E.compute_metrics(ref, ref.copy(), lengths)
+    m = E.compute_metrics(ref, ref.copy(), lengths, protocol=protocol)
     assert list(m) == list(E.METRIC_KEYS)
     for k, v in m.items():
-        assert v == pytest.approx(0.0, abs=1e-12), k
+        assert v == 0.0, k  # the same arithmetic on the same numbers
 
 
-def test_rigid_ground_shift_or_turn_vanishes():
-    """Rebuilt motions start at 0 with heading 0: a constant shift/turn is not an error."""
+def test_the_default_protocol_is_temos():
+    assert E.DEFAULT_PROTOCOL == "temos"
+    p = E.get_protocol()
+    assert p.heading_joints == E.feat.TEMOS_HEADING_JOINTS and p.float32 and p.rebuild_whole
+    assert p.compare_fps == 100.0 and p.description == "temos"
+    q = E.get_protocol("contactprep")
+    assert q.heading_joints == E.feat.HEADING_JOINTS and not q.float32 and not q.rebuild_whole
+    assert q.compare_fps == 12.5 and q.description == "first"
+    with pytest.raises(ValueError, match="unknown protocol"):
+        E.get_protocol("other")
+
+
+@BOTH
+def test_rigid_ground_shift_or_turn_vanishes(protocol):
+    """Rebuilt motions start at 0 with heading 0: a constant shift/turn is not an error (up to
+    float32 rounding of 3 m coordinates, ulp 2.4e-7 m, under "temos")."""
     rng = np.random.default_rng(1)
     ref = random_motion(rng, 15)
     c, s = math.cos(2.0), math.sin(2.0)
@@ -64,49 +87,58 @@ def test_rigid_ground_shift_or_turn_vanishes():
     moved[..., 0] = ref[..., 0] * c + ref[..., 2] * s + 3000
     moved[..., 2] = -ref[..., 0] * s + ref[..., 2] * c - 500
     moved[..., 1] += 40  # and the floor
-    m = E.compute_metrics(moved[None], ref[None], [15])
-    assert max(m.values()) < 1e-9
+    m = E.compute_metrics(moved[None], ref[None], [15], protocol=protocol)
+    assert max(m.values()) < (1e-9 if protocol == "contactprep" else 1e-6)
 
 
-def test_growing_offset_gives_its_mean_as_traj_ape_and_known_variance_as_ave():
+@BOTH
+def test_growing_offset_gives_its_mean_as_traj_ape_and_known_variance_as_ave(protocol):
     """gen glides at v mm/frame, ref stands still: the offset at frame t is v*t, so
     APE_traj = sum_t v t / sum T (metres) and AVE_traj = v^2 T (T + 1) / 12 per sequence."""
     v, lengths = 20.0, [10, 17]
     gen, _ = batch([translating(n, v) for n in lengths])
     ref, _ = batch([standing(n) for n in lengths], T=gen.shape[1])
-    m = E.compute_metrics(gen, ref, lengths)
+    m = E.compute_metrics(gen, ref, lengths, protocol=protocol)
     ape = sum(v * n * (n - 1) / 2 for n in lengths) / sum(lengths) / 1000
     ave = np.mean([v**2 * n * (n + 1) / 12 for n in lengths]) / 1e6
-    assert m["APE_traj"] == pytest.approx(ape, rel=1e-9)
-    assert m["APE_root"] == pytest.approx(ape, rel=1e-9)  # root heights agree
-    assert m["APE_mean_joints"] == pytest.approx(ape, rel=1e-9)  # every joint carries it
+    rel = REL[protocol]
+    assert m["APE_traj"] == pytest.approx(ape, rel=rel)
+    assert m["APE_root"] == pytest.approx(ape, rel=rel)  # root heights agree
+    assert m["APE_mean_joints"] == pytest.approx(ape, rel=rel)  # every joint carries it
     assert m["APE_mean_pose"] == pytest.approx(0, abs=1e-12)  # local poses identical
-    assert m["AVE_traj"] == pytest.approx(ave, rel=1e-9)
-    assert m["AVE_root"] == pytest.approx(ave, rel=1e-9)
-    assert m["AVE_mean_joints"] == pytest.approx(ave, rel=1e-9)
+    assert m["AVE_traj"] == pytest.approx(ave, rel=rel)
+    assert m["AVE_root"] == pytest.approx(ave, rel=rel)
+    assert m["AVE_mean_joints"] == pytest.approx(ave, rel=rel)
     assert m["AVE_mean_pose"] == pytest.approx(0, abs=1e-12)
 
 
-def test_shift_from_frame_k_on_gives_shift_times_share_of_frames():
+@BOTH
+def test_shift_from_frame_k_on_gives_shift_times_share_of_frames(protocol):
     """gen = ref until frame k, then displaced on the ground by d: APE_traj = d (T - k) / T."""
     T, k, d = 20, 8, 300.0
     ref = standing(T)
     gen = ref.copy()
     gen[k:, :, 2] += d
-    m = E.compute_metrics(gen[None], ref[None], [T])
-    assert m["APE_traj"] == pytest.approx(d * (T - k) / T / 1000, rel=1e-9)
+    m = E.compute_metrics(gen[None], ref[None], [T], protocol=protocol)
+    assert m["APE_traj"] == pytest.approx(d * (T - k) / T / 1000, rel=REL[protocol])
     # variance of a step of height d: d^2 k (T - k) / (T (T - 1))
-    assert m["AVE_traj"] == pytest.approx(d**2 * k * (T - k) / (T * (T - 1)) / 1e6, rel=1e-9)
+    assert m["AVE_traj"] == pytest.approx(d**2 * k * (T - k) / (T * (T - 1)) / 1e6, rel=REL[protocol])
 
 
-def test_padding_never_enters_the_floor():
+def test_padding_enters_the_floor_only_under_temos():
+    """TEMOS's ComputeMetrics rebuilds the padded arrays it is given, so a "floor" 100 m down
+    in a's padding lowers a's floor estimate; the contactprep protocol cuts first."""
     rng = np.random.default_rng(2)
     a, b = random_motion(rng, 9), random_motion(rng, 9)
     padded_a, lengths = batch([a], T=30)
-    padded_a[0, 9:, :, 1] = -1e5  # a "floor" far below in the padding
+    padded_a[0, 9:, :, 1] = -1e5
     padded_b, _ = batch([b], T=30)
-    assert E.compute_metrics(padded_a, padded_b, lengths) == pytest.approx(
-        E.compute_metrics(a[None], b[None], [9]))
+    assert E.compute_metrics(padded_a, padded_b, lengths, protocol="contactprep") == pytest.approx(
+        E.compute_metrics(a[None], b[None], [9], protocol="contactprep"), rel=1e-12)
+    temos = E.compute_metrics(padded_a, padded_b, lengths)
+    assert temos["APE_root"] > 90  # metres: a's root now stands ~100 m above its floor
+    assert temos["APE_traj"] == pytest.approx(
+        E.compute_metrics(a[None], b[None], [9])["APE_traj"], rel=1e-6)  # heights only
 
 
 def test_cwv_constant_speed_in_report_order():
@@ -129,15 +161,33 @@ def test_cwv_constant_speed_in_report_order():
     np.testing.assert_allclose(E.contact_weighted_velocity(gen2, c2, lengths), [1.5 * speed] * 4)
 
 
-def test_protocols_best_never_exceeds_average_and_match_compute_metrics():
+def _rows(samples, ref, lengths, contacts=None, labelled=None, mean_sample=None,
+          protocol="contactprep"):
+    """protocol_results on in-memory batches (sample k of every text per batch)."""
+    def cwv(gen):
+        if contacts is None:
+            return None
+        c = E.contact_weighted_velocity_per_sequence(gen, contacts, lengths)
+        if labelled is not None:
+            c[~np.asarray(labelled)] = np.nan
+        return c
+
+    stats = [E.sequence_stats(s, ref, lengths, protocol=protocol) for s in samples]
+    mean = None if mean_sample is None else E.sequence_stats(mean_sample, ref, lengths, protocol=protocol)
+    return E.protocol_results(stats, None if contacts is None else [cwv(s) for s in samples],
+                              mean, None if mean_sample is None else cwv(mean_sample),
+                              protocol=protocol)
+
+
+def test_rows_best_never_exceeds_average_and_match_compute_metrics():
     rng = np.random.default_rng(3)
     lengths = [8, 14, 11]
     ref, _ = batch([random_motion(rng, n) for n in lengths])
     samples = [batch([random_motion(rng, n) for n in lengths], T=ref.shape[1])[0] for _ in range(4)]
     contacts = rng.integers(0, 2, (3, ref.shape[1], 4))
-    res = E.evaluate_protocols(samples, ref, lengths, contacts=contacts,
-                               labelled=[True, False, True], mean_sample=samples[2])
-    per = [E.compute_metrics(s, ref, lengths) for s in samples]
+    res = _rows(samples, ref, lengths, contacts=contacts, labelled=[True, False, True],
+                mean_sample=samples[2])
+    per = [E.compute_metrics(s, ref, lengths, protocol="contactprep") for s in samples]
     assert {k: res["i"][k] for k in E.METRIC_KEYS} == pytest.approx(per[0])
     for k in E.METRIC_KEYS:
         assert res["ii"][k] == pytest.approx(np.mean([p[k] for p in per]))
@@ -183,12 +233,15 @@ def test_load_eval_set_from_in_memory_records():
     }
     es = E.load_eval_set(recs, "test")
     assert es["ids"] == ["00001", "00002", "00006"]
-    assert [len(j) for j in es["joints"]] == [11, 13, 5]  # every 8th KIT-ML frame from 0
-    np.testing.assert_array_equal(es["joints"][1], recs["00002"].mmm_joints[::8])
+    # KIT-ML frames at 100 Hz (TEMOS compares there); 8 KIT-ML frames per model frame.
+    assert [len(j) for j in es["joints"]] == [81, 100, 40] and es["steps"] == [8, 8, 8]
+    np.testing.assert_array_equal(es["joints"][1], recs["00002"].mmm_joints)
     assert es["contacts"][0] is None and es["contacts"][2] is None
-    np.testing.assert_array_equal(es["contacts"][1], recs["00002"].contacts[::8])
-    assert es["skipped"] == {"no_text": 1, "too_short": 1}
+    np.testing.assert_array_equal(es["contacts"][1], recs["00002"].contacts)
+    assert es["texts"][0] == ["a person walks"]
+    assert es["skipped"] == {"no_text": 1, "too_short": 1}  # 00005: 8 frames = 1 model frame
     assert E.load_eval_set(recs, "gtest")["ids"] == ["00001"]
+    assert [len(j) for j in E.load_eval_set(recs, "test", max_frames=4)["joints"]] == [32, 32, 32]
 
 
 def _fake_result():
@@ -196,8 +249,9 @@ def _fake_result():
     lengths = [6, 9]
     ref, _ = batch([random_motion(rng, n) for n in lengths])
     samples = [batch([random_motion(rng, n) for n in lengths], T=ref.shape[1])[0] for _ in range(2)]
-    res = E.evaluate_protocols(samples, ref, lengths, contacts=np.ones((2, ref.shape[1], 4)))
-    res.update(n_sequences=2, n_cwv=2, checkpoint="x.pt", configuration={"samples": 2})
+    res = _rows(samples, ref, lengths, contacts=np.ones((2, ref.shape[1], 4)))
+    res.update(n_sequences=2, n_cwv=2, checkpoint="x.pt",
+               configuration={"samples": 2, "protocol": "temos", "split": "gtest"})
     return res
 
 
@@ -208,6 +262,8 @@ def test_tables_files_and_compare(tmp_path):
     assert "| Contact Weighted Velocity (m/s) | left toe | right toe | left heel | right heel |" in md
     assert f"| (iii) | {res['iii']['APE_root']:.3f} |" in md
     assert "CWV on 2 of 2 sequences" in md
+    assert "protocol temos" in md
+    assert "(x 80)" in md and "(x 0.08)" in md  # the report's units, stated
     md_path, js_path = E.write_results(res, tmp_path / "run")
     assert md_path.read_text() == md
     back = E.read_results(tmp_path / "run")
@@ -283,12 +339,17 @@ def test_evaluate_cli_end_to_end(tiny_run, tmp_path):
     assert len(res["i"]["per_joint"]["APE_joints"]) == 21 and len(res["i"]["per_joint"]["AVE_pose"]) == 20
 
     # The library on the same records, same seed: the same numbers (the noise is seeded per
-    # text and sample, so another batch size changes nothing but float rounding).
+    # text and sample, so another batch size changes nothing but the model's float32
+    # rounding, ~1e-6 relative, which the float32 metrics carry through).
     lib = E.evaluate_checkpoint(ckpt, dict(open_shards(tiny_run / "shards").items()), samples=3,
                                 mean=True, seed=7, batch_size=1, progress=False)
     for p in ("i", "ii", "iii", "mean"):
         for k in E.METRIC_KEYS:
-            assert lib[p][k] == pytest.approx(res[p][k], rel=1e-6, abs=1e-12)
+            assert lib[p][k] == pytest.approx(res[p][k], rel=1e-5, abs=1e-12)
+    same = E.evaluate_checkpoint(ckpt, tiny_run / "shards", samples=3, mean=True, seed=7,
+                                 batch_size=2, progress=False)
+    for p in ("i", "ii", "iii", "mean"):
+        assert {k: same[p][k] for k in E.METRIC_KEYS} == {k: res[p][k] for k in E.METRIC_KEYS}
 
     # Two runs side by side: a higher noise scale, then --compare.
     r2 = CliRunner().invoke(main, args + ["--fact", "3", "--out", str(tmp_path / "b")])
@@ -311,7 +372,7 @@ def test_evaluate_cli_end_to_end(tiny_run, tmp_path):
     assert "other-layout-v9" in rb.output and "temos-rifke64-v1" in rb.output
 
 
-def test_temos_heading_option_uses_knees_and_elbows():
+def test_temos_protocol_uses_knees_and_elbows():
     """gen's hips/shoulders face +z but its knee/elbow axis is turned 90 degrees; it walks +z
     while ref (ordinary body) walks +x at the same speed. With our heading the rebuilt walks
     differ by 90 degrees (offset sqrt(2) v t); with TEMOS's knee/elbow heading gen is
@@ -323,10 +384,10 @@ def test_temos_heading_option_uses_knees_and_elbows():
     gen = np.repeat(body[None], T, axis=0)
     gen[..., 2] += v * np.arange(T)[:, None]
     ref = translating(T, v, axis=0)
-    ours = E.compute_metrics(gen[None], ref[None], [T])
+    ours = E.compute_metrics(gen[None], ref[None], [T], protocol="contactprep")
     assert ours["APE_traj"] == pytest.approx(math.sqrt(2) * v * (T - 1) / 2 / 1000, rel=1e-9)
-    temos = E.compute_metrics(gen[None], ref[None], [T], heading_joints=E.feat.TEMOS_HEADING_JOINTS)
-    assert temos["APE_traj"] == pytest.approx(0, abs=1e-12)
+    temos = E.compute_metrics(gen[None], ref[None], [T])
+    assert temos["APE_traj"] == pytest.approx(0, abs=1e-7)  # float32 rounding of 180 mm paths
 
 
 def test_protocol_i_does_not_depend_on_samples_or_batch_size(tiny_run):
@@ -342,7 +403,7 @@ def test_protocol_i_does_not_depend_on_samples_or_batch_size(tiny_run):
     assert other["i"]["APE_root"] != one["i"]["APE_root"]
 
 
-def test_labelled_only_and_temos_heading_are_recorded(tiny_run):
+def test_labelled_only_and_protocol_are_recorded(tiny_run):
     ckpt, shards = tiny_run / "run" / "best.pt", tiny_run / "shards"
     everything = E.evaluate_checkpoint(ckpt, shards, samples=1, progress=False)
     labelled = E.evaluate_checkpoint(ckpt, shards, samples=1, progress=False, labelled_only=True)
@@ -351,9 +412,12 @@ def test_labelled_only_and_temos_heading_are_recorded(tiny_run):
     assert labelled["n_sequences"] == labelled["n_cwv"] == 2
     assert labelled["skipped"]["unlabelled"] == 1 and "00008" not in labelled["ids"]
     assert labelled["configuration"]["labelled_only"] is True
-    temos = E.evaluate_checkpoint(ckpt, shards, samples=1, progress=False, temos_heading=True)
-    assert temos["configuration"]["heading"].startswith("temos")
-    assert everything["configuration"]["heading"] == "hips, shoulders"
+    ours = E.evaluate_checkpoint(ckpt, shards, samples=1, progress=False, protocol="contactprep")
+    assert everything["configuration"]["protocol"] == "temos"
+    assert everything["configuration"]["protocol_settings"]["heading_joints"] == ["LK", "RK", "LE", "RE"]
+    assert ours["configuration"]["protocol"] == "contactprep"
+    assert ours["configuration"]["protocol_settings"]["heading_joints"] == ["LH", "RH", "LS", "RS"]
+    assert ours["i"]["APE_root"] != everything["i"]["APE_root"]
 
 
 def test_an_empty_evaluation_set_is_reported_before_loading_the_model(tmp_path):
@@ -368,3 +432,40 @@ def test_an_empty_evaluation_set_is_reported_before_loading_the_model(tmp_path):
     msg = str(info.value)
     assert str(tmp_path / "shards") in msg and "no usable 'test' motions" in msg
     assert "--split" in msg
+
+
+def test_generate_split_then_evaluate_motions_equals_evaluating_the_checkpoint(tiny_run, tmp_path):
+    """The other direction: `generate --split` writes a TEMOS-format folder (100 Hz, TEMOS's
+    file names) of the very motions `evaluate --checkpoint` scores; `evaluate --motions` on it,
+    against the KIT-ML files of the same motions, gives the same numbers, bit for bit."""
+    from click.testing import CliRunner
+
+    from contactprep.cli import main
+    from contactprep.io.kitml import write_motion
+    from contactprep.io.shards import open_shards
+
+    ckpt, shards = tiny_run / "run" / "best.pt", tiny_run / "shards"
+    records = open_shards(shards)
+    for rid in records:  # the KIT-ML folder the shards were made from
+        write_motion(tmp_path / "kitml", rid, records[rid].mmm_joints, records[rid].texts)
+    for samples, layout in ((3, "{}_2.npy"), (1, "{}.npy")):
+        out = tmp_path / f"samples{samples}"
+        r = CliRunner().invoke(main, ["generate", "--split", "gtest", "--shards", str(shards),
+                                      "--checkpoint", str(ckpt), "--samples", str(samples),
+                                      "--seed", "3", "--out", str(out), "--quiet"])
+        assert r.exit_code == 0, r.output
+        ids = (out / "keyids.txt").read_text().split()
+        assert ids == ["00006", "00007", "00008"]
+        first = np.load(out / layout.format(ids[0]))
+        assert first.dtype == np.float32 and first.shape == ((100 + 48 - 1) // 8 * 8 + 1, 21, 3)
+        r = CliRunner().invoke(main, ["evaluate", "--motions", str(out), "--kitml", str(tmp_path / "kitml"),
+                                      "--ids", str(out / "keyids.txt"), "--shards", str(shards),
+                                      "--out", str(tmp_path / f"eval{samples}")])
+        assert r.exit_code == 0, r.output
+        folder = E.read_results(tmp_path / f"eval{samples}")
+        direct = E.evaluate_checkpoint(ckpt, shards, samples=samples, seed=3, progress=False)
+        rows = ("i", "ii", "iii") if samples > 1 else ("i",)
+        for row in rows:
+            assert {k: folder[row][k] for k in E.METRIC_KEYS} == {k: direct[row][k] for k in E.METRIC_KEYS}
+            assert folder[row]["CWV"] == direct[row]["CWV"]
+        assert folder["n_cwv"] == direct["n_cwv"] == 2

@@ -25,14 +25,47 @@ from contactprep.io import InputError
 @click.option("--device", default="cpu", type=click.Choice(["cpu", "cuda", "auto"]),
               help="auto = cuda when available.")
 @click.option("--no-animation", is_flag=True, help="Write only the .npy files.")
+@click.option("--split", type=click.Choice(["gtest", "test", "val"]), default=None,
+              help="Instead of TEXTS: one TEMOS-format sample folder for every motion of this "
+                   "split of --shards (<id>.npy or <id>_<k>.npy at 100 Hz, as TEMOS's sample.py "
+                   "writes them; `contactprep evaluate --motions` or TEMOS's evaluate.py score it).")
+@click.option("--shards", type=click.Path(exists=True, file_okay=False), default=None,
+              help="With --split: the shard folder (lengths and descriptions of the motions).")
+@click.option("--protocol", type=click.Choice(["temos", "contactprep"]), default="temos",
+              help="With --split: which description each sample gets (temos: TEMOS's rule; "
+                   "contactprep: the first), as `contactprep evaluate --protocol` does.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def command(texts, checkpoint, texts_file, samples, fact, frames, seconds, out_dir, seed,
-            batch_size, device, no_animation, quiet):
+            batch_size, device, no_animation, split, shards, protocol, quiet):
     """Generate motions for each TEXT: joints (T, 21, 3) MMM mm y up .npy, contact
     probabilities (T, 4) .npy and an animation (MP4 with ffmpeg, GIF otherwise) with the feet
-    coloured by predicted contact; index.json lists the files."""
+    coloured by predicted contact; index.json lists the files. With --split and --shards:
+    a TEMOS-format sample folder of the split instead (the same motions `contactprep
+    evaluate` scores with the same --samples, --seed, --fact and --protocol).
+
+    \b
+    contactprep generate "A person walks forward" --checkpoint runs/contact/best.pt
+    contactprep generate --split gtest --shards shards --samples 10 --checkpoint C --out S
+    """
     from contactprep import generate as gen
 
+    if split is not None:
+        if texts or texts_file or frames is not None or seconds is not None:
+            raise click.UsageError("--split samples the split's own descriptions and lengths: "
+                                   "no TEXTS, --texts, --frames or --seconds")
+        if shards is None:
+            raise click.UsageError("--split needs --shards")
+        try:
+            info = gen.generate_split_samples(checkpoint, shards, out_dir, split=split,
+                                              samples=samples, fact=fact, seed=seed,
+                                              batch_size=batch_size, device=device,
+                                              protocol=protocol, progress=not quiet)
+        except (InputError, ValueError) as err:
+            raise click.ClickException(str(err)) from err
+        layout = "<id>.npy" if samples == 1 else f"<id>_<k>.npy, k = 0..{samples - 1}"
+        click.echo(f"wrote {len(info['ids'])} {split} motions x {samples} sample(s) to {out_dir} "
+                   f"({layout}, 100 Hz; keyids.txt, samples.json)")
+        return
     if frames is not None and seconds is not None:
         raise click.UsageError("give --frames or --seconds, not both")
     try:
