@@ -1,0 +1,350 @@
+"""Foot clean-up: pin a generated motion's feet where its own contact head says "contact".
+
+A text-to-motion model predicts, with every motion, the probability that each foot joint
+touches the floor (FOOT_JOINTS order: left heel, right heel, left toe, right toe). Where
+that probability stays at or above a threshold, the joint should not move; generated feet
+still slide there. :func:`clean_feet` removes the slide on MMM joints alone (no body
+model), by moving the feet and re-solving the legs:
+
+1. **Segments.** For each foot channel, every run of consecutive frames with
+   ``prob >= threshold`` is a contact segment.
+2. **Pins.** Inside a segment the joint is held at the per-coordinate median of its raw
+   positions over the segment: ground position (x, z) and height (y) alike. The median,
+   not the first frame, because the first and last frames of a predicted segment are the
+   least certain (a threshold crossing one frame early catches the foot still landing), and
+   because the median halves the largest correction a steady slide needs, so the legs stay
+   in reach and the pose changes least. The height is held as it is, not snapped to y = 0:
+   MMM's heel and toe joints sit a few centimetres above the floor even when planted.
+3. **Blending.** The correction at a segment's first/last frame fades in/out over
+   ``blend_frames`` frames outside the segment with a raised-cosine weight, so nothing
+   jumps at a segment end and the segment itself is held exactly. Between two segments of a
+   joint closer than ``2 * blend_frames`` the correction goes smoothly from the one pin's
+   to the other's instead (a swing between two steps, or a flicker of the prediction).
+4. **Foot.** Heel and toe of one foot are placed together as a rigid body with the raw
+   frame's own foot geometry: their heel-toe distance is kept, the pair is put where it
+   best meets both targets (weighted by how strongly each is held; both held: the error is
+   split, one held: that one is exact), and the ankle follows by the smallest rotation
+   that turns the raw heel->toe direction into the new one.
+5. **Leg.** Analytic two-bone IK moves the knee so the hip reaches the new ankle with the
+   raw frame's own thigh and shin lengths, the knee staying in the plane of hip, ankle and
+   raw knee (the raw knee direction is the pole). An ankle out of reach (beyond thigh +
+   shin, or nearer than their difference) gets the leg fully extended (or folded) towards
+   it, and the whole foot is shifted with the ankle, so the foot's bones keep their lengths.
+
+Everything above the hips (root included) is never changed, nor is a leg on frames where
+neither of its foot joints is held: those values are copied, bit for bit.
+
+Units are whatever the joints are in (the toolkit's generated motions: MMM millimetres, y
+up, floor at y = 0, 12.5 fps); y must be up. Pure numpy; imports only ``skeletons``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .skeletons import FOOT_JOINTS, FOOT_MMM_INDICES, N_MMM
+
+CONTACT_THRESHOLD = 0.5
+# Fade length when blend_frames is not given: about a quarter second, 3 frames at 12.5 fps,
+# short next to a 0.4-0.7 s stance yet long enough that the fade is not a one-frame step.
+DEFAULT_BLEND_SECONDS = 0.24
+
+# Per leg: MMM indices of hip, knee, ankle, heel, toe, and the FOOT_JOINTS channels of its
+# heel and toe.
+LEGS = (
+    {"name": "left", "hip": 11, "knee": 12, "ankle": 13, "heel": 14, "toe": 15,
+     "heel_channel": FOOT_JOINTS.index("LMrot"), "toe_channel": FOOT_JOINTS.index("LF")},
+    {"name": "right", "hip": 16, "knee": 17, "ankle": 18, "heel": 19, "toe": 20,
+     "heel_channel": FOOT_JOINTS.index("RMrot"), "toe_channel": FOOT_JOINTS.index("RF")},
+)
+_EPS = 1e-9
+_UP = np.array([0.0, 1.0, 0.0])
+
+
+@dataclass(frozen=True)
+class FootCleanup:
+    """What :func:`clean_feet_details` did.
+
+    ``joints`` (T, 21, 3): the cleaned motion, dtype of the input. ``weights`` (T, 4) in
+    [0, 1], FOOT_JOINTS order: how strongly each foot joint was held (1 in its contact
+    segments and in short gaps between them, the fade outside, 0 where untouched).
+    ``targets`` (T, 4, 3): where each foot joint was asked to be (its raw position where the
+    weight is 0). ``unreachable`` (T, 2) bool, legs (left, right): the ankle the feet asked
+    for was out of the leg's reach on that frame, so the leg was extended (or folded) towards
+    it and the foot stops short of its pin. ``segments``: per channel, a tuple of
+    ``(start, stop)`` frame ranges (stop exclusive). ``blend_frames``: the fade length used.
+    """
+
+    joints: np.ndarray
+    weights: np.ndarray
+    targets: np.ndarray
+    unreachable: np.ndarray
+    segments: tuple
+    blend_frames: int
+
+
+def contact_segments(prob, threshold=CONTACT_THRESHOLD) -> tuple:
+    """Runs of contact in one channel: (T,) probabilities -> tuple of (start, stop), stop
+    exclusive, for every maximal run of consecutive frames with ``prob >= threshold``."""
+    on = np.asarray(prob) >= threshold
+    edges = np.diff(np.concatenate([[False], on, [False]]).astype(np.int8))
+    starts, stops = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+    return tuple((int(a), int(b)) for a, b in zip(starts, stops))
+
+
+def _fade(n: int) -> np.ndarray:
+    """(n,) raised-cosine weights for the 1st..n-th frame away from a held frame: from just
+    under 1 down to just over 0, so weight 1 inside and 0 beyond join without a step."""
+    k = np.arange(1, n + 1, dtype=np.float64)
+    return 0.5 * (1.0 + np.cos(np.pi * k / (n + 1)))
+
+
+def hold_corrections(positions, segments, blend_frames) -> tuple[np.ndarray, np.ndarray]:
+    """Offsets that pin one joint over its contact segments, and how strongly it is held.
+
+    ``positions`` (T, 3) raw joint positions; ``segments`` as :func:`contact_segments`;
+    ``blend_frames`` >= 0. Returns ``(offsets (T, 3), weights (T,))``: inside a segment the
+    offset takes the joint to the segment's per-coordinate median position and the weight
+    is 1; after/before a segment the end's offset fades out/in over ``blend_frames`` frames
+    (weight = the fade); in a gap of at most ``2 * blend_frames`` frames between two segments
+    the offset goes from the one end's to the other's along a half cosine (weight 1).
+    """
+    pos = np.asarray(positions, dtype=np.float64)
+    T = len(pos)
+    off = np.zeros((T, 3))
+    w = np.zeros(T)
+    for a, b in segments:
+        off[a:b] = np.median(pos[a:b], axis=0) - pos[a:b]
+        w[a:b] = 1.0
+    fade = _fade(blend_frames)
+    for i, (a, b) in enumerate(segments):
+        if i == 0:  # fade in before the first segment (later ones are handled as gaps)
+            n = min(blend_frames, a)
+            off[a - n:a] = fade[:n][::-1, None] * off[a]
+            w[a - n:a] = fade[:n][::-1]
+        nxt = segments[i + 1][0] if i + 1 < len(segments) else None
+        if nxt is not None and nxt - b <= 2 * blend_frames:
+            s = 0.5 - 0.5 * np.cos(np.pi * np.arange(1, nxt - b + 1) / (nxt - b + 1))
+            off[b:nxt] = (1.0 - s)[:, None] * off[b - 1] + s[:, None] * off[nxt]
+            w[b:nxt] = 1.0
+            continue
+        n = min(blend_frames, T - b)
+        off[b:b + n] = fade[:n, None] * off[b - 1]
+        w[b:b + n] = fade[:n]
+        if nxt is not None:
+            off[nxt - blend_frames:nxt] = fade[::-1, None] * off[nxt]
+            w[nxt - blend_frames:nxt] = fade[::-1]
+    return off, w
+
+
+def _unit(v, fallback):
+    """Rows of (N, 3) ``v`` normalised; rows too short to have a direction take ``fallback``'s
+    (already unit) rows."""
+    n = np.linalg.norm(v, axis=-1, keepdims=True)
+    ok = n > _EPS
+    return np.where(ok, v / np.where(ok, n, 1.0), fallback)
+
+
+def _any_perpendicular(e):
+    """(N, 3) unit vectors perpendicular to the (N, 3) unit vectors ``e``."""
+    helper = np.where(np.abs(e[:, :1]) < 0.9, [[1.0, 0.0, 0.0]], [[0.0, 0.0, 1.0]])
+    return _unit(np.cross(e, helper), helper)
+
+
+def _rotate_between(u0, u1, v):
+    """Apply to (N, 3) ``v`` the smallest rotation taking unit ``u0`` to unit ``u1`` (N, 3).
+
+    Rodrigues' formula with the unnormalised axis ``u0 x u1``; for opposite directions (no
+    unique smallest rotation) a half turn about an axis perpendicular to ``u0``.
+    """
+    axis = np.cross(u0, u1)
+    c = np.sum(u0 * u1, axis=-1, keepdims=True)
+    flipped = c[:, 0] < -1.0 + 1e-9
+    denom = np.where(flipped[:, None], 1.0, 1.0 + c)
+    out = v * c + np.cross(axis, v) + axis * np.sum(axis * v, axis=-1, keepdims=True) / denom
+    if flipped.any():
+        k = _any_perpendicular(u0[flipped])
+        vf = v[flipped]
+        out[flipped] = 2.0 * k * np.sum(k * vf, axis=-1, keepdims=True) - vf
+    return out
+
+
+def place_foot(ankle, heel, toe, heel_target, toe_target, heel_weight, toe_weight):
+    """Move a foot rigidly towards its heel and toe targets, frame by frame.
+
+    ``ankle``, ``heel``, ``toe``, ``heel_target``, ``toe_target``: (N, 3); ``heel_weight``,
+    ``toe_weight``: (N,) >= 0, not both 0 on a frame. Returns ``(ankle, heel, toe)`` (N, 3).
+
+    The raw heel-toe distance L is kept: the new heel and toe lie on the line through the
+    two targets, their weighted centre at the targets' weighted centre, which minimises
+    ``w_h |heel - heel_target|^2 + w_t |toe - toe_target|^2`` for a segment of length L (a
+    joint of weight 0 only gives the direction; when the targets are L apart both are met).
+    The ankle keeps its place relative to the foot under the smallest rotation turning the
+    raw heel->toe direction into the new one, so all three foot bones keep their lengths.
+    """
+    wh = np.asarray(heel_weight, dtype=np.float64)[:, None]
+    wt = np.asarray(toe_weight, dtype=np.float64)[:, None]
+    span = toe - heel
+    length = np.linalg.norm(span, axis=-1, keepdims=True)
+    u1 = _unit(toe_target - heel_target, _unit(span, np.broadcast_to(_UP, span.shape)))
+    u0 = _unit(span, u1)  # a heel on its toe has no direction: then no rotation
+    total = wh + wt
+    centre = (wh * heel_target + wt * toe_target) / total
+    new_heel = centre - (wt / total) * length * u1
+    new_toe = centre + (wh / total) * length * u1
+    new_ankle = new_heel + _rotate_between(u0, u1, ankle - heel)
+    return new_ankle, new_heel, new_toe
+
+
+def two_bone_ik(hip, knee, ankle, target, pole_hint=None):
+    """Analytic two-bone IK: the knee and ankle that put the leg's end on ``target``.
+
+    ``hip``, ``knee``, ``ankle``, ``target``: (N, 3); the bone lengths are the raw frame's
+    own ``|knee - hip|`` and ``|ankle - knee|``. ``pole_hint`` (N, 3) or None: a direction
+    the knee bends towards where the raw knee lies on the hip-target line (default: any
+    perpendicular). Returns ``(knee (N, 3), ankle (N, 3), unreachable (N,) bool)``.
+
+    The knee stays in the plane of hip, target and raw knee, on the raw knee's side. A
+    target farther than thigh + shin (or nearer than their difference) is unreachable: the
+    leg is then fully extended (folded) along the hip->target direction, so the returned
+    ankle is the reachable point nearest the target. Bone lengths hold on every frame.
+    """
+    hip, knee, ankle, target = (np.asarray(x, dtype=np.float64) for x in (hip, knee, ankle, target))
+    l1 = np.linalg.norm(knee - hip, axis=-1)
+    l2 = np.linalg.norm(ankle - knee, axis=-1)
+    e = _unit(target - hip, _unit(ankle - hip, np.broadcast_to(-_UP, hip.shape)))
+    dist = np.linalg.norm(target - hip, axis=-1)
+    lo, hi = np.abs(l1 - l2), l1 + l2
+    tol = 1e-9 * np.maximum(hi, 1.0)
+    unreachable = (dist > hi + tol) | (dist < lo - tol)
+    d = np.clip(dist, lo, hi)
+    # Knee on the hip->target axis at x, at r from it (law of cosines).
+    x = np.where(d > _EPS, (l1 ** 2 - l2 ** 2 + d ** 2) / (2.0 * np.where(d > _EPS, d, 1.0)), 0.0)
+    x = np.clip(x, -l1, l1)
+    # At full extension or fold the knee is on the axis; say so exactly rather than through
+    # sqrt of a rounding error.
+    r = np.where((d >= hi) | (d <= lo), 0.0, np.sqrt(np.maximum(l1 ** 2 - x ** 2, 0.0)))
+    # Bending plane: the raw knee's offset from the new hip->target axis; where that is
+    # (nearly) nil, the hint's; else any perpendicular.
+    pole = _any_perpendicular(e)
+    for hint in ([] if pole_hint is None else [np.asarray(pole_hint, dtype=np.float64)]) + [knee - hip]:
+        perp = hint - np.sum(hint * e, axis=-1, keepdims=True) * e
+        ok = np.linalg.norm(perp, axis=-1) > 1e-6 * np.maximum(l1, _EPS)
+        pole = np.where(ok[:, None], perp / np.where(ok, np.linalg.norm(perp, axis=-1), 1.0)[:, None],
+                        pole)
+    new_knee = hip + x[:, None] * e + r[:, None] * pole
+    new_ankle = hip + d[:, None] * e
+    return new_knee, new_ankle, unreachable
+
+
+def _check(joints, contact_prob, blend_frames, fps):
+    j = np.asarray(joints)
+    if j.ndim != 3 or j.shape[1:] != (N_MMM, 3) or len(j) < 1:
+        raise ValueError(f"joints must be (T, {N_MMM}, 3) MMM joints, got shape {j.shape}")
+    if not np.issubdtype(j.dtype, np.floating):
+        j = j.astype(np.float64)
+    p = np.asarray(contact_prob, dtype=np.float64)
+    if p.shape != (len(j), len(FOOT_JOINTS)):
+        raise ValueError(f"contact_prob must be (T, 4) = ({len(j)}, 4) for {len(j)} frames "
+                         f"(FOOT_JOINTS order), got shape {p.shape}")
+    if not (np.isfinite(j).all() and np.isfinite(p).all()):
+        raise ValueError("joints and contact_prob must be finite (no NaN or Inf)")
+    if not fps > 0:
+        raise ValueError(f"fps must be > 0, got {fps}")
+    if blend_frames is None:
+        blend_frames = int(round(DEFAULT_BLEND_SECONDS * fps))
+    if int(blend_frames) != blend_frames or blend_frames < 0:
+        raise ValueError(f"blend_frames must be a whole number >= 0, got {blend_frames}")
+    return j, p, int(blend_frames)
+
+
+def clean_feet_details(joints_mm, contact_prob, *, threshold=CONTACT_THRESHOLD,
+                       blend_frames=None, fps=12.5) -> FootCleanup:
+    """:func:`clean_feet` with everything it decided (see :class:`FootCleanup`).
+
+    ``joints_mm`` (T, 21, 3) MMM joints, y up; ``contact_prob`` (T, 4) in FOOT_JOINTS order;
+    ``blend_frames`` None: ``round(0.24 * fps)``. ValueError names a wrong shape.
+    """
+    j, p, blend = _check(joints_mm, contact_prob, blend_frames, fps)
+    raw = j.astype(np.float64)
+    out = raw.copy()
+    T = len(raw)
+    weights = np.zeros((T, 4))
+    targets = raw[:, list(FOOT_MMM_INDICES)].copy()
+    segments = tuple(contact_segments(p[:, c], threshold) for c in range(4))
+    for c, joint in enumerate(FOOT_MMM_INDICES):
+        off, weights[:, c] = hold_corrections(raw[:, joint], segments[c], blend)
+        targets[:, c] += off
+    unreachable = np.zeros((T, 2), dtype=bool)
+    for side, leg in enumerate(LEGS):
+        hc, tc = leg["heel_channel"], leg["toe_channel"]
+        f = np.flatnonzero((weights[:, hc] > 0) | (weights[:, tc] > 0))
+        if not len(f):
+            continue
+        hip, knee, ankle, heel, toe = (raw[f, leg[k]] for k in ("hip", "knee", "ankle", "heel", "toe"))
+        ankle_t, heel_t, toe_t = place_foot(ankle, heel, toe, targets[f, hc], targets[f, tc],
+                                            weights[f, hc], weights[f, tc])
+        # A straight raw leg gives no bending plane: bend the knee towards the toes.
+        new_knee, new_ankle, unreachable[f, side] = two_bone_ik(hip, knee, ankle, ankle_t,
+                                                                pole_hint=toe - heel)
+        shift = new_ankle - ankle_t  # zero where reachable; else the foot follows the ankle
+        out[f, leg["knee"]] = new_knee
+        out[f, leg["ankle"]] = new_ankle
+        out[f, leg["heel"]] = heel_t + shift
+        out[f, leg["toe"]] = toe_t + shift
+    # float32 -> float64 -> float32 is exact, so untouched joints come back bit for bit.
+    cleaned = out.astype(j.dtype, copy=False)
+    return FootCleanup(joints=cleaned, weights=weights, targets=targets, unreachable=unreachable,
+                       segments=segments, blend_frames=blend)
+
+
+def clean_feet(joints_mm, contact_prob, *, threshold=CONTACT_THRESHOLD, blend_frames=None,
+               fps=12.5) -> np.ndarray:
+    """Pin the feet of a motion where its predicted contacts say so, and re-solve the legs.
+
+    joints_mm: (T, 21, 3) MMM joints (generated motions: millimetres, y up, floor y = 0).
+    contact_prob: (T, 4) contact probabilities in FOOT_JOINTS order (LMrot, RMrot, LF, RF:
+        left heel, right heel, left toe, right toe); a frame is in contact when
+        ``prob >= threshold``.
+    blend_frames: frames over which a pin fades in before and out after each contact
+        segment; None: ``round(0.24 * fps)`` (3 at 12.5 fps). 0: no fade.
+    fps: the motion's frame rate; only sets the default ``blend_frames``.
+
+    Returns (T, 21, 3), same dtype as ``joints_mm`` (float input; integers come back
+    float64). Each foot joint is held at its median raw position over each of its contact
+    segments, the foot is placed rigidly, and the knee and ankle re-solved by two-bone IK
+    with the frame's own bone lengths (see the module docstring). Joints above the hips, and
+    legs with nothing held on a frame, are returned unchanged; with no contact anywhere the
+    result equals the input. Raises ValueError for wrong shapes or non-finite values.
+    """
+    return clean_feet_details(joints_mm, contact_prob, threshold=threshold,
+                              blend_frames=blend_frames, fps=fps).joints
+
+
+def foot_speeds(joints_mm, fps=12.5) -> np.ndarray:
+    """Speed of the four foot joints: (T, 21, 3) -> (T, 4) in joint units per second,
+    FOOT_JOINTS order; central differences, one-sided at the ends (0 for a 1-frame motion)."""
+    j = np.asarray(joints_mm, dtype=np.float64)
+    if j.ndim != 3 or j.shape[1:] != (N_MMM, 3):
+        raise ValueError(f"joints must be (T, {N_MMM}, 3), got shape {j.shape}")
+    feet = j[:, list(FOOT_MMM_INDICES)]
+    if len(feet) < 2:
+        return np.zeros(feet.shape[:2])
+    return np.linalg.norm(np.gradient(feet, axis=0), axis=-1) * float(fps)
+
+
+def contact_weighted_speed(joints_mm, contact_prob, fps=12.5) -> np.ndarray:
+    """Foot sliding: (4,) ``sum_t prob[t, c] * speed[t, c] / T`` per foot channel (FOOT_JOINTS
+    order), in joint units per second; the report's CWV with predicted probabilities as the
+    contact weights. joints_mm (T, 21, 3), contact_prob (T, 4)."""
+    speed = foot_speeds(joints_mm, fps)
+    p = np.asarray(contact_prob, dtype=np.float64)
+    if p.shape != speed.shape:
+        raise ValueError(f"contact_prob must be {speed.shape}, got shape {p.shape}")
+    return (p * speed).mean(axis=0)
+
+
+__all__ = ["clean_feet", "clean_feet_details", "FootCleanup", "contact_segments",
+           "hold_corrections", "place_foot", "two_bone_ik", "foot_speeds",
+           "contact_weighted_speed", "LEGS", "CONTACT_THRESHOLD", "DEFAULT_BLEND_SECONDS"]

@@ -1,0 +1,230 @@
+"""Foot clean-up (contactprep.cleanup) on constructed motions with known answers."""
+import numpy as np
+import pytest
+
+from contactprep import cleanup
+from contactprep.skeletons import FOOT_MMM_INDICES, MMM_BONES
+
+LEFT_LEG = (12, 13, 14, 15)   # knee, ankle, heel, toe (the hip never moves)
+RIGHT_LEG = (17, 18, 19, 20)
+UPPER = tuple(sorted(set(range(21)) - set(LEFT_LEG) - set(RIGHT_LEG)))
+
+
+def bent_pose():
+    """(21, 3) MMM joints, mm, y up, facing +z: knees bent forward, feet flat."""
+    p = np.zeros((21, 3))
+    p[0] = [0, 900, 0]
+    for k, y in zip((1, 2, 3, 4), (1050, 1250, 1450, 1600)):
+        p[k] = [0, y, 0]
+    p[5:11] = [[-180, 1400, 0], [-200, 1130, 0], [-210, 870, 0],
+               [180, 1400, 0], [200, 1130, 0], [210, 870, 0]]
+    for hip, x in ((11, -100.0), (16, 100.0)):
+        p[hip] = [x, 880, 0]
+        p[hip + 1] = [x, 480, 90]          # knee ahead of the hip-ankle line
+        p[hip + 2] = [x, 80, 0]            # ankle
+        p[hip + 3] = [x, 30, -50]          # heel
+        p[hip + 4] = [x, 20, 120]          # toe
+    return p
+
+
+def sliding_motion(T=30, body_step=8.0, slide=6.0, seg=(8, 22)):
+    """The body walks along +z at ``body_step`` mm/frame; the left foot is "planted" over
+    ``seg`` but slides ``slide`` mm/frame along +x there (and moves with the body outside);
+    the right foot swings up and down. Returns (joints (T, 21, 3) float64, probs (T, 4))."""
+    j = np.repeat(bent_pose()[None], T, axis=0)
+    t = np.arange(T, dtype=np.float64)
+    j[:, :, 2] += body_step * t[:, None]
+    drift = np.clip(t - seg[0], 0, seg[1] - 1 - seg[0]) * slide
+    j[:, [13, 14, 15], 0] += drift[:, None]
+    j[:, [13, 14, 15], 1] += (0.4 * np.sin(t))[:, None]   # a little noise in height
+    lift = 60.0 * np.sin(np.pi * t / T)                    # right foot swings
+    j[:, [17, 18, 19, 20], 1] += lift[:, None]
+    p = np.full((T, 4), 0.1)
+    p[seg[0]:seg[1], [0, 2]] = 0.9                         # left heel and toe in contact
+    return j, p
+
+
+def bone_lengths(j):
+    return np.stack([np.linalg.norm(j[:, a] - j[:, b], axis=-1) for a, b in MMM_BONES], axis=1)
+
+
+# ----------------------------------------------------------------- segments and weights
+
+def test_contact_segments_are_maximal_runs_at_or_above_threshold():
+    p = np.array([0.5, 0.6, 0.49, 0.0, 0.7, 0.7, 0.2, 0.9])
+    assert cleanup.contact_segments(p) == ((0, 2), (4, 6), (7, 8))
+    assert cleanup.contact_segments(p, threshold=0.65) == ((4, 6), (7, 8))
+    assert cleanup.contact_segments(np.zeros(5)) == ()
+
+
+def test_hold_corrections_pin_to_median_and_fade_with_raised_cosine():
+    T = 30
+    pos = np.stack([np.arange(T) * 3.0, np.arange(T) % 2 * 1.0, -np.arange(T) * 2.0], axis=1)
+    off, w = cleanup.hold_corrections(pos, ((10, 20),), 3)
+    held = pos + off
+    np.testing.assert_allclose(held[10:20], np.broadcast_to(np.median(pos[10:20], axis=0), (10, 3)))
+    fade = 0.5 * (1 + np.cos(np.pi * np.array([1, 2, 3]) / 4))  # 0.854, 0.5, 0.146
+    expected_w = np.zeros(T)
+    expected_w[10:20] = 1.0
+    expected_w[7:10] = fade[::-1]
+    expected_w[20:23] = fade
+    np.testing.assert_allclose(w, expected_w)
+    np.testing.assert_allclose(off[20:23], fade[:, None] * off[19])   # end offset fades out
+    np.testing.assert_allclose(off[7:10], fade[::-1, None] * off[10])  # start offset fades in
+    assert not off[:7].any() and not off[23:].any()
+
+
+def test_hold_corrections_short_gap_goes_from_one_pin_to_the_next():
+    pos = np.stack([np.arange(20) * 5.0, np.zeros(20), np.zeros(20)], axis=1)
+    off, w = cleanup.hold_corrections(pos, ((2, 8), (10, 16)), 3)
+    s = np.array([0.25, 0.75])  # half cosine over a 2-frame gap
+    np.testing.assert_allclose(off[8:10], (1 - s)[:, None] * off[7] + s[:, None] * off[10])
+    np.testing.assert_array_equal(w[2:16], 1.0)
+    # a long gap fades out and back in, untouched in the middle
+    off, w = cleanup.hold_corrections(pos, ((0, 4), (15, 20)), 2)
+    assert w[6:13].tolist() == [0.0] * 7 and not off[6:13].any()
+    np.testing.assert_allclose(w[3:6], [1.0, 0.75, 0.25])
+    np.testing.assert_allclose(w[13:16], [0.25, 0.75, 1.0])
+    assert not cleanup.hold_corrections(pos, (), 3)[0].any()
+
+
+# ----------------------------------------------------------------- clean_feet
+
+def test_sliding_planted_foot_is_pinned_at_its_median():
+    j, p = sliding_motion()
+    res = cleanup.clean_feet_details(j, p, blend_frames=3)
+    out = res.joints
+    for joint in (14, 15):   # left heel and toe: x, y (height), z all constant
+        seg = out[8:22, joint]
+        np.testing.assert_allclose(seg, np.broadcast_to(np.median(j[8:22, joint], axis=0), seg.shape),
+                                   rtol=0, atol=1e-9)
+    speed = cleanup.foot_speeds(out)[9:21, [0, 2]]     # interior of the segment
+    assert speed.max() < 1e-7
+    assert cleanup.foot_speeds(j)[9:21, [0, 2]].min() > 50  # the raw foot did slide
+    assert not res.unreachable.any()
+
+
+def test_swinging_foot_upper_body_and_far_frames_are_untouched():
+    j, p = sliding_motion()
+    out = cleanup.clean_feet(j, p, blend_frames=3)
+    np.testing.assert_array_equal(out[:, RIGHT_LEG], j[:, RIGHT_LEG])   # no contact predicted
+    np.testing.assert_array_equal(out[:, UPPER], j[:, UPPER])           # root and hips included
+    np.testing.assert_array_equal(out[:5], j[:5])      # before the fade-in (frames 5-7)
+    np.testing.assert_array_equal(out[25:], j[25:])    # after the fade-out (frames 22-24)
+    assert not np.array_equal(out[5:25, LEFT_LEG], j[5:25, LEFT_LEG])
+
+
+def test_bone_lengths_kept_on_every_frame():
+    j, p = sliding_motion()
+    rng = np.random.default_rng(3)
+    j[:, LEFT_LEG] += rng.normal(0, 4.0, size=(len(j), 4, 3))  # per-frame lengths vary
+    out = cleanup.clean_feet(j, p, blend_frames=3)
+    np.testing.assert_allclose(bone_lengths(out), bone_lengths(j), rtol=1e-9)
+
+
+def test_knee_stays_in_the_plane_of_hip_raw_knee_and_ankle_target():
+    j, p = sliding_motion()
+    res = cleanup.clean_feet_details(j, p, blend_frames=3)
+    hip = j[:, 11]
+    # Both foot joints pinned rigidly by a translation: the ankle target is the raw ankle
+    # moved by the heel's correction.
+    target = j[:, 13] + (res.targets[:, 0] - j[:, 14])
+    normal = np.cross(target - hip, j[:, 12] - hip)
+    np.testing.assert_allclose(np.sum(normal * (res.joints[:, 12] - hip), axis=1), 0, atol=1e-6)
+    np.testing.assert_allclose(res.joints[:, 13], target, atol=1e-9)   # reachable: met exactly
+    # same side of the hip-ankle line as the raw knee (it still bends forward)
+    assert (res.joints[:, 12, 2] - res.joints[:, 13, 2] > 0).all()
+
+
+def test_heel_only_contact_pins_the_heel_and_swings_the_toe_about_it():
+    j, p = sliding_motion()
+    p[:, 2] = 0.0                                      # only the heel is held
+    res = cleanup.clean_feet_details(j, p, blend_frames=2)
+    heel = res.joints[8:22, 14]
+    np.testing.assert_allclose(heel, np.broadcast_to(np.median(j[8:22, 14], axis=0), heel.shape),
+                               atol=1e-9)
+    np.testing.assert_allclose(bone_lengths(res.joints), bone_lengths(j), rtol=1e-9)
+    # toe on the ray from the pinned heel towards its raw position
+    u = res.joints[8:22, 15] - heel
+    v = j[8:22, 15] - heel
+    np.testing.assert_allclose(np.cross(u, v), 0, atol=1e-6)
+    assert (np.sum(u * v, axis=1) > 0).all()
+
+
+def test_no_predicted_contact_returns_the_motion_unchanged():
+    j, _ = sliding_motion()
+    j32 = j.astype(np.float32)
+    out = cleanup.clean_feet(j32, np.full((len(j), 4), 0.49))
+    assert out.dtype == np.float32 and np.array_equal(out, j32)
+    assert out is not j32
+
+
+def test_unreachable_pin_extends_the_leg_towards_it_without_nan():
+    # The body runs off at 40 mm/frame while the left foot is predicted planted for 20
+    # frames: the pin (median) is ~400 mm behind/ahead of the hip at the segment ends.
+    j, p = sliding_motion(T=30, body_step=40.0, slide=0.0, seg=(5, 25))  # foot slides with it
+    res = cleanup.clean_feet_details(j, p, blend_frames=2)
+    out = res.joints
+    assert np.isfinite(out).all()
+    far = res.unreachable[:, 0]
+    assert far[5] and far[24] and not far[15] and not res.unreachable[:, 1].any()
+    hip, knee, ankle = j[far, 11], out[far, 12], out[far, 13]
+    reach = np.linalg.norm(j[far, 12] - hip, axis=1) + np.linalg.norm(j[far, 13] - j[far, 12], axis=1)
+    np.testing.assert_allclose(np.linalg.norm(ankle - hip, axis=1), reach, rtol=1e-9)  # straight
+    np.testing.assert_allclose(np.cross(knee - hip, ankle - hip), 0, atol=1e-6)
+    target = j[far, 13] + (res.targets[far, 0] - j[far, 14])
+    cos = np.sum((ankle - hip) * (target - hip), axis=1) / (
+        np.linalg.norm(ankle - hip, axis=1) * np.linalg.norm(target - hip, axis=1))
+    np.testing.assert_allclose(cos, 1.0, atol=1e-12)                # towards the target
+    np.testing.assert_allclose(bone_lengths(out), bone_lengths(j), rtol=1e-9)  # foot shifted along
+    # reachable frames of the same segment are still pinned exactly
+    pin = np.median(j[5:25, 14], axis=0)
+    assert not far[12:18].any()
+    np.testing.assert_allclose(out[12:18, 14], np.broadcast_to(pin, (6, 3)), atol=1e-9)
+
+
+def test_two_bone_ik_reaches_folds_and_extends():
+    hip = np.array([[0.0, 0.0, 0.0]] * 3)
+    knee = np.array([[0.0, -300.0, 100.0]] * 3)
+    ankle = np.array([[0.0, -600.0, 0.0]] * 3)
+    l1, l2 = np.linalg.norm(knee[0]), np.linalg.norm(ankle[0] - knee[0])
+    target = np.array([[100.0, -500.0, 50.0], [0.0, -2000.0, 0.0], [0.0, -1.0, 0.0]])
+    k, a, bad = cleanup.two_bone_ik(hip, knee, ankle, target)
+    assert bad.tolist() == [False, True, False if abs(l1 - l2) <= 1.0 else True]
+    np.testing.assert_allclose(a[0], target[0], atol=1e-9)
+    np.testing.assert_allclose(np.linalg.norm(k - hip, axis=1), l1, rtol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(a - k, axis=1), l2, rtol=1e-12)
+    np.testing.assert_allclose(a[1], [0.0, -(l1 + l2), 0.0], atol=1e-9)   # extended
+    assert k[1, 2] == pytest.approx(0.0, abs=1e-9)
+    assert k[0, 2] > 0                                                     # bends forward
+
+
+def test_bad_shapes_raise_naming_the_shape():
+    j, p = sliding_motion(T=10, seg=(2, 6))
+    with pytest.raises(ValueError, match=r"joints must be \(T, 21, 3\).*\(10, 20, 3\)"):
+        cleanup.clean_feet(j[:, :20], p)
+    with pytest.raises(ValueError, match=r"contact_prob must be \(T, 4\) = \(10, 4\).*\(10, 2\)"):
+        cleanup.clean_feet(j, p[:, :2])
+    with pytest.raises(ValueError, match=r"\(9, 4\)"):
+        cleanup.clean_feet(j, p[:9])
+    with pytest.raises(ValueError, match="finite"):
+        cleanup.clean_feet(np.where(np.arange(10)[:, None, None] == 3, np.nan, j), p)
+    with pytest.raises(ValueError, match="blend_frames"):
+        cleanup.clean_feet(j, p, blend_frames=-1)
+    with pytest.raises(ValueError, match=r"got shape \(10, 3\)"):
+        cleanup.contact_weighted_speed(j, p[:, :3])
+
+
+def test_default_blend_follows_fps_and_contact_weighted_speed():
+    j, p = sliding_motion()
+    assert cleanup.clean_feet_details(j, p).blend_frames == 3            # 0.24 s at 12.5 fps
+    assert cleanup.clean_feet_details(j, p, fps=100.0).blend_frames == 24
+    speed = cleanup.foot_speeds(j, fps=12.5)
+    np.testing.assert_allclose(cleanup.contact_weighted_speed(j, p), (p * speed).mean(axis=0))
+    feet = j[:, list(FOOT_MMM_INDICES)]
+    np.testing.assert_allclose(speed[5], np.linalg.norm(feet[6] - feet[4], axis=1) / 2 * 12.5)
+    p[p < 0.5] = 0.0   # weight only the segment: its interior is still, its two end frames
+    before = cleanup.contact_weighted_speed(j, p)   # see the fade (central differences)
+    after = cleanup.contact_weighted_speed(cleanup.clean_feet(j, p), p)
+    assert after[[0, 2]].max() < 0.2 * before[[0, 2]].min()
+    assert after[[1, 3]].tolist() == before[[1, 3]].tolist() == [0.0, 0.0]
