@@ -9,17 +9,20 @@ model), by moving the feet and re-solving the legs:
 1. **Segments.** For each foot channel, every run of consecutive frames with
    ``prob >= threshold`` is a contact segment.
 2. **Pins.** Inside a segment the joint is held at the per-coordinate median of its raw
-   positions over the segment: ground position (x, z) and height (y) alike. The median,
+   positions over the segment: ground position (x, z) and height (y) alike, the ground
+   position then moved as little as needed for the leg (hips fixed) to reach it on every
+   frame of the segment, where such a place exists. The median,
    not the first frame, because the first and last frames of a predicted segment are the
    least certain (a threshold crossing one frame early catches the foot still landing), and
    because the median halves the largest correction a steady slide needs, so the legs stay
    in reach and the pose changes least. The height is held as it is, not snapped to y = 0:
    MMM's heel and toe joints sit a few centimetres above the floor even when planted.
-3. **Blending.** The correction at a segment's first/last frame fades in/out over
-   ``blend_frames`` frames outside the segment with a raised-cosine weight, so nothing
-   jumps at a segment end and the segment itself is held exactly. Between two segments of a
-   joint closer than ``2 * blend_frames`` the correction goes smoothly from the one pin's
-   to the other's instead (a swing between two steps, or a flicker of the prediction).
+3. **Blending.** Over ``blend_frames`` frames before and after a segment the joint is
+   drawn towards the pin with a raised-cosine weight (``w * pin + (1 - w) * raw``), so
+   nothing jumps at a segment end, the segment itself is held exactly, and the foot eases
+   in and out of its pin instead of arriving at full swing speed. Between two segments
+   closer than ``2 * blend_frames`` both pins pull (weights summing to at most 1): a short
+   swing between two steps, or a flicker of the prediction.
 4. **Foot.** Heel and toe of one foot are placed together as a rigid body with the raw
    frame's own foot geometry: their heel-toe distance is kept, the pair is put where it
    best meets both targets (weighted by how strongly each is held; both held: the error is
@@ -68,7 +71,7 @@ class FootCleanup:
 
     ``joints`` (T, 21, 3): the cleaned motion, dtype of the input. ``weights`` (T, 4) in
     [0, 1], FOOT_JOINTS order: how strongly each foot joint was held (1 in its contact
-    segments and in short gaps between them, the fade outside, 0 where untouched).
+    segments, the fades outside, 0 where untouched).
     ``targets`` (T, 4, 3): where each foot joint was asked to be (its raw position where the
     weight is 0). ``unreachable`` (T, 2) bool, legs (left, right): the ankle the feet asked
     for was out of the leg's reach on that frame, so the leg was extended (or folded) towards
@@ -100,41 +103,74 @@ def _fade(n: int) -> np.ndarray:
     return 0.5 * (1.0 + np.cos(np.pi * k / (n + 1)))
 
 
-def hold_corrections(positions, segments, blend_frames) -> tuple[np.ndarray, np.ndarray]:
+def reachable_pin(pin, centres, radii, iterations=60):
+    """Move ``pin`` (3,) the least, in the ground plane only, so that it lies within
+    ``radii`` (N,) of every one of ``centres`` (N, 3) (a point each frame of a segment can
+    reach), by cyclic projection onto the discs the balls cut at the pin's height.
+
+    Returns the moved pin (3,), its height unchanged; the input itself when it already
+    fits. Where no point fits every disc, the projections settle on a compromise.
+    """
+    pin = np.array(pin, dtype=np.float64)
+    dy = pin[1] - centres[:, 1]
+    disc = np.sqrt(np.maximum(radii ** 2 - dy ** 2, 0.0))  # radius at the pin's height
+    for _ in range(iterations):
+        gap = np.hypot(pin[0] - centres[:, 0], pin[2] - centres[:, 2]) - disc
+        worst = int(np.argmax(gap))
+        if gap[worst] <= 1e-9 * max(float(radii[worst]), 1.0):
+            break
+        toward = centres[worst, [0, 2]] - pin[[0, 2]]
+        pin[[0, 2]] += toward * (gap[worst] / np.linalg.norm(toward))
+    return pin
+
+
+def hold_corrections(positions, segments, blend_frames, reach=None) -> tuple[np.ndarray, np.ndarray]:
     """Offsets that pin one joint over its contact segments, and how strongly it is held.
 
     ``positions`` (T, 3) raw joint positions; ``segments`` as :func:`contact_segments`;
-    ``blend_frames`` >= 0. Returns ``(offsets (T, 3), weights (T,))``: inside a segment the
-    offset takes the joint to the segment's per-coordinate median position and the weight
-    is 1; after/before a segment the end's offset fades out/in over ``blend_frames`` frames
-    (weight = the fade); in a gap of at most ``2 * blend_frames`` frames between two segments
-    the offset goes from the one end's to the other's along a half cosine (weight 1).
+    ``blend_frames`` >= 0. Returns ``(offsets (T, 3), weights (T,))``, the held position
+    being ``positions + offsets``. Inside a segment that is the segment's per-coordinate
+    median (the pin) and the weight is 1. Within ``blend_frames`` frames before/after a
+    segment the held position is ``w * pin + (1 - w) * raw`` with the raised-cosine weight
+    ``w`` of :func:`_fade`: a foot eases into and out of its pin, so the frames next to a
+    segment barely move. Where the fades of two segments overlap (a gap of at most
+    ``2 * blend_frames`` frames) both pull, their weights scaled down to sum to 1 if they
+    exceed it. Elsewhere the offset and weight are 0.
+
+    ``reach``: None, or ``(centres (T, 3), radii (T,))``: the joint can only be within
+    ``radii[t]`` of ``centres[t]`` on frame t (the hip's reach, carried to this joint); each
+    pin is then moved in the ground plane, as little as it takes, to where every frame of
+    its segment reaches it (:func:`reachable_pin`), so a pin is not held where the leg
+    would have to stretch.
     """
     pos = np.asarray(positions, dtype=np.float64)
     T = len(pos)
-    off = np.zeros((T, 3))
+    pins = [np.median(pos[a:b], axis=0) for a, b in segments]
+    if reach is not None:
+        pins = [reachable_pin(pin, reach[0][a:b], reach[1][a:b])
+                for pin, (a, b) in zip(pins, segments)]
+    pull = np.zeros((T, 3))   # sum of w * pin over the segments that reach a frame
     w = np.zeros(T)
-    for a, b in segments:
-        off[a:b] = np.median(pos[a:b], axis=0) - pos[a:b]
-        w[a:b] = 1.0
     fade = _fade(blend_frames)
-    for i, (a, b) in enumerate(segments):
-        if i == 0:  # fade in before the first segment (later ones are handled as gaps)
-            n = min(blend_frames, a)
-            off[a - n:a] = fade[:n][::-1, None] * off[a]
-            w[a - n:a] = fade[:n][::-1]
-        nxt = segments[i + 1][0] if i + 1 < len(segments) else None
-        if nxt is not None and nxt - b <= 2 * blend_frames:
-            s = 0.5 - 0.5 * np.cos(np.pi * np.arange(1, nxt - b + 1) / (nxt - b + 1))
-            off[b:nxt] = (1.0 - s)[:, None] * off[b - 1] + s[:, None] * off[nxt]
-            w[b:nxt] = 1.0
-            continue
-        n = min(blend_frames, T - b)
-        off[b:b + n] = fade[:n, None] * off[b - 1]
-        w[b:b + n] = fade[:n]
-        if nxt is not None:
-            off[nxt - blend_frames:nxt] = fade[::-1, None] * off[nxt]
-            w[nxt - blend_frames:nxt] = fade[::-1]
+    for (a, b), pin in zip(segments, pins):
+        pull[a:b] = pin
+        w[a:b] = 1.0
+    free = w < 1.0  # fades never weaken a frame that a segment holds
+    for (a, b), pin in zip(segments, pins):
+        n = min(blend_frames, a)            # before: frame a-1 gets fade[0]
+        before = fade[:n][::-1]
+        n_after = min(blend_frames, T - b)  # after: frame b gets fade[0]
+        after = fade[:n_after]
+        for lo, ws in ((a - n, before), (b, after)):
+            keep = free[lo:lo + len(ws)]
+            idx = np.arange(lo, lo + len(ws))[keep]
+            pull[idx] += ws[keep, None] * pin
+            w[idx] += ws[keep]
+    over = w > 1.0
+    pull[over] /= w[over, None]
+    w[over] = 1.0
+    # Frames of a segment hold exactly the pin (w = 1 and pull = pin there).
+    off = pull - w[:, None] * pos
     return off, w
 
 
@@ -273,9 +309,15 @@ def clean_feet_details(joints_mm, contact_prob, *, threshold=CONTACT_THRESHOLD,
     weights = np.zeros((T, 4))
     targets = raw[:, list(FOOT_MMM_INDICES)].copy()
     segments = tuple(contact_segments(p[:, c], threshold) for c in range(4))
-    for c, joint in enumerate(FOOT_MMM_INDICES):
-        off, weights[:, c] = hold_corrections(raw[:, joint], segments[c], blend)
-        targets[:, c] += off
+    for leg in LEGS:
+        hip, knee, ankle = (raw[:, leg[k]] for k in ("hip", "knee", "ankle"))
+        # Thigh + shin, a hair short so a pin on the edge counts as reachable.
+        reach = (np.linalg.norm(knee - hip, axis=-1) + np.linalg.norm(ankle - knee, axis=-1)) * (1 - 1e-6)
+        for c, joint in ((leg["heel_channel"], leg["heel"]), (leg["toe_channel"], leg["toe"])):
+            # The foot moves as a whole: joint at the pin puts the ankle at pin + (ankle - joint).
+            centres = hip - (ankle - raw[:, joint])
+            off, weights[:, c] = hold_corrections(raw[:, joint], segments[c], blend, (centres, reach))
+            targets[:, c] += off
     unreachable = np.zeros((T, 2), dtype=bool)
     for side, leg in enumerate(LEGS):
         hc, tc = leg["heel_channel"], leg["toe_channel"]
@@ -346,5 +388,5 @@ def contact_weighted_speed(joints_mm, contact_prob, fps=12.5) -> np.ndarray:
 
 
 __all__ = ["clean_feet", "clean_feet_details", "FootCleanup", "contact_segments",
-           "hold_corrections", "place_foot", "two_bone_ik", "foot_speeds",
+           "hold_corrections", "reachable_pin", "place_foot", "two_bone_ik", "foot_speeds",
            "contact_weighted_speed", "LEGS", "CONTACT_THRESHOLD", "DEFAULT_BLEND_SECONDS"]

@@ -57,35 +57,52 @@ def test_contact_segments_are_maximal_runs_at_or_above_threshold():
     assert cleanup.contact_segments(np.zeros(5)) == ()
 
 
-def test_hold_corrections_pin_to_median_and_fade_with_raised_cosine():
+def test_hold_corrections_pin_to_median_and_ease_in_and_out():
     T = 30
     pos = np.stack([np.arange(T) * 3.0, np.arange(T) % 2 * 1.0, -np.arange(T) * 2.0], axis=1)
     off, w = cleanup.hold_corrections(pos, ((10, 20),), 3)
     held = pos + off
-    np.testing.assert_allclose(held[10:20], np.broadcast_to(np.median(pos[10:20], axis=0), (10, 3)))
+    pin = np.median(pos[10:20], axis=0)
+    np.testing.assert_allclose(held[10:20], np.broadcast_to(pin, (10, 3)))
     fade = 0.5 * (1 + np.cos(np.pi * np.array([1, 2, 3]) / 4))  # 0.854, 0.5, 0.146
     expected_w = np.zeros(T)
     expected_w[10:20] = 1.0
     expected_w[7:10] = fade[::-1]
     expected_w[20:23] = fade
     np.testing.assert_allclose(w, expected_w)
-    np.testing.assert_allclose(off[20:23], fade[:, None] * off[19])   # end offset fades out
-    np.testing.assert_allclose(off[7:10], fade[::-1, None] * off[10])  # start offset fades in
+    for sl in (slice(7, 10), slice(20, 23)):   # w * pin + (1 - w) * raw
+        np.testing.assert_allclose(held[sl], w[sl, None] * pin + (1 - w[sl, None]) * pos[sl])
     assert not off[:7].any() and not off[23:].any()
 
 
-def test_hold_corrections_short_gap_goes_from_one_pin_to_the_next():
+def test_hold_corrections_overlapping_fades_share_the_frame():
     pos = np.stack([np.arange(20) * 5.0, np.zeros(20), np.zeros(20)], axis=1)
     off, w = cleanup.hold_corrections(pos, ((2, 8), (10, 16)), 3)
-    s = np.array([0.25, 0.75])  # half cosine over a 2-frame gap
-    np.testing.assert_allclose(off[8:10], (1 - s)[:, None] * off[7] + s[:, None] * off[10])
+    pa, pb = np.median(pos[2:8], axis=0), np.median(pos[10:16], axis=0)
+    f1, f2 = 0.5 * (1 + np.cos(np.pi / 4)), 0.5   # fades 1 and 2 frames away
+    # frame 8: f1 from the first pin, f2 from the second, scaled to sum to 1
+    np.testing.assert_allclose(pos[8] + off[8], (f1 * pa + f2 * pb) / (f1 + f2))
+    np.testing.assert_allclose(pos[9] + off[9], (f2 * pa + f1 * pb) / (f1 + f2))
     np.testing.assert_array_equal(w[2:16], 1.0)
-    # a long gap fades out and back in, untouched in the middle
+    # a long gap eases out and back in, untouched in the middle
     off, w = cleanup.hold_corrections(pos, ((0, 4), (15, 20)), 2)
     assert w[6:13].tolist() == [0.0] * 7 and not off[6:13].any()
     np.testing.assert_allclose(w[3:6], [1.0, 0.75, 0.25])
     np.testing.assert_allclose(w[13:16], [0.25, 0.75, 1.0])
     assert not cleanup.hold_corrections(pos, (), 3)[0].any()
+
+
+def test_reachable_pin_moves_only_along_the_ground_and_only_when_needed():
+    centres = np.array([[0.0, 800.0, 0.0], [300.0, 800.0, 0.0]])
+    radii = np.array([820.0, 820.0])
+    inside = np.array([150.0, 80.0, 0.0])
+    assert cleanup.reachable_pin(inside, centres, radii).tolist() == inside.tolist()
+    far = np.array([-200.0, 80.0, 40.0])     # beyond the first disc (radius 342.5 at y = 80)
+    moved = cleanup.reachable_pin(far, centres, radii)
+    disc = np.sqrt(820.0 ** 2 - 720.0 ** 2)
+    assert moved[1] == 80.0
+    assert np.hypot(moved[0], moved[2]) <= disc * (1 + 1e-9)
+    assert np.hypot(moved[0] - 300.0, moved[2]) <= disc * (1 + 1e-9)
 
 
 # ----------------------------------------------------------------- clean_feet
@@ -161,13 +178,13 @@ def test_no_predicted_contact_returns_the_motion_unchanged():
 
 def test_unreachable_pin_extends_the_leg_towards_it_without_nan():
     # The body runs off at 40 mm/frame while the left foot is predicted planted for 20
-    # frames: the pin (median) is ~400 mm behind/ahead of the hip at the segment ends.
+    # frames: the hip travels 760 mm, no pin is in reach of every frame.
     j, p = sliding_motion(T=30, body_step=40.0, slide=0.0, seg=(5, 25))  # foot slides with it
     res = cleanup.clean_feet_details(j, p, blend_frames=2)
     out = res.joints
     assert np.isfinite(out).all()
     far = res.unreachable[:, 0]
-    assert far[5] and far[24] and not far[15] and not res.unreachable[:, 1].any()
+    assert far[5:25].sum() >= 5 and not far[5:25].all() and not res.unreachable[:, 1].any()
     hip, knee, ankle = j[far, 11], out[far, 12], out[far, 13]
     reach = np.linalg.norm(j[far, 12] - hip, axis=1) + np.linalg.norm(j[far, 13] - j[far, 12], axis=1)
     np.testing.assert_allclose(np.linalg.norm(ankle - hip, axis=1), reach, rtol=1e-9)  # straight
@@ -178,9 +195,10 @@ def test_unreachable_pin_extends_the_leg_towards_it_without_nan():
     np.testing.assert_allclose(cos, 1.0, atol=1e-12)                # towards the target
     np.testing.assert_allclose(bone_lengths(out), bone_lengths(j), rtol=1e-9)  # foot shifted along
     # reachable frames of the same segment are still pinned exactly
-    pin = np.median(j[5:25, 14], axis=0)
-    assert not far[12:18].any()
-    np.testing.assert_allclose(out[12:18, 14], np.broadcast_to(pin, (6, 3)), atol=1e-9)
+    # reachable frames of the same segment are still held exactly, all at one pin
+    ok = np.arange(5, 25)[~far[5:25]]
+    np.testing.assert_allclose(out[ok, 14], np.broadcast_to(out[ok[0], 14], (len(ok), 3)), atol=1e-9)
+    assert out[ok[0], 14, 1] == pytest.approx(np.median(j[5:25, 14, 1]))  # height kept
 
 
 def test_two_bone_ik_reaches_folds_and_extends():

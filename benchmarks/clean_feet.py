@@ -1,0 +1,145 @@
+"""What ``cleanup.clean_feet`` does to generated-like motions: sliding, bones, APE.
+
+Motions: synthetic ones (``synth.make_sequence``: walk, walk_backwards, run, turn, kick)
+at the generated rate (12.5 fps, 5 s = 62 frames), as MMM joints (forward kinematics with
+the heel vertices, ``synth.mmm_from_fk``), floor shifted to y = 0 like generated motions.
+Their planted feet do not move; to make them slide like a text-to-motion model's, each
+foot (ankle, heel, toe; the knee by half as much) drifts across the floor at 0.15-0.4 m/s
+in a random direction while its ground-truth contact lasts and swings back during the
+next swing; every joint but the root gets 2 mm of frame noise. The "predicted" contact
+probabilities are the ground truth blurred, shifted by a frame on some channels, with
+logit noise (about 0.01-0.03 in the air, 0.97-0.99 planted): contact when >= 0.5.
+
+Printed per kind and overall (means over motions):
+
+- ``cws``: contact-weighted foot speed, sum_t prob * speed / T over the four foot joints
+  (the report's CWV with the predicted probabilities), cleaned / raw; target <= 0.2;
+- ``bone``: the largest change of any MMM bone's median length, cleaned vs raw; target <= 2 %;
+- ``APE``: mean joint position error against the motion before the sliding was injected,
+  raw and cleaned, and its change; target: no worse than +5 %;
+- ``moved``: mean joint displacement cleaned vs raw (mm), and the root's largest (must be 0).
+
+    python benchmarks/clean_feet.py              # 40 motions, a few seconds
+    python benchmarks/clean_feet.py --motions 10
+"""
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+KINDS = ("walk", "walk_backwards", "run", "turn", "kick")
+FPS = 12.5
+SECONDS = 5.0
+MM_PER_M = 1000.0  # the toolkit's metrics read MMM units as millimetres
+
+
+def truth_motion(kind, rng):
+    """(T, 21, 3) MMM joints, floor at y = 0, and (T, 4) ground-truth contacts."""
+    from contactprep import synth
+    from contactprep.body import joints_from_poses
+
+    model = synth.synthetic_model()
+    poses, trans, betas, contacts = synth.make_sequence(kind, FPS, SECONDS, rng, model)
+    joints, heels = joints_from_poses(model, poses, trans, betas, heels=True)
+    mmm = synth.mmm_from_fk(joints, heels).astype(np.float64)
+    mmm[..., 1] -= mmm[:, [14, 15, 19, 20], 1].min()
+    return mmm, contacts.astype(bool)
+
+
+def inject_sliding(truth, contacts, rng):
+    """Feet that drift while planted and swing back; 2 mm noise on all joints but the root."""
+    from contactprep.cleanup import LEGS, contact_segments
+
+    j = truth.copy()
+    T = len(j)
+    for leg in LEGS:
+        planted = contacts[:, leg["heel_channel"]] | contacts[:, leg["toe_channel"]]
+        offset = np.zeros((T, 3))
+        segs = contact_segments(planted.astype(float))
+        for i, (a, b) in enumerate(segs):
+            speed = rng.uniform(0.15, 0.4) * MM_PER_M / FPS  # mm per frame
+            ang = rng.uniform(0, 2 * np.pi)
+            step = speed * np.array([np.cos(ang), 0.0, np.sin(ang)])
+            offset[a:b] = np.arange(b - a)[:, None] * step
+            end = segs[i + 1][0] if i + 1 < len(segs) else T
+            back = 0.5 + 0.5 * np.cos(np.pi * np.arange(1, end - b + 1) / (end - b + 1))
+            offset[b:end] = back[:, None] * offset[b - 1]
+        for k, share in ((leg["knee"], 0.5), (leg["ankle"], 1), (leg["heel"], 1), (leg["toe"], 1)):
+            j[:, k] += share * offset
+    j[:, 1:] += rng.normal(0, 2.0, size=j[:, 1:].shape)
+    return j
+
+
+def predicted(contacts, rng):
+    """Contact probabilities a trained head might give: the truth, a frame early or late on
+    about half the channels, blurred over 3 frames, through a sigmoid with logit noise."""
+    p = contacts.astype(float)
+    for c in range(4):
+        if rng.random() < 0.5:
+            p[:, c] = np.roll(p[:, c], rng.choice([-1, 1]))
+    kernel = np.array([0.2, 0.6, 0.2])
+    p = np.stack([np.convolve(np.pad(p[:, c], 1, mode="edge"), kernel, "valid") for c in range(4)], 1)
+    logit = 9.0 * (p - 0.5) + rng.normal(0, 0.7, p.shape)
+    return 1.0 / (1.0 + np.exp(-logit))
+
+
+def median_bones(j):
+    from contactprep.skeletons import MMM_BONES
+
+    return np.array([np.median(np.linalg.norm(j[:, a] - j[:, b], axis=-1)) for a, b in MMM_BONES])
+
+
+def measure(truth, raw, probs):
+    from contactprep.cleanup import clean_feet, contact_weighted_speed
+
+    t0 = time.perf_counter()
+    clean = clean_feet(raw, probs, fps=FPS)
+    dt = time.perf_counter() - t0
+    cws_raw = contact_weighted_speed(raw, probs, FPS).sum()
+    cws_clean = contact_weighted_speed(clean, probs, FPS).sum()
+    ape_raw = np.linalg.norm(raw - truth, axis=-1).mean()
+    ape_clean = np.linalg.norm(clean - truth, axis=-1).mean()
+    return {
+        "cws": cws_clean / cws_raw,
+        "bone": np.abs(median_bones(clean) / median_bones(raw) - 1).max(),
+        "ape_raw": ape_raw, "ape_clean": ape_clean, "ape_change": ape_clean / ape_raw - 1,
+        "moved": np.linalg.norm(clean - raw, axis=-1).mean(),
+        "root": np.abs(clean[:, 0] - raw[:, 0]).max(), "seconds": dt,
+    }
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--motions", type=int, default=40)
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+    rows = {k: [] for k in KINDS}
+    for i in range(args.motions):
+        kind = KINDS[i % len(KINDS)]
+        rng = np.random.default_rng([args.seed, i])
+        truth, contacts = truth_motion(kind, rng)
+        rows[kind].append(measure(truth, inject_sliding(truth, contacts, rng), predicted(contacts, rng)))
+    head = (f"{'kind':<15}{'n':>3} {'cws clean/raw':>14} {'bone max':>9} {'APE raw mm':>11} "
+            f"{'APE clean':>10} {'APE chg':>8} {'moved mm':>9} {'root':>5} {'ms':>5}")
+    print(head)
+    print("-" * len(head))
+    everything = [r for rs in rows.values() for r in rs]
+    for name, rs in list(rows.items()) + [("all", everything)]:
+        if not rs:
+            continue
+        m = {k: float(np.mean([r[k] for r in rs])) for k in rs[0]}
+        worst_bone = max(r["bone"] for r in rs)
+        print(f"{name:<15}{len(rs):>3} {m['cws']:>14.3f} {worst_bone:>8.2%} {m['ape_raw']:>11.1f} "
+              f"{m['ape_clean']:>10.1f} {m['ape_change']:>+8.1%} {m['moved']:>9.1f} "
+              f"{max(r['root'] for r in rs):>5.1f} {1000 * m['seconds']:>5.1f}")
+    worst = {"cws": max(r["cws"] for r in everything), "bone": max(r["bone"] for r in everything),
+             "ape_change": max(r["ape_change"] for r in everything)}
+    print(f"worst motion: cws {worst['cws']:.3f} (target <= 0.2), bone {worst['bone']:.2%} "
+          f"(<= 2 %), APE change {worst['ape_change']:+.1%} (<= +5 %)")
+    return rows
+
+
+if __name__ == "__main__":
+    main()
