@@ -8,7 +8,8 @@ Runs, with the library APIs a notebook would call, in this order:
 4. ``train.train``              a small TEMOS + contact loss, on the CPU
 5. ``evaluate.evaluate_checkpoint``  APE / AVE / CWV tables -> ``eval/metrics.md``
 6. ``plots.plot_contacts``      the report's Figure 4 for labelled motions -> ``contacts.png``
-7. ``generate.generate_from_checkpoint``  a motion from a sentence, with its animation
+7. ``generate.generate_from_checkpoint``  a motion from a sentence, with its animation, and
+   ``plots.plot_clean_feet``: its feet before and after ``cleanup.clean_feet``
 
 Everything goes under one folder (default ``contactprep-demo``). A folder that a previous
 demo made (it holds a ``.contactprep-demo`` marker) is cleared first; any other non-empty
@@ -37,7 +38,8 @@ MARKER = ".contactprep-demo"
 DEFAULT_OUT = "contactprep-demo"
 # Our files inside the demo folder (only these are removed when the demo is rerun).
 OUTPUTS = ("universe", "matches.jsonl", "shards", "run", "eval", "contacts.png",
-           "contacts_grid.png", "generated", "generated_contacts.png", "generated.glb")
+           "contacts_grid.png", "generated", "generated_contacts.png", "generated_clean_feet.png",
+           "generated.glb")
 
 # A model small enough to train in minutes on 2 CPU cores (TEMOS's is 256 wide, 6 layers).
 DEMO_MODEL = {"latent_dim": 64, "ff_size": 128, "num_layers": 2, "num_heads": 4, "dropout": 0.1}
@@ -101,7 +103,9 @@ def run_demo(out_dir=DEFAULT_OUT, *, motions=None, epochs=None, quick=False, see
     (Markdown text), ``metrics`` (path of metrics.md), ``metrics_json``, ``figure`` (PNG of
     labelled contacts), ``animation`` (GIF/MP4 of a generated motion), ``checkpoint``,
     ``generated_figure`` (PNG of the generated motion's predicted contacts), ``glb`` (3-D
-    view of 6 frames of it, or None when trimesh is missing), ``seconds`` (total),
+    view of 6 frames of it, or None when trimesh is missing), ``clean_feet_figure`` (PNG of
+    its feet before and after foot clean-up, or None without predicted contacts),
+    ``seconds`` (total),
     ``results`` (evaluate's full result dict).
     """
     import torch
@@ -221,6 +225,10 @@ def _run(out, s, echo, progress):
         plots.plot_contacts(plots.motion_plot_data(joints, probs, fps=index["fps"], title=text,
                                                    ident="generated motion"),
                             out / "generated_contacts.png")
+        clean_fig = None
+        if probs is not None:  # clean-up needs the predicted contacts
+            clean_fig = plots.plot_clean_feet(joints, probs, out / "generated_clean_feet.png",
+                                              fps=index["fps"], title=text)
         glb = None
         try:
             glb = plots.export_glb(joints, probs, out / "generated.glb",
@@ -229,8 +237,8 @@ def _run(out, s, echo, progress):
         except ImportError:
             pass
         anim = gen_dir / entry["animation"] if entry.get("animation") else None
-        return (anim, glb), anim or gen_dir, f'"{text}"'
-    animation, glb = step(7, "generate", do_generate)
+        return (anim, glb, clean_fig), anim or gen_dir, f'"{text}"'
+    animation, glb, clean_figure = step(7, "generate", do_generate)
 
     total = time.perf_counter() - t_start
     table = metrics_md.read_text(encoding="utf-8")
@@ -241,6 +249,7 @@ def _run(out, s, echo, progress):
     echo(f"  figure:    {figure}")
     echo(f"  animation: {animation}")
     echo(f"  predicted contacts of the generated motion: {out / 'generated_contacts.png'}")
+    echo(f"  feet before/after clean-up: {clean_figure or 'skipped (no predicted contacts)'}")
     echo(f"  metrics:   {metrics_md}")
     echo(f"  3-D view:  {glb if glb else 'skipped (needs: pip install contactprep[glb])'}")
     return {"out_dir": str(out), "steps": steps, "metrics_table": table,
@@ -248,6 +257,7 @@ def _run(out, s, echo, progress):
             "figure": str(figure), "generated_figure": str(out / "generated_contacts.png"),
             "animation": None if animation is None else str(animation),
             "checkpoint": str(checkpoint), "glb": None if glb is None else str(glb),
+            "clean_feet_figure": None if clean_figure is None else str(clean_figure),
             "seconds": total, "results": eval_res}
 
 

@@ -9,7 +9,9 @@ Inputs are shard records (anything with ``.id``, ``.mmm_joints``, ``.contacts``,
 ``.foot_heights``, ``.texts`` and ``.attrs``, e.g. from :func:`contactprep.open_shards`) or
 generated motions (:func:`motion_plot_data`: MMM joints in millimetres, y up, plus contact
 probabilities). :func:`export_glb` writes frames of a motion as a glTF binary (needs the
-optional ``trimesh``: ``pip install 'contactprep[glb]'``).
+optional ``trimesh``: ``pip install 'contactprep[glb]'``). :func:`plot_clean_feet` draws a
+generated motion's foot heights and speeds before and after
+:func:`contactprep.cleanup.clean_feet`.
 
 Figures are drawn on a bare :class:`matplotlib.figure.Figure` with the Agg canvas, so
 nothing here touches pyplot's global state or needs a display.
@@ -315,6 +317,89 @@ def _write_atomic(out_path, write):
     return out_path
 
 
+# --------------------------------------------------------------------------- clean-up
+
+def clean_feet_figure(joints_mm, contact_probs, *, cleaned_mm=None, fps=GENERATED_FPS,
+                      threshold=CONTACT_THRESHOLD, title="generated motion"):
+    """A generated motion before and after :func:`contactprep.cleanup.clean_feet`.
+
+    ``joints_mm`` (T, 21, 3) MMM millimetres, y up; ``contact_probs`` (T, 4) predicted
+    probabilities in FOOT_JOINTS order (contact when >= ``threshold``); ``cleaned_mm``
+    (T, 21, 3) or None (then ``clean_feet(joints_mm, contact_probs, threshold=threshold,
+    fps=fps)``). Returns a bare :class:`~matplotlib.figure.Figure` with a 2 x 2 grid of
+    axes: row 0 foot heights (m above the raw motion's lowest foot sample, the same floor
+    for both columns), row 1 foot speeds (m/s, central differences), column 0 before and
+    column 1 after; each axes draws the four foot joints (marker shape per joint, as in the
+    overlay layout) red in contact and blue not, and each speed axes says the
+    contact-weighted speed (mean over frames of prob x speed, summed over the four joints).
+    Metres are physical (MMM units / 640), as in the other plots.
+    """
+    from matplotlib.figure import Figure
+    from matplotlib.lines import Line2D
+
+    from contactprep.cleanup import clean_feet, contact_weighted_speed, foot_speeds
+
+    raw = np.asarray(joints_mm, dtype=np.float64)
+    heights_raw, floor = foot_heights_from_joints(raw)
+    probs = np.asarray(contact_probs, dtype=np.float64)
+    if probs.shape != heights_raw.shape:
+        raise ValueError(f"contact probabilities have shape {probs.shape}, "
+                         f"expected {heights_raw.shape} (one row per frame, 4 foot joints)")
+    clean = (clean_feet(raw, probs, threshold=threshold, fps=fps) if cleaned_mm is None
+             else np.asarray(cleaned_mm, dtype=np.float64))
+    if clean.shape != raw.shape:
+        raise ValueError(f"cleaned joints have shape {clean.shape}, expected {raw.shape}")
+    contacts = probs >= threshold
+    colours = np.where(contacts, CONTACT_COLOUR, FREE_COLOUR)
+    times = np.arange(len(raw), dtype=np.float64) / float(fps)
+    rows = []
+    for j in (raw, clean):
+        height = j[:, list(FOOT_MMM_INDICES), 1] / MMM_UNITS_PER_METRE - floor
+        speed = foot_speeds(j, fps) / MMM_UNITS_PER_METRE
+        cws = float(contact_weighted_speed(j, probs, fps).sum() / MMM_UNITS_PER_METRE)
+        rows.append((height, speed, cws))
+
+    fig = Figure(figsize=(11.0, 6.4), layout="constrained")
+    axes = fig.subplots(2, 2, sharex=True, sharey="row")
+    fig.suptitle(textwrap.fill(f"\u201c{title}\u201d: feet before and after clean-up", 100),
+                 fontsize=12)
+    for col, (name, (height, speed, cws)) in enumerate(zip(("before clean-up", "after clean-up"),
+                                                           rows)):
+        for row, values in enumerate((height, speed)):
+            ax = axes[row, col]
+            for k in range(4):
+                ax.plot(times, values[:, k], color="0.8", lw=0.7, zorder=1)
+                ax.scatter(times, values[:, k], c=colours[:, k], s=16, lw=0,
+                           marker=_MARKERS[k], zorder=2)
+            ax.grid(alpha=0.25)
+            ax.tick_params(labelsize=8)
+        axes[0, col].set_title(name, fontsize=11)
+        axes[0, col].axhline(0.0, color="0.2", ls="--", lw=1, zorder=0)
+        axes[1, col].text(0.99, 0.96, f"contact-weighted speed {cws:.3f} m/s",
+                          transform=axes[1, col].transAxes, ha="right", va="top", fontsize=8,
+                          color="0.3")
+        axes[1, col].set_xlabel(f"time (s)   \u00b7   {fps:g} fps", fontsize=9)
+    axes[0, 0].set_ylabel("height above floor (m)", fontsize=9)
+    axes[1, 0].set_ylabel("speed (m/s)", fontsize=9)
+    legend = [Line2D([], [], ls="", marker="o", color=CONTACT_COLOUR, label="in contact"),
+              Line2D([], [], ls="", marker="o", color=FREE_COLOUR, label="not in contact")]
+    legend += [Line2D([], [], ls="", marker=m, color="0.35", label=lab)
+               for m, lab in zip(_MARKERS, FOOT_LABELS)]
+    fig.legend(handles=legend, loc="outside lower center", ncol=len(legend), frameon=False)
+    return fig
+
+
+def plot_clean_feet(joints_mm, contact_probs, out_path, *, cleaned_mm=None, fps=GENERATED_FPS,
+                    threshold=CONTACT_THRESHOLD, title="generated motion", dpi=130) -> Path:
+    """Write :func:`clean_feet_figure` to ``out_path`` (.png, .svg or .pdf, by extension;
+    a temporary file renamed into place). Returns the path."""
+    out_path = Path(out_path)
+    fmt = figure_format(out_path)
+    fig = clean_feet_figure(joints_mm, contact_probs, cleaned_mm=cleaned_mm, fps=fps,
+                            threshold=threshold, title=title)
+    return _save_figure(fig, out_path, fmt, dpi)
+
+
 # --------------------------------------------------------------------------- GLB
 
 def parse_frames(spec, n_frames) -> np.ndarray:
@@ -438,4 +523,5 @@ def _rgba(hex_colour):
 __all__ = [
     "contact_plot_data", "motion_plot_data", "foot_heights_from_joints", "load_motion_npy",
     "pick_ids", "plot_contacts", "figure_format", "parse_frames", "export_glb",
+    "clean_feet_figure", "plot_clean_feet",
 ]

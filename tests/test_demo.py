@@ -37,6 +37,9 @@ def test_demo_quick_end_to_end(tmp_path):
     assert re.search(rf"^  figure: +{re.escape(str(figure))}$", text, flags=re.M)
     assert (out / "run" / "best.pt").stat().st_size > 0
     assert (out / "generated_contacts.png").stat().st_size > 0
+    clean = out / "generated_clean_feet.png"
+    assert clean.read_bytes().startswith(b"\x89PNG")
+    assert re.search(rf"^  feet before/after clean-up: {re.escape(str(clean))}$", text, flags=re.M)
 
 
 def test_prepare_folder_clears_only_a_demo_folder(tmp_path):

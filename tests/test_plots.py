@@ -277,3 +277,63 @@ def _has_trimesh():
     except ImportError:
         return False
     return True
+
+
+# ----------------------------------------------------------------- clean-up figure
+
+def _sliding_generated(T=30):
+    """A bent-leg skeleton walking along z whose left foot slides while predicted planted."""
+    from test_cleanup import sliding_motion
+
+    return sliding_motion(T=T)
+
+
+def test_clean_feet_figure_axes_lines_and_data(tmp_path):
+    from matplotlib.colors import to_hex
+
+    from contactprep.cleanup import clean_feet, foot_speeds
+
+    j, p = _sliding_generated()
+    fig = plots.clean_feet_figure(j, p, title="walk")
+    axes = fig.axes
+    assert len(axes) == 4
+    assert [a.get_title() for a in axes[:2]] == ["before clean-up", "after clean-up"]
+    assert axes[0].get_ylabel() == "height above floor (m)" and axes[2].get_ylabel() == "speed (m/s)"
+    cleaned = clean_feet(j, p)
+    _, floor = plots.foot_heights_from_joints(j)
+    expected = [j[:, list(FOOT_MMM_INDICES), 1] / MMM_UNITS_PER_METRE - floor,
+                cleaned[:, list(FOOT_MMM_INDICES), 1] / MMM_UNITS_PER_METRE - floor,
+                foot_speeds(j) / MMM_UNITS_PER_METRE, foot_speeds(cleaned) / MMM_UNITS_PER_METRE]
+    colours = np.where(p >= 0.5, plots.CONTACT_COLOUR, plots.FREE_COLOUR)
+    for ax, values in zip(axes, expected):   # row-major: heights before, after; speeds ...
+        traces = [ln for ln in ax.get_lines() if len(ln.get_xdata()) == len(j)]
+        assert len(traces) == 4 and len(ax.collections) == 4
+        for k in range(4):
+            np.testing.assert_allclose(traces[k].get_ydata(), values[:, k])
+            np.testing.assert_allclose(ax.collections[k].get_offsets()[:, 1], values[:, k])
+            faces = [to_hex(c) for c in ax.collections[k].get_facecolors()]
+            assert faces == list(colours[:, k])
+    # after clean-up the planted left foot is still inside its segment; the raw one slides
+    assert expected[3][9:21, [0, 2]].max() < 1e-9 < expected[2][9:21, [0, 2]].min()
+    speed_notes = [t.get_text() for ax in axes[2:] for t in ax.texts]
+    assert all(n.startswith("contact-weighted speed ") for n in speed_notes) and len(speed_notes) == 2
+    out = plots.plot_clean_feet(j, p, tmp_path / "clean.png")
+    assert out.read_bytes().startswith(MAGIC[".png"])
+    with pytest.raises(ValueError, match="contact probabilities have shape"):
+        plots.clean_feet_figure(j, p[:, :3])
+
+
+def test_cli_clean_feet_figure(tmp_path):
+    j, p = _sliding_generated()
+    jp, cp = tmp_path / "m.joints.npy", tmp_path / "m.contacts.npy"
+    np.save(jp, j.astype(np.float32))
+    np.save(cp, p.astype(np.float32))
+    out = tmp_path / "fig.png"
+    res = CliRunner().invoke(plot_cli, ["--npy", str(jp), "--contacts", str(cp), "--clean-feet",
+                                        "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    assert f"figure: {out}" in res.output and out.read_bytes().startswith(MAGIC[".png"])
+    res = CliRunner().invoke(plot_cli, ["--npy", str(jp), "--clean-feet", "--out", str(out)])
+    assert res.exit_code == 2 and "--clean-feet needs --contacts" in res.output
+    res = CliRunner().invoke(plot_cli, ["--shards", str(tmp_path), "--id", "1", "--clean-feet"])
+    assert res.exit_code == 2 and "go with --npy" in res.output

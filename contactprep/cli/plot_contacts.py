@@ -22,6 +22,10 @@ from contactprep.io import InputError
 @click.option("--contacts", "contacts_path", type=click.Path(dir_okay=False, path_type=Path),
               help="With --npy: predicted contact probabilities (T, 4), contact when >= 0.5.")
 @click.option("--title", help="With --npy: figure title (default: the file name).")
+@click.option("--clean-feet", is_flag=True,
+              help="With --npy and --contacts: draw foot heights and speeds before and after "
+                   "clean-up (feet pinned where contact is predicted, legs re-solved) side by "
+                   "side instead; --glb then shows the cleaned motion.")
 @click.option("--fps", type=click.FloatRange(min=0, min_open=True),
               help="Frame rate of the plotted frames [default: 100 for shards (KIT-ML), "
                    "12.5 for --npy (generated)].")
@@ -39,7 +43,7 @@ from contactprep.io import InputError
 @click.option("--spread", type=float, default=0.0, show_default=True,
               help="With --glb: shift each successive frame of a strip by this many metres "
                    "along x (0 = where the motion puts them).")
-def command(shards_dir, ids, grid, seed, npy_path, contacts_path, title, fps, layout,
+def command(shards_dir, ids, grid, seed, npy_path, contacts_path, title, clean_feet, fps, layout,
             out_path, glb_path, frames, spread):
     """Plot foot-joint heights over time coloured by contact (red in contact, blue not).
 
@@ -49,6 +53,8 @@ def command(shards_dir, ids, grid, seed, npy_path, contacts_path, title, fps, la
       contactprep plot-contacts --shards shards/ --grid 9 --seed 1 --out audit.pdf
     From a generated motion (floor = its lowest foot joint sample):
       contactprep plot-contacts --npy gen/joints.npy --contacts gen/contacts.npy
+    The same motion before and after foot clean-up:
+      contactprep plot-contacts --npy gen/joints.npy --contacts gen/contacts.npy --clean-feet
     A 3-D view as well:
       contactprep plot-contacts --shards shards/ --id 00017 --glb c.glb --frames 0:200:25
     """
@@ -64,13 +70,27 @@ def command(shards_dir, ids, grid, seed, npy_path, contacts_path, title, fps, la
             if ids or grid:
                 raise click.UsageError("--id/--grid go with --shards, not --npy")
             joints, probs = plots.load_motion_npy(npy_path, contacts_path)
+            if clean_feet:
+                if probs is None:
+                    raise click.UsageError("--clean-feet needs --contacts (the predicted contacts)")
+                from contactprep.cleanup import clean_feet as clean
+
+                rate = plots.GENERATED_FPS if fps is None else fps
+                cleaned = clean(joints, probs, fps=rate)
+                written = plots.plot_clean_feet(joints, probs, out_path, cleaned_mm=cleaned,
+                                                fps=rate, title=title or npy_path.stem)
+                click.echo(f"figure: {written}")
+                if glb_path is not None:
+                    glb = plots.export_glb(cleaned, probs, glb_path, frames=frames, spread=spread)
+                    click.echo(f"glb: {glb}")
+                return
             data = plots.motion_plot_data(
                 joints, probs, fps=plots.GENERATED_FPS if fps is None else fps,
                 title=title or npy_path.stem, ident=npy_path.stem)
             items, glb_source = [data], (joints, probs)
         else:
-            if contacts_path is not None or title is not None:
-                raise click.UsageError("--contacts/--title go with --npy")
+            if contacts_path is not None or title is not None or clean_feet:
+                raise click.UsageError("--contacts/--title/--clean-feet go with --npy")
             items, glb_source = _shard_records(shards_dir, ids, grid, seed)
             click.echo(f"plotting {len(items)} motion(s): {', '.join(r.id for r in items)}")
         written = plots.plot_contacts(items, out_path, layout=layout, fps=fps)
