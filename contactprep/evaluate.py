@@ -571,15 +571,14 @@ def sample_noise(n_seq: int, dim: int, samples: int, seed: int) -> list[torch.Te
 
 def sample_split(model, eval_set: dict, *, split="gtest", samples=10, fact=1.0, mean=False,
                  batch_size=32, seed=0, device="cpu", progress=True, description="temos",
-                 postprocess=None) -> dict:
+                 clean_feet=False) -> dict:
     """Generate TEMOS-format samples of every motion of ``eval_set`` (``load_eval_set``).
 
     Sample k of a motion has the motion's length at the model's 12.5 fps (ceil(T / 8)), the
     description ``description_index`` picks ("temos") or the first ("first"), and noise from
     ``sample_noise`` (models without ``cfg.latent_dim`` draw from one generator seeded with
-    ``seed``); its 12.5 fps joints, passed through ``postprocess(joints (n, 21, 3) float32,
-    contact_prob (n, 4) or None) -> joints`` when given (foot clean-up), are upsampled to
-    100 Hz with TEMOS's blend. Returns {"samples": {id: [N (T', 21, 3) float32]}, "mean":
+    ``seed``); its 12.5 fps joints, with ``clean_feet`` first cleaned with its own predicted
+    contacts (``cleanup.clean_feet``), are upsampled to 100 Hz with TEMOS's blend. Returns {"samples": {id: [N (T', 21, 3) float32]}, "mean":
     {id: array} or None, "texts": {id: [N texts]}}, T' = (ceil(T / 8) - 1) * 8 + 1.
     """
     from tqdm import tqdm
@@ -617,8 +616,8 @@ def sample_split(model, eval_set: dict, *, split="gtest", samples=10, fact=1.0, 
                                           fact=fact, mean=k is None, generator=gen, noise=eps)
             for b, i in enumerate(idx):
                 j = joints[b, : frames[i]].numpy().astype(np.float32)
-                if postprocess is not None:
-                    j = postprocess(j, None if probs is None else probs[b, : frames[i]].numpy())
+                if clean_feet:
+                    j = clean_with_contacts(j, None if probs is None else probs[b, : frames[i]].numpy())
                 step = eval_set["steps"][i]
                 out[ids[i]] = feat.upsample(j, GENERATED_FPS, GENERATED_FPS * step).astype(np.float32)
             bar.update(1)
@@ -631,6 +630,17 @@ def sample_split(model, eval_set: dict, *, split="gtest", samples=10, fact=1.0, 
             "texts": {kid: [text(i, k) for k in range(samples)] for i, kid in enumerate(ids)}}
 
 
+def clean_with_contacts(joints, contact_prob):
+    """``cleanup.clean_feet`` of one generated motion (n, 21, 3) with its (n, 4) predicted
+    contacts; a model without a contact head (plain TEMOS) has none to clean with."""
+    from .cleanup import clean_feet
+
+    if contact_prob is None:
+        raise ValueError("clean-feet needs the model's predicted contacts, and this checkpoint "
+                         "has no contact head (trained with --contact-weight 0)")
+    return clean_feet(joints, contact_prob)
+
+
 def _eval_references(eval_set: dict) -> tuple[dict, dict]:
     return (dict(zip(eval_set["ids"], eval_set["joints"])),
             dict(zip(eval_set["ids"], eval_set["contacts"])))
@@ -638,13 +648,13 @@ def _eval_references(eval_set: dict) -> tuple[dict, dict]:
 
 def evaluate_model(model, eval_set: dict, *, split="gtest", samples=10, fact=1.0, mean=False,
                    batch_size=32, seed=0, device="cpu", progress=True, protocol=DEFAULT_PROTOCOL,
-                   postprocess=None) -> dict:
+                   clean_feet=False) -> dict:
     """``sample_split`` then ``score_samples``: the rows for ``model`` on ``eval_set``.
     Returns ``score_samples``'s dict plus "skipped" and "texts" (the descriptions used)."""
     proto = get_protocol(protocol)
     drawn = sample_split(model, eval_set, split=split, samples=samples, fact=fact, mean=mean,
                          batch_size=batch_size, seed=seed, device=device, progress=progress,
-                         description=proto.description, postprocess=postprocess)
+                         description=proto.description, clean_feet=clean_feet)
     refs, cons = _eval_references(eval_set)
     res = score_samples(drawn["samples"], refs, cons, protocol=proto, mean=drawn["mean"],
                         step=eval_set["steps"][0])
@@ -688,26 +698,26 @@ def _protocol_config(proto: Protocol) -> dict:
 
 def evaluate_checkpoint(checkpoint, shards, *, split="gtest", samples=10, fact=1.0, mean=False,
                         batch_size=32, seed=0, device="cpu", progress=True, max_frames=None,
-                        labelled_only=False, protocol=DEFAULT_PROTOCOL, postprocess=None) -> dict:
+                        labelled_only=False, protocol=DEFAULT_PROTOCOL, clean_feet=False) -> dict:
     """Evaluate a checkpoint on shards (a directory or any Mapping of records). Returns the
     full result: rows, counts, ids, the checkpoint path and the configuration (the protocol
     included). ``labelled_only``: only motions with contact labels (the report's Tables 2-3);
-    ``protocol``: "temos" (default) or "contactprep" (module docstring); ``postprocess``: see
-    ``sample_split`` (``clean_feet`` in the configuration names it)."""
+    ``protocol``: "temos" (default) or "contactprep" (module docstring); ``clean_feet``: score
+    the motions after ``cleanup.clean_feet`` with their own predicted contacts."""
     proto = get_protocol(protocol)
     model, ckpt, eval_set, shards_desc = load_split_model(
         checkpoint, shards, split=split, device=device, max_frames=max_frames,
         labelled_only=labelled_only)
     res = evaluate_model(model, eval_set, split=split, samples=samples, fact=fact, mean=mean,
                          batch_size=batch_size, seed=seed, device=device, progress=progress,
-                         protocol=proto, postprocess=postprocess)
+                         protocol=proto, clean_feet=clean_feet)
     res["checkpoint"] = str(Path(checkpoint).resolve())
     res["shards"] = shards_desc
     res["configuration"] = {
         "protocol": proto.name, "protocol_settings": _protocol_config(proto),
         "split": split, "samples": samples, "fact": fact, "mean": mean, "batch_size": batch_size,
         "seed": seed, "device": str(device), "fps": GENERATED_FPS, "units": "m, m/s",
-        "labelled_only": bool(labelled_only), "clean_feet": postprocess is not None,
+        "labelled_only": bool(labelled_only), "clean_feet": bool(clean_feet),
         "feature_layout": feat.FEATURE_LAYOUT, "cwv_columns": list(CWV_COLUMNS),
         "model_config": _jsonable(ckpt.get("config", {})),
         "checkpoint_epoch": _jsonable(ckpt.get("epoch")), "checkpoint_step": _jsonable(ckpt.get("step")),

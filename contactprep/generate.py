@@ -1,12 +1,13 @@
 """Motions from sentences: joints, contact probabilities and a skeleton animation per sample.
 
-``generate_motions`` runs a model (owner E's ``model.sample`` contract) batched over all
+``generate_motions`` runs a model (its ``model.sample``) batched over all
 (text, sample) pairs; ``write_generations`` writes, per text and sample,
 ``NNN_sK.joints.npy`` (T, 21, 3) float32 MMM millimetres y up (like KIT-ML's files, at
 12.5 fps), ``NNN_sK.contacts.npy`` (T, 4) float32 probabilities in FOOT_JOINTS order
 (LMrot, RMrot, LF, RF) when the model predicts contacts, and ``NNN_sK.mp4`` (when ffmpeg
 is found: on PATH or from ``pip install contactprep[mp4]``) or ``.gif`` (Pillow) with the
-feet coloured by predicted contact and the floor drawn; ``index.json`` lists what was
+feet coloured by predicted contact and the floor drawn; with ``clean_feet`` also
+``NNN_sK.raw_joints.npy``, the motion before clean-up; ``index.json`` lists what was
 written. A seed makes a run repeatable (same seed, texts, lengths, samples and batch size ->
 the same motions).
 """
@@ -47,12 +48,17 @@ def frames_for(frames=None, seconds=None, fps=GENERATED_FPS, max_frames=None) ->
 
 
 def generate_motions(model, texts, *, samples=3, frames=62, fact=1.0, mean=False, seed=0,
-                     batch_size=32, device="cpu", progress=True) -> list[dict]:
+                     batch_size=32, device="cpu", progress=True, clean_feet=False) -> list[dict]:
     """Sample ``samples`` motions of ``frames`` frames for each text.
 
     Returns one dict per (text, sample), text-major: ``text``, ``text_index``, ``sample``,
     ``joints`` (frames, 21, 3) float32 mm y up, ``contact_prob`` (frames, 4) float32 or None.
+    With ``clean_feet`` the joints are cleaned with their own predicted contacts
+    (``cleanup.clean_feet``) and the motion as drawn is kept as ``raw_joints``; the draws
+    themselves do not change (same seed, same raw motions).
     """
+    from .evaluate import clean_with_contacts
+
     from tqdm import tqdm
 
     texts = [str(t) for t in texts]
@@ -77,11 +83,15 @@ def generate_motions(model, texts, *, samples=3, frames=62, fact=1.0, mean=False
         joints = feat.features_to_joints(feats.detach().float().cpu())
         probs = None if logits is None else torch.sigmoid(logits.detach().float().cpu())
         for b, (ti, k) in enumerate(chunk):
-            out.append({
+            item = {
                 "text": texts[ti], "text_index": ti, "sample": k,
                 "joints": feat.as_numpy(joints[b, :frames]),
                 "contact_prob": None if probs is None else feat.as_numpy(probs[b, :frames]),
-            })
+            }
+            if clean_feet:
+                item["raw_joints"] = item["joints"]
+                item["joints"] = clean_with_contacts(item["joints"], item["contact_prob"])
+            out.append(item)
     return out
 
 
@@ -220,6 +230,9 @@ def write_generations(results: list[dict], out_dir, *, animation=True, fps=GENER
         entry = {"text": r["text"], "text_index": r["text_index"], "sample": r["sample"],
                  "frames": int(len(r["joints"])), "joints": f"{stem}.joints.npy"}
         _atomic_save_npy(out / entry["joints"], np.asarray(r["joints"], dtype=np.float32))
+        if r.get("raw_joints") is not None:  # --clean-feet: the motion before clean-up
+            entry["raw_joints"] = f"{stem}.raw_joints.npy"
+            _atomic_save_npy(out / entry["raw_joints"], np.asarray(r["raw_joints"], dtype=np.float32))
         if r.get("contact_prob") is not None:
             entry["contacts"] = f"{stem}.contacts.npy"
             _atomic_save_npy(out / entry["contacts"], np.asarray(r["contact_prob"], dtype=np.float32))
@@ -254,7 +267,7 @@ def read_texts(path) -> list[str]:
 
 def generate_from_checkpoint(checkpoint, texts, out_dir, *, samples=3, frames=None, seconds=None,
                              fact=1.0, seed=0, batch_size=32, device="cpu", animation=True,
-                             progress=True) -> dict:
+                             progress=True, clean_feet=False) -> dict:
     """Load a checkpoint, generate, write the files; returns the index dict."""
     from .evaluate import check_checkpoint
     from .train import load_checkpoint, resolve_device
@@ -265,15 +278,17 @@ def generate_from_checkpoint(checkpoint, texts, out_dir, *, samples=3, frames=No
     fps = float((ckpt.get("config") or {}).get("fps", GENERATED_FPS))
     n = frames_for(frames, seconds, fps, max_frames=(ckpt.get("config") or {}).get("max_frames"))
     results = generate_motions(model, texts, samples=samples, frames=n, fact=fact, seed=seed,
-                               batch_size=batch_size, device=device, progress=progress)
-    config = {"samples": samples, "frames": n, "fact": fact, "seed": seed, "batch_size": batch_size}
+                               batch_size=batch_size, device=device, progress=progress,
+                               clean_feet=clean_feet)
+    config = {"samples": samples, "frames": n, "fact": fact, "seed": seed, "batch_size": batch_size,
+              "clean_feet": bool(clean_feet)}
     return write_generations(results, out_dir, animation=animation, fps=fps,
                              checkpoint=Path(checkpoint).resolve(), config=config, progress=progress)
 
 
 def generate_split_samples(checkpoint, shards, out_dir, *, split="gtest", samples=10, fact=1.0,
                            seed=0, batch_size=32, device="cpu", protocol="temos",
-                           postprocess=None, progress=True) -> dict:
+                           clean_feet=False, progress=True) -> dict:
     """A sample folder in TEMOS's format for a split of shards, so TEMOS's own ``evaluate.py``
     (or ``contactprep evaluate --motions``) scores our model unchanged.
 
@@ -290,14 +305,14 @@ def generate_split_samples(checkpoint, shards, out_dir, *, split="gtest", sample
     model, _, eval_set, shards_desc = load_split_model(checkpoint, shards, split=split, device=device)
     drawn = sample_split(model, eval_set, split=split, samples=samples, fact=fact,
                          batch_size=batch_size, seed=seed, device=device, progress=progress,
-                         description=proto.description, postprocess=postprocess)
+                         description=proto.description, clean_feet=clean_feet)
     out = Path(out_dir)
     write_sample_folder(out, drawn["samples"])
     with atomic_output(out / "keyids.txt") as tmp:
         tmp.write_text("".join(f"{kid}\n" for kid in eval_set["ids"]), encoding="utf-8")
     info = {"checkpoint": str(Path(checkpoint).resolve()), "shards": shards_desc, "split": split,
             "samples": samples, "fact": fact, "seed": seed, "batch_size": batch_size,
-            "protocol": proto.name, "clean_feet": postprocess is not None, "fps": 100.0,
+            "protocol": proto.name, "clean_feet": bool(clean_feet), "fps": 100.0,
             "units": "MMM millimetres, y up", "ids": eval_set["ids"], "texts": drawn["texts"]}
     with atomic_output(out / "samples.json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
         json.dump(info, fh, indent=1)

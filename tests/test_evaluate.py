@@ -469,3 +469,27 @@ def test_generate_split_then_evaluate_motions_equals_evaluating_the_checkpoint(t
             assert {k: folder[row][k] for k in E.METRIC_KEYS} == {k: direct[row][k] for k in E.METRIC_KEYS}
             assert folder[row]["CWV"] == direct[row]["CWV"]
         assert folder["n_cwv"] == direct["n_cwv"] == 2
+
+
+def test_clean_feet_scores_the_cleaned_motions(tiny_run, monkeypatch):
+    """--clean-feet scores sample_split's motions after cleanup.clean_feet with their own
+    predicted contacts: the same numbers as scoring those cleaned motions directly."""
+    from contactprep import cleanup
+
+    ckpt, shards = tiny_run / "run" / "best.pt", tiny_run / "shards"
+    seen = []
+    real = cleanup.clean_feet
+
+    def spy(joints, probs):
+        seen.append(len(joints))
+        return real(joints, probs)
+
+    monkeypatch.setattr(cleanup, "clean_feet", spy)
+    res = E.evaluate_checkpoint(ckpt, shards, samples=2, seed=1, progress=False, clean_feet=True)
+    assert res["configuration"]["clean_feet"] is True
+    assert sorted(seen) == sorted([19, 20, 21] * 2)  # every motion, every sample, 12.5 fps frames
+    model, _, eval_set, _ = E.load_split_model(ckpt, shards)
+    drawn = E.sample_split(model, eval_set, samples=2, seed=1, progress=False, clean_feet=True)
+    refs, cons = E._eval_references(eval_set)
+    direct = E.score_samples(drawn["samples"], refs, cons)
+    assert {k: res["ii"][k] for k in E.METRIC_KEYS} == {k: direct["ii"][k] for k in E.METRIC_KEYS}

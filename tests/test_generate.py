@@ -205,5 +205,35 @@ def test_generate_cli_end_to_end(tmp_path):
     for ma, mb in zip(index["motions"], index_b["motions"]):
         np.testing.assert_array_equal(np.load(tmp_path / "a" / ma["joints"]), np.load(tmp_path / "b" / mb["joints"]))
         assert (tmp_path / "b" / mb["animation"]).stat().st_size > 0
+    # --clean-feet: the same draws, cleaned; the raw motion beside them.
+    r4 = CliRunner().invoke(main, args + ["--out", str(tmp_path / "c"), "--no-animation", "--clean-feet"])
+    assert r4.exit_code == 0, r4.output
+    index_c = json.loads((tmp_path / "c" / "index.json").read_text())
+    assert index_c["config"]["clean_feet"] is True
+    for ma, mc in zip(index["motions"], index_c["motions"]):
+        np.testing.assert_array_equal(np.load(tmp_path / "a" / ma["joints"]),
+                                      np.load(tmp_path / "c" / mc["raw_joints"]))
     r3 = CliRunner().invoke(main, args[:1] + args[4:6])  # no TEXT at all
     assert r3.exit_code != 0 and "at least one TEXT" in r3.output
+
+
+def test_clean_feet_keeps_the_draws_and_cleans_with_their_contacts(tmp_path):
+    """clean_feet: "joints" is cleanup.clean_feet(raw, contacts) exactly, "raw_joints" is the
+    motion drawn without the flag (same seed), written as NAME.raw_joints.npy beside
+    NAME.joints.npy; a model without a contact head is refused with the reason."""
+    from contactprep.cleanup import clean_feet
+
+    kw = dict(samples=2, frames=12, seed=4, progress=False)
+    plain = G.generate_motions(WalkModel(), ["a person walks"], **kw)
+    clean = G.generate_motions(WalkModel(), ["a person walks"], clean_feet=True, **kw)
+    for a, b in zip(plain, clean):
+        np.testing.assert_array_equal(b["raw_joints"], a["joints"])
+        np.testing.assert_array_equal(b["contact_prob"], a["contact_prob"])
+        np.testing.assert_array_equal(b["joints"], clean_feet(a["joints"], a["contact_prob"]))
+    index = G.write_generations(clean, tmp_path, animation=False, progress=False)
+    m = index["motions"][1]
+    np.testing.assert_array_equal(np.load(tmp_path / m["raw_joints"]), clean[1]["raw_joints"])
+    np.testing.assert_array_equal(np.load(tmp_path / m["joints"]), clean[1]["joints"])
+    assert m["joints"].endswith(".joints.npy") and m["raw_joints"].endswith(".raw_joints.npy")
+    with pytest.raises(ValueError, match="no contact head"):
+        G.generate_motions(WalkModel(contacts=False), ["a person walks"], clean_feet=True, **kw)

@@ -98,13 +98,10 @@ def command(checkpoint, shards, motion_dirs, kitml, ids_file, split, protocol, s
             if checkpoint is None or shards is None:
                 raise click.UsageError("give --checkpoint and --shards, or --motions DIR --kitml "
                                        "DIR, or --compare A B")
-            post = None
-            if clean_feet:
-                from contactprep.cleanup import clean_feet as post
             res = ev.evaluate_checkpoint(checkpoint, shards, split=split, samples=samples, fact=fact,
                                          mean=mean, batch_size=batch_size, seed=seed, device=device,
                                          progress=not quiet, labelled_only=labelled_only,
-                                         protocol=protocol, postprocess=post)
+                                         protocol=protocol, clean_feet=clean_feet)
     except (InputError, ValueError) as err:
         raise click.ClickException(str(err)) from err
     if out_dir is None:

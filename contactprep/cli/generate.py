@@ -25,6 +25,10 @@ from contactprep.io import InputError
 @click.option("--device", default="cpu", type=click.Choice(["cpu", "cuda", "auto"]),
               help="auto = cuda when available.")
 @click.option("--no-animation", is_flag=True, help="Write only the .npy files.")
+@click.option("--clean-feet", is_flag=True,
+              help="Pin each foot where the model predicts contact and re-solve the legs with "
+                   "two-bone IK (bone lengths kept): NAME.joints.npy is the cleaned motion, "
+                   "NAME.raw_joints.npy the motion as drawn.")
 @click.option("--split", type=click.Choice(["gtest", "test", "val"]), default=None,
               help="Instead of TEXTS: one TEMOS-format sample folder for every motion of this "
                    "split of --shards (<id>.npy or <id>_<k>.npy at 100 Hz, as TEMOS's sample.py "
@@ -36,7 +40,7 @@ from contactprep.io import InputError
                    "contactprep: the first), as `contactprep evaluate --protocol` does.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def command(texts, checkpoint, texts_file, samples, fact, frames, seconds, out_dir, seed,
-            batch_size, device, no_animation, split, shards, protocol, quiet):
+            batch_size, device, no_animation, clean_feet, split, shards, protocol, quiet):
     """Generate motions for each TEXT: joints (T, 21, 3) MMM mm y up .npy, contact
     probabilities (T, 4) .npy and an animation (MP4 with ffmpeg, GIF otherwise) with the feet
     coloured by predicted contact; index.json lists the files. With --split and --shards:
@@ -59,7 +63,8 @@ def command(texts, checkpoint, texts_file, samples, fact, frames, seconds, out_d
             info = gen.generate_split_samples(checkpoint, shards, out_dir, split=split,
                                               samples=samples, fact=fact, seed=seed,
                                               batch_size=batch_size, device=device,
-                                              protocol=protocol, progress=not quiet)
+                                              protocol=protocol, clean_feet=clean_feet,
+                                              progress=not quiet)
         except (InputError, ValueError) as err:
             raise click.ClickException(str(err)) from err
         layout = "<id>.npy" if samples == 1 else f"<id>_<k>.npy, k = 0..{samples - 1}"
@@ -75,10 +80,10 @@ def command(texts, checkpoint, texts_file, samples, fact, frames, seconds, out_d
         index = gen.generate_from_checkpoint(
             checkpoint, sentences, out_dir, samples=samples, frames=frames, seconds=seconds,
             fact=fact, seed=seed, batch_size=batch_size, device=device,
-            animation=not no_animation, progress=not quiet)
+            animation=not no_animation, progress=not quiet, clean_feet=clean_feet)
     except (InputError, ValueError) as err:
         raise click.ClickException(str(err)) from err
     for m in index["motions"]:
-        files = ", ".join(m[k] for k in ("joints", "contacts", "animation") if k in m)
+        files = ", ".join(m[k] for k in ("joints", "raw_joints", "contacts", "animation") if k in m)
         click.echo(f"[{m['text_index']}.{m['sample']}] {m['text']!r}: {m['frames']} frames -> {files}")
     click.echo(f"wrote {len(index['motions'])} motions to {out_dir} (index.json)")
