@@ -23,6 +23,7 @@ SHRINK = {
               "--num-layers", "1", "--num-heads", "2", "--quiet"],
     "evaluate": ["--samples", "2", "--quiet"],
     "generate": ["--samples", "1", "--seconds", "1.6"],
+    "generate --split": ["--samples", "2", "--quiet"],  # the same samples evaluate draws
     "synth": ["--motions", "16", "--quiet"],
     "label": ["--quiet"],
     "match": ["--quiet"],
@@ -55,8 +56,9 @@ def test_walkthrough_runs_in_order(tmp_path, monkeypatch):
     runner = CliRunner()
     for argv in commands:
         args = argv[1:]
-        if "--compare" not in args:
-            args = args + SHRINK.get(args[0], [])
+        if "--compare" not in args and "--motions" not in args:
+            key = "generate --split" if args[0] == "generate" and "--split" in args else args[0]
+            args = args + SHRINK.get(key, [])
         result = runner.invoke(main, args, catch_exceptions=False)
         assert result.exit_code == 0, f"`{shlex.join(argv)}` failed:\n{result.output}"
 
@@ -72,6 +74,12 @@ def test_walkthrough_runs_in_order(tmp_path, monkeypatch):
         assert Path(f"runs/{run}/best.pt").is_file()
         metrics = json.loads(Path(f"eval/{run}/metrics.json").read_text())
         assert "APE_root" in json.dumps(metrics)
+    # TEMOS-format samples of the split, scored from the folder: evaluate's own numbers.
+    direct = json.loads(Path("eval/contact/metrics.json").read_text())
+    folder = json.loads(Path("eval/contact-samples/metrics.json").read_text())
+    for row in ("i", "ii", "iii"):
+        assert folder[row]["APE_root"] == direct[row]["APE_root"]
+        assert folder[row]["CWV"] == direct[row]["CWV"]
     index = json.loads(Path("generated/index.json").read_text())
     assert index, "generate wrote no index entries"
 
