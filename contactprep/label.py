@@ -10,6 +10,13 @@ Per motion (a match record with status ``matched`` or ``matched_resampled``):
    counts are equal, else nearest frame by normalised time;
 5. read the KIT-ML joints and descriptions and store everything in a shard (``io.shards``).
 
+A HumanML3D match record (``match --dataset humanml3d``) gives two shard records instead,
+``<name>`` and its mirror ``M<name>`` (``label_humanml3d_record``): steps 2-3 with
+HumanML3D's body model choice (``humanml3d.body_model_gender``) and first 10 betas, then
+each HumanML3D frame takes the native frame it was subsampled from
+(``humanml3d.native_frames``: every ``int(fps / 20)``-th, after its trim and crop), and the
+joints are stored as its ``joints/<name>.npy`` has them (22 body joints, y up, x negated).
+
 Batch behaviour (``label_all``):
 
 - a bad file (corrupt npz, NaN poses, stale match table, ...) is recorded as an error in
@@ -46,6 +53,11 @@ MATCHED = ("matched", "matched_resampled")
 REPORT_NAME = "report.jsonl"
 TIMELINE_RULE = ("identity when the AMASS and KIT-ML frame counts are equal, else the nearest "
                  "AMASS frame by normalised time: a = floor(k * (Na - 1) / (Nk - 1) + 1/2)")
+HUMANML3D_TIMELINE_RULE = ("HumanML3D frame k takes AMASS frame arange(Na)[::int(fps / 20)]"
+                           "[trim:][start_frame:end_frame][k]; contacts detected on the whole "
+                           "sequence at its native rate; mirror M<name>: left/right exchanged")
+HUMANML3D_BODY_MODEL = ("SMPL+H male model if the stored gender is 'male', else female; first "
+                        "10 betas; joints @ [[1,0,0],[0,0,1],[0,1,0]], then x negated")
 
 
 class LabelError(RuntimeError):
@@ -72,12 +84,21 @@ def timeline_indices(n_amass: int, n_kitml: int) -> np.ndarray:
     return (2 * k * num + den) // (2 * den)
 
 
-def label_config(preset: str = "humor", heel: str = "ankle", **overrides) -> dict:
+def label_config(preset: str = "humor", heel: str = "ankle", *, dataset: str = "kitml",
+                 **overrides) -> dict:
     """The full labelling configuration stored in every shard: the contact detector's
-    (preset, heel source, every threshold) plus the timeline rule and the channel order."""
+    (preset, heel source, every threshold) plus the timeline rule and the channel order
+    (and for ``dataset="humanml3d"`` its body-model and frame rules)."""
     from contactprep.contacts import make_config
 
     cfg = dict(make_config(preset, heel, **overrides))
+    if dataset == "humanml3d":
+        cfg.update(dataset=dataset, timeline=HUMANML3D_TIMELINE_RULE, foot_joints=list(FOOT_JOINTS),
+                   foot_smpl_indices=list(shards.FOOT_SMPL_INDICES),
+                   body_model=HUMANML3D_BODY_MODEL, fk="contactprep.body.joints_from_poses")
+        return cfg
+    if dataset != "kitml":
+        raise ValueError(f"dataset must be 'kitml' or 'humanml3d', got {dataset!r}")
     cfg.update(timeline=TIMELINE_RULE, foot_joints=list(FOOT_JOINTS),
                foot_mmm_indices=list(FOOT_MMM_INDICES), fk="contactprep.body.joints_from_poses")
     return cfg
@@ -124,7 +145,7 @@ def _parts_overlap(a: tuple[int, int], b: tuple[int, int]) -> bool:
 class Settings:
     """What a worker needs (picklable: sent once to each spawned worker)."""
 
-    kitml_dir: str
+    kitml_dir: str          # "" for HumanML3D tables
     amass_dir: str          # resolved
     body_models_dir: str
     preset: str = "humor"
@@ -213,6 +234,87 @@ def label_record(match: dict, settings: Settings) -> tuple[shards.ShardRecord, i
     return rec, na
 
 
+def _fk_and_contacts(seq, model, settings: Settings, betas):
+    """Native-rate SMPL-H joints (T, 22, 3) z up and contacts of a whole sequence."""
+    from contactprep import body
+    from contactprep.contacts import detect_contacts
+
+    heels = settings.heel == "vertex"
+    try:
+        out = body.joints_from_poses(model, seq.poses, seq.trans, betas, heels=heels)
+    except ValueError as err:  # non-finite joints from extreme values, mismatched betas
+        raise InputError(seq.path, f"forward kinematics failed ({err})") from err
+    joints, heel_vertices = out if heels else (out, None)
+    try:
+        c = detect_contacts(joints, seq.fps, preset=settings.preset, heel=settings.heel,
+                            heel_vertices=heel_vertices, **settings.overrides)
+    except ValueError as err:  # NaN joints from extreme values, etc.: name the file
+        raise InputError(seq.path, f"contact detection refused the sequence ({err})") from err
+    return joints, c
+
+
+def label_humanml3d_record(match: dict, settings: Settings) -> tuple[list, int]:
+    """Label one HumanML3D index row: ([ShardRecord <name>, ShardRecord M<name>], AMASS frames).
+
+    Raises InputError (bad or changed files) or ValueError (values the detector refuses).
+    """
+    from contactprep import humanml3d
+
+    rid = match["id"]
+    seq = amass.read_sequence(_amass_file(Path(settings.amass_dir), match.get("amass_path")))
+    na = seq.n_frames
+    if match.get("amass_frames") is not None and match["amass_frames"] != na:
+        raise InputError(seq.path, f"{na} frames but the match table says "
+                                   f"{match['amass_frames']}: the file changed, rerun match")
+    if seq.layout != "smplh":
+        raise InputError(seq.path, "an SMPL-X G file; HumanML3D was made from SMPL+H G")
+    step = humanml3d.subsample_step(seq.fps)
+    if step < 1:
+        raise InputError(seq.path, f"{seq.fps:g} fps is below 20 (HumanML3D's step would be 0)")
+    for key in ("trim_frames", "start_frame", "end_frame"):
+        if not isinstance(match.get(key), int):
+            raise InputError(seq.path, f"match record {rid} has no integer {key!r}: not a "
+                                       f"`match --dataset humanml3d` record")
+    idx = humanml3d.native_frames(na, step, match["trim_frames"], match["start_frame"],
+                                  match["end_frame"])
+    if len(idx) == 0 or (match.get("frames") is not None and match["frames"] != len(idx)):
+        raise InputError(seq.path, f"gives {len(idx)} HumanML3D frames but the match table "
+                                   f"says {match.get('frames')}: the file changed, rerun match")
+    model_gender = humanml3d.body_model_gender(seq.stored_gender)
+    model = _model_for(settings.body_models_dir, model_gender, settings.heel == "vertex")
+    joints, c = _fk_and_contacts(seq, model, settings, seq.betas[:humanml3d.NUM_BETAS])
+    fps, gender = seq.fps, seq.gender
+    del seq
+    plain = humanml3d.to_humanml3d(joints[idx])
+    contacts = c.contacts[idx].astype(np.uint8)
+    heights = np.ascontiguousarray(c.foot_heights[idx], dtype=np.float32)
+    del joints
+    attrs = {
+        "amass_path": match["amass_path"], "amass_fps": float(fps), "amass_frames": na,
+        "n_frames": len(idx), "floor_height": float(c.floor_height), "discard": bool(c.discard),
+        "split": match.get("split") or "-", "gtest": bool(match.get("gtest") or False),
+        "status": match["status"], "gender": gender, "dataset": "humanml3d",
+        "mirrored": False, "source_path": match["source_path"],
+        "start_frame": match["start_frame"], "end_frame": match["end_frame"],
+        "trim_frames": match["trim_frames"], "step": step, "fps": float(humanml3d.FPS),
+        "body_model": model_gender,
+    }
+    recs = [shards.ShardRecord(rid, None, contacts, heights, [], attrs, joints=plain),
+            shards.ShardRecord(humanml3d.MIRROR_PREFIX + rid, None, humanml3d.mirror_feet(contacts),
+                               humanml3d.mirror_feet(heights), [], dict(attrs, mirrored=True),
+                               joints=humanml3d.mirror_joints(plain))]
+    return recs, na
+
+
+def output_ids(match: dict) -> list[str]:
+    """The shard ids a match record labels into: its id, and for HumanML3D its mirror."""
+    from contactprep.humanml3d import MIRROR_PREFIX
+    from contactprep.match import record_dataset
+
+    rid = match["id"]
+    return [rid, MIRROR_PREFIX + rid] if record_dataset(match) == "humanml3d" else [rid]
+
+
 # ----------------------------------------------------------------------------- workers
 
 _SETTINGS: Settings | None = None
@@ -240,10 +342,14 @@ def _init_worker(settings: Settings, parent: int | None = None, threads: int = 1
 
 
 def _task(match: dict):
-    """Worker body: ("ok", EncodedRecord, amass_frames) or ("error", message)."""
+    """Worker body: ("ok", [EncodedRecord, ...], amass_frames) or ("error", message)."""
     try:
-        rec, na = label_record(match, _SETTINGS)
-        return "ok", shards.encode_record(rec), na
+        if match.get("dataset") == "humanml3d":
+            recs, na = label_humanml3d_record(match, _SETTINGS)
+        else:
+            rec, na = label_record(match, _SETTINGS)
+            recs = [rec]
+        return "ok", [shards.encode_record(r) for r in recs], na
     except (InputError, ValueError) as err:
         return "error", str(err)
     except MemoryError:
@@ -331,8 +437,9 @@ class LabelSummary:
     shards_written: list = field(default_factory=list)
     shards_removed: list = field(default_factory=list)  # damaged shards deleted for rebuilding
     amass_frames: int = 0   # AMASS frames labelled by this run
-    kitml_frames: int = 0   # KIT-ML frames written by this run
+    kitml_frames: int = 0   # KIT-ML (or HumanML3D, mirrors included) frames written by this run
     seconds: float = 0.0
+    dataset: str = "kitml"
 
     @property
     def frames_per_second(self) -> float:
@@ -342,7 +449,8 @@ class LabelSummary:
 def format_summary(s: LabelSummary) -> str:
     lines = [f"labelled {len(s.labelled)} motion(s) this run, {len(s.already)} already in "
              f"shards, skipped {len(s.skipped)}, errors {len(s.errors)}",
-             f"{s.amass_frames} AMASS frames -> {s.kitml_frames} KIT-ML frames in "
+             f"{s.amass_frames} AMASS frames -> {s.kitml_frames} "
+             f"{'HumanML3D frames (mirrors included)' if s.dataset == 'humanml3d' else 'KIT-ML frames'} in "
              f"{s.seconds:.1f} s ({s.frames_per_second:,.0f} frames/s); "
              f"{len(s.shards_written)} shard(s) written to {s.out_dir}"]
     if s.shards_removed:
@@ -503,9 +611,10 @@ def label_all(matches, kitml_dir, amass_dir, body_models_dir, out_dir, *, worker
     ``overrides``: thresholds of the preset (``contacts.PRESETS``). Per-id errors do not stop
     the batch: they are printed (``log``, default stderr), listed in the summary and in
     ``report.jsonl``. Raises LabelError when the run cannot start (lock, other config) and
-    InputError for a bad match table or folder.
+    InputError for a bad match table or folder. ``kitml_dir`` may be None for a HumanML3D
+    match table (one table holds one dataset).
     """
-    from contactprep.match import read_matches
+    from contactprep.match import read_matches, record_dataset
 
     t0 = time.perf_counter()
     log = log or _stderr
@@ -515,24 +624,37 @@ def label_all(matches, kitml_dir, amass_dir, body_models_dir, out_dir, *, worker
     if shard_size < 1:
         raise ValueError(f"shard_size must be >= 1, got {shard_size}")
     part = parse_part(part)
-    config = json.loads(json.dumps(label_config(preset, heel, **overrides)))  # as stored
     records = read_matches(matches) if isinstance(matches, (str, os.PathLike)) else list(matches)
+    source = matches if isinstance(matches, (str, os.PathLike)) else "<matches>"
+    datasets = sorted({record_dataset(r) for r in records})
+    if len(datasets) > 1:
+        raise InputError(source, f"mixes {' and '.join(datasets)} records; label each "
+                                 f"dataset's match table into its own --out")
+    dataset = datasets[0] if datasets else "kitml"
+    config = json.loads(json.dumps(label_config(preset, heel, dataset=dataset, **overrides)))
     seen = set()
     for r in records:
-        if r["id"] in seen:
-            raise InputError(matches if isinstance(matches, (str, os.PathLike)) else "<matches>",
-                             f"id {r['id']} appears twice")
-        seen.add(r["id"])
-    for d, what in ((kitml_dir, "KIT-ML"), (amass_dir, "AMASS"), (body_models_dir, "body model")):
+        for oid in output_ids(r):
+            if oid in seen:
+                raise InputError(source, f"id {oid} appears twice" + (
+                    " (a HumanML3D name and another one's mirror)" if oid != r["id"] else ""))
+            seen.add(oid)
+    if dataset == "kitml" and kitml_dir is None:
+        raise InputError(source, "KIT-ML match records need the KIT-ML folder (--kitml)")
+    folders = [(amass_dir, "AMASS"), (body_models_dir, "body model")]
+    if kitml_dir is not None:
+        folders.insert(0, (kitml_dir, "KIT-ML"))
+    for d, what in folders:
         if not Path(d).is_dir():
             raise InputError(d, f"{what} folder not found")
     mine = sorted((r for r in records if in_part(r["id"], part)), key=lambda r: r["id"])
-    settings = Settings(str(kitml_dir), str(Path(amass_dir).resolve()), str(body_models_dir),
+    settings = Settings("" if kitml_dir is None else str(kitml_dir),
+                        str(Path(amass_dir).resolve()), str(body_models_dir),
                         preset, heel, dict(overrides))
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    summary = LabelSummary(str(out))
+    summary = LabelSummary(str(out), dataset=dataset)
     note = f"contactprep label --part {part[0]}/{part[1]} --out {out}"
     lock = _acquire_run_lock(out, part, note)
     try:
@@ -555,7 +677,7 @@ def label_all(matches, kitml_dir, amass_dir, body_models_dir, out_dir, *, worker
                 summary.skipped[rid] = reason
                 lines[rid] = {"id": rid, "status": "skipped", "match_status": r["status"],
                               "reason": reason}
-            elif rid in done:
+            elif all(oid in done for oid in output_ids(r)):
                 summary.already.append(rid)
                 lines[rid] = {"id": rid, "status": "labelled", "match_status": r["status"],
                               "shard": done[rid], "amass_path": r.get("amass_path"),
@@ -576,7 +698,8 @@ def label_all(matches, kitml_dir, amass_dir, body_models_dir, out_dir, *, worker
             entry = shards.write_shard_file(out / name, buffer, config)
             shards.update_index_entries(out, config, {name: entry})
             for rec in buffer:
-                lines[rec.id]["shard"] = name
+                if rec.id in lines:  # a mirror shares its motion's report line
+                    lines[rec.id]["shard"] = name
             summary.shards_written.append(name)
             next_num += 1
             buffer.clear()
@@ -589,14 +712,14 @@ def label_all(matches, kitml_dir, amass_dir, body_models_dir, out_dir, *, worker
             for m, res in results:
                 rid = m["id"]
                 if res[0] == "ok":
-                    enc, na = res[1], res[2]
-                    buffer.append(enc)
+                    encs, na = res[1], res[2]
+                    buffer.extend(encs)
                     summary.labelled.append(rid)
                     summary.amass_frames += na
-                    summary.kitml_frames += enc.n_frames
+                    summary.kitml_frames += sum(e.n_frames for e in encs)
                     lines[rid] = {"id": rid, "status": "labelled", "match_status": m["status"],
                                   "shard": None, "amass_path": m.get("amass_path"),
-                                  "n_frames": enc.n_frames}
+                                  "n_frames": encs[0].n_frames}
                     if len(buffer) >= shard_size:
                         flush()
                 else:
@@ -619,5 +742,5 @@ def label_all(matches, kitml_dir, amass_dir, body_models_dir, out_dir, *, worker
     return summary
 
 
-__all__ = ["label_all", "label_record", "label_config", "timeline_indices", "parse_part",
+__all__ = ["label_all", "label_record", "label_humanml3d_record", "output_ids", "label_config", "timeline_indices", "parse_part",
            "in_part", "LabelSummary", "LabelError", "format_summary", "read_report", "Settings"]

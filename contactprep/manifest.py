@@ -82,11 +82,22 @@ def _parse(text: str, source: str) -> dict[str, Entry]:
     return entries
 
 
+def bundled_text(name: str) -> str:
+    """A file of the package data (``data_manifest/``) as text.
+
+    Installed, it is ``contactprep.data_manifest``; a source tree put on ``sys.path`` ahead
+    of another install finds its own ``data_manifest/`` folder first.
+    """
+    own = Path(__file__).resolve().parent.parent / "data_manifest" / name
+    if own.is_file():
+        return own.read_text("utf-8")
+    return resources.files("contactprep.data_manifest").joinpath(name).read_text("utf-8")
+
+
 def load_manifest(path: str | Path | None = None) -> dict[str, Entry]:
     """Read a manifest: the bundled one when ``path`` is None. Returns id -> Entry, sorted."""
     if path is None:
-        text = resources.files("contactprep.data_manifest").joinpath(BUNDLED).read_text("utf-8")
-        return _parse(text, f"<bundled {BUNDLED}>")
+        return _parse(bundled_text(BUNDLED), f"<bundled {BUNDLED}>")
     path = Path(path)
     try:
         text = path.read_text("utf-8")

@@ -25,12 +25,14 @@ from pathlib import Path, PurePosixPath
 
 from tqdm import tqdm
 
+from contactprep import humanml3d
 from contactprep.io import InputError, amass, atomic_output, kitml
 from contactprep.manifest import Entry, ManifestError, load_manifest
 
 STATUSES = ("matched", "matched_resampled", "length_mismatch", "amass_missing",
             "amass_invalid", "kitml_invalid", "no_annotations", "not_in_manifest")
 MATCHED = ("matched", "matched_resampled")
+HUMANML3D_INDEX = "humanml3d_index.csv"
 # When several problems apply, the record reports the first of these.
 PRIORITY = ("not_in_manifest", "kitml_invalid", "no_annotations", "amass_missing",
             "amass_invalid", "length_mismatch", "matched_resampled")
@@ -38,6 +40,14 @@ FIELDS = ("id", "status", "amass_path", "subdatasets_tried", "subdataset", "kitm
           "kitml_fps", "amass_frames", "amass_fps", "kitml_seconds", "amass_seconds", "reason")
 # Also in every record (null when unknown), for the later stages.
 EXTRA_FIELDS = ("split", "gtest", "gender", "layout")
+# HumanML3D records (``match_humanml3d``): the same fields (the kitml_* ones null) plus these.
+# HumanML3D rows never get matched_resampled, kitml_invalid, no_annotations or
+# not_in_manifest; HumanAct12 rows (not from AMASS) get their own status.
+HUMANML3D_STATUSES = ("matched", "length_mismatch", "amass_missing", "amass_invalid",
+                      "humanact12")
+ALL_STATUSES = STATUSES + ("humanact12",)
+HUMANML3D_FIELDS = ("dataset", "source_path", "start_frame", "end_frame", "trim_frames",
+                    "step", "frames", "fps", "seconds", "body_model")
 
 
 def safe_relative(rel: str) -> PurePosixPath | None:
@@ -91,6 +101,35 @@ def _unsafe_manifest_path(path: str) -> str | None:
     return f"manifest path {path!r} is not a plain relative path; refused"
 
 
+def _find_amass(amass_root: Path, candidates, rec: dict):
+    """The first candidate path that exists under the root: ((rel, path) or None, [refusals]).
+    Each candidate's sub-dataset is appended to ``rec["subdatasets_tried"]``."""
+    refused = []
+    for rel in candidates:
+        rec["subdatasets_tried"].append(rel.split("/", 1)[0])
+        path, why = resolve_in_root(amass_root, rel)
+        if why:
+            refused.append(why)
+        if path is not None:
+            return (rel, path), refused
+    return None, refused
+
+
+def _read_amass_info(found, rec: dict, reasons: dict, check_values: bool):
+    """Fill the AMASS fields of ``rec`` from the file's headers; AmassInfo or None (then
+    ``reasons["amass_invalid"]`` says why)."""
+    rel, path = found
+    rec["amass_path"], rec["subdataset"] = rel, rel.split("/", 1)[0]
+    try:
+        info = amass.sequence_info(path, check_values=check_values)
+    except InputError as err:
+        reasons["amass_invalid"] = f"{rel}: {err.problem}"
+        return None
+    rec.update(amass_frames=info.n_frames, amass_fps=info.fps,
+               amass_seconds=info.n_frames / info.fps, gender=info.gender, layout=info.layout)
+    return info
+
+
 def _record(kitml_id: str) -> dict:
     rec = dict.fromkeys(FIELDS + EXTRA_FIELDS)
     rec.update(id=kitml_id, subdatasets_tried=[], kitml_fps=kitml.KITML_FPS)
@@ -123,19 +162,11 @@ def match_one(kitml_dir, amass_root: Path, kitml_id: str, entry: Entry | None,
         reasons["not_in_manifest"] = f"id {kitml_id} is not in the manifest"
     else:
         rec["split"], rec["gtest"] = entry.split, entry.gtest
-        found, refused = None, []
         # Judge the table's own path: "KIT/" + an absolute path would look relative.
         unsafe = _unsafe_manifest_path(entry.amass_path)
+        found, refused = _find_amass(amass_root, () if unsafe else entry.candidates(), rec)
         if unsafe:
-            refused.append(unsafe)
-        for rel in () if unsafe else entry.candidates():
-            rec["subdatasets_tried"].append(rel.split("/", 1)[0])
-            path, why = resolve_in_root(amass_root, rel)
-            if why:
-                refused.append(why)
-            if path is not None:
-                found = (rel, path)
-                break
+            refused.insert(0, unsafe)
         if found is None:
             if refused:
                 reasons["amass_invalid"] = "; ".join(refused)
@@ -144,16 +175,7 @@ def match_one(kitml_dir, amass_root: Path, kitml_id: str, entry: Entry | None,
                 note = " (known missing in AMASS-Annotation-Unifier)" if entry.known_missing else ""
                 reasons["amass_missing"] = f"none of {tried} exists{note}"
         else:
-            rel, path = found
-            rec["amass_path"], rec["subdataset"] = rel, rel.split("/", 1)[0]
-            try:
-                info = amass.sequence_info(path, check_values=check_values)
-            except InputError as err:
-                reasons["amass_invalid"] = f"{rel}: {err.problem}"
-            else:
-                rec.update(amass_frames=info.n_frames, amass_fps=info.fps,
-                           amass_seconds=info.n_frames / info.fps, gender=info.gender,
-                           layout=info.layout)
+            _read_amass_info(found, rec, reasons, check_values)
 
     if rec["kitml_frames"] is not None and rec["amass_frames"] is not None:
         diff = abs(rec["kitml_frames"] - rec["amass_frames"])
@@ -219,28 +241,134 @@ def match_all(kitml_dir, amass_dir, manifest=None, ids=None, length_tolerance: i
             for i in bar]
 
 
+def record_dataset(rec: dict) -> str:
+    """'kitml' or 'humanml3d': which dataset a match record is from."""
+    return rec.get("dataset") or "kitml"
+
+
 def summarize(records: list[dict]) -> dict:
-    """Counts per status (every status, zeros included), total, and hours matched."""
-    counts = dict.fromkeys(STATUSES, 0)
+    """Counts per status (every status of the records' dataset, zeros included), total, and
+    hours matched (KIT-ML durations, or HumanML3D's after its trims and crops)."""
+    humanml3d = any(record_dataset(r) == "humanml3d" for r in records)
+    counts = dict.fromkeys(HUMANML3D_STATUSES if humanml3d else STATUSES, 0)
     seconds = 0.0
     for r in records:
-        counts[r["status"]] += 1
+        counts[r["status"]] = counts.get(r["status"], 0) + 1
         if r["status"] in MATCHED:
-            seconds += r["kitml_seconds"]
-    return {"counts": counts, "total": len(records),
-            "matched": counts["matched"] + counts["matched_resampled"],
-            "hours_matched": seconds / 3600.0}
+            seconds += r["seconds"] if record_dataset(r) == "humanml3d" else r["kitml_seconds"]
+    matched = sum(counts.get(k, 0) for k in MATCHED)
+    return {"counts": counts, "total": len(records), "matched": matched,
+            "hours_matched": seconds / 3600.0,
+            "dataset": "humanml3d" if humanml3d else "kitml"}
 
 
 def format_summary(records: list[dict]) -> str:
     """A plain-text table: one row per status, then the total and the hours matched."""
     s = summarize(records)
-    width = max(len(k) for k in STATUSES)
+    width = max(len(k) for k in s["counts"])
     lines = [f"{'status':<{width}}  {'count':>6}", "-" * (width + 8)]
     lines += [f"{k:<{width}}  {v:>6}" for k, v in s["counts"].items()]
-    lines += ["-" * (width + 8), f"{'total':<{width}}  {s['total']:>6}",
-              f"usable: {s['matched']} motions, {s['hours_matched']:.2f} h (KIT-ML durations)"]
+    lines += ["-" * (width + 8), f"{'total':<{width}}  {s['total']:>6}"]
+    if s["dataset"] == "humanml3d":
+        lines.append(f"usable: {s['matched']} motions (and their {s['matched']} mirrors), "
+                     f"{s['hours_matched']:.2f} h (HumanML3D durations, mirrors not counted)")
+    else:
+        lines.append(f"usable: {s['matched']} motions, {s['hours_matched']:.2f} h "
+                     f"(KIT-ML durations)")
     return "\n".join(lines)
+
+
+# ------------------------------------------------------------------------- HumanML3D
+
+def _humanml3d_record(row) -> dict:
+    rec = dict.fromkeys(FIELDS + EXTRA_FIELDS + HUMANML3D_FIELDS)
+    rec.update(id=row.new_name, subdatasets_tried=[], dataset="humanml3d",
+               source_path=row.source_path, start_frame=row.start_frame,
+               end_frame=row.end_frame, fps=float(humanml3d.FPS), split="-", gtest=False)
+    return rec
+
+
+def match_humanml3d_one(amass_root: Path, row, check_values: bool = True) -> dict:
+    """One HumanML3D index row (``io.humanml3d.IndexRow``) -> a match record.
+
+    The AMASS file is looked for under both sub-dataset names; its length at 20 fps after
+    HumanML3D's trim must hold the row's ``[start_frame:end_frame]`` (a slice end past it
+    means another file than HumanML3D's: ``length_mismatch``). ``amass_root`` resolved.
+    """
+    rec = _humanml3d_record(row)
+    src = humanml3d.parse_source(row.source_path)
+    if src is None:
+        rec.update(status="amass_invalid",
+                   reason=f"source_path {row.source_path!r} (line {row.line}) is not "
+                          f"./pose_data/<sub-dataset>/<...>.npy")
+        return rec
+    if src.kind == "humanact12":
+        rec.update(status="humanact12", reason="a HumanAct12 motion: not in AMASS, no "
+                                               "SMPL-H parameters to label")
+        return rec
+    rec["trim_frames"] = src.trim_frames
+    reasons: dict[str, str] = {}
+    bad = [c for c in src.candidates if safe_relative(c) is None]
+    found, refused = (None, [f"source_path {row.source_path!r} could leave the AMASS root; "
+                             f"refused"]) if bad else _find_amass(amass_root, src.candidates, rec)
+    info = None
+    if found is None:
+        reasons["amass_invalid" if refused else "amass_missing"] = (
+            "; ".join(refused) if refused else f"none of {', '.join(src.candidates)} exists")
+    else:
+        info = _read_amass_info(found, rec, reasons, check_values)
+    if info is not None and info.layout != "smplh":
+        reasons["amass_invalid"] = (f"{rec['amass_path']}: an SMPL-X G file; HumanML3D was made "
+                                    f"from the SMPL+H G release (*_poses.npz)")
+    elif info is not None:
+        step = humanml3d.subsample_step(info.fps)
+        rec.update(step=step, body_model=humanml3d.body_model_gender(info.stored_gender))
+        if step < 1:
+            reasons["amass_invalid"] = (f"{rec['amass_path']}: {info.fps:g} fps is below 20: "
+                                        f"HumanML3D's step int(fps / 20) would be 0")
+        else:
+            n20 = len(range(0, info.n_frames, step))
+            after = max(0, n20 - src.trim_frames)
+            frames = len(range(after)[row.start_frame:row.end_frame])
+            rec.update(frames=frames, seconds=frames / humanml3d.FPS)
+            what = (f"{rec['amass_path']} has {n20} frames at 20 fps ({info.n_frames} at "
+                    f"{info.fps:g} fps, every {step}th), {after} after dropping the first "
+                    f"{src.trim_frames}")
+            if row.end_frame > after or row.start_frame > after:
+                reasons["length_mismatch"] = (f"the index asks for frames "
+                                              f"[{row.start_frame}:{row.end_frame}] but {what}")
+            elif frames == 0:
+                reasons["length_mismatch"] = (f"frames [{row.start_frame}:{row.end_frame}] are "
+                                              f"empty: {what}")
+    for status in ("amass_missing", "amass_invalid", "length_mismatch"):
+        if status in reasons:
+            rec["status"], rec["reason"] = status, reasons[status]
+            break
+    else:
+        rec["status"] = "matched"
+    return rec
+
+
+def match_humanml3d(amass_dir, index=None, progress: bool = True, *,
+                    check_values: bool = True) -> list[dict]:
+    """Match every row of a HumanML3D index (None: the bundled one; a path; or IndexRows).
+    Returns one record per row, sorted by id (``new_name`` without ``.npy``)."""
+    from contactprep.io import humanml3d as hio
+    from contactprep.manifest import bundled_text
+
+    root = Path(amass_dir)
+    if not root.is_dir():
+        raise InputError(root, "AMASS folder not found")
+    root = root.resolve()
+    if index is None:
+        rows = hio.parse_index(bundled_text(HUMANML3D_INDEX), f"<bundled {HUMANML3D_INDEX}>")
+    elif isinstance(index, (str, os.PathLike)):
+        rows = hio.read_index(index)
+    else:
+        rows = list(index)
+    rows = sorted(rows, key=lambda r: r.new_name)
+    bar = tqdm(rows, desc="match", unit="motion", disable=not progress or not sys.stderr.isatty())
+    return [match_humanml3d_one(root, r, check_values) for r in bar]
 
 
 def write_matches(path, records: list[dict]) -> Path:
@@ -271,7 +399,7 @@ def read_matches(path) -> list[dict]:
             raise InputError(path, f"line {lineno}: invalid JSON ({err.msg})") from err
         if not isinstance(rec, dict) or not isinstance(rec.get("id"), str):
             raise InputError(path, f"line {lineno}: not a match record (no string 'id')")
-        if rec.get("status") not in STATUSES:
+        if rec.get("status") not in ALL_STATUSES:
             raise InputError(path, f"line {lineno}: unknown status {rec.get('status')!r}")
         records.append(rec)
     return records

@@ -21,15 +21,19 @@ COMMANDS = {
     "demo": ("demo", "Run the whole pipeline on synthetic data, from nothing."),
 }
 
+# Not a stage of the KIT-ML run: named in the group's help text instead of the list.
+EXTRA_COMMANDS = {"export": ("export", "Write labels in another dataset's layout.")}
+
 
 class LazyGroup(click.Group):
     def list_commands(self, ctx):
-        return list(COMMANDS)
+        return list(COMMANDS) + list(EXTRA_COMMANDS)
 
     def get_command(self, ctx, name):
-        if name not in COMMANDS:
+        entry = COMMANDS.get(name) or EXTRA_COMMANDS.get(name)
+        if entry is None:
             return None
-        module = importlib.import_module(f"contactprep.cli.{COMMANDS[name][0]}")
+        module = importlib.import_module(f"contactprep.cli.{entry[0]}")
         return module.command
 
     def format_commands(self, ctx, formatter):
@@ -51,4 +55,10 @@ def main():
       contactprep train --shards shards/ --out runs/contact
       contactprep evaluate --checkpoint runs/contact/best.pt --shards shards/
     Try it all on synthetic data first:  contactprep demo
+
+    \b
+    HumanML3D (its timeline, its mirrors; no KIT-ML folder):
+      contactprep match --dataset humanml3d --amass AMASS --out m.jsonl
+      contactprep label --matches m.jsonl --amass AMASS --body-models BODY_MODELS --out S
+      contactprep export humanml3d --shards S --out DIR [--vecs new_joint_vecs]
     """

@@ -6,7 +6,13 @@ import click
 KITML_HELP = "KIT-ML folder (XXXXX_fke.csv, _meta.json, _annotations.json)."
 
 
-def input_folder(flag: str, dest: str, text: str):
-    """A required option naming an existing folder (Click refuses a file or a missing path)."""
-    return click.option(flag, dest, required=True, help=text,
+def input_folder(flag: str, dest: str, text: str, required: bool = True):
+    """An option naming an existing folder (Click refuses a file or a missing path)."""
+    return click.option(flag, dest, required=required, help=text,
                         type=click.Path(exists=True, file_okay=False, dir_okay=True))
+
+
+def need_kitml(kitml_dir, why: str) -> None:
+    """--kitml is optional only for HumanML3D work: refuse its absence otherwise."""
+    if kitml_dir is None:
+        raise click.UsageError(f"Missing option '--kitml' ({why}).")

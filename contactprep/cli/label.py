@@ -19,7 +19,8 @@ def _part(ctx, param, value):
 @click.command("label", context_settings={"show_default": True})
 @click.option("--matches", required=True, type=click.Path(exists=True, dir_okay=False),
               help="Match table written by `contactprep match`.")
-@input_folder("--kitml", "kitml_dir", KITML_HELP)
+@input_folder("--kitml", "kitml_dir", KITML_HELP + " Not needed for a HumanML3D match table.",
+              required=False)
 @input_folder("--amass", "amass_dir", "AMASS root the match table's paths are relative to.")
 @input_folder("--body-models", "body_models_dir",
               "Folder with smplh/{male,female,neutral}/model.npz (AMASS layout) or "
@@ -48,8 +49,10 @@ def command(matches, kitml_dir, amass_dir, body_models_dir, out_dir, workers, pr
 
     Per motion: AMASS sequence -> SMPL-H forward kinematics at its own frame rate ->
     HuMoR's contact heuristic on the four foot joints (LMrot, RMrot, LF, RF) -> the KIT-ML
-    frame timeline, stored with the KIT-ML joints and descriptions. A rerun resumes: motions
-    already in complete shards are kept, the rest (earlier errors included) is labelled.
+    frame timeline, stored with the KIT-ML joints and descriptions. A HumanML3D match table
+    (`match --dataset humanml3d`) gives each motion on HumanML3D's 20 fps timeline with its
+    joints, plus its mirror M<name>. A rerun resumes: motions already in complete shards are
+    kept, the rest (earlier errors included) is labelled.
     """
     from contactprep.label import LabelError, format_summary, label_all
 

@@ -51,6 +51,7 @@ class AmassSequence:
     gender: str   # 'male' | 'female' | 'neutral'
     fps: float
     layout: str   # 'smplh' | 'smplx'
+    stored_gender: str = ""  # see AmassInfo
 
     @property
     def n_frames(self) -> int:
@@ -71,6 +72,9 @@ class AmassInfo:
     gender: str
     layout: str
     num_betas: int = 0
+    # 'gender' exactly as stored: text as is, bytes as their repr ("b'male'"), so code that
+    # compares the raw value (HumanML3D: bdata['gender'] == 'male') can be reproduced.
+    stored_gender: str = ""
 
     @property
     def seconds(self) -> float:
@@ -299,6 +303,11 @@ def _as_fps(value: np.ndarray, path: Path, key: str) -> float:
     return fps
 
 
+def _stored_gender(value: np.ndarray) -> str:
+    g = value.reshape(()).item()
+    return repr(g) if isinstance(g, bytes) else str(g)
+
+
 def _as_gender(value: np.ndarray, path: Path) -> str:
     if value.size != 1 or value.dtype.kind not in "SU":
         raise InputError(path, f"'gender' is {value.dtype} of shape {value.shape}, expected a string")
@@ -327,7 +336,8 @@ def _as_betas(value: np.ndarray, path: Path) -> np.ndarray:
 
 
 def _read_small_members(zf, path: Path):
-    """Checks every key and header, reads the small members: (T, layout, fps, gender, betas)."""
+    """Checks every key and header, reads the small members:
+    (T, layout, fps, gender, betas, stored gender)."""
     keys = _keys(zf)
     for key in ("poses", "trans", "betas", "gender"):
         _require(keys, path, key)
@@ -335,9 +345,10 @@ def _read_small_members(zf, path: Path):
     n, layout = _check_poses(_member_header(zf, path, "poses"), path)
     _check_trans(_member_header(zf, path, "trans"), path, n)
     fps = _as_fps(_read_member(zf, path, fps_key), path, fps_key)
-    gender = _as_gender(_read_member(zf, path, "gender"), path)
+    raw_gender = _read_member(zf, path, "gender")
+    gender = _as_gender(raw_gender, path)
     betas = _as_betas(_read_member(zf, path, "betas"), path)
-    return n, layout, fps, gender, betas
+    return n, layout, fps, gender, betas, _stored_gender(raw_gender)
 
 
 def sequence_info(path, *, check_values: bool = False) -> AmassInfo:
@@ -349,19 +360,19 @@ def sequence_info(path, *, check_values: bool = False) -> AmassInfo:
     """
     path = Path(path)
     with _open_zip(path) as zf:
-        n, layout, fps, gender, betas = _read_small_members(zf, path)
+        n, layout, fps, gender, betas, stored = _read_small_members(zf, path)
         if not np.isfinite(_read_member(zf, path, "trans")).all():
             raise InputError(path, "'trans' contains NaN or Inf")
         if check_values:
             _stream_finite(zf, path, "poses")
-    return AmassInfo(str(path), n, fps, gender, layout, int(betas.shape[0]))
+    return AmassInfo(str(path), n, fps, gender, layout, int(betas.shape[0]), stored)
 
 
 def read_sequence(path) -> AmassSequence:
     """Read and validate a whole sequence. ``poses`` (T, 156|165) float64, ``trans`` (T, 3)."""
     path = Path(path)
     with _open_zip(path) as zf:
-        n, layout, fps, gender, betas = _read_small_members(zf, path)
+        n, layout, fps, gender, betas, stored = _read_small_members(zf, path)
         poses = _read_member(zf, path, "poses").astype(np.float64, copy=False)
         trans = _read_member(zf, path, "trans").astype(np.float64, copy=False)
     for key, arr in (("poses", poses), ("trans", trans)):
@@ -369,7 +380,7 @@ def read_sequence(path) -> AmassSequence:
         if bad.any():
             frame = int(np.argwhere(bad)[0, 0])
             raise InputError(path, f"{key!r} contains NaN or Inf (first at frame {frame})")
-    return AmassSequence(str(path), poses, trans, betas, gender, fps, layout)
+    return AmassSequence(str(path), poses, trans, betas, gender, fps, layout, stored)
 
 
 def write_sequence(path, poses, trans, betas, gender, fps, *, layout: str = "smplh") -> Path:

@@ -31,6 +31,20 @@ Every file is written under ``NAME.partial`` and renamed when complete; ``index.
 replaced atomically and records each shard's size and SHA-256, so a truncated or altered
 shard is reported (InputError naming the file) instead of being read as data.
 
+Schema version 2 is version 1 plus HumanML3D records (written by ``label`` from a
+``match --dataset humanml3d`` table; a file holding only KIT-ML records stays version 1, byte
+for byte). Such a record's group is named after HumanML3D's motion (``/000000``, its mirror
+``/M000000``) and holds, instead of ``mmm_joints``::
+
+        joints        (T, 22, 3) float32  SMPL body joints as HumanML3D's joints/<name>.npy
+                                          holds them: metres, y up, x negated, 20 fps
+        attributes    dataset ("humanml3d"), mirrored, source_path, start_frame, end_frame,
+                      trim_frames, step, fps (20), body_model, plus the version-1 ones
+
+``contacts`` and ``foot_heights`` are on that 20 fps timeline (FOOT_JOINTS order; in a
+mirror, left and right exchanged); ``texts`` is empty. The file attributes add
+``datasets`` (["humanml3d"]) and ``foot_smpl_indices`` [7, 8, 10, 11].
+
 Read with ``open_shards(dir)``: a lazy read-only ``Mapping[id, ShardRecord]``.
 """
 from __future__ import annotations
@@ -55,7 +69,9 @@ import numpy as np
 from contactprep.io import InputError
 
 SCHEMA = "contactprep-shards"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 1             # KIT-ML records only (and the index.json format)
+HUMANML3D_SCHEMA_VERSION = 2   # files holding HumanML3D records
+SCHEMA_VERSIONS = (SCHEMA_VERSION, HUMANML3D_SCHEMA_VERSION)
 INDEX_SCHEMA = "contactprep-shards-index"
 INDEX_NAME = "index.json"
 INDEX_LOCK_NAME = "index.lock"
@@ -68,6 +84,11 @@ FOOT_JOINTS = ("LMrot", "RMrot", "LF", "RF")
 FOOT_MMM_INDICES = (14, 19, 15, 20)
 N_MMM = 21
 N_FEET = 4
+N_SMPL_BODY = 22
+FOOT_SMPL_INDICES = (7, 8, 10, 11)  # SMPL ankles and toes, FOOT_JOINTS order (heel = ankle)
+HUMANML3D = "humanml3d"
+HUMANML3D_ATTRS = ("dataset", "mirrored", "source_path", "start_frame", "end_frame",
+                   "trim_frames", "step", "fps", "body_model")
 
 REQUIRED_ATTRS = ("amass_path", "amass_fps", "amass_frames", "n_frames", "floor_height",
                   "discard", "split", "gtest", "status")
@@ -97,18 +118,25 @@ class ShardRecord:
     ``mmm_joints`` (T, 21, 3) float32 MMM mm y up at 100 Hz; ``contacts`` (T, 4) uint8 and
     ``foot_heights`` (T, 4) float32 metres, columns FOOT_JOINTS; ``texts`` list[str];
     ``attrs`` dict with at least REQUIRED_ATTRS (plain Python str/int/float/bool values).
+    A HumanML3D record (``attrs["dataset"] == "humanml3d"``) has ``mmm_joints`` None and
+    ``joints`` (T, 22, 3) float32 instead (see the module doc).
     """
 
     id: str
-    mmm_joints: np.ndarray
+    mmm_joints: np.ndarray | None
     contacts: np.ndarray
     foot_heights: np.ndarray
     texts: list[str]
     attrs: dict = field(default_factory=dict)
+    joints: np.ndarray | None = None
 
     @property
     def n_frames(self) -> int:
-        return int(self.mmm_joints.shape[0])
+        return int((self.mmm_joints if self.mmm_joints is not None else self.joints).shape[0])
+
+    @property
+    def dataset(self) -> str:
+        return self.attrs.get("dataset", "kitml")
 
 
 def check_record(rec) -> ShardRecord:
@@ -117,15 +145,20 @@ def check_record(rec) -> ShardRecord:
     rid = getattr(rec, "id", None)
     if not isinstance(rid, str) or not rid or "/" in rid or rid.startswith("."):
         raise ValueError(f"record id {rid!r} must be a non-empty string without '/'")
-    joints = np.ascontiguousarray(rec.mmm_joints, dtype=np.float32)
+    humanml3d = dict(rec.attrs).get("dataset") == HUMANML3D
+    name, width = ("joints", N_SMPL_BODY) if humanml3d else ("mmm_joints", N_MMM)
+    joints = getattr(rec, name, None)
+    if joints is None:
+        raise ValueError(f"{rid}: a {'HumanML3D' if humanml3d else 'KIT-ML'} record needs {name}")
+    joints = np.ascontiguousarray(joints, dtype=np.float32)
     contacts = np.asarray(rec.contacts)
     heights = np.ascontiguousarray(rec.foot_heights, dtype=np.float32)
-    if joints.ndim != 3 or joints.shape[1:] != (N_MMM, 3) or joints.shape[0] < 1:
-        raise ValueError(f"{rid}: mmm_joints must be (T, 21, 3) with T >= 1, got {joints.shape}")
+    if joints.ndim != 3 or joints.shape[1:] != (width, 3) or joints.shape[0] < 1:
+        raise ValueError(f"{rid}: {name} must be (T, {width}, 3) with T >= 1, got {joints.shape}")
     t = joints.shape[0]
     if contacts.shape != (t, N_FEET) or heights.shape != (t, N_FEET):
         raise ValueError(f"{rid}: contacts {contacts.shape} and foot_heights {heights.shape} "
-                         f"must both be ({t}, 4) like mmm_joints")
+                         f"must both be ({t}, 4) like {name}")
     if contacts.dtype != bool and contacts.size and not ((contacts == 0) | (contacts == 1)).all():
         raise ValueError(f"{rid}: contacts must be 0/1")
     contacts = np.ascontiguousarray(contacts, dtype=np.uint8)
@@ -133,13 +166,16 @@ def check_record(rec) -> ShardRecord:
     if not all(isinstance(s, str) for s in texts):
         raise ValueError(f"{rid}: texts must be strings")
     attrs = dict(rec.attrs)
-    missing = [k for k in REQUIRED_ATTRS if k not in attrs]
+    missing = [k for k in REQUIRED_ATTRS + (HUMANML3D_ATTRS if humanml3d else ())
+               if k not in attrs]
     if missing:
         raise ValueError(f"{rid}: attrs lack {missing}")
     for k, v in attrs.items():
         attrs[k] = _plain(v, f"{rid}: attr {k!r}")
     if attrs["n_frames"] != t:
         raise ValueError(f"{rid}: attrs n_frames={attrs['n_frames']} but the arrays have {t} frames")
+    if humanml3d:
+        return ShardRecord(rid, None, contacts, heights, texts, attrs, joints=joints)
     return ShardRecord(rid, joints, contacts, heights, texts, attrs)
 
 
@@ -254,7 +290,8 @@ def encode_record(rec) -> EncodedRecord:
     if isinstance(rec, EncodedRecord):
         return rec
     r = check_record(rec)
-    arrays = {"mmm_joints": _encode_array(r.mmm_joints), "contacts": _encode_array(r.contacts),
+    joints = ("mmm_joints", r.mmm_joints) if r.mmm_joints is not None else ("joints", r.joints)
+    arrays = {joints[0]: _encode_array(joints[1]), "contacts": _encode_array(r.contacts),
               "foot_heights": _encode_array(r.foot_heights)}
     return EncodedRecord(r.id, arrays, r.texts, r.attrs)
 
@@ -337,7 +374,10 @@ def _write_attr(g: h5py.Group, name: str, value: np.ndarray) -> None:
 
 
 def _index_entry(rec) -> dict:
-    return {k: rec.attrs[k] for k in INDEX_FIELDS}
+    entry = {k: rec.attrs[k] for k in INDEX_FIELDS}
+    if "dataset" in rec.attrs:  # HumanML3D records (KIT-ML entries stay as they were)
+        entry["dataset"] = rec.attrs["dataset"]
+    return entry
 
 
 def write_shard_file(path, records: Iterable, config: Mapping) -> dict:
@@ -357,17 +397,22 @@ def write_shard_file(path, records: Iterable, config: Mapping) -> dict:
     if not encoded:
         raise ValueError("a shard needs at least one record")
     cfg = _config_json(config)
+    datasets = sorted({r.attrs["dataset"] for r in encoded if "dataset" in r.attrs})
     tmp = path.with_name(path.name + PARTIAL_SUFFIX)
     tmp.unlink(missing_ok=True)
     try:
         with h5py.File(tmp, "w") as f:
             f.attrs["schema"] = SCHEMA
-            f.attrs["schema_version"] = np.int64(SCHEMA_VERSION)
+            f.attrs["schema_version"] = np.int64(HUMANML3D_SCHEMA_VERSION if datasets
+                                                 else SCHEMA_VERSION)
             f.attrs["contactprep_version"] = _version()
             f.attrs["foot_joints"] = np.array(FOOT_JOINTS, dtype=h5py.string_dtype("utf-8"))
             f.attrs["foot_mmm_indices"] = np.array(FOOT_MMM_INDICES, dtype=np.int64)
             f.attrs.create("config", cfg, dtype=h5py.string_dtype("utf-8"))
             f.attrs["n_records"] = np.int64(len(encoded))
+            if datasets:
+                f.attrs["datasets"] = np.array(datasets, dtype=h5py.string_dtype("utf-8"))
+                f.attrs["foot_smpl_indices"] = np.array(FOOT_SMPL_INDICES, dtype=np.int64)
             for rec in encoded:
                 _write_group(f, rec)
         with open(tmp, "rb+") as fh:  # data on disk before the name says "complete"
@@ -542,9 +587,9 @@ def _open_h5(path: Path) -> h5py.File:
             schema = schema.decode()
         if schema != SCHEMA:
             raise InputError(path, f"not a {SCHEMA} file (schema attribute {schema!r})")
-        if version is None or int(version) != SCHEMA_VERSION:
+        if version is None or int(version) not in SCHEMA_VERSIONS:
             raise InputError(path, f"shard schema version {version!r}; this contactprep reads "
-                                   f"version {SCHEMA_VERSION}")
+                                   f"versions {', '.join(map(str, SCHEMA_VERSIONS))}")
     except InputError:
         f.close()
         raise
@@ -580,18 +625,22 @@ def scan_shard(path) -> dict:
         for rid in f:
             g = f[rid]
             attrs = _attrs_dict(g.attrs)
-            missing = [k for k in REQUIRED_ATTRS if k not in attrs]
+            humanml3d = attrs.get("dataset") == HUMANML3D
+            missing = [k for k in REQUIRED_ATTRS + (HUMANML3D_ATTRS if humanml3d else ())
+                       if k not in attrs]
             if missing:
                 raise InputError(path, f"group {rid!r} lacks attributes {missing}")
             t = attrs["n_frames"]
-            for name, shape in (("mmm_joints", (t, N_MMM, 3)), ("contacts", (t, N_FEET)),
-                                ("foot_heights", (t, N_FEET))):
+            joints = ("joints", (t, N_SMPL_BODY, 3)) if humanml3d else ("mmm_joints", (t, N_MMM, 3))
+            for name, shape in (joints, ("contacts", (t, N_FEET)), ("foot_heights", (t, N_FEET))):
                 d = g[name]
                 if d.shape != shape:
                     raise InputError(path, f"{rid}/{name} has shape {d.shape}, expected {shape}")
                 d[()]  # decompress every chunk: zlib's checksum catches altered bytes
             g["texts"][()]
             records[rid] = {k: attrs[k] for k in INDEX_FIELDS}
+            if "dataset" in attrs:
+                records[rid]["dataset"] = attrs["dataset"]
             frames += t
         if len(records) != n:
             raise InputError(path, f"holds {len(records)} records, its header says {n}")
@@ -634,6 +683,9 @@ class ShardSet(Mapping):
         try:
             g = f[rid]
             texts = [t.decode("utf-8") if isinstance(t, bytes) else t for t in g["texts"][()]]
+            if "joints" in g:  # a HumanML3D record (schema version 2)
+                return ShardRecord(rid, None, g["contacts"][()], g["foot_heights"][()], texts,
+                                   _attrs_dict(g.attrs), joints=g["joints"][()])
             return ShardRecord(rid, g["mmm_joints"][()], g["contacts"][()],
                                g["foot_heights"][()], texts, _attrs_dict(g.attrs))
         except KeyError as err:

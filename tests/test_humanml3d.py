@@ -1,0 +1,305 @@
+"""HumanML3D: match over its index, label on its timeline (plain + mirror), export.
+
+The expected joints are computed here from the rules of HumanML3D's raw_pose_processing
+(SMPL+H male model if the stored gender is the text 'male', else female; first 10 betas;
+poses[::int(fps / 20)]; @ [[1,0,0],[0,0,1],[0,1,0]]; trims; [start:end]; x negated; the
+mirror swaps left/right chains) with a forward kinematics written in this file (scipy
+rotations on the synthetic model's arrays), not with contactprep's.
+"""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from scipy.spatial.transform import Rotation
+
+from contactprep import humanml3d as H
+from contactprep.body import joints_from_poses, load_model
+from contactprep.cli import main
+from contactprep.contacts import detect_contacts
+from contactprep.io import amass, shards
+from contactprep.io.humanml3d import parse_index
+from contactprep.match import match_humanml3d, format_summary
+from contactprep.synth import make_body_model, make_sequence, synthetic_model
+
+M_UP = np.array([[1.0, 0, 0], [0, 0, 1], [0, 1, 0]])
+RIGHT = [2, 5, 8, 11, 14, 17, 19, 21]
+LEFT = [1, 4, 7, 10, 13, 16, 18, 20]
+
+# name: (AMASS path written on disk, index source_path, fps, seconds, gender, start, end,
+#        expected status, expected trim, expected step, expected frames)
+CASES = {
+    "000000": ("KIT/3/walk_a_poses.npz", "./pose_data/KIT/3/walk_a_poses.npy",
+               100.0, 4.0, "male", 5, 60, "matched", 0, 5, 55),
+    # today's name on disk, the old one in the index: 3 s trim, a negative end (drops one)
+    "000001": ("HDM05/bk/walk_b_poses.npz", "./pose_data/MPI_HDM05/bk/walk_b_poses.npy",
+               120.0, 5.0, "female", 2, -1, "matched", 60, 6, 37),
+    "000002": ("Eyes_Japan_Dataset/aita/turn_c_poses.npz",
+               "./pose_data/Eyes_Japan_Dataset/aita/turn_c_poses.npy",
+               60.0, 4.5, "male", 0, 30, "matched", 60, 3, 30),
+    # 59.94 fps: HumanML3D's int(59.94 / 20) = 2, so every 2nd frame
+    "000003": ("TotalCapture/s1/walk_d_poses.npz", "./pose_data/TotalCapture/s1/walk_d_poses.npy",
+               59.94, 3.0, "male", 10, 50, "matched", 20, 2, 40),
+    "000004": ("PosePrior/03099/stand_e_poses.npz", "./pose_data/MPI_Limits/03099/stand_e_poses.npy",
+               100.0, 3.0, "neutral", 0, 40, "matched", 20, 5, 40),
+    # old name on disk, today's name in the index: the 0.5 s trim still applies
+    "000005": ("Transitions_mocap/m1/jump_f_poses.npz",
+               "./pose_data/Transitions/m1/jump_f_poses.npy",
+               120.0, 2.5, "female", 5, 35, "matched", 10, 6, 30),
+    # gender stored as bytes: HumanML3D's `bdata['gender'] == 'male'` is False -> female model
+    "000006": ("BioMotionLab_NTroje/rub001/walk_g_poses.npz",
+               "./pose_data/BioMotionLab_NTroje/rub001/walk_g_poses.npy",
+               100.0, 2.0, b"male", 0, 30, "matched", 0, 5, 30),
+    "000007": (None, "./pose_data/humanact12/humanact12/P01G01R01F0001T0064A0101.npy",
+               0, 0, None, 0, -1, "humanact12", None, None, None),
+    # the index asks for more frames than the file has after the trim
+    "000008": ("MoSh/50002/run_h_poses.npz", "./pose_data/MPI_mosh/50002/run_h_poses.npy",
+               100.0, 2.0, "male", 0, 41, "length_mismatch", 0, 5, 40),
+    "000009": (None, "./pose_data/CMU/01/missing_poses.npy", 0, 0, None, 0, 10,
+               "amass_missing", None, None, None),
+}
+KINDS = ["walk", "walk", "turn", "walk", "stand", "jump", "walk", "", "run", ""]
+
+
+@pytest.fixture(scope="module")
+def universe(tmp_path_factory):
+    root = tmp_path_factory.mktemp("hml3d")
+    bm = root / "body_models"
+    for g in ("male", "female"):
+        make_body_model(bm / "smplh" / g / "model.npz", g, seed=0)
+    seqs = {}
+    for (name, case), kind in zip(CASES.items(), KINDS):
+        path, _, fps, seconds, gender = case[:5]
+        if path is None:
+            continue
+        rng = np.random.default_rng(int(name))
+        g = gender.decode() if isinstance(gender, bytes) else gender
+        poses, trans, betas, _ = make_sequence(kind, fps, seconds, rng, synthetic_model(g))
+        amass.write_npz(root / "amass" / path, {
+            "poses": poses, "trans": trans, "betas": betas, "gender": np.array(gender),
+            "mocap_framerate": np.array(fps), "dmpls": np.zeros((len(poses), 8))})
+        seqs[name] = (poses, trans, betas, fps)
+    lines = ["source_path,start_frame,end_frame,new_name"]
+    lines += [f"{c[1]},{c[5]},{c[6]},{n}.npy" for n, c in CASES.items()]
+    index = root / "index.csv"
+    index.write_text("\n".join(lines) + "\n")
+    return root, index, bm, seqs
+
+
+def _fk_body(model_path, poses, trans, betas):
+    """SMPL-H body joints (T, 22, 3), z up, float64: regressed shaped rest joints, then the
+    kinematic chain with scipy rotations (first 10 betas)."""
+    m = np.load(model_path)
+    v = m["v_template"] + m["shapedirs"][:, :, :10] @ betas[:10]
+    rest = m["J_regressor"] @ v
+    parents = m["kintree_table"][0].astype(np.int64)
+    t = len(poses)
+    rot = Rotation.from_rotvec(poses[:, :66].reshape(-1, 3)).as_matrix().reshape(t, 22, 3, 3)
+    glob = np.empty((t, 22, 3, 3))
+    pos = np.empty((t, 22, 3))
+    glob[:, 0], pos[:, 0] = rot[:, 0], rest[0] + trans
+    for j in range(1, 22):
+        p = parents[j]
+        glob[:, j] = glob[:, p] @ rot[:, j]
+        pos[:, j] = pos[:, p] + np.einsum("tik,k->ti", glob[:, p], rest[j] - rest[p])
+    return pos
+
+
+def _expected_native(name, n_native):
+    c = CASES[name]
+    step, trim = c[9], c[8]
+    return np.arange(n_native)[::step][trim:][c[5]:c[6]]
+
+
+def test_index_rules():
+    assert H.parse_source("./pose_data/MPI_HDM05/bk/x_poses.npy") == H.Source(
+        "amass", "MPI_HDM05", ("MPI_HDM05/bk/x_poses.npz", "HDM05/bk/x_poses.npz"), 60)
+    assert H.parse_source("./pose_data/Transitions/a/b_poses.npy").trim_frames == 10
+    assert H.parse_source("./pose_data/PosePrior/a/b_poses.npy").trim_frames == 20
+    assert H.parse_source("./pose_data/KIT/3/a_poses.npy").candidates == ("KIT/3/a_poses.npz",)
+    assert H.parse_source("./pose_data/humanact12/humanact12/x.npy").kind == "humanact12"
+    assert H.parse_source("/elsewhere/x.npy") is None
+    assert [H.subsample_step(f) for f in (120, 100, 60, 59.94, 50, 30, 19.9)] == [6, 5, 3, 2, 2, 1, 0]
+    # frame k of motion 000001 (120 fps, 3 s trim, [2:-1]) is native frame (60 + 2 + k) * 6
+    idx = H.native_frames(600, 6, 60, 2, -1)
+    assert idx[0] == 372 and idx[-1] == 98 * 6 and len(idx) == 37
+    assert H.body_model_gender("male") == "male"
+    assert [H.body_model_gender(g) for g in ("female", "neutral", "b'male'", "Male")] == ["female"] * 4
+    with pytest.raises(Exception, match="line 3: new_name"):
+        parse_index("source_path,start_frame,end_frame,new_name\na,0,1,x.npy\nb,0,1,x.npy\n", "F")
+    with pytest.raises(Exception, match="not integers"):
+        parse_index("source_path,start_frame,end_frame,new_name\na,0,z,x.npy\n", "F")
+
+
+def test_mirror_swaps_exactly():
+    j = np.arange(2 * 22 * 3, dtype=np.float32).reshape(2, 22, 3)
+    m = H.mirror_joints(j)
+    assert np.array_equal(m[:, 7], j[:, 8] * [-1, 1, 1]) and np.array_equal(m[:, 10], j[:, 11] * [-1, 1, 1])
+    assert np.array_equal(m[:, 0], j[:, 0] * [-1, 1, 1]) and np.array_equal(m[:, 12], j[:, 12] * [-1, 1, 1])
+    assert np.array_equal(H.mirror_joints(m), j)
+    c = np.array([[1, 0, 0, 0], [0, 1, 1, 0]])
+    assert H.mirror_feet(c).tolist() == [[0, 1, 0, 0], [1, 0, 0, 1]]
+    # new_joint_vecs order: left ankle, left foot, right ankle, right foot; last frame dropped
+    assert H.vec_contacts(np.array([[1, 0, 0, 0], [0, 1, 0, 0], [1, 1, 1, 1]])).tolist() == \
+        [[1, 0, 0, 0], [0, 0, 1, 0]]
+
+
+def test_match_statuses_and_frames(universe):
+    root, index, _, _ = universe
+    recs = {r["id"]: r for r in match_humanml3d(root / "amass", index, progress=False)}
+    assert sorted(recs) == sorted(CASES)
+    for name, c in CASES.items():
+        r = recs[name]
+        assert r["status"] == c[7], (name, r)
+        assert r["dataset"] == "humanml3d" and r["source_path"] == c[1]
+        if c[7] in ("matched", "length_mismatch"):
+            assert (r["trim_frames"], r["step"], r["frames"]) == (c[8], c[9], c[10]), name
+            assert r["amass_path"] == c[0]
+    assert recs["000001"]["subdatasets_tried"] == ["MPI_HDM05", "HDM05"]
+    assert recs["000005"]["subdatasets_tried"] == ["Transitions", "Transitions_mocap"]
+    assert [recs[n]["body_model"] for n in ("000000", "000001", "000004", "000006")] == \
+        ["male", "female", "female", "female"]
+    assert "[0:41]" in recs["000008"]["reason"] and "40 after dropping" in recs["000008"]["reason"]
+    text = format_summary(list(recs.values()))
+    rows = dict(ln.split() for ln in text.splitlines()[2:7])
+    assert rows == {"matched": "7", "length_mismatch": "1", "amass_missing": "1",
+                    "amass_invalid": "0", "humanact12": "1"}
+    assert "usable: 7 motions (and their 7 mirrors)" in text
+
+
+@pytest.fixture(scope="module")
+def labelled(universe):
+    root, index, bm, _ = universe
+    runner = CliRunner()
+    res = runner.invoke(main, ["match", "--dataset", "humanml3d", "--index", str(index),
+                               "--amass", str(root / "amass"), "--out", str(root / "m.jsonl"),
+                               "--quiet"])
+    assert res.exit_code == 0, res.output
+    res = runner.invoke(main, ["label", "--matches", str(root / "m.jsonl"), "--amass",
+                               str(root / "amass"), "--body-models", str(bm), "--out",
+                               str(root / "S"), "--preset", "humor", "--heel", "ankle", "--quiet"])
+    assert res.exit_code == 0, res.output
+    assert "labelled 7 motion(s) this run" in res.output and "skipped 3, errors 0" in res.output
+    return root / "S"
+
+
+def test_label_joints_equal_humanml3d_rules(universe, labelled):
+    root, _, bm, seqs = universe
+    s = shards.open_shards(labelled)
+    matched = [n for n, c in CASES.items() if c[7] == "matched"]
+    assert sorted(s.ids) == sorted(matched + ["M" + n for n in matched])
+    for name in matched:
+        poses, trans, betas, fps = seqs[name]
+        c = CASES[name]
+        step, trim = c[9], c[8]
+        gender = "male" if c[4] == "male" else "female"
+        j = _fk_body(bm / "smplh" / gender / "model.npz", poses[::step], trans[::step], betas)
+        j = (j @ M_UP)[trim:][c[5]:c[6]]
+        j[..., 0] *= -1
+        jm = j.copy()
+        jm[..., 0] *= -1
+        jm[:, RIGHT + LEFT] = jm[:, LEFT + RIGHT]
+        rec, mir = s[name], s["M" + name]
+        assert rec.mmm_joints is None and rec.joints.shape == (c[10], 22, 3)
+        assert np.abs(rec.joints - j).max() < 1e-4, name
+        assert np.abs(mir.joints - jm).max() < 1e-4, name
+        assert rec.attrs["dataset"] == "humanml3d" and rec.attrs["mirrored"] is False
+        assert mir.attrs["mirrored"] is True and rec.attrs["body_model"] == gender
+        assert rec.texts == []
+
+
+def test_label_contacts_native_rate_mapped(universe, labelled):
+    root, _, bm, seqs = universe
+    s = shards.open_shards(labelled)
+    seen = set()
+    for name, c in CASES.items():
+        if c[7] != "matched":
+            continue
+        poses, trans, betas, fps = seqs[name]
+        gender = "male" if c[4] == "male" else "female"
+        model = load_model(bm / "smplh" / gender / "model.npz", posedirs=False)
+        det = detect_contacts(joints_from_poses(model, poses, trans, betas[:10]), fps,
+                              preset="humor")
+        idx = _expected_native(name, len(poses))
+        rec, mir = s[name], s["M" + name]
+        assert np.array_equal(rec.contacts, det.contacts[idx].astype(np.uint8)), name
+        assert np.array_equal(rec.foot_heights, det.foot_heights[idx].astype(np.float32))
+        assert np.array_equal(mir.contacts, rec.contacts[:, [1, 0, 3, 2]])
+        assert np.array_equal(mir.foot_heights, rec.foot_heights[:, [1, 0, 3, 2]])
+        seen |= set(np.unique(rec.contacts).tolist())
+    assert seen == {0, 1}
+    import h5py
+    with h5py.File(shards.shard_files(labelled)[0]) as f:
+        assert int(f.attrs["schema_version"]) == 2 and list(f.attrs["datasets"]) == ["humanml3d"]
+        assert json.loads(f.attrs["config"])["dataset"] == "humanml3d"
+
+
+def test_label_resumes_and_heel_vertex(universe, labelled, tmp_path):
+    root, _, bm, seqs = universe
+    res = CliRunner().invoke(main, ["label", "--matches", str(root / "m.jsonl"), "--amass",
+                                    str(root / "amass"), "--body-models", str(bm), "--out",
+                                    str(labelled), "--quiet"])
+    assert res.exit_code == 0 and "0 motion(s) this run, 7 already in shards" in res.output
+    res = CliRunner().invoke(main, ["label", "--matches", str(root / "m.jsonl"), "--amass",
+                                    str(root / "amass"), "--body-models", str(bm), "--out",
+                                    str(tmp_path / "V"), "--preset", "metric", "--heel",
+                                    "vertex", "--quiet"])
+    assert res.exit_code == 0, res.output
+    poses, trans, betas, fps = seqs["000001"]
+    model = load_model(bm / "smplh" / "female" / "model.npz")
+    j, hv = joints_from_poses(model, poses, trans, betas[:10], heels=True)
+    det = detect_contacts(j, fps, preset="metric", heel="vertex", heel_vertices=hv)
+    rec = shards.open_shards(tmp_path / "V")["000001"]
+    assert np.array_equal(rec.contacts, det.contacts[_expected_native("000001", len(poses))])
+
+
+def test_export_vecs(labelled, tmp_path):
+    s = shards.open_shards(labelled)
+    vecs = tmp_path / "vecs"
+    vecs.mkdir()
+    rng = np.random.default_rng(0)
+    given = {}
+    for rid in s.ids:
+        v = rng.normal(size=(s[rid].n_frames - 1, 263)).astype(np.float32)
+        given[rid] = v
+        np.save(vecs / f"{rid}.npy", v)
+    np.save(vecs / "000002.npy", given["000002"][:-1])          # one row short: an error
+    np.save(vecs / "000007.npy", np.zeros((5, 263), np.float32))  # HumanAct12: no labels
+    res = CliRunner().invoke(main, ["export", "humanml3d", "--shards", str(labelled), "--out",
+                                    str(tmp_path / "out"), "--vecs", str(vecs),
+                                    "--copy-unlabelled"])
+    assert res.exit_code == 0, res.output
+    assert "000002" in res.output and "28 rows" in res.output
+    out = tmp_path / "out"
+    for rid in s.ids:
+        c = np.load(out / "contacts" / f"{rid}.npy")
+        rec = s[rid]
+        assert c.dtype == np.float32 and c.shape == (rec.n_frames - 1, 4)
+        assert np.array_equal(c, rec.contacts[:-1][:, [0, 2, 1, 3]])
+        if rid == "000002":
+            assert not (out / "new_joint_vecs" / "000002.npy").exists()
+            continue
+        v = np.load(out / "new_joint_vecs" / f"{rid}.npy")
+        assert v.dtype == np.float32 and v.shape == given[rid].shape
+        assert np.array_equal(v[:, 259:263], c)
+        assert np.array_equal(v[:, :259].view(np.uint32), given[rid][:, :259].view(np.uint32))
+    assert np.array_equal(np.load(out / "new_joint_vecs" / "000007.npy"), np.zeros((5, 263)))
+    report = json.loads((out / "export_report.json").read_text())
+    assert list(report["errors"]) == ["000002"] and report["copied_unchanged"] == ["000007"]
+
+
+def test_velocity_contacts_rule():
+    j = np.zeros((4, 22, 3))
+    j[1:, 7, 0] = [0.0, 0.05, 0.05]   # left ankle: still, moves 0.05 m (0.0025 m^2), still
+    c = H.velocity_contacts(j)
+    assert c.shape == (3, 4) and c[:, 0].tolist() == [1.0, 0.0, 1.0] and c[:, 1:].all()
+
+
+def test_kitml_tables_unchanged_by_dataset_option(tmp_path):
+    res = CliRunner().invoke(main, ["match", "--dataset", "humanml3d", "--amass", str(tmp_path),
+                                    "--kitml", str(tmp_path), "--out", str(tmp_path / "m")])
+    assert res.exit_code == 2 and "--kitml: not used with --dataset humanml3d" in res.output
+    res = CliRunner().invoke(main, ["match", "--amass", str(tmp_path), "--out", str(tmp_path / "m")])
+    assert res.exit_code == 2 and "Missing option '--kitml'" in res.output
