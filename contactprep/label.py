@@ -186,34 +186,51 @@ def _amass_file(amass_root: Path, rel) -> Path:
     return path
 
 
+def _read_matched_sequence(match: dict, settings: Settings):
+    """The match record's AMASS sequence, refused when its length changed since matching."""
+    seq = amass.read_sequence(_amass_file(Path(settings.amass_dir), match.get("amass_path")))
+    if match.get("amass_frames") is not None and match["amass_frames"] != seq.n_frames:
+        raise InputError(seq.path, f"{seq.n_frames} frames but the match table says "
+                                   f"{match['amass_frames']}: the file changed, rerun match")
+    return seq
+
+
+def _fk(seq, model, settings: Settings, betas):
+    """Native-rate SMPL-H joints (T, 22, 3) z up of a whole sequence, and the heel vertices
+    (T, 2, 3) when ``settings.heel == "vertex"`` (else None)."""
+    from contactprep import body
+
+    heels = settings.heel == "vertex"
+    try:
+        out = body.joints_from_poses(model, seq.poses, seq.trans, betas, heels=heels)
+    except ValueError as err:  # non-finite joints from extreme values, mismatched betas
+        raise InputError(seq.path, f"forward kinematics failed ({err})") from err
+    return out if heels else (out, None)
+
+
+def _contacts(joints, heel_vertices, fps, path, settings: Settings):
+    from contactprep.contacts import detect_contacts
+
+    try:
+        return detect_contacts(joints, fps, preset=settings.preset, heel=settings.heel,
+                               heel_vertices=heel_vertices, **settings.overrides)
+    except ValueError as err:  # NaN joints from extreme values, etc.: name the file
+        raise InputError(path, f"contact detection refused the sequence ({err})") from err
+
+
 def label_record(match: dict, settings: Settings) -> tuple[shards.ShardRecord, int]:
     """Label one matched motion. Returns (ShardRecord on the KIT-ML timeline, AMASS frames).
 
     Raises InputError (bad or changed files) or ValueError (values the detector refuses).
     """
-    from contactprep import body
-    from contactprep.contacts import detect_contacts
-
     rid = match["id"]
-    seq = amass.read_sequence(_amass_file(Path(settings.amass_dir), match.get("amass_path")))
+    seq = _read_matched_sequence(match, settings)
     na = seq.n_frames
-    if match.get("amass_frames") is not None and match["amass_frames"] != na:
-        raise InputError(seq.path, f"{na} frames but the match table says "
-                                   f"{match['amass_frames']}: the file changed, rerun match")
-    heels = settings.heel == "vertex"
-    model = _model_for(settings.body_models_dir, seq.gender, heels)
-    try:
-        out = body.joints_from_poses(model, seq.poses, seq.trans, seq.betas, heels=heels)
-    except ValueError as err:  # non-finite joints from extreme values, mismatched betas
-        raise InputError(seq.path, f"forward kinematics failed ({err})") from err
-    joints, heel_vertices = out if heels else (out, None)
+    model = _model_for(settings.body_models_dir, seq.gender, settings.heel == "vertex")
+    joints, heel_vertices = _fk(seq, model, settings, seq.betas)
     fps, gender, seq_path = seq.fps, seq.gender, seq.path
-    del seq, out  # (T, 156) float64 poses: 1.2 kB a frame, not needed any more
-    try:
-        c = detect_contacts(joints, fps, preset=settings.preset, heel=settings.heel,
-                            heel_vertices=heel_vertices, **settings.overrides)
-    except ValueError as err:  # NaN joints from extreme values, etc.: name the file
-        raise InputError(seq_path, f"contact detection refused the sequence ({err})") from err
+    del seq  # (T, 156) float64 poses: 1.2 kB a frame, not needed any more
+    c = _contacts(joints, heel_vertices, fps, seq_path, settings)
     del joints, heel_vertices
 
     motion = kitml.read_motion(settings.kitml_dir, rid)
@@ -234,23 +251,6 @@ def label_record(match: dict, settings: Settings) -> tuple[shards.ShardRecord, i
     return rec, na
 
 
-def _fk_and_contacts(seq, model, settings: Settings, betas):
-    """Native-rate SMPL-H joints (T, 22, 3) z up and contacts of a whole sequence."""
-    from contactprep import body
-    from contactprep.contacts import detect_contacts
-
-    heels = settings.heel == "vertex"
-    try:
-        out = body.joints_from_poses(model, seq.poses, seq.trans, betas, heels=heels)
-    except ValueError as err:  # non-finite joints from extreme values, mismatched betas
-        raise InputError(seq.path, f"forward kinematics failed ({err})") from err
-    joints, heel_vertices = out if heels else (out, None)
-    try:
-        c = detect_contacts(joints, seq.fps, preset=settings.preset, heel=settings.heel,
-                            heel_vertices=heel_vertices, **settings.overrides)
-    except ValueError as err:  # NaN joints from extreme values, etc.: name the file
-        raise InputError(seq.path, f"contact detection refused the sequence ({err})") from err
-    return joints, c
 
 
 def label_humanml3d_record(match: dict, settings: Settings) -> tuple[list, int]:
@@ -261,11 +261,8 @@ def label_humanml3d_record(match: dict, settings: Settings) -> tuple[list, int]:
     from contactprep import humanml3d
 
     rid = match["id"]
-    seq = amass.read_sequence(_amass_file(Path(settings.amass_dir), match.get("amass_path")))
+    seq = _read_matched_sequence(match, settings)
     na = seq.n_frames
-    if match.get("amass_frames") is not None and match["amass_frames"] != na:
-        raise InputError(seq.path, f"{na} frames but the match table says "
-                                   f"{match['amass_frames']}: the file changed, rerun match")
     if seq.layout != "smplh":
         raise InputError(seq.path, "an SMPL-X G file; HumanML3D was made from SMPL+H G")
     step = humanml3d.subsample_step(seq.fps)
@@ -282,9 +279,11 @@ def label_humanml3d_record(match: dict, settings: Settings) -> tuple[list, int]:
                                    f"says {match.get('frames')}: the file changed, rerun match")
     model_gender = humanml3d.body_model_gender(seq.stored_gender)
     model = _model_for(settings.body_models_dir, model_gender, settings.heel == "vertex")
-    joints, c = _fk_and_contacts(seq, model, settings, seq.betas[:humanml3d.NUM_BETAS])
-    fps, gender = seq.fps, seq.gender
-    del seq
+    joints, heel_vertices = _fk(seq, model, settings, seq.betas[:humanml3d.NUM_BETAS])
+    fps, gender, seq_path = seq.fps, seq.gender, seq.path
+    del seq  # the poses are not needed any more
+    c = _contacts(joints, heel_vertices, fps, seq_path, settings)
+    del heel_vertices
     plain = humanml3d.to_humanml3d(joints[idx])
     contacts = c.contacts[idx].astype(np.uint8)
     heights = np.ascontiguousarray(c.foot_heights[idx], dtype=np.float32)

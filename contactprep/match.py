@@ -130,6 +130,16 @@ def _read_amass_info(found, rec: dict, reasons: dict, check_values: bool):
     return info
 
 
+def _set_status(rec: dict, reasons: dict, priority) -> dict:
+    """The first status of ``priority`` that has a reason, else ``matched``."""
+    for status in priority:
+        if status in reasons:
+            rec["status"], rec["reason"] = status, reasons[status]
+            return rec
+    rec["status"] = "matched"
+    return rec
+
+
 def _record(kitml_id: str) -> dict:
     rec = dict.fromkeys(FIELDS + EXTRA_FIELDS)
     rec.update(id=kitml_id, subdatasets_tried=[], kitml_fps=kitml.KITML_FPS)
@@ -188,13 +198,7 @@ def match_one(kitml_dir, amass_root: Path, kitml_id: str, entry: Entry | None,
                 f"KIT-ML has {rec['kitml_frames']} frames, AMASS {rec['amass_frames']} "
                 f"(difference {diff} <= tolerance {length_tolerance}): resample by time")
 
-    for status in PRIORITY:
-        if status in reasons:
-            rec["status"], rec["reason"] = status, reasons[status]
-            break
-    else:
-        rec["status"] = "matched"
-    return rec
+    return _set_status(rec, reasons, PRIORITY)
 
 
 def read_ids_file(path) -> list[str]:
@@ -340,13 +344,7 @@ def match_humanml3d_one(amass_root: Path, row, check_values: bool = True) -> dic
             elif frames == 0:
                 reasons["length_mismatch"] = (f"frames [{row.start_frame}:{row.end_frame}] are "
                                               f"empty: {what}")
-    for status in ("amass_missing", "amass_invalid", "length_mismatch"):
-        if status in reasons:
-            rec["status"], rec["reason"] = status, reasons[status]
-            break
-    else:
-        rec["status"] = "matched"
-    return rec
+    return _set_status(rec, reasons, ("amass_missing", "amass_invalid", "length_mismatch"))
 
 
 def match_humanml3d(amass_dir, index=None, progress: bool = True, *,

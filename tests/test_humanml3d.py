@@ -303,3 +303,20 @@ def test_kitml_tables_unchanged_by_dataset_option(tmp_path):
     assert res.exit_code == 2 and "--kitml: not used with --dataset humanml3d" in res.output
     res = CliRunner().invoke(main, ["match", "--amass", str(tmp_path), "--out", str(tmp_path / "m")])
     assert res.exit_code == 2 and "Missing option '--kitml'" in res.output
+
+
+def test_benchmark_script_quick():
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    res = subprocess.run([sys.executable, str(root / "benchmarks" / "humanml3d_contacts.py"),
+                          "--quick"], cwd=root, capture_output=True, text=True, timeout=300,
+                         env=dict(os.environ, OMP_NUM_THREADS="1"))
+    assert res.returncode == 0, res.stdout + res.stderr
+    rows = {ln.split(" | ")[0][2:]: ln.split(" | ")[1:3] for ln in res.stdout.splitlines()
+            if ln.startswith("| ") and not ln.startswith("| labels")}
+    assert set(rows) == {"humor", "metric", "humanml3d"} and rows["humanml3d"][0] == "1.000"
+    assert 0.5 < float(rows["humor"][0]) < 1 and 0.5 < float(rows["humor"][1]) <= 1
