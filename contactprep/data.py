@@ -62,7 +62,7 @@ def _records(source) -> Mapping:
     if isinstance(source, (str, PathLike)):
         from contactprep.io.shards import open_shards
 
-        return open_shards(source)
+        return open_shards(source, dataset="kitml")
     if not isinstance(source, Mapping):
         raise TypeError(f"expected a shard directory or a Mapping of records, got {type(source).__name__}")
     return source

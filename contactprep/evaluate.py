@@ -666,7 +666,7 @@ def evaluate_model(model, eval_set: dict, *, split="gtest", samples=10, fact=1.0
 def _open_records(shards):
     if isinstance(shards, (str, os.PathLike)):
         from .io.shards import open_shards
-        return open_shards(shards), str(shards)
+        return open_shards(shards, dataset="kitml"), str(shards)
     return shards, "<in-memory records>"
 
 

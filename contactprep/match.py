@@ -15,6 +15,12 @@ Status of a record, first rule that applies:
 malformed), ``no_annotations`` (empty description list), ``amass_missing`` (no candidate file),
 ``amass_invalid`` (file refused: corrupt, bad keys/shapes/values, or outside the root),
 ``length_mismatch``, ``matched_resampled``, ``matched``.
+
+HumanML3D (``match_humanml3d``): one record per row of its ``index.csv``, id = ``new_name``
+without ``.npy``, the same fields (KIT-ML ones null) plus HUMANML3D_FIELDS; statuses
+``humanact12`` (not an AMASS motion), ``amass_missing``, ``amass_invalid`` (also SMPL-X G
+files and rates below 20 fps), ``length_mismatch`` (the row's frames are not in the sequence
+at 20 fps after HumanML3D's trim), ``matched``.
 """
 from __future__ import annotations
 

@@ -320,3 +320,11 @@ def test_benchmark_script_quick():
             if ln.startswith("| ") and not ln.startswith("| labels")}
     assert set(rows) == {"humor", "metric", "humanml3d"} and rows["humanml3d"][0] == "1.000"
     assert 0.5 < float(rows["humor"][0]) < 1 and 0.5 < float(rows["humor"][1]) <= 1
+
+
+def test_kitml_stages_refuse_humanml3d_shards(labelled):
+    from contactprep.io import InputError
+
+    with pytest.raises(InputError, match="holds humanml3d records; this needs kitml shards"):
+        shards.open_shards(labelled, dataset="kitml")
+    assert len(shards.open_shards(labelled, dataset="humanml3d")) == 14

@@ -760,13 +760,25 @@ class ShardSet(Mapping):
         return f"ShardSet({str(self.dir)!r}, {len(self)} motions, {len(self.index['shards'])} shards)"
 
 
-def open_shards(shard_dir) -> ShardSet:
+def open_shards(shard_dir, dataset: str | None = None) -> ShardSet:
     """Open a shard folder for reading: a lazy ``Mapping[id, ShardRecord]``.
 
     Reads ``index.json`` and checks each listed shard exists with the recorded size (a
     truncated file is reported here, InputError naming it). Without an index.json (shards
     written by hand), the shards are scanned instead (slower; nothing is written).
+    ``dataset`` ("kitml" or "humanml3d"): refuse a folder holding records of another one.
     """
+    shards = _open_shards(shard_dir)
+    if dataset is not None:
+        other = sorted({r.get("dataset", "kitml") for r in shards.index["records"].values()}
+                       - {dataset})
+        if other:
+            raise InputError(shards.dir, f"holds {' and '.join(other)} records; this needs "
+                                         f"{dataset} shards")
+    return shards
+
+
+def _open_shards(shard_dir) -> ShardSet:
     d = Path(shard_dir)
     if not d.is_dir():
         raise InputError(d, "shard folder not found")
