@@ -328,3 +328,18 @@ def test_kitml_stages_refuse_humanml3d_shards(labelled):
     with pytest.raises(InputError, match="holds humanml3d records; this needs kitml shards"):
         shards.open_shards(labelled, dataset="kitml")
     assert len(shards.open_shards(labelled, dataset="humanml3d")) == 14
+
+
+def test_vec_contact_columns_on_humanml3d_sample():
+    """HumanML3D's own sample: columns 259-262 are (left ankle, left foot, right ankle,
+    right foot) under the 0.002 m^2 rule, row t from frames t -> t + 1 of the motion."""
+    from pathlib import Path
+
+    d = Path(__file__).parent / "data" / "humanml3d_sample"
+    joints = np.load(d / "012314_new_joints.npy")     # recovered from the vectors: T - 1 rows
+    vecs = np.load(d / "012314_new_joint_vecs.npy")
+    assert joints.shape == (170, 22, 3) and vecs.shape == (170, 263)
+    ours = H.velocity_contacts(joints)                  # rows 0..168 (row 169 needs frame 170)
+    assert np.array_equal(ours, vecs[:-1, 259:263])
+    swapped = ours[:, [2, 3, 0, 1]]
+    assert (swapped == vecs[:-1, 259:263]).mean() < 0.7
