@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from contactprep import body, synth
-from contactprep.contacts import (METRIC_VERTEX_HEEL_HEIGHT, PRESETS, Contacts, _hysteresis,
-                                  _run_filter, detect_contacts, make_config)
+from contactprep.contacts import (METRIC_VERTEX_HEEL_HEIGHT, PRESETS, Contacts, _central_speed,
+                                  _hysteresis, _run_filter, detect_contacts, make_config)
 from contactprep.skeletons import FOOT_JOINTS
 
 # period s, stride m, swing lift (ankle, toe) m, stance windows (phase of the cycle) of the
@@ -292,36 +292,118 @@ def test_metric_options_hysteresis_and_min_contact():
         assert (lengths >= 12).all()  # 0.1 s at 120 fps
 
 
+def metric_trajectory():
+    """12 frames at 1 fps (metres per frame are metres per second, so the boundary speeds
+    0.5 and 0.6 are exact doubles): SMPL joints with the four foot joints built by hand.
+
+    - LMrot (joint 7): still (every step under 0.1 m, so the rest rule gives speed 0) at
+      heights around the 0.08 m heel threshold: 0.079 in, 0.08 and 0.081 out, ...
+    - RMrot (joint 8) at 0.05 m: 1.3 m steps but one of 0.05 m between frames 2 and 3, so
+      only the rest rule puts frames 2 and 3 (central speed 0.675) in contact.
+    - LF (joint 10): central speeds 0.75, 0.55, 0.5, 0.45, 0.5625, 0.59, 0.6, 0.348, then
+      0.45 at heights 0.041, 0.039, 0.04 around the 0.04 m toe threshold, then 1.1: enter
+      below 0.5 (0.5 itself does not), stay in up to 0.6 (0.6 itself leaves), hold the state
+      between the two.
+    - RF (joint 11): planted at z = 0, which makes the floor 0 (LF's slow samples near 0.04
+      m form a higher group and the two at 0.01 are DBSCAN noise, kept out of the floor).
+    """
+    t = 12
+    j = np.zeros((t, 22, 3))
+    j[:, :, 2] = 1.0
+    j[:, 0, 2] = 0.9
+    j[:, 7, 0] = 5.0
+    j[:, 7, 2] = [0.079, 0.08, 0.081, 0.079, 0.0801, 0.0799, 0.08, 0.07, 0.079, 0.081, 0.06,
+                  0.0805]
+    j[:, 8, 0] = np.concatenate([[0.0], np.cumsum([1.3, 1.3, 0.05] + [1.3] * 8)])
+    j[:, 8, 2] = 0.05
+    j[:, 10, 0] = [-2.875, -2.125, -1.775, -1.125, -0.875, 0.0, 0.305, 1.2, 1.0, 2.1, 1.9, 3.0]
+    j[:, 10, 2] = [0.01] * 8 + [0.041, 0.039, 0.04, 0.01]
+    j[:, 11] = (0.0, -0.2, 0.0)
+    return j
+
+
+def test_metric_preset_on_a_hand_built_trajectory():
+    j = metric_trajectory()
+    speed = _central_speed(j[:, [7, 8, 10, 11]], 1.0, PRESETS["metric"]["rest_speed_thresh"])
+    np.testing.assert_array_equal(speed[:, [0, 3]], 0.0)
+    np.testing.assert_allclose(speed[:, 1], [1.3, 1.3, 0, 0] + [1.3] * 8, rtol=1e-12)
+    assert speed[2, 2] == 0.5 and speed[6, 2] == 0.6          # exactly the thresholds
+    np.testing.assert_allclose(speed[:7, 2], [0.75, 0.55, 0.5, 0.45, 0.5625, 0.59, 0.6],
+                               rtol=1e-12)
+    c = detect_contacts(j, 1.0, preset="metric")
+    assert c.floor_height == 0.0 and not c.discard and c.n_static == 17
+    expected = np.array([
+        [1, 0, 0, 1, 0, 1, 0, 1, 1, 0, 1, 0],   # LMrot: z < 0.08
+        [0, 0, 1, 1, 0, 0, 0, 0, 0, 0, 0, 0],   # RMrot: the rest rule's two frames
+        [0, 0, 0, 1, 1, 1, 0, 1, 0, 1, 0, 0],   # LF: enter < 0.5, leave >= 0.6, z < 0.04
+        [1] * 12,                               # RF: planted
+    ], bool).T
+    np.testing.assert_array_equal(c.contacts, expected)
+    np.testing.assert_array_equal(c.foot_heights, j[:, [7, 8, 10, 11], 2].astype(np.float32))
+
+
 # ------------------------------------------------------------------ accuracy and rate
+
+
+# Every motion here is generated from fixed seeds, so every score below is an exact number
+# for this code (measured, 4 decimals). MARGIN, 5e-4, is below what one more or one fewer
+# contact frame moves a score (F1 over ~300-800 contact frames per channel moves by >= 6e-4
+# per frame; an agreement over 4 x 240 frames by 1e-3), so the pins are exact up to the 4th
+# decimal's rounding while a one-frame shift, a threshold step or a swapped channel fails.
+MARGIN = 5e-4
+# (kind, preset) -> per-channel F1 (LMrot, RMrot, LF, RF) averaged over seeds 0-2, with the
+# ankle joint and with the heel vertex as the heel source
+SYNTH_F1 = {
+    ("walk", "humor"): ([0.9716, 0.9733, 0.9490, 0.9477], [0.9510, 0.9478, 0.9490, 0.9477]),
+    ("walk", "metric"): ([0.9634, 0.9641, 0.9499, 0.9479], [0.9652, 0.9647, 0.9499, 0.9479]),
+    ("run", "humor"): ([0.9568, 0.9580, 0.9839, 0.9838], [0.9472, 0.9429, 0.9839, 0.9838]),
+    ("run", "metric"): ([0.9519, 0.9563, 0.9989, 1.0000], [0.9551, 0.9572, 0.9989, 1.0000]),
+}
+# synthetic_gait (seeds 0, 1 on floors -0.1 and 0.2), per channel, averaged
+GAIT_F1 = {
+    ("walk", "humor"): [0.9930, 0.9924, 0.9910, 0.9920],
+    ("walk", "metric"): [0.9814, 0.9819, 0.9871, 0.9880],
+    ("run", "humor"): [0.9733, 0.9720, 0.9773, 0.9787],
+    ("run", "metric"): [0.9913, 0.9970, 0.9801, 0.9797],
+}
 
 
 @pytest.mark.parametrize("preset", ["humor", "metric"])
 @pytest.mark.parametrize("kind", ["walk", "run"])
 def test_f1_on_synth_motions_at_100fps(kind, preset):
-    # body-model motions from contactprep.synth with their ground-truth contacts; measured
-    # (BENCHMARKS.md) 0.94-0.96 per joint for both presets, so 0.9 leaves room for the
-    # generator's randomness while catching any real regression of the rule
-    f1 = np.array([f1_per_joint(detect_contacts(synth_motion(kind, 100, seed)[0], 100,
-                                                preset=preset).contacts,
-                                synth_motion(kind, 100, seed)[1]) for seed in range(3)])
-    assert (f1 >= 0.9).all(), f1
-    # heel vertices as the heel source score as well
+    """Body-model motions from contactprep.synth against their ground-truth contacts, per
+    channel, pinned (SYNTH_F1, MARGIN); the heel vertex as the heel source too."""
+    ankle, vertex = [], []
     for seed in range(3):
         joints, truth, heels = synth_motion(kind, 100, seed)
+        ankle.append(f1_per_joint(detect_contacts(joints, 100, preset=preset).contacts, truth))
         c = detect_contacts(joints, 100, preset=preset, heel="vertex", heel_vertices=heels)
-        assert (f1_per_joint(c.contacts, truth) >= 0.9).all()
+        vertex.append(f1_per_joint(c.contacts, truth))
+    want_ankle, want_vertex = SYNTH_F1[(kind, preset)]
+    np.testing.assert_allclose(np.mean(ankle, 0), want_ankle, atol=MARGIN, rtol=0)
+    np.testing.assert_allclose(np.mean(vertex, 0), want_vertex, atol=MARGIN, rtol=0)
+
+
+# min over rate pairs of the per-channel agreement, seeds 0-2: (metric, humor)
+SYNTH_AGREEMENT = {
+    "walk": ([0.9823, 0.9719, 0.9885], [0.9542, 0.9552, 0.9521]),
+    "walk_backwards": ([0.9760, 0.9729, 0.9812], [0.9469, 0.9385, 0.9458]),
+    "run": ([0.9875, 0.9927, 0.9927], [0.9615, 0.9635, 0.9667]),
+    "turn": ([0.9990, 0.9948, 1.0000], [0.9573, 0.9635, 0.9427]),
+}
 
 
 def test_synth_motions_at_four_rates_metric_agrees_humor_does_not():
-    # the same synth motion at 30/60/100/120 fps, compared on the 30 fps frame times
-    humor = []
-    for kind in ("walk", "walk_backwards", "run", "turn"):
-        for seed in range(3):
-            per_channel, _ = framerate_agreement(kind, seed=seed, source="synth",
-                                                 preset="metric")
-            assert per_channel >= 0.97, (kind, seed, per_channel)
-            humor.append(framerate_agreement(kind, seed=seed, source="synth", preset="humor")[0])
-    assert min(humor) < 0.95  # measured 0.939 (walk_backwards): HuMoR's rule fails it
+    """The same synth motion at 30/60/100/120 fps, compared on the 30 fps frame times:
+    pinned (SYNTH_AGREEMENT, MARGIN); metric agrees on >= 97% for every motion, HuMoR's
+    per-frame rule on at most 96.7%."""
+    for kind, (want_metric, want_humor) in SYNTH_AGREEMENT.items():
+        got = [[framerate_agreement(kind, seed=seed, source="synth", preset=p)[0]
+                for seed in range(3)] for p in ("metric", "humor")]
+        np.testing.assert_allclose(got, [want_metric, want_humor], atol=MARGIN, rtol=0,
+                                   err_msg=kind)
+    assert min(min(m) for m, _ in SYNTH_AGREEMENT.values()) > 0.97
+    assert max(max(h) for _, h in SYNTH_AGREEMENT.values()) < 0.97
 
 
 def test_metric_vertex_heel_threshold():
@@ -334,24 +416,24 @@ def test_metric_vertex_heel_threshold():
 @pytest.mark.parametrize("preset", ["humor", "metric"])
 @pytest.mark.parametrize("kind", ["walk", "run"])
 def test_f1_on_synthetic_gait_at_100fps(kind, preset):
-    # the ankle/toe-only gaits of this file
+    """The ankle/toe-only gaits of this file, pinned (GAIT_F1, MARGIN)."""
     f1 = np.zeros(4)
     for seed in range(2):
         joints, truth = synthetic_gait(kind, 100, seed=seed, floor=0.3 * seed - 0.1)
         f1 += f1_per_joint(detect_contacts(joints, 100, preset=preset).contacts, truth) / 2
-    assert (f1 >= 0.9).all(), f1
+    np.testing.assert_allclose(f1, GAIT_F1[(kind, preset)], atol=MARGIN, rtol=0)
 
 
 def test_gait_at_four_rates_metric_agrees_humor_does_not():
-    # same motion at 30/60/100/120 fps, labels compared on the 30 fps frame times
-    for kind in ("walk", "run", "stroll"):
-        per_channel, _ = framerate_agreement(kind, preset="metric")
-        assert per_channel >= 0.97, (kind, per_channel)
+    """Same motion at 30/60/100/120 fps, labels compared on the 30 fps frame times; the
+    (per-channel, all-4-channels) agreements are exact frame counts over 240 frames."""
+    for kind, want in (("walk", (0.99375, 0.975)), ("run", (0.9896, 0.9583)),
+                       ("stroll", (0.9906, 0.9625))):
+        np.testing.assert_allclose(framerate_agreement(kind, preset="metric"), want,
+                                   atol=MARGIN, rtol=0, err_msg=kind)
     # HuMoR's per-frame thresholds mean 0.15 m/s at 30 fps and 0.6 m/s at 120 fps
-    humor_stroll, humor_stroll_all4 = framerate_agreement("stroll", preset="humor")
-    assert humor_stroll < 0.97
-    metric_stroll_all4 = framerate_agreement("stroll", preset="metric")[1]
-    assert humor_stroll_all4 < metric_stroll_all4 - 0.1
+    np.testing.assert_allclose(framerate_agreement("stroll", preset="humor"), (0.9260, 0.7042),
+                               atol=MARGIN, rtol=0)
 
 
 def test_metric_floor_is_stable_across_rates():
