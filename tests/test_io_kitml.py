@@ -235,3 +235,62 @@ def test_write_motion_replaces_existing(tmp_path):
     np.testing.assert_array_equal(m.joints_mm, new)
     assert m.texts == ["new", "newer"] and m.meta["nb_annotations"] == 2
     assert len(os.listdir(tmp_path)) == 3
+
+
+# --- the pyarrow fast path equals the numpy path ------------------------------------------
+
+def _cell_text(rng, x):
+    """One number in a format real exporters write (the value is only approximately x)."""
+    k = int(rng.integers(9))
+    if k == 0:
+        return str(int(round(x)))                               # integer
+    if k == 1:
+        return f"{x:.{int(rng.integers(1, 7))}f}"                # fixed decimals
+    if k == 2:
+        return f"{x:.{int(rng.integers(1, 17))}e}"               # exponent, lower case
+    if k == 3:
+        return f"{x:.{int(rng.integers(1, 9))}E}"                # exponent, upper case
+    if k == 4:
+        return rng.choice(["-0", "-0.0", "0.0", "-0.000e+00", "0"])  # (negative) zero
+    if k == 5:
+        return repr(float(x))                                   # shortest round trip
+    if k == 6:
+        return f"{x:.25f}"                                      # more digits than float64 has
+    if k == 7:
+        return f"{x * 1e-7:.20g}"                               # tiny, many digits
+    return f"{x:+.3f}" if x >= 0 else f"{x:.3f}"                # explicit sign
+
+
+def _random_fke(rng):
+    rows = int(rng.integers(2, 40))
+    values = rng.normal(0, 800, size=(rows, 63)) * 10.0 ** rng.integers(-3, 4, size=(rows, 63))
+    lines = [",".join([str(i)] + [_cell_text(rng, v) for v in row]) for i, row in enumerate(values)]
+    if rng.random() < 0.5:
+        lines.insert(0, kitml.FKE_HEADER if rng.random() < 0.7 else
+                     "," + ",".join(f"c{i}" for i in range(63)))  # pandas' unnamed index
+    eol = "\r\n" if rng.random() < 0.4 else "\n"
+    text = eol.join(lines) + (eol if rng.random() < 0.6 else "")
+    return text.encode("utf-8"), rows
+
+
+def test_pyarrow_path_is_bit_equal_to_the_numpy_path(tmp_path, monkeypatch):
+    """read_fke's pyarrow parser (``_read_fke_arrow``) against numpy's ``loadtxt`` path on
+    200 random files: integers, fixed decimals, exponents (e/E), negative zero, 25 digits,
+    explicit signs, tiny values; with or without a header, LF or CRLF, with or without a
+    final line break. The fast path must take every one of these files (not fall back) and
+    give the same float32 bits as the numpy path (negative zeros included)."""
+    rng = np.random.default_rng(13)
+    path = tmp_path / "r_fke.csv"
+    for trial in range(200):
+        data, rows = _random_fke(rng)
+        path.write_bytes(data)
+        fast = kitml._read_fke_arrow(path)
+        assert fast is not None, (trial, data[:300])
+        with monkeypatch.context() as m:
+            m.setattr(kitml, "_read_fke_arrow", lambda p: None)
+            slow = kitml.read_fke(path)
+        assert fast.shape == slow.shape == (rows, 21, 3) and fast.dtype == slow.dtype
+        np.testing.assert_array_equal(fast.view(np.uint32), slow.view(np.uint32),
+                                      err_msg=f"trial {trial}")
+        assert np.array_equal(kitml.read_fke(path).view(np.uint32), fast.view(np.uint32))
+        assert kitml.count_fke_frames(path) == rows

@@ -50,7 +50,8 @@ def test_parts():
     ids = [f"{i:05d}" for i in range(1, 400)]
     parts = [[i for i in ids if label.in_part(i, (k, 3))] for k in (1, 2, 3)]
     assert sorted(sum(parts, [])) == ids                     # every id in exactly one part
-    assert all(len(p) > 80 for p in parts)                   # and the parts are balanced
+    # balanced: the part of an id is a fixed function of the id, so the counts are exact
+    assert [len(p) for p in parts] == [136, 136, 127]
 
 
 # ----------------------------------------------------------------------- a tiny universe
@@ -178,6 +179,90 @@ def test_labels_equal_the_pipeline_by_hand(universe, reference):
     assert ss[ids[2]].n_frames == LENGTHS[2] + 40 and ss[ids[3]].attrs["amass_fps"] == 120.0
 
 
+# Label quality end to end: synth universe -> match -> label (library), scored per channel
+# against truth/ (the contacts synth built the motions from, per AMASS frame; KIT-ML has the
+# same frame count here, so the timeline is the identity).
+SCORED_MOTIONS = 12
+# Measured per-channel F1 (LMrot, RMrot, LF, RF) pooled over the 12 motions (seed 0). The
+# inputs are fixed, so these are exact numbers for this code; F1_MARGIN, 5e-4, is about two
+# frames of ~3700-4000 contact frames per channel: it absorbs the 4-decimal rounding and a
+# last-bit difference of another numpy build flipping a frame at a threshold, while a
+# one-frame shift moves every channel by >= 1.4e-3 and a heel/toe threshold step by >= 1e-3
+# (both asserted or tried), so a wrong pipeline cannot stay inside it.
+LABEL_F1 = {"humor": [0.9837, 0.9814, 0.9756, 0.9727],
+            "metric": [0.9822, 0.9797, 0.9777, 0.9745]}
+F1_MARGIN = 5e-4
+
+
+@pytest.fixture(scope="module")
+def scored(tmp_path_factory):
+    """A 12-motion synth universe labelled with both presets: shards, truth per id."""
+    root = tmp_path_factory.mktemp("scored")
+    u = root / "u"
+    synth.make_universe(u, n_motions=SCORED_MOTIONS, seed=0, progress=False)
+    recs = match.match_all(u / "kitml", u / "amass", progress=False)
+    out = {}
+    for preset in LABEL_F1:
+        label.label_all(recs, u / "kitml", u / "amass", u / "body_models", root / preset,
+                        preset=preset, progress=False, quiet=True, log=lambda m: None)
+        out[preset] = open_shards(root / preset)
+    truth = {i: np.load(u / "truth" / f"{i}.npz")["contacts"].astype(bool)
+             for i in out["humor"].ids}
+    return out, truth
+
+
+def pooled_f1(shards, truth, shift=0, channels=(0, 1, 2, 3)):
+    """(4,) F1 per channel over all motions; ``shift`` moves the labels by that many frames
+    (np.roll), ``channels`` reorders the label columns."""
+    tp, wrong = np.zeros(4), np.zeros(4)
+    for rid, t in truth.items():
+        p = np.roll(shards[rid].contacts.astype(bool), shift, axis=0)[:, list(channels)]
+        assert p.shape == t.shape, rid
+        tp += (p & t).sum(0)
+        wrong += (p != t).sum(0)
+    return 2 * tp / (2 * tp + wrong)
+
+
+@pytest.mark.parametrize("preset", sorted(LABEL_F1))
+def test_labels_score_against_the_synthetic_truth(scored, preset):
+    shards, truth = scored
+    ss = shards[preset]
+    assert ss.ids == sorted(truth) and len(truth) == SCORED_MOTIONS
+    assert ss.config["preset"] == preset
+    want = np.array(LABEL_F1[preset])
+    np.testing.assert_allclose(pooled_f1(ss, truth), want, atol=F1_MARGIN, rtol=0)
+    # Frame alignment: the same labels one frame late or early leave the pinned window on
+    # every channel, so the pin above is what catches a one-frame misalignment.
+    for shift in (1, -1):
+        assert (np.abs(pooled_f1(ss, truth, shift) - want) > 2 * F1_MARGIN).all(), shift
+
+
+def test_label_channels_are_foot_joints_order(scored):
+    """Columns are FOOT_JOINTS = (LMrot, RMrot, LF, RF), in the shard attributes and in the
+    data: scored against the truth, each channel matches its own truth column better than
+    any other (left/right exchanged: F1 ~0.65; heel/toe: ~0.94, heel and toe share the
+    flat-foot phase) by far more than the pinned margin."""
+    from contactprep.skeletons import FOOT_JOINTS, FOOT_MMM_INDICES, MMM_JOINTS
+
+    shards, truth = scored
+    assert FOOT_JOINTS == ("LMrot", "RMrot", "LF", "RF")
+    assert [MMM_JOINTS[i] for i in FOOT_MMM_INDICES] == list(FOOT_JOINTS)
+    ss = shards["humor"]
+    f = S.shard_files(ss.dir)[0]
+    import h5py
+    with h5py.File(f, "r") as h:
+        assert list(h.attrs["foot_joints"]) == list(FOOT_JOINTS)
+        assert list(h.attrs["foot_mmm_indices"]) == list(FOOT_MMM_INDICES) == [14, 19, 15, 20]
+    own = pooled_f1(ss, truth)
+    for perm in ((1, 0, 3, 2), (2, 3, 0, 1), (3, 2, 1, 0)):
+        other = pooled_f1(ss, truth, channels=perm)
+        assert (other < own - 0.02).all(), (perm, other)
+    # and the heights agree with the channels: a planted heel (ankle joint) sits higher
+    # than a planted toe joint
+    h = np.concatenate([ss[i].foot_heights[truth[i].all(1)] for i in truth])
+    assert (np.median(h[:, :2], 0) > np.median(h[:, 2:], 0) + 0.03).all()
+
+
 def test_report_lists_every_id(universe, reference):
     out, _ = reference
     ids = universe["ids"]
@@ -286,42 +371,56 @@ def _alive(pid):
 
 def test_random_kills(universe, reference, tmp_path):
     """SIGKILL at random moments (the whole process group, and the parent alone once its
-    workers run: they must not linger), then rerun: the result equals an uninterrupted run."""
+    workers run: they must not linger), then rerun: the result equals an uninterrupted run.
+
+    Every kill must land: exit status -SIGKILL, after start-up (the run holds label.lock)
+    and before completion (the lock, removed when a run ends, is still there). A group kill
+    that came too late is retried in a fresh folder (at most 5 tries)."""
     ref_out, _ = reference
     rnd = random.Random(5)
     for trial in range(3):
-        out = tmp_path / f"t{trial}"
-        args = [sys.executable, "-m", "contactprep", *label_args(universe, out, "--workers", "2")]
-        proc = subprocess.Popen(args, start_new_session=True, stdout=subprocess.DEVNULL,
-                                stderr=subprocess.DEVNULL)
-        workers = []
-        if trial < 2:  # a full run takes ~1 s here
-            time.sleep(rnd.uniform(0.3, 0.9))
-            with contextlib.suppress(ProcessLookupError):
-                os.killpg(proc.pid, signal.SIGKILL)
+        for attempt in range(5):
+            out = tmp_path / f"t{trial}-{attempt}"
+            args = [sys.executable, "-m", "contactprep",
+                    *label_args(universe, out, "--workers", "2")]
+            proc = subprocess.Popen(args, start_new_session=True, stdout=subprocess.DEVNULL,
+                                    stderr=subprocess.DEVNULL)
+            workers = []
+            deadline = time.monotonic() + 60
+            if trial < 2:  # labelling takes ~1 s here
+                while (not (out / "label.lock").exists() and proc.poll() is None
+                       and time.monotonic() < deadline):
+                    time.sleep(0.002)
+                time.sleep(rnd.uniform(0.0, 0.5))
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(proc.pid, signal.SIGKILL)
+            else:
+                while len(workers) < 2 and time.monotonic() < deadline and proc.poll() is None:
+                    workers = [c for c in _children(proc.pid)
+                               if b"spawn_main" in Path(f"/proc/{c}/cmdline").read_bytes()]
+                    time.sleep(0.02)
+                proc.kill()
+            rc = proc.wait(timeout=30)
+            if rc == -signal.SIGKILL and (out / "label.lock").exists():
+                break
+            assert trial < 2, f"the parent was not killed while its workers ran (rc {rc})"
         else:
-            deadline = time.monotonic() + 30
-            while len(workers) < 2 and time.monotonic() < deadline and proc.poll() is None:
-                workers = [c for c in _children(proc.pid)
-                           if b"spawn_main" in Path(f"/proc/{c}/cmdline").read_bytes()]
-                time.sleep(0.02)
-            proc.kill()
-        proc.wait(timeout=30)
+            pytest.fail(f"trial {trial}: no kill landed while label ran in 5 tries")
         if trial == 2:
             assert len(workers) == 2
             deadline = time.monotonic() + 10
             while any(_alive(w) for w in workers) and time.monotonic() < deadline:
                 time.sleep(0.1)
             assert not any(_alive(w) for w in workers), "workers outlived their parent"
-        if out.exists():  # whatever it left is readable or refused, never wrong
-            try:
-                seen = open_shards(out).ids
-                assert set(seen) <= set(open_shards(ref_out).ids)
-            except S.InputError:
-                pass
+        try:  # whatever it left is readable or refused, never wrong
+            seen = open_shards(out).ids
+            assert set(seen) <= set(open_shards(ref_out).ids)
+        except S.InputError:
+            pass
         s = run_label(universe, out)
         assert shard_bytes(out) == shard_bytes(ref_out), f"trial {trial}: {s}"
         assert_same_data(out, ref_out)
+        assert not (out / "label.lock").exists()
 
 
 def _dies_on_03(m):
