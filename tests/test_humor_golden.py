@@ -2,11 +2,10 @@
 
 The golden vectors (116 sequences, 78,818 frames) are the outputs of HuMoR's unchanged
 ``determine_floor_height_and_contacts`` (davrempe/humor fc6ef84, MIT). They live in the
-repository under ``tests/data/humor_golden/`` (with their attribution);
-``CONTACTPREP_HUMOR_GOLDEN`` points elsewhere.
+repository under ``tests/data/humor_golden/`` (with their attribution); the test reads
+nothing outside the repository.
 """
 import json
-import os
 from pathlib import Path
 
 import numpy as np
@@ -18,22 +17,12 @@ from contactprep.contacts import detect_contacts
 REPO = Path(__file__).resolve().parents[1]
 
 
-def _golden_dir():
-    candidates = [os.environ.get("CONTACTPREP_HUMOR_GOLDEN"),
-                  REPO / "tests" / "data" / "humor_golden",
-                  REPO.parent / "shared" / "reference" / "humor_golden",
-                  REPO / "shared" / "reference" / "humor_golden"]
-    for c in candidates:
-        if c and (Path(c) / "humor_golden.npz").is_file():
-            return Path(c)
-    pytest.fail("HuMoR golden vectors not found: expected humor_golden.{npz,json} in "
-                f"{candidates[1]} or "
-                "$CONTACTPREP_HUMOR_GOLDEN")
+GOLDEN = REPO / "tests" / "data" / "humor_golden"
 
 
 @pytest.fixture(scope="module")
 def golden():
-    d = _golden_dir()
+    d = GOLDEN
     meta = json.loads((d / "humor_golden.json").read_text())
     with np.load(d / "humor_golden.npz", allow_pickle=False) as z:
         arrays = {k: z[k] for k in z.files}

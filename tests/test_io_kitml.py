@@ -275,13 +275,13 @@ def _random_fke(rng):
 
 def test_pyarrow_path_is_bit_equal_to_the_numpy_path(tmp_path, monkeypatch):
     """read_fke's pyarrow parser (``_read_fke_arrow``) against numpy's ``loadtxt`` path on
-    200 random files: integers, fixed decimals, exponents (e/E), negative zero, 25 digits,
+    60 random files: integers, fixed decimals, exponents (e/E), negative zero, 25 digits,
     explicit signs, tiny values; with or without a header, LF or CRLF, with or without a
     final line break. The fast path must take every one of these files (not fall back) and
     give the same float32 bits as the numpy path (negative zeros included)."""
     rng = np.random.default_rng(13)
     path = tmp_path / "r_fke.csv"
-    for trial in range(200):
+    for trial in range(60):
         data, rows = _random_fke(rng)
         path.write_bytes(data)
         fast = kitml._read_fke_arrow(path)

@@ -38,12 +38,20 @@ def walkthrough_commands():
 
 
 def test_readme_states_install_and_test_commands():
+    """The README's install and test commands are the ones .ci/run runs, line for line, in a
+    fresh clone of HEAD (so ignored or untracked files cannot help)."""
     text = README.read_text("utf-8")
-    assert 'pip install -e ".[test]" torch==2.13.0' in text
-    assert "\n    pytest\n" in text
-    assert "\n    contactprep demo\n" in text
-    ci = (README.parent / ".ci" / "run").read_text("utf-8")
-    assert 'pip install -e ".[test]" torch==2.13.0' in ci and "\npytest" in ci
+    install = ["python3 -m venv .venv && . .venv/bin/activate",
+               'pip install -e ".[test]" torch==2.13.0']
+    assert "\n".join(f"    {ln}" for ln in install + ["contactprep demo"]) in text
+    assert "\nRun the tests (same install):\n\n    pytest\n" in text
+    assert "pytest --allow-skips" in text
+    ci = (README.parent / ".ci" / "run").read_text("utf-8").splitlines()
+    commands = [ln for ln in ci if ln.strip() and not ln.lstrip().startswith("#")]
+    assert commands[-3:] == install + ["pytest"], commands
+    clone = next(i for i, ln in enumerate(commands) if ln.startswith("git clone "))
+    assert clone < commands.index(install[0])  # installed and tested in the clone
+    assert any(ln.startswith('cd "$work/') for ln in commands[clone:])
 
 
 def test_walkthrough_runs_in_order(tmp_path, monkeypatch):
