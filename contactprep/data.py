@@ -165,6 +165,25 @@ def channel_mean_bce(items: list[MotionItem]) -> float:
     return float((-(p * p.log() + (1 - p) * (1 - p).log())).mean())
 
 
+def text_constant_bce(items: list[MotionItem]) -> float:
+    """BCE (nats, mean over the 4 channels and every frame) of predicting, for each motion,
+    the contact channels' frame means over the ``items`` with the same first description
+    (the one validation reads): the best a contact head can do knowing only the text, with
+    no sense of timing. Never above ``channel_mean_bce`` (which ignores the text too)."""
+    if not items:
+        return math.nan
+    groups: dict[str, list[torch.Tensor]] = {}
+    for it in items:
+        groups.setdefault(it.texts[0], []).append(it.contacts)
+    total, frames = 0.0, 0
+    for contacts in groups.values():
+        c = torch.cat(contacts).double()
+        p = c.mean(0).clamp(1e-6, 1 - 1e-6)
+        total += float((-(p * p.log() + (1 - p) * (1 - p).log())).mean()) * c.shape[0]
+        frames += c.shape[0]
+    return total / frames
+
+
 class MotionDataset(torch.utils.data.Dataset):
     """Normalised motions. Index with ``i`` (first description) or ``(i, u)`` (description
     ``u % n_texts``: the sampler's seeded random pick). Items are dicts: id, feats (T, 64)
@@ -300,6 +319,6 @@ def padding_share(lengths_per_batch) -> float:
 
 
 __all__ = ["MotionItem", "MotionData", "load_motions", "record_split", "feature_stats",
-           "channel_mean_bce",
+           "channel_mean_bce", "text_constant_bce",
            "MotionDataset", "BucketBatchSampler", "Collate", "to_device", "padding_share",
            "MIN_FRAMES", "MAX_FRAMES", "FPS"]

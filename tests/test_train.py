@@ -438,18 +438,80 @@ def test_cli_train_from_a_shard_folder(records, text_dir, tmp_path):
 
 
 # ---------------------------------------------------------------------------- it learns
+def _frame_f1(model, items, branch):
+    """(4,) F1 per channel, pooled over ``items``, of the contact head's frames (logit > 0):
+    ``"motion"`` decodes each motion's own latent mean (timing known), ``"text"`` its first
+    description's (timing only from what the text implies)."""
+    tp, wrong = torch.zeros(4), torch.zeros(4)
+    model.eval()
+    with torch.no_grad():
+        for it in items:
+            n = it.n_frames
+            if branch == "motion":
+                feats = ((it.feats - model.feature_mean) / model.feature_std)[None]
+                mask = torch.ones(1, n, dtype=torch.bool)
+                logits = model.decode(model.encode_motion(feats, mask)[0], mask)[1][0]
+            else:
+                logits = model.sample([it.texts[0]], [n], mean=True)[1][0]
+            pred, truth = logits > 0, it.contacts.bool()
+            tp += (pred & truth).sum(0)
+            wrong += (pred != truth).sum(0)
+    return 2 * tp / (2 * tp + wrong)
+
+
 def test_it_learns(text_dir, tmp_path):
+    """Recon falls, and the contact head learns timing, not just rates.
+
+    Recon: 0.607x its first validation value on both branches (measured; at this contact
+    weight the head shares the small decoder), asserted below 0.7x.
+
+    The bars: predicting each channel's mean (``channel_mean_bce``, 0.653 nats here) and,
+    stronger, each motion kind's own channel means (``text_constant_bce``, 0.509: a
+    standing motion is always in contact, so a head that only reads the text already beats
+    the first bar by 0.144 without any sense of timing). Both branches must beat the second
+    bar by 0.1 nats (measured 0.164 text, 0.232 motion). On the walking validation motions
+    (forwards and backwards) the frame-level F1 must reach 0.95 on every channel (measured
+    1.0); a timing-free constant scores at most 2p / (1 + p) (all frames in contact) = 0.55-0.77.
+
+    The contact weight is explicit (1.0), not the trainer's default: at 0.1 this tiny model
+    stays near the second bar (0.485 vs 0.509) and at 1e-6 it does not learn contacts."""
     recs = make_records(40, seed=1, min_frames=200,
                         max_frames=320)
-    run(recs, tmp_path / "l", text_dir, epochs=100, batch_size=8, lr=1e-3,
+    s = run(recs, tmp_path / "l", text_dir, epochs=100, batch_size=8, lr=1e-3, contact_weight=1.0,
             model_config={**TINY, "latent_dim": 48, "ff_size": 96, "dropout": 0.0}, log_every=1000)
     val = read_metrics(tmp_path / "l" / "metrics.jsonl", "val")
     first, last = val[0], val[-1]
-    assert last["recon_text"] < 0.5 * first["recon_text"]
-    assert last["recon_motion"] < 0.5 * first["recon_motion"]
-    # BCE below predicting each channel's mean (its entropy) on the val set.
-    entropy = D.channel_mean_bce(D.load_motions(recs, manifest={}).splits["val"])
-    assert last["bce_text"] < entropy and last["bce_motion"] < entropy
+    print(f"\nrecon ratios: text {last['recon_text'] / first['recon_text']:.3f}, motion "
+          f"{last['recon_motion'] / first['recon_motion']:.3f}; bce text {last['bce_text']:.3f} "
+          f"motion {last['bce_motion']:.3f}")
+    assert last["recon_text"] < 0.7 * first["recon_text"]
+    assert last["recon_motion"] < 0.7 * first["recon_motion"]
+    items = D.load_motions(recs, manifest={}).splits["val"]
+    mean_bar, text_bar = D.channel_mean_bce(items), D.text_constant_bce(items)
+    assert text_bar < mean_bar - 0.1
+    assert last["bce_text"] < text_bar - 0.1 and last["bce_motion"] < text_bar - 0.1
+    walking = [it for it in items if it.texts[0] in (TEXTS["walk"][0], TEXTS["back"][0])]
+    assert len(walking) == 4
+    rate = torch.cat([it.contacts for it in walking]).mean(0)
+    assert (2 * rate / (1 + rate) < 0.8).all()         # the best a constant can do
+    for branch in ("motion", "text"):
+        f1 = _frame_f1(s["model"], walking, branch)
+        assert (f1 >= 0.95).all(), (branch, f1)
+
+
+def test_text_constant_bce_is_the_per_text_entropy():
+    # Text "a": channel means 1/2, 1, 0, 1/2 over 4 frames; text "b": 1, 1, 1, 1/4.
+    a = torch.tensor([[1, 1, 0, 1], [0, 1, 0, 0]], dtype=torch.float32)
+    a2 = torch.tensor([[1, 1, 0, 0], [0, 1, 0, 1]], dtype=torch.float32)
+    b = torch.tensor([[1, 1, 1, 0], [1, 1, 1, 0], [1, 1, 1, 1], [1, 1, 1, 0]], dtype=torch.float32)
+    items = [D.MotionItem("1", "val", torch.zeros(2, 64), a, ["a", "x"]),
+             D.MotionItem("2", "val", torch.zeros(4, 64), b, ["b"]),
+             D.MotionItem("3", "val", torch.zeros(2, 64), a2, ["a"])]
+    h = lambda p: -(p * math.log(p) + (1 - p) * math.log(1 - p))  # noqa: E731
+    want = (4 * (2 * h(0.5)) / 4 + 4 * h(0.25) / 4) / 8  # 4 frames of each text
+    assert D.text_constant_bce(items) == pytest.approx(want, abs=1e-5)
+    assert D.text_constant_bce(items) < D.channel_mean_bce(items)
+    assert math.isnan(D.text_constant_bce([]))
 
 
 def test_it_learns_on_synth_shards(tmp_path):
