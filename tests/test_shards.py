@@ -9,6 +9,8 @@ import time
 import zlib
 
 import h5py
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -134,7 +136,10 @@ def test_deterministic_bytes(tmp_path, records):
     assert (a / "index.json").read_bytes() == (b / "index.json").read_bytes()
 
 
-def test_index_of_4000_ids_opens_fast(tmp_path):
+def test_index_of_4000_ids_opens_without_reading_shards(tmp_path, monkeypatch):
+    """Opening a 4000-id folder reads index.json only: ids and splits open no shard file,
+    and reading a record opens just its own shard (once). (How long that takes is a
+    benchmark's business, not a test's.)"""
     rng = np.random.default_rng(1)
     recs = [make_record(i, 2, rng) for i in range(4000)]
     entries = {}
@@ -142,15 +147,16 @@ def test_index_of_4000_ids_opens_fast(tmp_path):
         name = f"shard-{s // 1000:05d}.h5"
         entries[name] = S.write_shard_file(tmp_path / name, recs[s:s + 1000], CONFIG)
     S.write_index(tmp_path, CONFIG, entries)
-    t0 = time.perf_counter()
+    opened = []
+    real = S._open_h5
+    monkeypatch.setattr(S, "_open_h5", lambda path: opened.append(Path(path).name) or real(path))
     ss = open_shards(tmp_path)
     ids, train = ss.ids, ss.split("train")
+    assert len(ids) == 4000 and len(train) == 1000 and opened == []
     first, last = ss["00000"], ss["03999"]
-    elapsed = time.perf_counter() - t0
-    assert len(ids) == 4000 and len(train) == 1000
     np.testing.assert_array_equal(last.mmm_joints, recs[3999].mmm_joints)
-    assert first.id == "00000"
-    assert elapsed < 1.0, f"opening a 4000-id index took {elapsed:.2f} s"
+    assert first.id == "00000" and ss["00001"].id == "00001"
+    assert opened == ["shard-00000.h5", "shard-00003.h5"]
 
 
 def test_truncated_and_corrupt_shards(tmp_path, records):
