@@ -342,6 +342,25 @@ def test_metric_preset_on_a_hand_built_trajectory():
     np.testing.assert_array_equal(c.foot_heights, j[:, [7, 8, 10, 11], 2].astype(np.float32))
 
 
+def test_metric_floor_leaves_dbscan_noise_out_unless_no_cluster_exists():
+    """At 1 fps: RF rests at z = 0.03 all along (a DBSCAN cluster), LF rests for just two
+    frames at z = -0.05 (noise: fewer than 3 samples) and moves 1 m per frame otherwise.
+    The metric floor is the cluster's 0.03; HuMoR's loop (floor_use_noise) takes the noise's
+    -0.05; with no cluster at all (RF moving too) the noise is all there is."""
+    t = 12
+    j = np.zeros((t, 22, 3))
+    j[:, :, 2] = 1.0
+    x = np.arange(t, dtype=float)
+    x[6:] -= 1.0                                   # LF still between frames 5 and 6
+    j[:, 10, 0], j[:, 10, 2] = x, -0.05
+    j[:, 11] = (0.0, -0.2, 0.03)
+    c = detect_contacts(j, 1.0, preset="metric")
+    assert (c.floor_height, c.n_static) == (0.03, t + 2)
+    assert detect_contacts(j, 1.0, preset="metric", floor_use_noise=True).floor_height == -0.05
+    j[:, 11, 0] = 2.0 * np.arange(t)              # RF moves: no cluster left
+    assert detect_contacts(j, 1.0, preset="metric").floor_height == -0.05
+
+
 # ------------------------------------------------------------------ accuracy and rate
 
 

@@ -102,3 +102,16 @@ def test_walkthrough_runs_in_order(tmp_path, monkeypatch):
 def test_every_stage_has_help(stage):
     result = CliRunner().invoke(main, [stage, "--help"])
     assert result.exit_code == 0 and "Usage: " in result.output and "--help" in result.output
+
+
+def test_readme_reliability_block_is_the_printed_summary_format():
+    """README.md quotes the reliability summary between conftest's markers, in the layout
+    ReliabilityLog.lines() prints (conftest compares the two at the end of every run in which
+    all reliability tests ran and passed, and fails on a difference)."""
+    import conftest
+
+    block = conftest.readme_block(README.read_text("utf-8"))
+    assert [ln.split(":")[0] for ln in block] == ["inputs tried", "faults survived",
+                                                  "other checks passed", "items lost"]
+    assert block[-1].startswith("items lost: 0 of ")
+    assert "no reliability tests ran" in conftest.ReliabilityLog().lines()[0]
