@@ -294,3 +294,37 @@ def test_pyarrow_path_is_bit_equal_to_the_numpy_path(tmp_path, monkeypatch):
                                       err_msg=f"trial {trial}")
         assert np.array_equal(kitml.read_fke(path).view(np.uint32), fast.view(np.uint32))
         assert kitml.count_fke_frames(path) == rows
+
+
+def test_both_paths_round_through_float64_like_loadtxt(tmp_path, monkeypatch):
+    """Cells just above a float32 rounding midpoint, closer to it than half a float64 ulp:
+    parsed to float64 they land on the midpoint, which rounds to even in float32 (what the
+    numpy path, loadtxt + astype, gives); parsed straight to float32 they would round up.
+    Both paths must give the loadtxt bits."""
+    from decimal import Decimal, getcontext
+
+    getcontext().prec = 60
+    cells = []
+    for lo in np.float32([1.0, 3.0, 1000.0, -250.0, 0.1, 7e5]):
+        hi = np.nextafter(lo, np.float32(np.inf) if lo > 0 else np.float32(-np.inf))
+        mid = (Decimal(float(lo)) + Decimal(float(hi))) / 2
+        tiny = abs(mid) * Decimal(2) ** -60
+        cells.append((format(mid + (tiny if lo > 0 else -tiny), "f"), lo))
+    row = [c for c, _ in cells] * (63 // len(cells)) + [cells[0][0]] * (63 % len(cells))
+    path = tmp_path / "m_fke.csv"
+    path.write_text(kitml.FKE_HEADER + "\n" + "\n".join(f"{i}," + ",".join(row) for i in range(2))
+                    + "\n", encoding="utf-8")
+    fast = kitml._read_fke_arrow(path)
+    assert fast is not None
+    monkeypatch.setattr(kitml, "_read_fke_arrow", lambda p: None)
+    slow = kitml.read_fke(path)
+    want = np.array([float(c) for c in row], dtype=np.float64).astype(np.float32)
+    np.testing.assert_array_equal(slow.reshape(2, 63)[0].view(np.uint32), want.view(np.uint32))
+    np.testing.assert_array_equal(fast.view(np.uint32), slow.view(np.uint32))
+    # the cells really are double-rounding cases: the correctly rounded float32 of each
+    # decimal is the neighbour away from lo (it lies beyond the midpoint), and for the lo
+    # with an even mantissa (1, 3, 1000, ...) float64-then-float32 gives lo instead
+    his = [np.nextafter(lo, np.float32(np.inf) if lo > 0 else np.float32(-np.inf))
+           for _, lo in cells]
+    twice = np.array([float(c) for c, _ in cells]).astype(np.float32)
+    assert (twice != np.array(his, np.float32)).sum() >= 3
