@@ -78,7 +78,8 @@ def test_float32_promotion_would_fail(golden):
 
 
 # ------------------------------------------------------------------------------------------
-# DESIGN.md §3 restated with sklearn's DBSCAN and np.median, loop for loop, as a second oracle
+# HuMoR's rule (contactprep.contacts' module docstring) restated with sklearn's DBSCAN and
+# np.median, loop for loop, as a second oracle
 
 
 def reference_humor(joints, fps):

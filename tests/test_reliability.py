@@ -1,4 +1,4 @@
-"""Reliability and safety (issue 7): every bad input, crash and rerun handled, nothing lost.
+"""Reliability and safety: every bad input, crash and rerun handled, nothing lost.
 
 One synthetic universe (``synth.make_universe``, 6 clean motions) is extended with one extra
 KIT-ML id per bad or odd input (CASES): a corrupt, lying or malformed AMASS file, a broken

@@ -515,7 +515,7 @@ def test_text_constant_bce_is_the_per_text_entropy():
 
 
 def test_it_learns_on_synth_shards(tmp_path):
-    """Issue #4 §7 on the pipeline's own data: synth -> match -> label -> train, the default
+    """Learning on the pipeline's own data: synth -> match -> label -> train, the default
     (MiniLM) text encoder, a 1-layer model, 60 epochs on 1 thread (~45 s in all, 20 s of it
     training).
 
