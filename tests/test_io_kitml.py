@@ -235,3 +235,96 @@ def test_write_motion_replaces_existing(tmp_path):
     np.testing.assert_array_equal(m.joints_mm, new)
     assert m.texts == ["new", "newer"] and m.meta["nb_annotations"] == 2
     assert len(os.listdir(tmp_path)) == 3
+
+
+# --- the pyarrow fast path equals the numpy path ------------------------------------------
+
+def _cell_text(rng, x):
+    """One number in a format real exporters write (the value is only approximately x)."""
+    k = int(rng.integers(9))
+    if k == 0:
+        return str(int(round(x)))                               # integer
+    if k == 1:
+        return f"{x:.{int(rng.integers(1, 7))}f}"                # fixed decimals
+    if k == 2:
+        return f"{x:.{int(rng.integers(1, 17))}e}"               # exponent, lower case
+    if k == 3:
+        return f"{x:.{int(rng.integers(1, 9))}E}"                # exponent, upper case
+    if k == 4:
+        return rng.choice(["-0", "-0.0", "0.0", "-0.000e+00", "0"])  # (negative) zero
+    if k == 5:
+        return repr(float(x))                                   # shortest round trip
+    if k == 6:
+        return f"{x:.25f}"                                      # more digits than float64 has
+    if k == 7:
+        return f"{x * 1e-7:.20g}"                               # tiny, many digits
+    return f"{x:+.3f}" if x >= 0 else f"{x:.3f}"                # explicit sign
+
+
+def _random_fke(rng):
+    rows = int(rng.integers(2, 40))
+    values = rng.normal(0, 800, size=(rows, 63)) * 10.0 ** rng.integers(-3, 4, size=(rows, 63))
+    lines = [",".join([str(i)] + [_cell_text(rng, v) for v in row]) for i, row in enumerate(values)]
+    if rng.random() < 0.5:
+        lines.insert(0, kitml.FKE_HEADER if rng.random() < 0.7 else
+                     "," + ",".join(f"c{i}" for i in range(63)))  # pandas' unnamed index
+    eol = "\r\n" if rng.random() < 0.4 else "\n"
+    text = eol.join(lines) + (eol if rng.random() < 0.6 else "")
+    return text.encode("utf-8"), rows
+
+
+def test_pyarrow_path_is_bit_equal_to_the_numpy_path(tmp_path, monkeypatch):
+    """read_fke's pyarrow parser (``_read_fke_arrow``) against numpy's ``loadtxt`` path on
+    60 random files: integers, fixed decimals, exponents (e/E), negative zero, 25 digits,
+    explicit signs, tiny values; with or without a header, LF or CRLF, with or without a
+    final line break. The fast path must take every one of these files (not fall back) and
+    give the same float32 bits as the numpy path (negative zeros included)."""
+    rng = np.random.default_rng(13)
+    path = tmp_path / "r_fke.csv"
+    for trial in range(60):
+        data, rows = _random_fke(rng)
+        path.write_bytes(data)
+        fast = kitml._read_fke_arrow(path)
+        assert fast is not None, (trial, data[:300])
+        with monkeypatch.context() as m:
+            m.setattr(kitml, "_read_fke_arrow", lambda p: None)
+            slow = kitml.read_fke(path)
+        assert fast.shape == slow.shape == (rows, 21, 3) and fast.dtype == slow.dtype
+        np.testing.assert_array_equal(fast.view(np.uint32), slow.view(np.uint32),
+                                      err_msg=f"trial {trial}")
+        assert np.array_equal(kitml.read_fke(path).view(np.uint32), fast.view(np.uint32))
+        assert kitml.count_fke_frames(path) == rows
+
+
+def test_both_paths_round_through_float64_like_loadtxt(tmp_path, monkeypatch):
+    """Cells just above a float32 rounding midpoint, closer to it than half a float64 ulp:
+    parsed to float64 they land on the midpoint, which rounds to even in float32 (what the
+    numpy path, loadtxt + astype, gives); parsed straight to float32 they would round up.
+    Both paths must give the loadtxt bits."""
+    from decimal import Decimal, getcontext
+
+    getcontext().prec = 60
+    cells = []
+    for lo in np.float32([1.0, 3.0, 1000.0, -250.0, 0.1, 7e5]):
+        hi = np.nextafter(lo, np.float32(np.inf) if lo > 0 else np.float32(-np.inf))
+        mid = (Decimal(float(lo)) + Decimal(float(hi))) / 2
+        tiny = abs(mid) * Decimal(2) ** -60
+        cells.append((format(mid + (tiny if lo > 0 else -tiny), "f"), lo))
+    row = [c for c, _ in cells] * (63 // len(cells)) + [cells[0][0]] * (63 % len(cells))
+    path = tmp_path / "m_fke.csv"
+    path.write_text(kitml.FKE_HEADER + "\n" + "\n".join(f"{i}," + ",".join(row) for i in range(2))
+                    + "\n", encoding="utf-8")
+    fast = kitml._read_fke_arrow(path)
+    assert fast is not None
+    monkeypatch.setattr(kitml, "_read_fke_arrow", lambda p: None)
+    slow = kitml.read_fke(path)
+    want = np.array([float(c) for c in row], dtype=np.float64).astype(np.float32)
+    np.testing.assert_array_equal(slow.reshape(2, 63)[0].view(np.uint32), want.view(np.uint32))
+    np.testing.assert_array_equal(fast.view(np.uint32), slow.view(np.uint32))
+    # the cells really are double-rounding cases: the correctly rounded float32 of each
+    # decimal is the neighbour away from lo (it lies beyond the midpoint), and for the lo
+    # with an even mantissa (1, 3, 1000, ...) float64-then-float32 gives lo instead
+    his = [np.nextafter(lo, np.float32(np.inf) if lo > 0 else np.float32(-np.inf))
+           for _, lo in cells]
+    twice = np.array([float(c) for c, _ in cells]).astype(np.float32)
+    assert (twice != np.array(his, np.float32)).sum() >= 3
