@@ -40,8 +40,9 @@ def _status(out_file):
 def test_help_lists_every_stage_in_order():
     res = CliRunner().invoke(main, ["--help"])
     assert res.exit_code == 0, res.output
-    listed = [ln.split()[0] for ln in res.output.split("Commands")[1].splitlines()[1:] if ln.strip()]
-    assert listed == STAGES
+    stages, other = res.output.split("Commands (run in this order):")[1].split("Other commands:")
+    assert [ln.split()[0] for ln in stages.splitlines() if ln.strip()] == STAGES
+    assert [ln.split()[0] for ln in other.splitlines() if ln.strip()] == ["export"]
 
 
 def test_match_help():

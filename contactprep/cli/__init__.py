@@ -21,7 +21,7 @@ COMMANDS = {
     "demo": ("demo", "Run the whole pipeline on synthetic data, from nothing."),
 }
 
-# Not a stage of the KIT-ML run: named in the group's help text instead of the list.
+# Not a stage of the KIT-ML run: listed apart.
 EXTRA_COMMANDS = {"export": ("export", "Write labels in another dataset's layout.")}
 
 
@@ -40,6 +40,8 @@ class LazyGroup(click.Group):
         # Short help from the table above: listing commands must not import them all.
         with formatter.section("Commands (run in this order)"):
             formatter.write_dl([(name, helptext) for name, (_, helptext) in COMMANDS.items()])
+        with formatter.section("Other commands"):
+            formatter.write_dl([(name, helptext) for name, (_, helptext) in EXTRA_COMMANDS.items()])
 
 
 @click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"]})
