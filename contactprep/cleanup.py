@@ -52,6 +52,8 @@ CONTACT_THRESHOLD = 0.5
 # Fade length when blend_frames is not given: about a quarter second, 3 frames at 12.5 fps,
 # short next to a 0.4-0.7 s stance yet long enough that the fade is not a one-frame step.
 DEFAULT_BLEND_SECONDS = 0.24
+SOFT_THRESHOLD = 0.2
+MAX_DROP = 0.1
 
 # Per leg: MMM indices of hip, knee, ankle, heel, toe, and the FOOT_JOINTS channels of its
 # heel and toe.
@@ -85,6 +87,7 @@ class FootCleanup:
     unreachable: np.ndarray
     segments: tuple
     blend_frames: int
+    pelvis_drop: np.ndarray
 
 
 def contact_segments(prob, threshold=CONTACT_THRESHOLD) -> tuple:
@@ -124,31 +127,56 @@ def reachable_pin(pin, centres, radii, iterations=60):
     return pin
 
 
-def hold_corrections(positions, segments, blend_frames, reach=None) -> tuple[np.ndarray, np.ndarray]:
+def _shoulders(prob, segments, threshold, soft_threshold) -> np.ndarray:
+    """(T,) soft hold weights next to the contact segments: on the frames just outside a
+    segment whose probability stays at or above ``soft_threshold`` (consecutive, from the
+    segment's edge outwards), ``(p - soft_threshold) / (threshold - soft_threshold)``;
+    0 elsewhere. Those frames count in the contact-weighted speed, so they are drawn
+    towards the pin as strongly as the contact head believes in them."""
+    p = np.asarray(prob, dtype=np.float64)
+    T = len(p)
+    out = np.zeros(T)
+    if soft_threshold is None or soft_threshold >= threshold:
+        return out
+    ramp = np.clip((p - soft_threshold) / (threshold - soft_threshold), 0.0, 1.0)
+    for a, b in segments:
+        for frames in (range(a - 1, -1, -1), range(b, T)):
+            for t in frames:
+                if not soft_threshold <= p[t] < threshold:
+                    break
+                out[t] = ramp[t]
+    return out
+
+
+def hold_corrections(positions, segments, blend_frames, reach=None, *, pins=None,
+                     soft=None) -> tuple[np.ndarray, np.ndarray]:
     """Offsets that pin one joint over its contact segments, and how strongly it is held.
 
     ``positions`` (T, 3) raw joint positions; ``segments`` as :func:`contact_segments`;
     ``blend_frames`` >= 0. Returns ``(offsets (T, 3), weights (T,))``, the held position
-    being ``positions + offsets``. Inside a segment that is the segment's per-coordinate
-    median (the pin) and the weight is 1. Within ``blend_frames`` frames before/after a
-    segment the held position is ``w * pin + (1 - w) * raw`` with the raised-cosine weight
-    ``w`` of :func:`_fade`: a foot eases into and out of its pin, so the frames next to a
-    segment barely move. Where the fades of two segments overlap (a gap of at most
-    ``2 * blend_frames`` frames) both pull, their weights scaled down to sum to 1 if they
-    exceed it. Elsewhere the offset and weight are 0.
+    being ``positions + offsets``. Inside a segment that is the segment's pin and the
+    weight is 1; the pin is ``pins[i]`` ((3,) per segment) when given, else the segment's
+    per-coordinate median. Within ``blend_frames`` frames before/after a segment the held
+    position is ``w * pin + (1 - w) * raw`` with the raised-cosine weight ``w`` of
+    :func:`_fade`, raised to ``soft[t]`` ((T,) in [0, 1], e.g. :func:`_shoulders`) where
+    that is larger: a foot eases into and out of its pin. Where the weights of two segments
+    overlap both pull, scaled down to sum to 1 if they exceed it. Elsewhere the offset and
+    weight are 0.
 
     ``reach``: None, or ``(centres (T, 3), radii (T,))``: the joint can only be within
     ``radii[t]`` of ``centres[t]`` on frame t (the hip's reach, carried to this joint); each
     pin is then moved in the ground plane, as little as it takes, to where every frame of
-    its segment reaches it (:func:`reachable_pin`), so a pin is not held where the leg
-    would have to stretch.
+    its segment reaches it (:func:`reachable_pin`).
     """
     pos = np.asarray(positions, dtype=np.float64)
     T = len(pos)
-    pins = [np.median(pos[a:b], axis=0) for a, b in segments]
+    if pins is None:
+        pins = [np.median(pos[a:b], axis=0) for a, b in segments]
+    pins = [np.asarray(pin, dtype=np.float64) for pin in pins]
     if reach is not None:
         pins = [reachable_pin(pin, reach[0][a:b], reach[1][a:b])
                 for pin, (a, b) in zip(pins, segments)]
+    soft = np.zeros(T) if soft is None else np.asarray(soft, dtype=np.float64)
     pull = np.zeros((T, 3))   # sum of w * pin over the segments that reach a frame
     w = np.zeros(T)
     fade = _fade(blend_frames)
@@ -156,16 +184,21 @@ def hold_corrections(positions, segments, blend_frames, reach=None) -> tuple[np.
         pull[a:b] = pin
         w[a:b] = 1.0
     free = w < 1.0  # fades never weaken a frame that a segment holds
-    for (a, b), pin in zip(segments, pins):
+    bounds = [0] + [x for seg in segments for x in seg] + [T]
+    for i, ((a, b), pin) in enumerate(zip(segments, pins)):
+        # A segment's own pull reaches no further than the next segment's edge.
+        lo_lim, hi_lim = bounds[2 * i], bounds[2 * i + 3]
+        ws = np.zeros(T)
         n = min(blend_frames, a)            # before: frame a-1 gets fade[0]
-        before = fade[:n][::-1]
+        ws[a - n:a] = fade[:n][::-1]
         n_after = min(blend_frames, T - b)  # after: frame b gets fade[0]
-        after = fade[:n_after]
-        for lo, ws in ((a - n, before), (b, after)):
-            keep = free[lo:lo + len(ws)]
-            idx = np.arange(lo, lo + len(ws))[keep]
-            pull[idx] += ws[keep, None] * pin
-            w[idx] += ws[keep]
+        ws[b:b + n_after] = fade[:n_after]
+        side = np.zeros(T, dtype=bool)
+        side[lo_lim:a] = True
+        side[b:hi_lim] = True
+        ws = np.where(side, np.maximum(ws, soft), ws) * free
+        pull += ws[:, None] * pin
+        w += ws
     over = w > 1.0
     pull[over] /= w[over, None]
     w[over] = 1.0
@@ -295,8 +328,105 @@ def _check(joints, contact_prob, blend_frames, fps):
     return j, p, int(blend_frames)
 
 
+def foot_pins(heel, toe, heel_segments, toe_segments, reach=None) -> tuple[list, list]:
+    """One consistent placement per foot: heel and toe pins that a rigid foot can meet.
+
+    ``heel``, ``toe`` (T, 3) raw positions; ``*_segments`` as :func:`contact_segments`.
+    Returns ``(heel_pins, toe_pins)``, lists of (3,) per segment. Each pin starts at its
+    segment's per-coordinate median. Where a heel and a toe segment share frames (the foot
+    flat), the two medians come from different frames and need not be a foot's length
+    apart, so both joints could not be met at once; the pair is then replaced by the
+    nearest pair (least squares) whose offset toe - heel is the raw foot's own over the
+    shared frames (its per-coordinate median there), and both are met exactly.
+
+    ``reach``: None, or ``(heel_centres (T, 3), toe_centres (T, 3), radii (T,))``: on frame
+    t the heel (toe) can only be within ``radii[t]`` of ``heel_centres[t]``
+    (``toe_centres[t]``). The pins of one stance (segments of both joints chained by shared
+    frames) are then moved together along the ground, as little as it takes for every
+    frame of the stance to reach them (:func:`reachable_pin`), so the foot keeps its shape.
+    """
+    heel_pins = [np.median(heel[a:b], axis=0) for a, b in heel_segments]
+    toe_pins = [np.median(toe[a:b], axis=0) for a, b in toe_segments]
+    links = []
+    for i, (ha, hb) in enumerate(heel_segments):
+        for k, (ta, tb) in enumerate(toe_segments):
+            lo, hi = max(ha, ta), min(hb, tb)
+            if lo >= hi:
+                continue
+            links.append((i, k))
+            v = np.median(toe[lo:hi] - heel[lo:hi], axis=0)
+            mid = 0.5 * (heel_pins[i] + toe_pins[k])
+            heel_pins[i], toe_pins[k] = mid - 0.5 * v, mid + 0.5 * v
+    if reach is None:
+        return heel_pins, toe_pins
+    # Stances: connected groups of heel ("h", i) and toe ("t", k) segments.
+    group = {("h", i): ("h", i) for i in range(len(heel_segments))}
+    group.update({("t", k): ("t", k) for k in range(len(toe_segments))})
+
+    def root(x):
+        while group[x] != x:
+            x = group[x]
+        return x
+
+    for i, k in links:
+        group[root(("t", k))] = root(("h", i))
+    stances = {}
+    for x in group:
+        stances.setdefault(root(x), []).append(x)
+    heel_centres, toe_centres, radii = reach
+    for members in stances.values():
+        kind, n = members[0]
+        ref = heel_pins[n] if kind == "h" else toe_pins[n]
+        centres, rs = [], []
+        # Every member's frames, carried to the reference pin by the member's pin offset.
+        for kind_m, m in members:
+            a, b = (heel_segments if kind_m == "h" else toe_segments)[m]
+            pin = heel_pins[m] if kind_m == "h" else toe_pins[m]
+            c = (heel_centres if kind_m == "h" else toe_centres)[a:b]
+            centres.append(c - (pin - ref))
+            rs.append(radii[a:b])
+        delta = reachable_pin(ref, np.concatenate(centres), np.concatenate(rs)) - ref
+        for kind_m, m in members:
+            pins = heel_pins if kind_m == "h" else toe_pins
+            pins[m] = pins[m] + delta
+    return heel_pins, toe_pins
+
+
+def drop_to_reach(hip, target, reach) -> np.ndarray:
+    """How far each hip must come straight down to reach its target: (N,) >= 0.
+
+    ``hip``, ``target`` (N, 3), ``reach`` (N,) (thigh + shin). The least ``d`` with
+    ``|hip - (0, d, 0) - target| <= reach``; where the target is farther than ``reach``
+    in the ground plane no drop suffices and the hip's height above the target is given
+    (the drop that comes nearest)."""
+    h = np.hypot(hip[:, 0] - target[:, 0], hip[:, 2] - target[:, 2])
+    v = hip[:, 1] - target[:, 1]
+    return np.maximum(v - np.sqrt(np.maximum(reach ** 2 - h ** 2, 0.0)), 0.0)
+
+
+def smooth_above(x, half_width) -> np.ndarray:
+    """A smooth curve never below ``x``: (T,) -> (T,).
+
+    A running maximum over +-``half_width`` frames, then a raised-cosine average over the
+    same window: every frame's average covers only frames whose running maximum is at
+    least its own value, so the result is >= ``x`` everywhere, and it rises and falls
+    over ``2 * half_width + 1`` frames instead of jumping. Zero where ``x`` is zero
+    for more than ``2 * half_width`` frames around."""
+    x = np.asarray(x, dtype=np.float64)
+    k = int(half_width)
+    if k <= 0 or not x.any():
+        return x.copy()
+    pad = np.pad(x, k, mode="edge")
+    m = np.lib.stride_tricks.sliding_window_view(pad, 2 * k + 1).max(axis=1)
+    kernel = 0.5 * (1.0 + np.cos(np.pi * np.arange(-k, k + 1) / (k + 1)))
+    kernel /= kernel.sum()
+    out = np.convolve(np.pad(m, k, mode="edge"), kernel, mode="valid")
+    return np.maximum(out, x)  # rounding only
+
+
 def clean_feet_details(joints_mm, contact_prob, *, threshold=CONTACT_THRESHOLD,
-                       blend_frames=None, fps=12.5) -> FootCleanup:
+                       blend_frames=None, fps=12.5, soft_threshold=SOFT_THRESHOLD,
+                       max_drop=MAX_DROP) -> FootCleanup:
     """:func:`clean_feet` with everything it decided (see :class:`FootCleanup`).
 
     ``joints_mm`` (T, 21, 3) MMM joints, y up; ``contact_prob`` (T, 4) in FOOT_JOINTS order;
@@ -304,41 +434,85 @@ def clean_feet_details(joints_mm, contact_prob, *, threshold=CONTACT_THRESHOLD,
     """
     j, p, blend = _check(joints_mm, contact_prob, blend_frames, fps)
     raw = j.astype(np.float64)
-    out = raw.copy()
     T = len(raw)
-    weights = np.zeros((T, 4))
-    targets = raw[:, list(FOOT_MMM_INDICES)].copy()
     segments = tuple(contact_segments(p[:, c], threshold) for c in range(4))
-    for leg in LEGS:
-        hip, knee, ankle = (raw[:, leg[k]] for k in ("hip", "knee", "ankle"))
-        # Thigh + shin, a hair short so a pin on the edge counts as reachable.
-        reach = (np.linalg.norm(knee - hip, axis=-1) + np.linalg.norm(ankle - knee, axis=-1)) * (1 - 1e-6)
-        for c, joint in ((leg["heel_channel"], leg["heel"]), (leg["toe_channel"], leg["toe"])):
-            # The foot moves as a whole: joint at the pin puts the ankle at pin + (ankle - joint).
-            centres = hip - (ankle - raw[:, joint])
-            off, weights[:, c] = hold_corrections(raw[:, joint], segments[c], blend, (centres, reach))
-            targets[:, c] += off
-    unreachable = np.zeros((T, 2), dtype=bool)
+    soft = [_shoulders(p[:, c], segments[c], threshold, soft_threshold) for c in range(4)]
+    hips = np.stack([raw[:, leg["hip"]] for leg in LEGS], axis=1)           # (T, 2, 3)
+    # Thigh + shin, a hair short so a pin on the edge counts as reachable.
+    reach = np.stack([(np.linalg.norm(raw[:, leg["knee"]] - raw[:, leg["hip"]], axis=-1)
+                       + np.linalg.norm(raw[:, leg["ankle"]] - raw[:, leg["knee"]], axis=-1))
+                      for leg in LEGS], axis=1) * (1 - 1e-6)                 # (T, 2)
+    pins = [None] * 4
     for side, leg in enumerate(LEGS):
         hc, tc = leg["heel_channel"], leg["toe_channel"]
-        f = np.flatnonzero((weights[:, hc] > 0) | (weights[:, tc] > 0))
-        if not len(f):
+        # The foot moves as a whole: a joint at its pin puts the ankle at
+        # pin + (ankle - joint), which the hip reaches within thigh + shin.
+        centres = [hips[:, side] - (raw[:, leg["ankle"]] - raw[:, leg[k]]) for k in ("heel", "toe")]
+        pins[hc], pins[tc] = foot_pins(raw[:, leg["heel"]], raw[:, leg["toe"]], segments[hc],
+                                       segments[tc], (*centres, reach[:, side]))
+    cap = np.inf if max_drop is None else max_drop * np.median(reach)
+    half = max(blend, 1)
+
+    def place():
+        """Targets, weights and the rigidly placed feet."""
+        weights = np.zeros((T, 4))
+        targets = raw[:, list(FOOT_MMM_INDICES)].copy()
+        for leg in LEGS:
+            for c, joint in ((leg["heel_channel"], leg["heel"]), (leg["toe_channel"], leg["toe"])):
+                off, weights[:, c] = hold_corrections(raw[:, joint], segments[c], blend,
+                                                      pins=pins[c], soft=soft[c])
+                targets[:, c] += off
+        feet = []
+        for leg in LEGS:
+            hc, tc = leg["heel_channel"], leg["toe_channel"]
+            f = np.flatnonzero((weights[:, hc] > 0) | (weights[:, tc] > 0))
+            ankle, heel, toe = (raw[f, leg[k]] for k in ("ankle", "heel", "toe"))
+            # w / (1 - w): a held joint (w = 1) outweighs a fading one without bound, so it
+            # is met exactly; two held joints have consistent pins (foot_pins) and both are.
+            wh, wt = (weights[f, c] / (1.0 - weights[f, c] + 1e-9) for c in (hc, tc))
+            feet.append((f, place_foot(ankle, heel, toe, targets[f, hc], targets[f, tc], wh, wt)))
+        return weights, targets, feet
+
+    def needed(feet):
+        d = np.zeros(T)
+        for side, (f, (ankle_t, _, _)) in enumerate(feet):
+            d[f] = np.maximum(d[f], drop_to_reach(hips[f, side], ankle_t, reach[f, side]))
+        return np.minimum(d, cap)
+
+    # The pelvis comes down (smoothly, never less than needed) so the held feet are in the
+    # legs' reach; what the capped drop still cannot reach moves the pins along the ground,
+    # and a second pass lowers the pelvis for the fades those moved pins changed.
+    weights, targets, feet = place()
+    drop = smooth_above(needed(feet), half)
+    out = raw.copy()
+    upper = [i for i in range(N_MMM) if i not in
+             {leg[k] for leg in LEGS for k in ("knee", "ankle", "heel", "toe")}]
+    out[:, upper] -= drop[:, None, None] * _UP
+    unreachable = np.zeros((T, 2), dtype=bool)
+    for side, (leg, (f, (ankle_t, heel_t, toe_t))) in enumerate(zip(LEGS, feet)):
+        # Legs are re-solved where a foot is held or the hips came down; a lowered hip
+        # over a free foot keeps the raw ankle.
+        g = np.union1d(f, np.flatnonzero(drop > 0))
+        if not len(g):
             continue
-        hip, knee, ankle, heel, toe = (raw[f, leg[k]] for k in ("hip", "knee", "ankle", "heel", "toe"))
-        ankle_t, heel_t, toe_t = place_foot(ankle, heel, toe, targets[f, hc], targets[f, tc],
-                                            weights[f, hc], weights[f, tc])
+        hip, knee, ankle, heel, toe = (raw[g, leg[k]] for k in ("hip", "knee", "ankle", "heel", "toe"))
+        a_t, h_t, t_t = ankle.copy(), heel.copy(), toe.copy()
+        at = np.searchsorted(g, f)
+        a_t[at], h_t[at], t_t[at] = ankle_t, heel_t, toe_t
+        new_hip = hip - drop[g, None] * _UP
         # A straight raw leg gives no bending plane: bend the knee towards the toes.
-        new_knee, new_ankle, unreachable[f, side] = two_bone_ik(hip, knee, ankle, ankle_t,
-                                                                pole_hint=toe - heel)
-        shift = new_ankle - ankle_t  # zero where reachable; else the foot follows the ankle
-        out[f, leg["knee"]] = new_knee
-        out[f, leg["ankle"]] = new_ankle
-        out[f, leg["heel"]] = heel_t + shift
-        out[f, leg["toe"]] = toe_t + shift
+        down = drop[g, None] * _UP  # the raw leg lowered with its hip: same lengths and pole
+        new_knee, new_ankle, unreachable[g, side] = two_bone_ik(new_hip, knee - down, ankle - down,
+                                                                a_t, pole_hint=toe - heel)
+        shift = new_ankle - a_t  # zero where reachable; else the foot follows the ankle
+        out[g, leg["knee"]] = new_knee
+        out[g, leg["ankle"]] = new_ankle
+        out[g, leg["heel"]] = h_t + shift
+        out[g, leg["toe"]] = t_t + shift
     # float32 -> float64 -> float32 is exact, so untouched joints come back bit for bit.
     cleaned = out.astype(j.dtype, copy=False)
     return FootCleanup(joints=cleaned, weights=weights, targets=targets, unreachable=unreachable,
-                       segments=segments, blend_frames=blend)
+                       segments=segments, blend_frames=blend, pelvis_drop=drop)
 
 
 def clean_feet(joints_mm, contact_prob, *, threshold=CONTACT_THRESHOLD, blend_frames=None,

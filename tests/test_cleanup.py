@@ -185,7 +185,12 @@ def test_unreachable_pin_extends_the_leg_towards_it_without_nan():
     assert np.isfinite(out).all()
     far = res.unreachable[:, 0]
     assert far[5:25].sum() >= 5 and not far[5:25].all() and not res.unreachable[:, 1].any()
-    hip, knee, ankle = j[far, 11], out[far, 12], out[far, 13]
+    # The pelvis came down as far as allowed (MAX_DROP of the leg) and still fell short.
+    cap = cleanup.MAX_DROP * np.median(np.linalg.norm(j[:, 12] - j[:, 11], axis=1)
+                                       + np.linalg.norm(j[:, 13] - j[:, 12], axis=1))
+    np.testing.assert_allclose(res.pelvis_drop[far], cap, rtol=1e-3)   # both legs set the cap
+    np.testing.assert_allclose(j[:, 11] - out[:, 11], res.pelvis_drop[:, None] * [0, 1, 0], atol=1e-9)
+    hip, knee, ankle = out[far, 11], out[far, 12], out[far, 13]
     reach = np.linalg.norm(j[far, 12] - hip, axis=1) + np.linalg.norm(j[far, 13] - j[far, 12], axis=1)
     np.testing.assert_allclose(np.linalg.norm(ankle - hip, axis=1), reach, rtol=1e-9)  # straight
     np.testing.assert_allclose(np.cross(knee - hip, ankle - hip), 0, atol=1e-6)
