@@ -239,11 +239,14 @@ def _rotate_between(u0, u1, v):
     return out
 
 
-def place_foot(ankle, heel, toe, heel_target, toe_target, heel_weight, toe_weight):
+def place_foot(ankle, heel, toe, heel_target, toe_target, heel_weight, toe_weight,
+               both_held=None):
     """Move a foot rigidly towards its heel and toe targets, frame by frame.
 
     ``ankle``, ``heel``, ``toe``, ``heel_target``, ``toe_target``: (N, 3); ``heel_weight``,
     ``toe_weight``: (N,) >= 0, not both 0 on a frame. Returns ``(ankle, heel, toe)`` (N, 3).
+    ``both_held`` (N,) in [0, 1] or None: how far the heel-toe distance moves from the raw
+    frame's towards the targets' (1: the targets' spacing, so both are met exactly).
 
     The raw heel-toe distance L is kept: the new heel and toe lie on the line through the
     two targets, their weighted centre at the targets' weighted centre, which minimises
@@ -256,6 +259,11 @@ def place_foot(ankle, heel, toe, heel_target, toe_target, heel_weight, toe_weigh
     wt = np.asarray(toe_weight, dtype=np.float64)[:, None]
     span = toe - heel
     length = np.linalg.norm(span, axis=-1, keepdims=True)
+    if both_held is not None:
+        # Heel and toe both held: the foot takes the targets' own spacing (the pins' raw
+        # foot length), not this frame's, so both are met.
+        s = np.asarray(both_held, dtype=np.float64)[:, None]
+        length = length + s * (np.linalg.norm(toe_target - heel_target, axis=-1, keepdims=True) - length)
     u1 = _unit(toe_target - heel_target, _unit(span, np.broadcast_to(_UP, span.shape)))
     u0 = _unit(span, u1)  # a heel on its toe has no direction: then no rotation
     total = wh + wt
@@ -470,7 +478,11 @@ def clean_feet_details(joints_mm, contact_prob, *, threshold=CONTACT_THRESHOLD,
             # w / (1 - w): a held joint (w = 1) outweighs a fading one without bound, so it
             # is met exactly; two held joints have consistent pins (foot_pins) and both are.
             wh, wt = (weights[f, c] / (1.0 - weights[f, c] + 1e-9) for c in (hc, tc))
-            feet.append((f, place_foot(ankle, heel, toe, targets[f, hc], targets[f, tc], wh, wt)))
+            # Only where both are held: there the targets are two pins of one stance, a raw
+            # foot length apart; fading targets are blends that need not be.
+            both = (weights[f, hc] >= 1.0) & (weights[f, tc] >= 1.0)
+            feet.append((f, place_foot(ankle, heel, toe, targets[f, hc], targets[f, tc], wh, wt,
+                                       both_held=both)))
         return weights, targets, feet
 
     def needed(feet):

@@ -123,7 +123,9 @@ def test_sliding_planted_foot_is_pinned_at_its_median():
 
 def test_swinging_foot_upper_body_and_far_frames_are_untouched():
     j, p = sliding_motion()
-    out = cleanup.clean_feet(j, p, blend_frames=3)
+    res = cleanup.clean_feet_details(j, p, blend_frames=3)
+    out = res.joints
+    assert not res.pelvis_drop.any()                                    # all in reach
     np.testing.assert_array_equal(out[:, RIGHT_LEG], j[:, RIGHT_LEG])   # no contact predicted
     np.testing.assert_array_equal(out[:, UPPER], j[:, UPPER])           # root and hips included
     np.testing.assert_array_equal(out[:5], j[:5])      # before the fade-in (frames 5-7)
@@ -135,8 +137,49 @@ def test_bone_lengths_kept_on_every_frame():
     j, p = sliding_motion()
     rng = np.random.default_rng(3)
     j[:, LEFT_LEG] += rng.normal(0, 4.0, size=(len(j), 4, 3))  # per-frame lengths vary
-    out = cleanup.clean_feet(j, p, blend_frames=3)
-    np.testing.assert_allclose(bone_lengths(out), bone_lengths(j), rtol=1e-9)
+    res = cleanup.clean_feet_details(j, p, blend_frames=3)
+    foot = [MMM_BONES.index(b) for b in ((13, 14), (14, 15), (13, 15))]
+    held = (res.weights[:, 0] >= 1) & (res.weights[:, 2] >= 1)
+    got, want = bone_lengths(res.joints), bone_lengths(j)
+    # Heel and toe both held: the foot takes its pins' spacing, so its bones change a little.
+    np.testing.assert_allclose(got[~held], want[~held], rtol=1e-9)
+    others = [i for i in range(len(MMM_BONES)) if i not in foot]
+    np.testing.assert_allclose(got[:, others], want[:, others], rtol=1e-9)
+    np.testing.assert_allclose(np.median(got, axis=0), np.median(want, axis=0), rtol=0.02)
+
+
+def test_out_of_reach_foot_is_reached_by_lowering_the_pelvis():
+    # The hip walks on 25 mm/frame over a foot held for 14 frames with a nearly straight
+    # leg: no spot on the ground is in reach of every frame unless the hips come down.
+    j, p = sliding_motion(body_step=25.0, slide=0.0)
+    for t in range(len(j)):   # straighten the left leg: knee almost on the hip-ankle line
+        j[t, 12] = 0.5 * (j[t, 11] + j[t, 13]) + [0, 0, 5.0]
+    res = cleanup.clean_feet_details(j, p, blend_frames=3)
+    out = res.joints
+    assert res.pelvis_drop.max() > 0 and not res.unreachable.any()
+    for joint in (14, 15):   # held still at one spot, at its raw height
+        np.testing.assert_allclose(out[8:22, joint], np.broadcast_to(out[8, joint], (14, 3)), atol=1e-6)
+        assert out[8, joint, 1] == pytest.approx(np.median(j[8:22, joint, 1]))
+    # The drop is the least that reaches: on the worst frame the leg is straight.
+    hip = out[:, 11]
+    reach = np.linalg.norm(j[:, 12] - j[:, 11], axis=1) + np.linalg.norm(j[:, 13] - j[:, 12], axis=1)
+    worst = np.argmax(res.pelvis_drop)
+    assert np.linalg.norm(out[worst, 13] - hip[worst]) == pytest.approx(reach[worst], rel=1e-5)
+    need = cleanup.drop_to_reach(j[8:22, 11], out[8:22, 13], reach[8:22] * (1 - 1e-6))
+    assert (res.pelvis_drop[8:22] >= need - 1e-9).all()
+    # Upper body and root move straight down by the drop, ground trajectory unchanged.
+    np.testing.assert_allclose(out[:, UPPER], j[:, UPPER] - res.pelvis_drop[:, None, None] * [0, 1, 0],
+                               atol=1e-9)
+    assert np.abs(np.diff(res.pelvis_drop)).max() < 0.5 * res.pelvis_drop.max()   # no jump
+    np.testing.assert_allclose(bone_lengths(out)[:, :10], bone_lengths(j)[:, :10], rtol=1e-9)
+
+
+def test_smooth_above_never_below_and_zero_far_away():
+    x = np.zeros(30)
+    x[10], x[11] = 5.0, 3.0
+    y = cleanup.smooth_above(x, 3)
+    assert (y >= x).all() and y[:4].tolist() == [0.0] * 4 and y[18:].tolist() == [0.0] * 12
+    assert np.abs(np.diff(y)).max() < 5.0
 
 
 def test_knee_stays_in_the_plane_of_hip_raw_knee_and_ankle_target():
@@ -191,7 +234,7 @@ def test_unreachable_pin_extends_the_leg_towards_it_without_nan():
     np.testing.assert_allclose(res.pelvis_drop[far], cap, rtol=1e-3)   # both legs set the cap
     np.testing.assert_allclose(j[:, 11] - out[:, 11], res.pelvis_drop[:, None] * [0, 1, 0], atol=1e-9)
     hip, knee, ankle = out[far, 11], out[far, 12], out[far, 13]
-    reach = np.linalg.norm(j[far, 12] - hip, axis=1) + np.linalg.norm(j[far, 13] - j[far, 12], axis=1)
+    reach = np.linalg.norm(j[far, 12] - j[far, 11], axis=1) + np.linalg.norm(j[far, 13] - j[far, 12], axis=1)
     np.testing.assert_allclose(np.linalg.norm(ankle - hip, axis=1), reach, rtol=1e-9)  # straight
     np.testing.assert_allclose(np.cross(knee - hip, ankle - hip), 0, atol=1e-6)
     target = j[far, 13] + (res.targets[far, 0] - j[far, 14])
