@@ -17,10 +17,15 @@ Printed per kind and overall (means over motions):
 - ``bone``: the largest change of any MMM bone's median length, cleaned vs raw; target <= 2 %;
 - ``APE``: mean joint position error against the motion before the sliding was injected,
   raw and cleaned, and its change; target: no worse than +5 %;
-- ``moved``: mean joint displacement cleaned vs raw (mm), and the root's largest (must be 0).
+- ``moved``: mean joint displacement cleaned vs raw (mm), and the root's largest (only the
+  pelvis drop moves it, straight down).
 
     python benchmarks/clean_feet.py              # 40 motions, a few seconds
     python benchmarks/clean_feet.py --motions 10
+    python benchmarks/clean_feet.py --generated G  # files `contactprep generate --clean-feet --out G` wrote
+
+``--generated``: per generated motion (``NAME.raw_joints.npy`` and ``NAME.contacts.npy``),
+``cws`` and ``bone`` as above, ``moved`` and the pelvis drop (no ground truth, so no APE).
 """
 from __future__ import annotations
 
@@ -110,11 +115,35 @@ def measure(truth, raw, probs):
     }
 
 
+def generated(folder):
+    """cws, bone, moved and pelvis drop of every motion in a ``generate --clean-feet`` folder."""
+    from pathlib import Path
+
+    from contactprep.cleanup import clean_feet_details, contact_weighted_speed
+
+    rows = []
+    for f in sorted(Path(folder).glob("*.raw_joints.npy")):
+        raw = np.load(f).astype(np.float64)
+        probs = np.load(str(f).replace(".raw_joints.npy", ".contacts.npy"))
+        res = clean_feet_details(raw, probs, fps=FPS)
+        clean = res.joints
+        ratio = contact_weighted_speed(clean, probs, FPS).sum() / contact_weighted_speed(raw, probs, FPS).sum()
+        bone = np.abs(median_bones(clean) / median_bones(raw) - 1).max()
+        moved = np.linalg.norm(clean - raw, axis=-1).mean()
+        rows.append((f.name[:-len(".raw_joints.npy")], ratio, bone, moved, res.pelvis_drop.max()))
+        print(f"{rows[-1][0]:<40} cws {ratio:6.3f}  bone {bone:6.2%}  moved {moved:6.1f} mm  "
+              f"drop max {rows[-1][4]:5.1f} mm  p>=0.5 on {np.mean(probs >= 0.5):4.0%} of frames")
+    return rows
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--motions", type=int, default=40)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--generated", help="folder written by generate --clean-feet")
     args = ap.parse_args(argv)
+    if args.generated:
+        return generated(args.generated)
     rows = {k: [] for k in KINDS}
     for i in range(args.motions):
         kind = KINDS[i % len(KINDS)]

@@ -54,6 +54,7 @@ CONTACT_THRESHOLD = 0.5
 DEFAULT_BLEND_SECONDS = 0.24
 SOFT_THRESHOLD = 0.2
 MAX_DROP = 0.1
+HOLD_MARGIN = 1
 
 # Per leg: MMM indices of hip, knee, ankle, heel, toe, and the FOOT_JOINTS channels of its
 # heel and toe.
@@ -149,7 +150,7 @@ def _shoulders(prob, segments, threshold, soft_threshold) -> np.ndarray:
 
 
 def hold_corrections(positions, segments, blend_frames, reach=None, *, pins=None,
-                     soft=None) -> tuple[np.ndarray, np.ndarray]:
+                     soft=None, margin=0) -> tuple[np.ndarray, np.ndarray]:
     """Offsets that pin one joint over its contact segments, and how strongly it is held.
 
     ``positions`` (T, 3) raw joint positions; ``segments`` as :func:`contact_segments`;
@@ -158,7 +159,7 @@ def hold_corrections(positions, segments, blend_frames, reach=None, *, pins=None
     weight is 1; the pin is ``pins[i]`` ((3,) per segment) when given, else the segment's
     per-coordinate median. Within ``blend_frames`` frames before/after a segment the held
     position is ``w * pin + (1 - w) * raw`` with the raised-cosine weight ``w`` of
-    :func:`_fade`, raised to ``soft[t]`` ((T,) in [0, 1], e.g. :func:`_shoulders`) where
+    :func:`_fade` (after ``margin`` frames held at weight 1), raised to ``soft[t]`` ((T,) in [0, 1], e.g. :func:`_shoulders`) where
     that is larger: a foot eases into and out of its pin. Where the weights of two segments
     overlap both pull, scaled down to sum to 1 if they exceed it. Elsewhere the offset and
     weight are 0.
@@ -179,7 +180,7 @@ def hold_corrections(positions, segments, blend_frames, reach=None, *, pins=None
     soft = np.zeros(T) if soft is None else np.asarray(soft, dtype=np.float64)
     pull = np.zeros((T, 3))   # sum of w * pin over the segments that reach a frame
     w = np.zeros(T)
-    fade = _fade(blend_frames)
+    fade = np.concatenate([np.ones(margin), _fade(blend_frames)])
     for (a, b), pin in zip(segments, pins):
         pull[a:b] = pin
         w[a:b] = 1.0
@@ -189,9 +190,9 @@ def hold_corrections(positions, segments, blend_frames, reach=None, *, pins=None
         # A segment's own pull reaches no further than the next segment's edge.
         lo_lim, hi_lim = bounds[2 * i], bounds[2 * i + 3]
         ws = np.zeros(T)
-        n = min(blend_frames, a)            # before: frame a-1 gets fade[0]
+        n = min(len(fade), a)               # before: frame a-1 gets fade[0]
         ws[a - n:a] = fade[:n][::-1]
-        n_after = min(blend_frames, T - b)  # after: frame b gets fade[0]
+        n_after = min(len(fade), T - b)     # after: frame b gets fade[0]
         ws[b:b + n_after] = fade[:n_after]
         side = np.zeros(T, dtype=bool)
         side[lo_lim:a] = True
@@ -434,7 +435,7 @@ def smooth_above(x, half_width) -> np.ndarray:
 
 def clean_feet_details(joints_mm, contact_prob, *, threshold=CONTACT_THRESHOLD,
                        blend_frames=None, fps=12.5, soft_threshold=SOFT_THRESHOLD,
-                       max_drop=MAX_DROP) -> FootCleanup:
+                       max_drop=MAX_DROP, margin=HOLD_MARGIN) -> FootCleanup:
     """:func:`clean_feet` with everything it decided (see :class:`FootCleanup`).
 
     ``joints_mm`` (T, 21, 3) MMM joints, y up; ``contact_prob`` (T, 4) in FOOT_JOINTS order;
@@ -468,7 +469,7 @@ def clean_feet_details(joints_mm, contact_prob, *, threshold=CONTACT_THRESHOLD,
         for leg in LEGS:
             for c, joint in ((leg["heel_channel"], leg["heel"]), (leg["toe_channel"], leg["toe"])):
                 off, weights[:, c] = hold_corrections(raw[:, joint], segments[c], blend,
-                                                      pins=pins[c], soft=soft[c])
+                                                      pins=pins[c], soft=soft[c], margin=margin)
                 targets[:, c] += off
         feet = []
         for leg in LEGS:

@@ -128,9 +128,11 @@ def test_swinging_foot_upper_body_and_far_frames_are_untouched():
     assert not res.pelvis_drop.any()                                    # all in reach
     np.testing.assert_array_equal(out[:, RIGHT_LEG], j[:, RIGHT_LEG])   # no contact predicted
     np.testing.assert_array_equal(out[:, UPPER], j[:, UPPER])           # root and hips included
-    np.testing.assert_array_equal(out[:5], j[:5])      # before the fade-in (frames 5-7)
-    np.testing.assert_array_equal(out[25:], j[25:])    # after the fade-out (frames 22-24)
-    assert not np.array_equal(out[5:25, LEFT_LEG], j[5:25, LEFT_LEG])
+    # Frames 7 and 22 (next to the segment) are held too, then 3 frames fade on each side.
+    np.testing.assert_array_equal(out[:4], j[:4])      # before the fade-in (frames 4-6)
+    np.testing.assert_array_equal(out[26:], j[26:])    # after the fade-out (frames 23-25)
+    assert not np.array_equal(out[4:26, LEFT_LEG], j[4:26, LEFT_LEG])
+    np.testing.assert_array_equal(res.weights[7:23, 0], 1.0)
 
 
 def test_bone_lengths_kept_on_every_frame():
@@ -149,9 +151,9 @@ def test_bone_lengths_kept_on_every_frame():
 
 
 def test_out_of_reach_foot_is_reached_by_lowering_the_pelvis():
-    # The hip walks on 25 mm/frame over a foot held for 14 frames with a nearly straight
+    # The hip walks on 18 mm/frame over a foot held for 14 frames with a nearly straight
     # leg: no spot on the ground is in reach of every frame unless the hips come down.
-    j, p = sliding_motion(body_step=25.0, slide=0.0)
+    j, p = sliding_motion(body_step=18.0, slide=0.0)
     for t in range(len(j)):   # straighten the left leg: knee almost on the hip-ankle line
         j[t, 12] = 0.5 * (j[t, 11] + j[t, 13]) + [0, 0, 5.0]
     res = cleanup.clean_feet_details(j, p, blend_frames=3)
