@@ -14,11 +14,14 @@ Printed per kind and overall (means over motions):
 
 - ``cws``: contact-weighted foot speed, sum_t prob * speed / T over the four foot joints
   (the report's CWV with the predicted probabilities), cleaned / raw; target <= 0.2;
+  ``truth/raw``: the same for the motion before the sliding was injected (its planted feet
+  still count the landing and lift-off frames' speed at 12.5 fps: a floor on what holding
+  only where the leg can reach can give);
 - ``bone``: the largest change of any MMM bone's median length, cleaned vs raw; target <= 2 %;
 - ``APE``: mean joint position error against the motion before the sliding was injected,
   raw and cleaned, and its change; target: no worse than +5 %;
-- ``moved``: mean joint displacement cleaned vs raw (mm), and the root's largest (only the
-  pelvis drop moves it, straight down).
+- ``moved``: mean joint displacement cleaned vs raw (mm), the root's largest (only the
+  pelvis drop moves it, straight down) and ``drop``, the pelvis drop's mean (mm).
 
     python benchmarks/clean_feet.py              # 40 motions, a few seconds
     python benchmarks/clean_feet.py --motions 10
@@ -97,21 +100,24 @@ def median_bones(j):
 
 
 def measure(truth, raw, probs):
-    from contactprep.cleanup import clean_feet, contact_weighted_speed
+    from contactprep.cleanup import clean_feet_details, contact_weighted_speed
 
     t0 = time.perf_counter()
-    clean = clean_feet(raw, probs, fps=FPS)
+    res = clean_feet_details(raw, probs, fps=FPS)
     dt = time.perf_counter() - t0
+    clean = res.joints
     cws_raw = contact_weighted_speed(raw, probs, FPS).sum()
     cws_clean = contact_weighted_speed(clean, probs, FPS).sum()
     ape_raw = np.linalg.norm(raw - truth, axis=-1).mean()
     ape_clean = np.linalg.norm(clean - truth, axis=-1).mean()
     return {
         "cws": cws_clean / cws_raw,
+        "cws_truth": contact_weighted_speed(truth, probs, FPS).sum() / cws_raw,
         "bone": np.abs(median_bones(clean) / median_bones(raw) - 1).max(),
         "ape_raw": ape_raw, "ape_clean": ape_clean, "ape_change": ape_clean / ape_raw - 1,
         "moved": np.linalg.norm(clean - raw, axis=-1).mean(),
         "root": np.abs(clean[:, 0] - raw[:, 0]).max(), "seconds": dt,
+        "drop": res.pelvis_drop.mean(),
     }
 
 
@@ -150,8 +156,9 @@ def main(argv=None):
         rng = np.random.default_rng([args.seed, i])
         truth, contacts = truth_motion(kind, rng)
         rows[kind].append(measure(truth, inject_sliding(truth, contacts, rng), predicted(contacts, rng)))
-    head = (f"{'kind':<15}{'n':>3} {'cws clean/raw':>14} {'bone max':>9} {'APE raw mm':>11} "
-            f"{'APE clean':>10} {'APE chg':>8} {'moved mm':>9} {'root':>5} {'ms':>5}")
+    head = (f"{'kind':<15}{'n':>3} {'cws clean/raw':>14} {'truth/raw':>10} {'bone max':>9} "
+            f"{'APE raw mm':>11} {'APE clean':>10} {'APE chg':>8} {'moved mm':>9} {'root':>5} "
+            f"{'drop':>5} {'ms':>5}")
     print(head)
     print("-" * len(head))
     everything = [r for rs in rows.values() for r in rs]
@@ -160,9 +167,10 @@ def main(argv=None):
             continue
         m = {k: float(np.mean([r[k] for r in rs])) for k in rs[0]}
         worst_bone = max(r["bone"] for r in rs)
-        print(f"{name:<15}{len(rs):>3} {m['cws']:>14.3f} {worst_bone:>8.2%} {m['ape_raw']:>11.1f} "
-              f"{m['ape_clean']:>10.1f} {m['ape_change']:>+8.1%} {m['moved']:>9.1f} "
-              f"{max(r['root'] for r in rs):>5.1f} {1000 * m['seconds']:>5.1f}")
+        print(f"{name:<15}{len(rs):>3} {m['cws']:>14.3f} {m['cws_truth']:>10.3f} {worst_bone:>8.2%} "
+              f"{m['ape_raw']:>11.1f} {m['ape_clean']:>10.1f} {m['ape_change']:>+8.1%} "
+              f"{m['moved']:>9.1f} {max(r['root'] for r in rs):>5.1f} {m['drop']:>5.1f} "
+              f"{1000 * m['seconds']:>5.1f}")
     worst = {"cws": max(r["cws"] for r in everything), "bone": max(r["bone"] for r in everything),
              "ape_change": max(r["ape_change"] for r in everything)}
     print(f"worst motion: cws {worst['cws']:.3f} (target <= 0.2), bone {worst['bone']:.2%} "

@@ -4,38 +4,53 @@ A text-to-motion model predicts, with every motion, the probability that each fo
 touches the floor (FOOT_JOINTS order: left heel, right heel, left toe, right toe). Where
 that probability stays at or above a threshold, the joint should not move; generated feet
 still slide there. :func:`clean_feet` removes the slide on MMM joints alone (no body
-model), by moving the feet and re-solving the legs:
+model), by moving the feet, lowering the pelvis where the legs fall short, and re-solving
+the legs:
 
 1. **Segments.** For each foot channel, every run of consecutive frames with
    ``prob >= threshold`` is a contact segment.
-2. **Pins.** Inside a segment the joint is held at the per-coordinate median of its raw
-   positions over the segment: ground position (x, z) and height (y) alike, the ground
-   position then moved as little as needed for the leg (hips fixed) to reach it on every
-   frame of the segment, where such a place exists. The median,
-   not the first frame, because the first and last frames of a predicted segment are the
-   least certain (a threshold crossing one frame early catches the foot still landing), and
-   because the median halves the largest correction a steady slide needs, so the legs stay
-   in reach and the pose changes least. The height is held as it is, not snapped to y = 0:
-   MMM's heel and toe joints sit a few centimetres above the floor even when planted.
-3. **Blending.** Over ``blend_frames`` frames before and after a segment the joint is
-   drawn towards the pin with a raised-cosine weight (``w * pin + (1 - w) * raw``), so
-   nothing jumps at a segment end, the segment itself is held exactly, and the foot eases
-   in and out of its pin instead of arriving at full swing speed. Between two segments
-   closer than ``2 * blend_frames`` both pins pull (weights summing to at most 1): a short
-   swing between two steps, or a flicker of the prediction.
+2. **Pins, one placement per foot** (:func:`foot_pins`). Each segment's pin starts at the
+   per-coordinate median of the joint's raw positions over it: ground position (x, z) and
+   height (y) alike. The median, not the first frame, because the first and last frames of
+   a predicted segment are the least certain, and because it halves the largest correction
+   a steady slide needs. The height is held as it is, not snapped to y = 0: MMM's heel and
+   toe joints sit a few centimetres above the floor even when planted. Where a heel and a
+   toe segment share frames (foot flat), their pins are made one rigid placement: the
+   nearest pair whose offset toe - heel is the raw foot's own over the shared frames, so a
+   rigid foot meets both. The pins of one stance (heel and toe segments chained by shared
+   frames) are then moved together along the ground, as little as it takes, to where the
+   legs (hips as they are) reach them on every frame, where such a place exists.
+3. **Holding and blending** (:func:`hold_corrections`). A segment's frames, and the frame
+   on each side of it, are held exactly at the pin: the speed of a frame is a central
+   difference over its two neighbours, so a segment's first and last frames are only still
+   if their neighbours are. Over ``blend_frames`` frames further out the joint is drawn
+   towards the pin with a raised-cosine weight (``w * pin + (1 - w) * raw``), raised to
+   ``(p - 0.2) / (threshold - 0.2)`` on frames next to the segment whose probability is in
+   [0.2, threshold) (they count in the contact-weighted speed as much as the head believes
+   in them). Nothing jumps; where two segments' pulls overlap (a short swing, a flicker of
+   the prediction) both pull, weights summing to at most 1.
 4. **Foot.** Heel and toe of one foot are placed together as a rigid body with the raw
-   frame's own foot geometry: their heel-toe distance is kept, the pair is put where it
-   best meets both targets (weighted by how strongly each is held; both held: the error is
-   split, one held: that one is exact), and the ankle follows by the smallest rotation
-   that turns the raw heel->toe direction into the new one.
-5. **Leg.** Analytic two-bone IK moves the knee so the hip reaches the new ankle with the
-   raw frame's own thigh and shin lengths, the knee staying in the plane of hip, ankle and
-   raw knee (the raw knee direction is the pole). An ankle out of reach (beyond thigh +
-   shin, or nearer than their difference) gets the leg fully extended (or folded) towards
-   it, and the whole foot is shifted with the ankle, so the foot's bones keep their lengths.
+   frame's own foot geometry, put where it best meets both targets, a held joint
+   (weight 1) outweighing a fading one without bound so it is met exactly; where both are
+   held the foot takes its pins' spacing, so both are exact. The ankle follows by the
+   smallest rotation that turns the raw heel->toe direction into the new one.
+5. **Pelvis.** Where a placed ankle is farther from its hip than thigh + shin, the root
+   and everything above the legs (hips included) come straight down, rigidly, by the least
+   amount that brings both ankles in reach (:func:`drop_to_reach`), at most ``max_drop``
+   times the legs' median thigh + shin. The drop over time is a running maximum smoothed
+   with a raised cosine (:func:`smooth_above`): never less than needed, no jumps, zero far
+   from where it is needed. The root's ground trajectory (x, z) is never changed.
+6. **Leg.** Analytic two-bone IK moves the knee so the (lowered) hip reaches the new
+   ankle with the raw frame's own thigh and shin lengths, the knee staying in the plane of
+   hip, ankle and raw knee (the raw knee direction is the pole); a leg whose foot is free
+   but whose hip came down keeps its raw ankle and bends more. An ankle still out of reach
+   gets the leg fully extended (or folded) towards it, and the whole foot is shifted with
+   the ankle, so the foot's bones keep their lengths.
 
-Everything above the hips (root included) is never changed, nor is a leg on frames where
-neither of its foot joints is held: those values are copied, bit for bit.
+Every bone keeps its raw length on every frame, except the foot's three (heel-toe,
+ankle-heel, ankle-toe) on frames where heel and toe are both held, which take the pins' raw
+spacing (the median over the stance). Where nothing is held and the pelvis is not lowered,
+every joint is copied, bit for bit.
 
 Units are whatever the joints are in (the toolkit's generated motions: MMM millimetres, y
 up, floor at y = 0, 12.5 fps); y must be up. Pure numpy; imports only ``skeletons``.
@@ -52,8 +67,12 @@ CONTACT_THRESHOLD = 0.5
 # Fade length when blend_frames is not given: about a quarter second, 3 frames at 12.5 fps,
 # short next to a 0.4-0.7 s stance yet long enough that the fade is not a one-frame step.
 DEFAULT_BLEND_SECONDS = 0.24
+# Frames next to a segment with p in [SOFT_THRESHOLD, threshold) are pulled part-way.
 SOFT_THRESHOLD = 0.2
+# The pelvis comes down at most this fraction of thigh + shin (8 cm for a 0.8 m leg): enough
+# for a held foot at heel strike or push-off, small next to a generated motion's own error.
 MAX_DROP = 0.1
+# Frames held on each side of a segment: one, the reach of a central difference.
 HOLD_MARGIN = 1
 
 # Per leg: MMM indices of hip, knee, ankle, heel, toe, and the FOOT_JOINTS channels of its
@@ -80,6 +99,8 @@ class FootCleanup:
     for was out of the leg's reach on that frame, so the leg was extended (or folded) towards
     it and the foot stops short of its pin. ``segments``: per channel, a tuple of
     ``(start, stop)`` frame ranges (stop exclusive). ``blend_frames``: the fade length used.
+    ``pelvis_drop`` (T,) >= 0: how far the root and everything above the legs came straight
+    down on each frame (joint units).
     """
 
     joints: np.ndarray
@@ -442,6 +463,11 @@ def clean_feet_details(joints_mm, contact_prob, *, threshold=CONTACT_THRESHOLD,
     ``blend_frames`` None: ``round(0.24 * fps)``. ValueError names a wrong shape.
     """
     j, p, blend = _check(joints_mm, contact_prob, blend_frames, fps)
+    if int(margin) != margin or margin < 0:
+        raise ValueError(f"margin must be a whole number >= 0, got {margin}")
+    if max_drop is not None and not max_drop >= 0:
+        raise ValueError(f"max_drop must be >= 0 or None, got {max_drop}")
+    margin = int(margin)
     raw = j.astype(np.float64)
     T = len(raw)
     segments = tuple(contact_segments(p[:, c], threshold) for c in range(4))
@@ -529,7 +555,8 @@ def clean_feet_details(joints_mm, contact_prob, *, threshold=CONTACT_THRESHOLD,
 
 
 def clean_feet(joints_mm, contact_prob, *, threshold=CONTACT_THRESHOLD, blend_frames=None,
-               fps=12.5) -> np.ndarray:
+               fps=12.5, soft_threshold=SOFT_THRESHOLD, max_drop=MAX_DROP,
+               margin=HOLD_MARGIN) -> np.ndarray:
     """Pin the feet of a motion where its predicted contacts say so, and re-solve the legs.
 
     joints_mm: (T, 21, 3) MMM joints (generated motions: millimetres, y up, floor y = 0).
@@ -539,16 +566,23 @@ def clean_feet(joints_mm, contact_prob, *, threshold=CONTACT_THRESHOLD, blend_fr
     blend_frames: frames over which a pin fades in before and out after each contact
         segment; None: ``round(0.24 * fps)`` (3 at 12.5 fps). 0: no fade.
     fps: the motion's frame rate; only sets the default ``blend_frames``.
+    soft_threshold: frames next to a segment with ``soft_threshold <= prob < threshold`` are
+        pulled towards its pin with weight ``(prob - soft) / (threshold - soft)`` (0.2);
+        None: not.
+    max_drop: the most the pelvis may come down, as a fraction of the legs' median
+        thigh + shin (0.1); 0: never; None: no limit.
+    margin: frames on each side of a segment held at its pin as well (1: its first and
+        last frames' central-difference speed is 0); 0: only the segment.
 
     Returns (T, 21, 3), same dtype as ``joints_mm`` (float input; integers come back
-    float64). Each foot joint is held at its median raw position over each of its contact
-    segments, the foot is placed rigidly, and the knee and ankle re-solved by two-bone IK
-    with the frame's own bone lengths (see the module docstring). Joints above the hips, and
-    legs with nothing held on a frame, are returned unchanged; with no contact anywhere the
-    result equals the input. Raises ValueError for wrong shapes or non-finite values.
+    float64). Each foot is held at one rigid placement per stance (see the module
+    docstring), the pelvis lowered where the legs could not reach, and the knee and ankle
+    re-solved by two-bone IK with the frame's own bone lengths. With no contact anywhere
+    the result equals the input. Raises ValueError for wrong shapes or non-finite values.
     """
-    return clean_feet_details(joints_mm, contact_prob, threshold=threshold,
-                              blend_frames=blend_frames, fps=fps).joints
+    return clean_feet_details(joints_mm, contact_prob, threshold=threshold, blend_frames=blend_frames,
+                              fps=fps, soft_threshold=soft_threshold, max_drop=max_drop,
+                              margin=margin).joints
 
 
 def foot_speeds(joints_mm, fps=12.5) -> np.ndarray:
@@ -575,5 +609,7 @@ def contact_weighted_speed(joints_mm, contact_prob, fps=12.5) -> np.ndarray:
 
 
 __all__ = ["clean_feet", "clean_feet_details", "FootCleanup", "contact_segments",
-           "hold_corrections", "reachable_pin", "place_foot", "two_bone_ik", "foot_speeds",
-           "contact_weighted_speed", "LEGS", "CONTACT_THRESHOLD", "DEFAULT_BLEND_SECONDS"]
+           "hold_corrections", "reachable_pin", "foot_pins", "drop_to_reach", "smooth_above",
+           "place_foot", "two_bone_ik", "foot_speeds", "contact_weighted_speed", "LEGS",
+           "CONTACT_THRESHOLD", "DEFAULT_BLEND_SECONDS", "SOFT_THRESHOLD", "MAX_DROP",
+           "HOLD_MARGIN"]

@@ -92,6 +92,24 @@ def test_hold_corrections_overlapping_fades_share_the_frame():
     assert not cleanup.hold_corrections(pos, (), 3)[0].any()
 
 
+def test_hold_corrections_margin_and_soft_shoulders():
+    pos = np.stack([np.arange(20) * 5.0, np.zeros(20), np.zeros(20)], axis=1)
+    p = np.zeros(20)
+    p[8:12] = 0.9
+    p[6:8] = [0.3, 0.44]         # shoulder before the segment
+    p[12] = 0.1                  # below the soft threshold: no shoulder after
+    soft = cleanup._shoulders(p, ((8, 12),), 0.5, 0.2)
+    np.testing.assert_allclose(soft[6:8], [(0.3 - 0.2) / 0.3, (0.44 - 0.2) / 0.3])
+    assert not soft[:6].any() and not soft[8:].any()
+    off, w = cleanup.hold_corrections(pos, ((8, 12),), 3, soft=soft, margin=1)
+    fade = 0.5 * (1 + np.cos(np.pi * np.array([1, 2, 3]) / 4))
+    np.testing.assert_allclose(w[7:13], 1.0)                        # margin frames 7 and 12
+    np.testing.assert_allclose(w[4:7], [fade[2], fade[1], max(fade[0], soft[6])])
+    np.testing.assert_allclose(w[13:16], fade)
+    pin = np.median(pos[8:12], axis=0)
+    np.testing.assert_allclose((pos + off)[7:13], np.broadcast_to(pin, (6, 3)))
+
+
 def test_reachable_pin_moves_only_along_the_ground_and_only_when_needed():
     centres = np.array([[0.0, 800.0, 0.0], [300.0, 800.0, 0.0]])
     radii = np.array([820.0, 820.0])
@@ -279,6 +297,10 @@ def test_bad_shapes_raise_naming_the_shape():
         cleanup.clean_feet(np.where(np.arange(10)[:, None, None] == 3, np.nan, j), p)
     with pytest.raises(ValueError, match="blend_frames"):
         cleanup.clean_feet(j, p, blend_frames=-1)
+    with pytest.raises(ValueError, match="margin"):
+        cleanup.clean_feet(j, p, margin=0.5)
+    with pytest.raises(ValueError, match="max_drop"):
+        cleanup.clean_feet(j, p, max_drop=-0.1)
     with pytest.raises(ValueError, match=r"got shape \(10, 3\)"):
         cleanup.contact_weighted_speed(j, p[:, :3])
 
