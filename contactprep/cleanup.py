@@ -8,7 +8,9 @@ model), by moving the feet, lowering the pelvis where the legs fall short, and r
 the legs:
 
 1. **Segments.** For each foot channel, every run of consecutive frames with
-   ``prob >= threshold`` is a contact segment.
+   ``prob >= threshold`` is a contact segment; two runs with only frames at
+   ``prob >= 0.2`` (``soft_threshold``) between them are one (a flicker of the prediction,
+   not a step).
 2. **Pins, one placement per foot** (:func:`foot_pins`). Each segment's pin starts at the
    per-coordinate median of the joint's raw positions over it: ground position (x, z) and
    height (y) alike. The median, not the first frame, because the first and last frames of
@@ -112,13 +114,27 @@ class FootCleanup:
     pelvis_drop: np.ndarray
 
 
-def contact_segments(prob, threshold=CONTACT_THRESHOLD) -> tuple:
+def contact_segments(prob, threshold=CONTACT_THRESHOLD, bridge=None) -> tuple:
     """Runs of contact in one channel: (T,) probabilities -> tuple of (start, stop), stop
-    exclusive, for every maximal run of consecutive frames with ``prob >= threshold``."""
-    on = np.asarray(prob) >= threshold
+    exclusive, for every maximal run of consecutive frames with ``prob >= threshold``.
+
+    ``bridge``: None, or a lower probability: two runs separated only by frames with
+    ``prob >= bridge`` are one run (a dip of the prediction that never says "in the air"
+    is a flicker, not a step)."""
+    p = np.asarray(prob)
+    on = p >= threshold
     edges = np.diff(np.concatenate([[False], on, [False]]).astype(np.int8))
     starts, stops = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
-    return tuple((int(a), int(b)) for a, b in zip(starts, stops))
+    runs = [[int(a), int(b)] for a, b in zip(starts, stops)]
+    if bridge is not None:
+        merged = runs[:1]
+        for a, b in runs[1:]:
+            if (p[merged[-1][1]:a] >= bridge).all():
+                merged[-1][1] = b
+            else:
+                merged.append([a, b])
+        runs = merged
+    return tuple((a, b) for a, b in runs)
 
 
 def _fade(n: int) -> np.ndarray:
@@ -470,7 +486,7 @@ def clean_feet_details(joints_mm, contact_prob, *, threshold=CONTACT_THRESHOLD,
     margin = int(margin)
     raw = j.astype(np.float64)
     T = len(raw)
-    segments = tuple(contact_segments(p[:, c], threshold) for c in range(4))
+    segments = tuple(contact_segments(p[:, c], threshold, soft_threshold) for c in range(4))
     soft = [_shoulders(p[:, c], segments[c], threshold, soft_threshold) for c in range(4)]
     hips = np.stack([raw[:, leg["hip"]] for leg in LEGS], axis=1)           # (T, 2, 3)
     # Thigh + shin, a hair short so a pin on the edge counts as reachable.
@@ -567,8 +583,8 @@ def clean_feet(joints_mm, contact_prob, *, threshold=CONTACT_THRESHOLD, blend_fr
         segment; None: ``round(0.24 * fps)`` (3 at 12.5 fps). 0: no fade.
     fps: the motion's frame rate; only sets the default ``blend_frames``.
     soft_threshold: frames next to a segment with ``soft_threshold <= prob < threshold`` are
-        pulled towards its pin with weight ``(prob - soft) / (threshold - soft)`` (0.2);
-        None: not.
+        pulled towards its pin with weight ``(prob - soft) / (threshold - soft)``, and two
+        segments with only such frames between them are one (0.2); None: neither.
     max_drop: the most the pelvis may come down, as a fraction of the legs' median
         thigh + shin (0.1); 0: never; None: no limit.
     margin: frames on each side of a segment held at its pin as well (1: its first and

@@ -55,6 +55,10 @@ def test_contact_segments_are_maximal_runs_at_or_above_threshold():
     assert cleanup.contact_segments(p) == ((0, 2), (4, 6), (7, 8))
     assert cleanup.contact_segments(p, threshold=0.65) == ((4, 6), (7, 8))
     assert cleanup.contact_segments(np.zeros(5)) == ()
+    # bridged: the dip at frames 2-3 never falls below 0.0, the one at frame 6 falls to 0.2
+    assert cleanup.contact_segments(p, bridge=0.0) == ((0, 8),)
+    assert cleanup.contact_segments(p, bridge=0.3) == ((0, 2), (4, 6), (7, 8))
+    assert cleanup.contact_segments(p, bridge=0.2) == ((0, 2), (4, 8))
 
 
 def test_hold_corrections_pin_to_median_and_ease_in_and_out():
