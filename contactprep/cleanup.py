@@ -34,8 +34,11 @@ the legs:
 4. **Foot.** Heel and toe of one foot are placed together as a rigid body with the raw
    frame's own foot geometry, put where it best meets both targets, a held joint
    (weight 1) outweighing a fading one without bound so it is met exactly; where both are
-   held the foot takes its pins' spacing, so both are exact. The ankle follows by the
-   smallest rotation that turns the raw heel->toe direction into the new one.
+   held the foot takes its pins' spacing, so both are exact. Where one is held the foot
+   turns to point from one target to the other; where both only fade it is moved without
+   turning (two fading targets pulled towards different stances can point anywhere). The
+   ankle follows by the smallest rotation that turns the raw heel->toe direction into the
+   new one.
 5. **Pelvis.** Where a placed ankle is farther from its hip than thigh + shin, the root
    and everything above the legs (hips included) come straight down, rigidly, by the least
    amount that brings both ankles in reach (:func:`drop_to_reach`), at most ``max_drop``
@@ -43,8 +46,9 @@ the legs:
    with a raised cosine (:func:`smooth_above`): never less than needed, no jumps, zero far
    from where it is needed. The root's ground trajectory (x, z) is never changed.
 6. **Leg.** Analytic two-bone IK moves the knee so the (lowered) hip reaches the new
-   ankle with the raw frame's own thigh and shin lengths, the knee staying in the plane of
-   hip, ankle and raw knee (the raw knee direction is the pole); a leg whose foot is free
+   ankle with the raw frame's own thigh and shin lengths, the knee bending the way the raw
+   knee does (its offset from the raw hip-ankle line; towards the toes where the raw leg is
+   nearly straight); a leg whose foot is free
    but whose hip came down keeps its raw ankle and bends more. An ankle still out of reach
    gets the leg fully extended (or folded) towards it, and the whole foot is shifted with
    the ankle, so the foot's bones keep their lengths.
@@ -278,13 +282,15 @@ def _rotate_between(u0, u1, v):
 
 
 def place_foot(ankle, heel, toe, heel_target, toe_target, heel_weight, toe_weight,
-               both_held=None):
+               both_held=None, turn=None):
     """Move a foot rigidly towards its heel and toe targets, frame by frame.
 
     ``ankle``, ``heel``, ``toe``, ``heel_target``, ``toe_target``: (N, 3); ``heel_weight``,
     ``toe_weight``: (N,) >= 0, not both 0 on a frame. Returns ``(ankle, heel, toe)`` (N, 3).
     ``both_held`` (N,) in [0, 1] or None: how far the heel-toe distance moves from the raw
     frame's towards the targets' (1: the targets' spacing, so both are met exactly).
+    ``turn`` (N,) in [0, 1] or None (1): how far the foot turns from the raw heel->toe
+    direction towards the targets' (0: it is only moved, not turned).
 
     The raw heel-toe distance L is kept: the new heel and toe lie on the line through the
     two targets, their weighted centre at the targets' weighted centre, which minimises
@@ -304,6 +310,11 @@ def place_foot(ankle, heel, toe, heel_target, toe_target, heel_weight, toe_weigh
         length = length + s * (np.linalg.norm(toe_target - heel_target, axis=-1, keepdims=True) - length)
     u1 = _unit(toe_target - heel_target, _unit(span, np.broadcast_to(_UP, span.shape)))
     u0 = _unit(span, u1)  # a heel on its toe has no direction: then no rotation
+    if turn is not None:
+        # Only part of the turn: two fading targets pulled towards different stances' pins
+        # can point anywhere, even backwards; the raw direction is then the safer guess.
+        k = np.asarray(turn, dtype=np.float64)[:, None]
+        u1 = _unit(u0 + k * (u1 - u0), u1)
     total = wh + wt
     centre = (wh * heel_target + wt * toe_target) / total
     new_heel = centre - (wt / total) * length * u1
@@ -317,10 +328,12 @@ def two_bone_ik(hip, knee, ankle, target, pole_hint=None):
 
     ``hip``, ``knee``, ``ankle``, ``target``: (N, 3); the bone lengths are the raw frame's
     own ``|knee - hip|`` and ``|ankle - knee|``. ``pole_hint`` (N, 3) or None: a direction
-    the knee bends towards where the raw knee lies on the hip-target line (default: any
+    the knee bends towards where the raw leg is (nearly) straight, mixed in as the raw bend
+    falls under a tenth of the thigh (default: none; a straight leg then bends towards any
     perpendicular). Returns ``(knee (N, 3), ankle (N, 3), unreachable (N,) bool)``.
 
-    The knee stays in the plane of hip, target and raw knee, on the raw knee's side. A
+    The knee bends the way the raw knee does: towards its offset from the raw hip-ankle line,
+    made perpendicular to the new hip-target axis (with the hint's share above). A
     target farther than thigh + shin (or nearer than their difference) is unreachable: the
     leg is then fully extended (folded) along the hip->target direction, so the returned
     ankle is the reachable point nearest the target. Bone lengths hold on every frame.
@@ -340,14 +353,23 @@ def two_bone_ik(hip, knee, ankle, target, pole_hint=None):
     # At full extension or fold the knee is on the axis; say so exactly rather than through
     # sqrt of a rounding error.
     r = np.where((d >= hi) | (d <= lo), 0.0, np.sqrt(np.maximum(l1 ** 2 - x ** 2, 0.0)))
-    # Bending plane: the raw knee's offset from the new hip->target axis; where that is
-    # (nearly) nil, the hint's; else any perpendicular.
-    pole = _any_perpendicular(e)
-    for hint in ([] if pole_hint is None else [np.asarray(pole_hint, dtype=np.float64)]) + [knee - hip]:
-        perp = hint - np.sum(hint * e, axis=-1, keepdims=True) * e
-        ok = np.linalg.norm(perp, axis=-1) > 1e-6 * np.maximum(l1, _EPS)
-        pole = np.where(ok[:, None], perp / np.where(ok, np.linalg.norm(perp, axis=-1), 1.0)[:, None],
-                        pole)
+    # Bending direction: the raw knee's offset from the raw hip->ankle line (not from the new
+    # axis: a nearly straight raw leg's knee - hip, projected off a turned axis, can point
+    # backwards). Where the raw leg is nearly straight (offset under a tenth of the thigh) the
+    # hint (the foot's forward direction) is mixed in, so the knee bends forward as it folds.
+    raw_axis = _unit(ankle - hip, e)
+    bend = (knee - hip) - np.sum((knee - hip) * raw_axis, axis=-1, keepdims=True) * raw_axis
+    if pole_hint is not None:
+        hint = np.asarray(pole_hint, dtype=np.float64)
+        hint = hint - np.sum(hint * e, axis=-1, keepdims=True) * e
+        hn = np.linalg.norm(hint, axis=-1, keepdims=True)
+        hint = np.where(hn > _EPS, hint / np.where(hn > _EPS, hn, 1.0), 0.0)
+        short = np.maximum(0.1 * l1[:, None] - np.linalg.norm(bend, axis=-1, keepdims=True), 0.0)
+        bend = bend + short * hint
+    perp = bend - np.sum(bend * e, axis=-1, keepdims=True) * e
+    ok = np.linalg.norm(perp, axis=-1) > 1e-6 * np.maximum(l1, _EPS)
+    pole = np.where(ok[:, None], perp / np.where(ok, np.linalg.norm(perp, axis=-1), 1.0)[:, None],
+                    _any_perpendicular(e))
     new_knee = hip + x[:, None] * e + r[:, None] * pole
     new_ankle = hip + d[:, None] * e
     return new_knee, new_ankle, unreachable
@@ -524,8 +546,11 @@ def clean_feet_details(joints_mm, contact_prob, *, threshold=CONTACT_THRESHOLD,
             # Only where both are held: there the targets are two pins of one stance, a raw
             # foot length apart; fading targets are blends that need not be.
             both = (weights[f, hc] >= 1.0) & (weights[f, tc] >= 1.0)
+            # A foot turns towards its targets only where one of them is held (pins of one
+            # stance); on frames where both fade, it moves without turning.
+            held = (weights[f, hc] >= 1.0) | (weights[f, tc] >= 1.0)
             feet.append((f, place_foot(ankle, heel, toe, targets[f, hc], targets[f, tc], wh, wt,
-                                       both_held=both)))
+                                       both_held=both, turn=held.astype(np.float64))))
         return weights, targets, feet
 
     def needed(feet):

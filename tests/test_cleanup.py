@@ -206,18 +206,37 @@ def test_smooth_above_never_below_and_zero_far_away():
     assert np.abs(np.diff(y)).max() < 5.0
 
 
-def test_knee_stays_in_the_plane_of_hip_raw_knee_and_ankle_target():
+def test_knee_bends_the_way_the_raw_knee_does():
     j, p = sliding_motion()
     res = cleanup.clean_feet_details(j, p, blend_frames=3)
     hip = j[:, 11]
     # Both foot joints pinned rigidly by a translation: the ankle target is the raw ankle
     # moved by the heel's correction.
     target = j[:, 13] + (res.targets[:, 0] - j[:, 14])
-    normal = np.cross(target - hip, j[:, 12] - hip)
-    np.testing.assert_allclose(np.sum(normal * (res.joints[:, 12] - hip), axis=1), 0, atol=1e-6)
     np.testing.assert_allclose(res.joints[:, 13], target, atol=1e-9)   # reachable: met exactly
+    # The knee lies in the plane of the new hip-ankle axis and the raw knee's offset from the
+    # raw hip-ankle line (90 mm here, well above a tenth of the thigh: no hint mixed in).
+    axis = (j[:, 13] - hip) / np.linalg.norm(j[:, 13] - hip, axis=1, keepdims=True)
+    bend = (j[:, 12] - hip) - np.sum((j[:, 12] - hip) * axis, axis=1, keepdims=True) * axis
+    normal = np.cross(target - hip, bend)
+    np.testing.assert_allclose(np.sum(normal * (res.joints[:, 12] - hip), axis=1), 0, atol=1e-6)
     # same side of the hip-ankle line as the raw knee (it still bends forward)
     assert (res.joints[:, 12, 2] - res.joints[:, 13, 2] > 0).all()
+
+
+def test_straight_raw_leg_bends_forward_when_the_hip_comes_down():
+    j, p = sliding_motion(body_step=18.0, slide=0.0)
+    for t in range(len(j)):   # knee 5 mm behind the hip-ankle line: a straight, noisy leg
+        j[t, 12] = 0.5 * (j[t, 11] + j[t, 13]) + [0, 0, -5.0]
+    res = cleanup.clean_feet_details(j, p, blend_frames=3)
+    out = res.joints
+    bent = res.pelvis_drop > 1.0
+    assert bent.sum() >= 5
+    # the knee's offset from the new hip-ankle line points forward (+z, the toes' way)
+    h, k, a = out[bent, 11], out[bent, 12], out[bent, 13]
+    e = (a - h) / np.linalg.norm(a - h, axis=1, keepdims=True)
+    off = (k - h) - np.sum((k - h) * e, axis=1, keepdims=True) * e
+    assert (off[:, 2] > 0).all()
 
 
 def test_heel_only_contact_pins_the_heel_and_swings_the_toe_about_it():
