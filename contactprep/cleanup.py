@@ -405,7 +405,8 @@ def foot_pins(heel, toe, heel_segments, toe_segments, reach=None) -> tuple[list,
     flat), the two medians come from different frames and need not be a foot's length
     apart, so both joints could not be met at once; the pair is then replaced by the
     nearest pair (least squares) whose offset toe - heel is the raw foot's own over the
-    shared frames (its per-coordinate median there), and both are met exactly.
+    shared frames (its per-coordinate median there, scaled to the median heel-toe
+    distance), and both are met exactly.
 
     ``reach``: None, or ``(heel_centres (T, 3), toe_centres (T, 3), radii (T,))``: on frame
     t the heel (toe) can only be within ``radii[t]`` of ``heel_centres[t]``
@@ -422,7 +423,10 @@ def foot_pins(heel, toe, heel_segments, toe_segments, reach=None) -> tuple[list,
             if lo >= hi:
                 continue
             links.append((i, k))
-            v = np.median(toe[lo:hi] - heel[lo:hi], axis=0)
+            span = toe[lo:hi] - heel[lo:hi]
+            v = np.median(span, axis=0)
+            # A per-coordinate median of a turning vector is short: keep the median length.
+            v *= np.median(np.linalg.norm(span, axis=-1)) / max(np.linalg.norm(v), _EPS)
             mid = 0.5 * (heel_pins[i] + toe_pins[k])
             heel_pins[i], toe_pins[k] = mid - 0.5 * v, mid + 0.5 * v
     if reach is None:
