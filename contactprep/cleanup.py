@@ -35,8 +35,9 @@ the legs:
    frame's own foot geometry, put where it best meets both targets, a held joint
    (weight 1) outweighing a fading one without bound so it is met exactly; where both are
    held the foot takes its pins' spacing, so both are exact. Where one is held the foot
-   turns to point from one target to the other; where both only fade it is moved without
-   turning (two fading targets pulled towards different stances can point anywhere). The
+   turns to point from one target to the other, unless that leaves the raw direction by
+   more than 60 degrees (a fading target leaning towards another stance's pin); where both
+   only fade it is moved without turning (they can point anywhere). The
    ankle follows by the smallest rotation that turns the raw heel->toe direction into the
    new one.
 5. **Pelvis.** Where a placed ankle is farther from its hip than thigh + shin, the root
@@ -552,9 +553,15 @@ def clean_feet_details(joints_mm, contact_prob, *, threshold=CONTACT_THRESHOLD,
             both = (weights[f, hc] >= 1.0) & (weights[f, tc] >= 1.0)
             # A foot turns towards its targets only where one of them is held (pins of one
             # stance); on frames where both fade, it moves without turning.
+            # With one held, the other's target is a blend that may lean towards another
+            # stance's pin: the turn fades out as the targets' direction leaves the raw one
+            # by more than 60 degrees (none past 90).
             held = (weights[f, hc] >= 1.0) | (weights[f, tc] >= 1.0)
+            agree = np.sum(_unit(targets[f, tc] - targets[f, hc], _UP[None])
+                           * _unit(toe - heel, _UP[None]), axis=-1)
+            turn = np.where(both, 1.0, held * np.clip(2.0 * agree, 0.0, 1.0))
             feet.append((f, place_foot(ankle, heel, toe, targets[f, hc], targets[f, tc], wh, wt,
-                                       both_held=both, turn=held.astype(np.float64))))
+                                       both_held=both, turn=turn)))
         return weights, targets, feet
 
     def needed(feet):

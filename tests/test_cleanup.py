@@ -254,6 +254,21 @@ def test_heel_only_contact_pins_the_heel_and_swings_the_toe_about_it():
     assert (np.sum(u * v, axis=1) > 0).all()
 
 
+def test_feet_never_turn_backwards_between_close_stances():
+    # The foot steps every 13 frames while the body moves 30 mm/frame; heel and toe hold in
+    # turn, and the fades of one stance overlap the next one's: a fading target pulled
+    # towards the next stance must not swing the foot round.
+    j, _ = sliding_motion(T=30, body_step=30.0, slide=0.0)
+    p = np.full((30, 4), 0.05)
+    p[3:10, 0] = p[16:23, 0] = 0.9      # heel
+    p[6:13, 2] = p[19:26, 2] = 0.9      # toe (the heel lifts first)
+    out = cleanup.clean_feet(j, p, blend_frames=3)
+    new, raw = out[:, 15] - out[:, 14], j[:, 15] - j[:, 14]
+    cos = np.sum(new * raw, axis=1) / (np.linalg.norm(new, axis=1) * np.linalg.norm(raw, axis=1))
+    assert cos.min() > 0.5
+    np.testing.assert_allclose(np.linalg.norm(new, axis=1), np.linalg.norm(raw, axis=1), rtol=0.02)
+
+
 def test_no_predicted_contact_returns_the_motion_unchanged():
     j, _ = sliding_motion()
     j32 = j.astype(np.float32)
