@@ -529,52 +529,38 @@ def clean_feet_details(joints_mm, contact_prob, *, threshold=CONTACT_THRESHOLD,
         pins[hc], pins[tc] = foot_pins(raw[:, leg["heel"]], raw[:, leg["toe"]], segments[hc],
                                        segments[tc], (*centres, reach[:, side]))
     cap = np.inf if max_drop is None else max_drop * np.median(reach)
-    half = max(blend, 1)
 
-    def place():
-        """Targets, weights and the rigidly placed feet."""
-        weights = np.zeros((T, 4))
-        targets = raw[:, list(FOOT_MMM_INDICES)].copy()
-        for leg in LEGS:
-            for c, joint in ((leg["heel_channel"], leg["heel"]), (leg["toe_channel"], leg["toe"])):
-                off, weights[:, c] = hold_corrections(raw[:, joint], segments[c], blend,
-                                                      pins=pins[c], soft=soft[c], margin=margin)
-                targets[:, c] += off
-        feet = []
-        for leg in LEGS:
-            hc, tc = leg["heel_channel"], leg["toe_channel"]
-            f = np.flatnonzero((weights[:, hc] > 0) | (weights[:, tc] > 0))
-            ankle, heel, toe = (raw[f, leg[k]] for k in ("ankle", "heel", "toe"))
-            # w / (1 - w): a held joint (w = 1) outweighs a fading one without bound, so it
-            # is met exactly; two held joints have consistent pins (foot_pins) and both are.
-            wh, wt = (weights[f, c] / (1.0 - weights[f, c] + 1e-9) for c in (hc, tc))
-            # Only where both are held: there the targets are two pins of one stance, a raw
-            # foot length apart; fading targets are blends that need not be.
-            both = (weights[f, hc] >= 1.0) & (weights[f, tc] >= 1.0)
-            # A foot turns towards its targets only where one of them is held (pins of one
-            # stance); on frames where both fade, it moves without turning.
-            # With one held, the other's target is a blend that may lean towards another
-            # stance's pin: the turn fades out as the targets' direction leaves the raw one
-            # by more than 60 degrees (none past 90).
-            held = (weights[f, hc] >= 1.0) | (weights[f, tc] >= 1.0)
-            agree = np.sum(_unit(targets[f, tc] - targets[f, hc], _UP[None])
-                           * _unit(toe - heel, _UP[None]), axis=-1)
-            turn = np.where(both, 1.0, held * np.clip(2.0 * agree, 0.0, 1.0))
-            feet.append((f, place_foot(ankle, heel, toe, targets[f, hc], targets[f, tc], wh, wt,
-                                       both_held=both, turn=turn)))
-        return weights, targets, feet
-
-    def needed(feet):
-        d = np.zeros(T)
-        for side, (f, (ankle_t, _, _)) in enumerate(feet):
-            d[f] = np.maximum(d[f], drop_to_reach(hips[f, side], ankle_t, reach[f, side]))
-        return np.minimum(d, cap)
-
-    # The pelvis comes down (smoothly, never less than needed) so the held feet are in the
-    # legs' reach; what the capped drop still cannot reach moves the pins along the ground,
-    # and a second pass lowers the pelvis for the fades those moved pins changed.
-    weights, targets, feet = place()
-    drop = smooth_above(needed(feet), half)
+    weights = np.zeros((T, 4))
+    targets = raw[:, list(FOOT_MMM_INDICES)].copy()
+    for leg in LEGS:
+        for c, joint in ((leg["heel_channel"], leg["heel"]), (leg["toe_channel"], leg["toe"])):
+            off, weights[:, c] = hold_corrections(raw[:, joint], segments[c], blend,
+                                                  pins=pins[c], soft=soft[c], margin=margin)
+            targets[:, c] += off
+    feet = []  # per leg: (frames with something held, (ankle, heel, toe) placed there)
+    for leg in LEGS:
+        hc, tc = leg["heel_channel"], leg["toe_channel"]
+        f = np.flatnonzero((weights[:, hc] > 0) | (weights[:, tc] > 0))
+        ankle, heel, toe = (raw[f, leg[k]] for k in ("ankle", "heel", "toe"))
+        # w / (1 - w): a held joint (w = 1) outweighs a fading one without bound, so it is
+        # met exactly; two held joints have consistent pins (foot_pins) and both are.
+        wh, wt = (weights[f, c] / (1.0 - weights[f, c] + 1e-9) for c in (hc, tc))
+        held_h, held_t = weights[f, hc] >= 1.0, weights[f, tc] >= 1.0
+        # Both held: two pins of one stance, so the foot takes their spacing and direction.
+        # One held: the other's target is a blend that may lean towards another stance's
+        # pin, so the turn fades out as the targets' direction leaves the raw one by more
+        # than 60 degrees (none past 90). Both fading: moved without turning.
+        agree = np.sum(_unit(targets[f, tc] - targets[f, hc], _UP[None])
+                       * _unit(toe - heel, _UP[None]), axis=-1)
+        turn = np.where(held_h & held_t, 1.0, (held_h | held_t) * np.clip(2.0 * agree, 0.0, 1.0))
+        feet.append((f, place_foot(ankle, heel, toe, targets[f, hc], targets[f, tc], wh, wt,
+                                   both_held=held_h & held_t, turn=turn)))
+    # The pelvis comes down so the placed ankles are in the legs' reach: the least drop per
+    # frame (capped), then smoothed without ever falling below it.
+    need = np.zeros(T)
+    for side, (f, (ankle_t, _, _)) in enumerate(feet):
+        need[f] = np.maximum(need[f], drop_to_reach(hips[f, side], ankle_t, reach[f, side]))
+    drop = smooth_above(np.minimum(need, cap), max(blend, 1))
     out = raw.copy()
     upper = [i for i in range(N_MMM) if i not in
              {leg[k] for leg in LEGS for k in ("knee", "ankle", "heel", "toe")}]
@@ -590,10 +576,9 @@ def clean_feet_details(joints_mm, contact_prob, *, threshold=CONTACT_THRESHOLD,
         a_t, h_t, t_t = ankle.copy(), heel.copy(), toe.copy()
         at = np.searchsorted(g, f)
         a_t[at], h_t[at], t_t[at] = ankle_t, heel_t, toe_t
-        new_hip = hip - drop[g, None] * _UP
-        # A straight raw leg gives no bending plane: bend the knee towards the toes.
-        down = drop[g, None] * _UP  # the raw leg lowered with its hip: same lengths and pole
-        new_knee, new_ankle, unreachable[g, side] = two_bone_ik(new_hip, knee - down, ankle - down,
+        down = drop[g, None] * _UP  # the raw leg lowered with its hip: same lengths and bend
+        # A straight raw leg bends its knee towards the toes.
+        new_knee, new_ankle, unreachable[g, side] = two_bone_ik(hip - down, knee - down, ankle - down,
                                                                 a_t, pole_hint=toe - heel)
         shift = new_ankle - a_t  # zero where reachable; else the foot follows the ankle
         out[g, leg["knee"]] = new_knee
