@@ -37,9 +37,8 @@ the legs:
    held the foot takes its pins' spacing, so both are exact. Where one is held the foot
    turns to point from one target to the other, unless that leaves the raw direction by
    more than 60 degrees (a fading target leaning towards another stance's pin); where both
-   only fade it is moved without turning (they can point anywhere). The
-   ankle follows by the smallest rotation that turns the raw heel->toe direction into the
-   new one.
+   only fade it is moved without turning (they can point anywhere). The ankle follows by
+   the smallest rotation that turns the raw heel->toe direction into the new one.
 5. **Pelvis.** Where a placed ankle is farther from its hip than thigh + shin, the root
    and everything above the legs (hips included) come straight down, rigidly, by the least
    amount that brings both ankles in reach (:func:`drop_to_reach`), at most ``max_drop``
@@ -49,14 +48,14 @@ the legs:
 6. **Leg.** Analytic two-bone IK moves the knee so the (lowered) hip reaches the new
    ankle with the raw frame's own thigh and shin lengths, the knee bending the way the raw
    knee does (its offset from the raw hip-ankle line; towards the toes where the raw leg is
-   nearly straight); a leg whose foot is free
-   but whose hip came down keeps its raw ankle and bends more. An ankle still out of reach
+   nearly straight); a leg whose foot is free but whose hip came down keeps its raw ankle
+   and bends more. An ankle still out of reach
    gets the leg fully extended (or folded) towards it, and the whole foot is shifted with
    the ankle, so the foot's bones keep their lengths.
 
-Every bone keeps its raw length on every frame, except the foot's three (heel-toe,
-ankle-heel, ankle-toe) on frames where heel and toe are both held, which take the pins' raw
-spacing (the median over the stance). Where nothing is held and the pelvis is not lowered,
+Every bone keeps its raw length on every frame, except heel-toe and ankle-toe on frames where
+heel and toe are both held: the foot then takes its pins' spacing (the raw median over the
+stance). Where nothing is held and the pelvis is not lowered,
 every joint is copied, bit for bit.
 
 Units are whatever the joints are in (the toolkit's generated motions: MMM millimetres, y

@@ -162,7 +162,7 @@ def test_bone_lengths_kept_on_every_frame():
     rng = np.random.default_rng(3)
     j[:, LEFT_LEG] += rng.normal(0, 4.0, size=(len(j), 4, 3))  # per-frame lengths vary
     res = cleanup.clean_feet_details(j, p, blend_frames=3)
-    foot = [MMM_BONES.index(b) for b in ((13, 14), (14, 15), (13, 15))]
+    foot = [MMM_BONES.index(b) for b in ((14, 15), (13, 15))]   # heel-toe, ankle-toe
     held = (res.weights[:, 0] >= 1) & (res.weights[:, 2] >= 1)
     got, want = bone_lengths(res.joints), bone_lengths(j)
     # Heel and toe both held: the foot takes its pins' spacing, so its bones change a little.
