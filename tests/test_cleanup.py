@@ -5,7 +5,7 @@ import pytest
 from contactprep import cleanup
 from contactprep.skeletons import FOOT_MMM_INDICES, MMM_BONES
 
-LEFT_LEG = (12, 13, 14, 15)   # knee, ankle, heel, toe (the hip never moves)
+LEFT_LEG = (12, 13, 14, 15)   # knee, ankle, heel, toe (the hip moves only with the pelvis)
 RIGHT_LEG = (17, 18, 19, 20)
 UPPER = tuple(sorted(set(range(21)) - set(LEFT_LEG) - set(RIGHT_LEG)))
 
