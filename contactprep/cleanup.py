@@ -29,7 +29,8 @@ the legs:
    towards the pin with a raised-cosine weight (``w * pin + (1 - w) * raw``), raised to
    ``(p - 0.2) / (threshold - 0.2)`` on frames next to the segment whose probability is in
    [0.2, threshold) (they count in the contact-weighted speed as much as the head believes
-   in them). Nothing jumps; where two segments' pulls overlap (a short swing, a flicker of
+   in them); a run of such frames with no segment in it is drawn, with the same weights,
+   towards its own median. Nothing jumps; where two segments' pulls overlap (a short swing, a flicker of
    the prediction) both pull, weights summing to at most 1.
 4. **Foot.** Heel and toe of one foot are placed together as a rigid body with the raw
    frame's own foot geometry, put where it best meets both targets, a held joint
@@ -169,17 +170,20 @@ def reachable_pin(pin, centres, radii, iterations=60):
     return pin
 
 
-def _shoulders(prob, segments, threshold, soft_threshold) -> np.ndarray:
-    """(T,) soft hold weights next to the contact segments: on the frames just outside a
-    segment whose probability stays at or above ``soft_threshold`` (consecutive, from the
-    segment's edge outwards), ``(p - soft_threshold) / (threshold - soft_threshold)``;
-    0 elsewhere. Those frames count in the contact-weighted speed, so they are drawn
-    towards the pin as strongly as the contact head believes in them."""
+def _shoulders(prob, segments, threshold, soft_threshold) -> tuple[np.ndarray, tuple]:
+    """Soft hold weights: (T,) prob -> ``(weights (T,), soft_runs)``.
+
+    ``(p - soft_threshold) / (threshold - soft_threshold)`` on the frames just outside a
+    segment whose probability stays in [soft_threshold, threshold) (consecutive, from the
+    segment's edge outwards), and on every run of such frames with no segment in it
+    (``soft_runs``, as :func:`contact_segments`); 0 elsewhere. Those frames count in the
+    contact-weighted speed, so they are drawn towards a pin as strongly as the contact head
+    believes in them."""
     p = np.asarray(prob, dtype=np.float64)
     T = len(p)
     out = np.zeros(T)
     if soft_threshold is None or soft_threshold >= threshold:
-        return out
+        return out, ()
     ramp = np.clip((p - soft_threshold) / (threshold - soft_threshold), 0.0, 1.0)
     for a, b in segments:
         for frames in (range(a - 1, -1, -1), range(b, T)):
@@ -187,11 +191,14 @@ def _shoulders(prob, segments, threshold, soft_threshold) -> np.ndarray:
                 if not soft_threshold <= p[t] < threshold:
                     break
                 out[t] = ramp[t]
-    return out
+    runs = tuple((a, b) for a, b in contact_segments(p, soft_threshold) if (p[a:b] < threshold).all())
+    for a, b in runs:
+        out[a:b] = ramp[a:b]
+    return out, runs
 
 
 def hold_corrections(positions, segments, blend_frames, reach=None, *, pins=None,
-                     soft=None, margin=0) -> tuple[np.ndarray, np.ndarray]:
+                     soft=None, margin=0, soft_runs=()) -> tuple[np.ndarray, np.ndarray]:
     """Offsets that pin one joint over its contact segments, and how strongly it is held.
 
     ``positions`` (T, 3) raw joint positions; ``segments`` as :func:`contact_segments`;
@@ -201,9 +208,10 @@ def hold_corrections(positions, segments, blend_frames, reach=None, *, pins=None
     per-coordinate median. Within ``blend_frames`` frames before/after a segment the held
     position is ``w * pin + (1 - w) * raw`` with the raised-cosine weight ``w`` of
     :func:`_fade` (after ``margin`` frames held at weight 1), raised to ``soft[t]`` ((T,) in [0, 1], e.g. :func:`_shoulders`) where
-    that is larger: a foot eases into and out of its pin. Where the weights of two segments
-    overlap both pull, scaled down to sum to 1 if they exceed it. Elsewhere the offset and
-    weight are 0.
+    that is larger: a foot eases into and out of its pin. ``soft_runs``: (start, stop)
+    ranges outside every segment, each drawn towards its own per-coordinate median with
+    weight ``soft[t]``. Where the weights of two segments (or runs) overlap both pull,
+    scaled down to sum to 1 if they exceed it. Elsewhere the offset and weight are 0.
 
     ``reach``: None, or ``(centres (T, 3), radii (T,))``: the joint can only be within
     ``radii[t]`` of ``centres[t]`` on frame t (the hip's reach, carried to this joint); each
@@ -241,6 +249,12 @@ def hold_corrections(positions, segments, blend_frames, reach=None, *, pins=None
         ws = np.where(side, np.maximum(ws, soft), ws) * free
         pull += ws[:, None] * pin
         w += ws
+    for a, b in soft_runs:
+        # A run the head never calls "contact" but never calls "air" either: held at its
+        # median only as strongly as ``soft`` says, frame by frame.
+        ws = soft[a:b] * free[a:b]
+        pull[a:b] += ws[:, None] * np.median(pos[a:b], axis=0)
+        w[a:b] += ws
     over = w > 1.0
     pull[over] /= w[over, None]
     w[over] = 1.0
@@ -534,7 +548,8 @@ def clean_feet_details(joints_mm, contact_prob, *, threshold=CONTACT_THRESHOLD,
     for leg in LEGS:
         for c, joint in ((leg["heel_channel"], leg["heel"]), (leg["toe_channel"], leg["toe"])):
             off, weights[:, c] = hold_corrections(raw[:, joint], segments[c], blend,
-                                                  pins=pins[c], soft=soft[c], margin=margin)
+                                                  pins=pins[c], soft=soft[c][0], margin=margin,
+                                                  soft_runs=soft[c][1])
             targets[:, c] += off
     feet = []  # per leg: (frames with something held, (ankle, heel, toe) placed there)
     for leg in LEGS:
@@ -603,8 +618,9 @@ def clean_feet(joints_mm, contact_prob, *, threshold=CONTACT_THRESHOLD, blend_fr
         segment; None: ``round(0.24 * fps)`` (3 at 12.5 fps). 0: no fade.
     fps: the motion's frame rate; only sets the default ``blend_frames``.
     soft_threshold: frames next to a segment with ``soft_threshold <= prob < threshold`` are
-        pulled towards its pin with weight ``(prob - soft) / (threshold - soft)``, and two
-        segments with only such frames between them are one (0.2); None: neither.
+        pulled towards its pin with weight ``(prob - soft) / (threshold - soft)`` (a run of
+        such frames with no segment: towards its median), and two segments with only such
+        frames between them are one (0.2); None: none of this.
     max_drop: the most the pelvis may come down, as a fraction of the legs' median
         thigh + shin (0.1); 0: never; None: no limit.
     margin: frames on each side of a segment held at its pin as well (1: its first and
@@ -613,8 +629,9 @@ def clean_feet(joints_mm, contact_prob, *, threshold=CONTACT_THRESHOLD, blend_fr
     Returns (T, 21, 3), same dtype as ``joints_mm`` (float input; integers come back
     float64). Each foot is held at one rigid placement per stance (see the module
     docstring), the pelvis lowered where the legs could not reach, and the knee and ankle
-    re-solved by two-bone IK with the frame's own bone lengths. With no contact anywhere
-    the result equals the input. Raises ValueError for wrong shapes or non-finite values.
+    re-solved by two-bone IK with the frame's own bone lengths. With every probability
+    below ``soft_threshold`` (below ``threshold`` when it is None) the result equals the
+    input. Raises ValueError for wrong shapes or non-finite values.
     """
     return clean_feet_details(joints_mm, contact_prob, threshold=threshold, blend_frames=blend_frames,
                               fps=fps, soft_threshold=soft_threshold, max_drop=max_drop,

@@ -102,9 +102,9 @@ def test_hold_corrections_margin_and_soft_shoulders():
     p[8:12] = 0.9
     p[6:8] = [0.3, 0.44]         # shoulder before the segment
     p[12] = 0.1                  # below the soft threshold: no shoulder after
-    soft = cleanup._shoulders(p, ((8, 12),), 0.5, 0.2)
+    soft, runs = cleanup._shoulders(p, ((8, 12),), 0.5, 0.2)
     np.testing.assert_allclose(soft[6:8], [(0.3 - 0.2) / 0.3, (0.44 - 0.2) / 0.3])
-    assert not soft[:6].any() and not soft[8:].any()
+    assert not soft[:6].any() and not soft[8:].any() and runs == ()
     off, w = cleanup.hold_corrections(pos, ((8, 12),), 3, soft=soft, margin=1)
     fade = 0.5 * (1 + np.cos(np.pi * np.array([1, 2, 3]) / 4))
     np.testing.assert_allclose(w[7:13], 1.0)                        # margin frames 7 and 12
@@ -112,6 +112,19 @@ def test_hold_corrections_margin_and_soft_shoulders():
     np.testing.assert_allclose(w[13:16], fade)
     pin = np.median(pos[8:12], axis=0)
     np.testing.assert_allclose((pos + off)[7:13], np.broadcast_to(pin, (6, 3)))
+
+
+def test_soft_run_without_contact_is_drawn_to_its_median_partly():
+    pos = np.stack([np.arange(20) * 5.0, np.zeros(20), np.zeros(20)], axis=1)
+    p = np.full(20, 0.05)
+    p[5:10] = 0.35                # never "contact", never "air"
+    soft, runs = cleanup._shoulders(p, (), 0.5, 0.2)
+    assert runs == ((5, 10),)
+    np.testing.assert_allclose(soft[5:10], 0.5)
+    off, w = cleanup.hold_corrections(pos, (), 3, soft=soft, soft_runs=runs)
+    pin = np.median(pos[5:10], axis=0)
+    np.testing.assert_allclose((pos + off)[5:10], 0.5 * pin + 0.5 * pos[5:10])
+    assert not off[:5].any() and not off[10:].any()
 
 
 def test_reachable_pin_moves_only_along_the_ground_and_only_when_needed():
@@ -272,9 +285,12 @@ def test_feet_never_turn_backwards_between_close_stances():
 def test_no_predicted_contact_returns_the_motion_unchanged():
     j, _ = sliding_motion()
     j32 = j.astype(np.float32)
-    out = cleanup.clean_feet(j32, np.full((len(j), 4), 0.49))
+    out = cleanup.clean_feet(j32, np.full((len(j), 4), 0.19))      # all below soft_threshold
     assert out.dtype == np.float32 and np.array_equal(out, j32)
     assert out is not j32
+    # 0.49 everywhere is a soft run (drawn part-way) unless soft holding is off
+    assert not np.array_equal(cleanup.clean_feet(j32, np.full((len(j), 4), 0.49)), j32)
+    assert np.array_equal(cleanup.clean_feet(j32, np.full((len(j), 4), 0.49), soft_threshold=None), j32)
 
 
 def test_unreachable_pin_extends_the_leg_towards_it_without_nan():
