@@ -4,38 +4,60 @@ A text-to-motion model predicts, with every motion, the probability that each fo
 touches the floor (FOOT_JOINTS order: left heel, right heel, left toe, right toe). Where
 that probability stays at or above a threshold, the joint should not move; generated feet
 still slide there. :func:`clean_feet` removes the slide on MMM joints alone (no body
-model), by moving the feet and re-solving the legs:
+model), by moving the feet, lowering the pelvis where the legs fall short, and re-solving
+the legs:
 
 1. **Segments.** For each foot channel, every run of consecutive frames with
-   ``prob >= threshold`` is a contact segment.
-2. **Pins.** Inside a segment the joint is held at the per-coordinate median of its raw
-   positions over the segment: ground position (x, z) and height (y) alike, the ground
-   position then moved as little as needed for the leg (hips fixed) to reach it on every
-   frame of the segment, where such a place exists. The median,
-   not the first frame, because the first and last frames of a predicted segment are the
-   least certain (a threshold crossing one frame early catches the foot still landing), and
-   because the median halves the largest correction a steady slide needs, so the legs stay
-   in reach and the pose changes least. The height is held as it is, not snapped to y = 0:
-   MMM's heel and toe joints sit a few centimetres above the floor even when planted.
-3. **Blending.** Over ``blend_frames`` frames before and after a segment the joint is
-   drawn towards the pin with a raised-cosine weight (``w * pin + (1 - w) * raw``), so
-   nothing jumps at a segment end, the segment itself is held exactly, and the foot eases
-   in and out of its pin instead of arriving at full swing speed. Between two segments
-   closer than ``2 * blend_frames`` both pins pull (weights summing to at most 1): a short
-   swing between two steps, or a flicker of the prediction.
+   ``prob >= threshold`` is a contact segment; two runs with only frames at
+   ``prob >= 0.2`` (``soft_threshold``) between them are one (a flicker of the prediction,
+   not a step).
+2. **Pins, one placement per foot** (:func:`foot_pins`). Each segment's pin starts at the
+   per-coordinate median of the joint's raw positions over it: ground position (x, z) and
+   height (y) alike. The median, not the first frame, because the first and last frames of
+   a predicted segment are the least certain, and because it halves the largest correction
+   a steady slide needs. The height is held as it is, not snapped to y = 0: MMM's heel and
+   toe joints sit a few centimetres above the floor even when planted. Where a heel and a
+   toe segment share frames (foot flat), their pins are made one rigid placement: the
+   nearest pair whose offset toe - heel is the raw foot's own over the shared frames, so a
+   rigid foot meets both. The pins of one stance (heel and toe segments chained by shared
+   frames) are then moved together along the ground, as little as it takes, to where the
+   legs (hips as they are) reach them on every frame, where such a place exists.
+3. **Holding and blending** (:func:`hold_corrections`). A segment's frames, and the frame
+   on each side of it, are held exactly at the pin: the speed of a frame is a central
+   difference over its two neighbours, so a segment's first and last frames are only still
+   if their neighbours are. Over ``blend_frames`` frames further out the joint is drawn
+   towards the pin with a raised-cosine weight (``w * pin + (1 - w) * raw``), raised to
+   ``(p - 0.2) / (threshold - 0.2)`` on frames next to the segment whose probability is in
+   [0.2, threshold) (they count in the contact-weighted speed as much as the head believes
+   in them); a run of such frames with no segment in it is drawn, with the same weights,
+   towards its own median. Nothing jumps; where two segments' pulls overlap (a short swing, a flicker of
+   the prediction) both pull, weights summing to at most 1.
 4. **Foot.** Heel and toe of one foot are placed together as a rigid body with the raw
-   frame's own foot geometry: their heel-toe distance is kept, the pair is put where it
-   best meets both targets (weighted by how strongly each is held; both held: the error is
-   split, one held: that one is exact), and the ankle follows by the smallest rotation
-   that turns the raw heel->toe direction into the new one.
-5. **Leg.** Analytic two-bone IK moves the knee so the hip reaches the new ankle with the
-   raw frame's own thigh and shin lengths, the knee staying in the plane of hip, ankle and
-   raw knee (the raw knee direction is the pole). An ankle out of reach (beyond thigh +
-   shin, or nearer than their difference) gets the leg fully extended (or folded) towards
-   it, and the whole foot is shifted with the ankle, so the foot's bones keep their lengths.
+   frame's own foot geometry, put where it best meets both targets, a held joint
+   (weight 1) outweighing a fading one without bound so it is met exactly; where both are
+   held the foot takes its pins' spacing, so both are exact. Where one is held the foot
+   turns to point from one target to the other, unless that leaves the raw direction by
+   more than 60 degrees (a fading target leaning towards another stance's pin); where both
+   only fade it is moved without turning (they can point anywhere). The ankle follows by
+   the smallest rotation that turns the raw heel->toe direction into the new one.
+5. **Pelvis.** Where a placed ankle is farther from its hip than thigh + shin, the root
+   and everything above the legs (hips included) come straight down, rigidly, by the least
+   amount that brings both ankles in reach (:func:`drop_to_reach`), at most ``max_drop``
+   times the legs' median thigh + shin. The drop over time is a running maximum smoothed
+   with a raised cosine (:func:`smooth_above`): never less than needed, no jumps, zero far
+   from where it is needed. The root's ground trajectory (x, z) is never changed.
+6. **Leg.** Analytic two-bone IK moves the knee so the (lowered) hip reaches the new
+   ankle with the raw frame's own thigh and shin lengths, the knee bending the way the raw
+   knee does (its offset from the raw hip-ankle line; towards the toes where the raw leg is
+   nearly straight); a leg whose foot is free but whose hip came down keeps its raw ankle
+   and bends more. An ankle still out of reach
+   gets the leg fully extended (or folded) towards it, and the whole foot is shifted with
+   the ankle, so the foot's bones keep their lengths.
 
-Everything above the hips (root included) is never changed, nor is a leg on frames where
-neither of its foot joints is held: those values are copied, bit for bit.
+Every bone keeps its raw length on every frame, except heel-toe and ankle-toe on frames where
+heel and toe are both held: the foot then takes its pins' spacing (the raw median over the
+stance). Where nothing is held and the pelvis is not lowered,
+every joint is copied, bit for bit.
 
 Units are whatever the joints are in (the toolkit's generated motions: MMM millimetres, y
 up, floor at y = 0, 12.5 fps); y must be up. Pure numpy; imports only ``skeletons``.
@@ -52,6 +74,13 @@ CONTACT_THRESHOLD = 0.5
 # Fade length when blend_frames is not given: about a quarter second, 3 frames at 12.5 fps,
 # short next to a 0.4-0.7 s stance yet long enough that the fade is not a one-frame step.
 DEFAULT_BLEND_SECONDS = 0.24
+# Frames next to a segment with p in [SOFT_THRESHOLD, threshold) are pulled part-way.
+SOFT_THRESHOLD = 0.2
+# The pelvis comes down at most this fraction of thigh + shin (8 cm for a 0.8 m leg): enough
+# for a held foot at heel strike or push-off, small next to a generated motion's own error.
+MAX_DROP = 0.1
+# Frames held on each side of a segment: one, the reach of a central difference.
+HOLD_MARGIN = 1
 
 # Per leg: MMM indices of hip, knee, ankle, heel, toe, and the FOOT_JOINTS channels of its
 # heel and toe.
@@ -77,6 +106,8 @@ class FootCleanup:
     for was out of the leg's reach on that frame, so the leg was extended (or folded) towards
     it and the foot stops short of its pin. ``segments``: per channel, a tuple of
     ``(start, stop)`` frame ranges (stop exclusive). ``blend_frames``: the fade length used.
+    ``pelvis_drop`` (T,) >= 0: how far the root and everything above the legs came straight
+    down on each frame (joint units).
     """
 
     joints: np.ndarray
@@ -85,15 +116,30 @@ class FootCleanup:
     unreachable: np.ndarray
     segments: tuple
     blend_frames: int
+    pelvis_drop: np.ndarray
 
 
-def contact_segments(prob, threshold=CONTACT_THRESHOLD) -> tuple:
+def contact_segments(prob, threshold=CONTACT_THRESHOLD, bridge=None) -> tuple:
     """Runs of contact in one channel: (T,) probabilities -> tuple of (start, stop), stop
-    exclusive, for every maximal run of consecutive frames with ``prob >= threshold``."""
-    on = np.asarray(prob) >= threshold
+    exclusive, for every maximal run of consecutive frames with ``prob >= threshold``.
+
+    ``bridge``: None, or a lower probability: two runs separated only by frames with
+    ``prob >= bridge`` are one run (a dip of the prediction that never says "in the air"
+    is a flicker, not a step)."""
+    p = np.asarray(prob)
+    on = p >= threshold
     edges = np.diff(np.concatenate([[False], on, [False]]).astype(np.int8))
     starts, stops = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
-    return tuple((int(a), int(b)) for a, b in zip(starts, stops))
+    runs = [[int(a), int(b)] for a, b in zip(starts, stops)]
+    if bridge is not None:
+        merged = runs[:1]
+        for a, b in runs[1:]:
+            if (p[merged[-1][1]:a] >= bridge).all():
+                merged[-1][1] = b
+            else:
+                merged.append([a, b])
+        runs = merged
+    return tuple((a, b) for a, b in runs)
 
 
 def _fade(n: int) -> np.ndarray:
@@ -124,48 +170,91 @@ def reachable_pin(pin, centres, radii, iterations=60):
     return pin
 
 
-def hold_corrections(positions, segments, blend_frames, reach=None) -> tuple[np.ndarray, np.ndarray]:
+def _shoulders(prob, segments, threshold, soft_threshold) -> tuple[np.ndarray, tuple]:
+    """Soft hold weights: (T,) prob -> ``(weights (T,), soft_runs)``.
+
+    ``(p - soft_threshold) / (threshold - soft_threshold)`` on the frames just outside a
+    segment whose probability stays in [soft_threshold, threshold) (consecutive, from the
+    segment's edge outwards), and on every run of such frames with no segment in it
+    (``soft_runs``, as :func:`contact_segments`); 0 elsewhere. Those frames count in the
+    contact-weighted speed, so they are drawn towards a pin as strongly as the contact head
+    believes in them."""
+    p = np.asarray(prob, dtype=np.float64)
+    T = len(p)
+    out = np.zeros(T)
+    if soft_threshold is None or soft_threshold >= threshold:
+        return out, ()
+    ramp = np.clip((p - soft_threshold) / (threshold - soft_threshold), 0.0, 1.0)
+    for a, b in segments:
+        for frames in (range(a - 1, -1, -1), range(b, T)):
+            for t in frames:
+                if not soft_threshold <= p[t] < threshold:
+                    break
+                out[t] = ramp[t]
+    runs = tuple((a, b) for a, b in contact_segments(p, soft_threshold) if (p[a:b] < threshold).all())
+    for a, b in runs:
+        out[a:b] = ramp[a:b]
+    return out, runs
+
+
+def hold_corrections(positions, segments, blend_frames, reach=None, *, pins=None,
+                     soft=None, margin=0, soft_runs=()) -> tuple[np.ndarray, np.ndarray]:
     """Offsets that pin one joint over its contact segments, and how strongly it is held.
 
     ``positions`` (T, 3) raw joint positions; ``segments`` as :func:`contact_segments`;
     ``blend_frames`` >= 0. Returns ``(offsets (T, 3), weights (T,))``, the held position
-    being ``positions + offsets``. Inside a segment that is the segment's per-coordinate
-    median (the pin) and the weight is 1. Within ``blend_frames`` frames before/after a
-    segment the held position is ``w * pin + (1 - w) * raw`` with the raised-cosine weight
-    ``w`` of :func:`_fade`: a foot eases into and out of its pin, so the frames next to a
-    segment barely move. Where the fades of two segments overlap (a gap of at most
-    ``2 * blend_frames`` frames) both pull, their weights scaled down to sum to 1 if they
-    exceed it. Elsewhere the offset and weight are 0.
+    being ``positions + offsets``. Inside a segment that is the segment's pin and the
+    weight is 1; the pin is ``pins[i]`` ((3,) per segment) when given, else the segment's
+    per-coordinate median. Within ``blend_frames`` frames before/after a segment the held
+    position is ``w * pin + (1 - w) * raw`` with the raised-cosine weight ``w`` of
+    :func:`_fade` (after ``margin`` frames held at weight 1), raised to ``soft[t]`` ((T,) in [0, 1], e.g. :func:`_shoulders`) where
+    that is larger: a foot eases into and out of its pin. ``soft_runs``: (start, stop)
+    ranges outside every segment, each drawn towards its own per-coordinate median with
+    weight ``soft[t]``. Where the weights of two segments (or runs) overlap both pull,
+    scaled down to sum to 1 if they exceed it. Elsewhere the offset and weight are 0.
 
     ``reach``: None, or ``(centres (T, 3), radii (T,))``: the joint can only be within
     ``radii[t]`` of ``centres[t]`` on frame t (the hip's reach, carried to this joint); each
     pin is then moved in the ground plane, as little as it takes, to where every frame of
-    its segment reaches it (:func:`reachable_pin`), so a pin is not held where the leg
-    would have to stretch.
+    its segment reaches it (:func:`reachable_pin`).
     """
     pos = np.asarray(positions, dtype=np.float64)
     T = len(pos)
-    pins = [np.median(pos[a:b], axis=0) for a, b in segments]
+    if pins is None:
+        pins = [np.median(pos[a:b], axis=0) for a, b in segments]
+    pins = [np.asarray(pin, dtype=np.float64) for pin in pins]
     if reach is not None:
         pins = [reachable_pin(pin, reach[0][a:b], reach[1][a:b])
                 for pin, (a, b) in zip(pins, segments)]
+    soft = np.zeros(T) if soft is None else np.asarray(soft, dtype=np.float64)
     pull = np.zeros((T, 3))   # sum of w * pin over the segments that reach a frame
     w = np.zeros(T)
-    fade = _fade(blend_frames)
+    fade = np.concatenate([np.ones(margin), _fade(blend_frames)])
     for (a, b), pin in zip(segments, pins):
         pull[a:b] = pin
         w[a:b] = 1.0
     free = w < 1.0  # fades never weaken a frame that a segment holds
-    for (a, b), pin in zip(segments, pins):
-        n = min(blend_frames, a)            # before: frame a-1 gets fade[0]
-        before = fade[:n][::-1]
-        n_after = min(blend_frames, T - b)  # after: frame b gets fade[0]
-        after = fade[:n_after]
-        for lo, ws in ((a - n, before), (b, after)):
-            keep = free[lo:lo + len(ws)]
-            idx = np.arange(lo, lo + len(ws))[keep]
-            pull[idx] += ws[keep, None] * pin
-            w[idx] += ws[keep]
+    bounds = [0] + [x for seg in segments for x in seg] + [T]
+    for i, ((a, b), pin) in enumerate(zip(segments, pins)):
+        # A segment's own pull reaches no further than the next segment's edge.
+        lo_lim, hi_lim = bounds[2 * i], bounds[2 * i + 3]
+        ws = np.zeros(T)
+        n = min(len(fade), a)               # before: frame a-1 gets fade[0]
+        ws[a - n:a] = fade[:n][::-1]
+        n_after = min(len(fade), T - b)     # after: frame b gets fade[0]
+        ws[b:b + n_after] = fade[:n_after]
+        side = np.zeros(T, dtype=bool)
+        side[lo_lim:a] = True
+        side[b:hi_lim] = True
+        ws = np.where(side, np.maximum(ws, soft), ws) * free
+        pull += ws[:, None] * pin
+        w += ws
+    for a, b in soft_runs:
+        # A run the head never calls "contact" but never calls "air" either: held at its
+        # median only as strongly as ``soft`` says, frame by frame.
+        ws = soft[a:b] * free[a:b]
+        pull[a:b] += ws[:, None] * np.median(pos[a:b], axis=0)
+        w[a:b] += ws
     over = w > 1.0
     pull[over] /= w[over, None]
     w[over] = 1.0
@@ -206,11 +295,16 @@ def _rotate_between(u0, u1, v):
     return out
 
 
-def place_foot(ankle, heel, toe, heel_target, toe_target, heel_weight, toe_weight):
+def place_foot(ankle, heel, toe, heel_target, toe_target, heel_weight, toe_weight,
+               both_held=None, turn=None):
     """Move a foot rigidly towards its heel and toe targets, frame by frame.
 
     ``ankle``, ``heel``, ``toe``, ``heel_target``, ``toe_target``: (N, 3); ``heel_weight``,
     ``toe_weight``: (N,) >= 0, not both 0 on a frame. Returns ``(ankle, heel, toe)`` (N, 3).
+    ``both_held`` (N,) in [0, 1] or None: how far the heel-toe distance moves from the raw
+    frame's towards the targets' (1: the targets' spacing, so both are met exactly).
+    ``turn`` (N,) in [0, 1] or None (1): how far the foot turns from the raw heel->toe
+    direction towards the targets' (0: it is only moved, not turned).
 
     The raw heel-toe distance L is kept: the new heel and toe lie on the line through the
     two targets, their weighted centre at the targets' weighted centre, which minimises
@@ -223,8 +317,18 @@ def place_foot(ankle, heel, toe, heel_target, toe_target, heel_weight, toe_weigh
     wt = np.asarray(toe_weight, dtype=np.float64)[:, None]
     span = toe - heel
     length = np.linalg.norm(span, axis=-1, keepdims=True)
+    if both_held is not None:
+        # Heel and toe both held: the foot takes the targets' own spacing (the pins' raw
+        # foot length), not this frame's, so both are met.
+        s = np.asarray(both_held, dtype=np.float64)[:, None]
+        length = length + s * (np.linalg.norm(toe_target - heel_target, axis=-1, keepdims=True) - length)
     u1 = _unit(toe_target - heel_target, _unit(span, np.broadcast_to(_UP, span.shape)))
     u0 = _unit(span, u1)  # a heel on its toe has no direction: then no rotation
+    if turn is not None:
+        # Only part of the turn: two fading targets pulled towards different stances' pins
+        # can point anywhere, even backwards; the raw direction is then the safer guess.
+        k = np.asarray(turn, dtype=np.float64)[:, None]
+        u1 = _unit(u0 + k * (u1 - u0), u1)
     total = wh + wt
     centre = (wh * heel_target + wt * toe_target) / total
     new_heel = centre - (wt / total) * length * u1
@@ -238,10 +342,12 @@ def two_bone_ik(hip, knee, ankle, target, pole_hint=None):
 
     ``hip``, ``knee``, ``ankle``, ``target``: (N, 3); the bone lengths are the raw frame's
     own ``|knee - hip|`` and ``|ankle - knee|``. ``pole_hint`` (N, 3) or None: a direction
-    the knee bends towards where the raw knee lies on the hip-target line (default: any
+    the knee bends towards where the raw leg is (nearly) straight, mixed in as the raw bend
+    falls under a tenth of the thigh (default: none; a straight leg then bends towards any
     perpendicular). Returns ``(knee (N, 3), ankle (N, 3), unreachable (N,) bool)``.
 
-    The knee stays in the plane of hip, target and raw knee, on the raw knee's side. A
+    The knee bends the way the raw knee does: towards its offset from the raw hip-ankle line,
+    made perpendicular to the new hip-target axis (with the hint's share above). A
     target farther than thigh + shin (or nearer than their difference) is unreachable: the
     leg is then fully extended (folded) along the hip->target direction, so the returned
     ankle is the reachable point nearest the target. Bone lengths hold on every frame.
@@ -261,14 +367,23 @@ def two_bone_ik(hip, knee, ankle, target, pole_hint=None):
     # At full extension or fold the knee is on the axis; say so exactly rather than through
     # sqrt of a rounding error.
     r = np.where((d >= hi) | (d <= lo), 0.0, np.sqrt(np.maximum(l1 ** 2 - x ** 2, 0.0)))
-    # Bending plane: the raw knee's offset from the new hip->target axis; where that is
-    # (nearly) nil, the hint's; else any perpendicular.
-    pole = _any_perpendicular(e)
-    for hint in ([] if pole_hint is None else [np.asarray(pole_hint, dtype=np.float64)]) + [knee - hip]:
-        perp = hint - np.sum(hint * e, axis=-1, keepdims=True) * e
-        ok = np.linalg.norm(perp, axis=-1) > 1e-6 * np.maximum(l1, _EPS)
-        pole = np.where(ok[:, None], perp / np.where(ok, np.linalg.norm(perp, axis=-1), 1.0)[:, None],
-                        pole)
+    # Bending direction: the raw knee's offset from the raw hip->ankle line (not from the new
+    # axis: a nearly straight raw leg's knee - hip, projected off a turned axis, can point
+    # backwards). Where the raw leg is nearly straight (offset under a tenth of the thigh) the
+    # hint (the foot's forward direction) is mixed in, so the knee bends forward as it folds.
+    raw_axis = _unit(ankle - hip, e)
+    bend = (knee - hip) - np.sum((knee - hip) * raw_axis, axis=-1, keepdims=True) * raw_axis
+    if pole_hint is not None:
+        hint = np.asarray(pole_hint, dtype=np.float64)
+        hint = hint - np.sum(hint * e, axis=-1, keepdims=True) * e
+        hn = np.linalg.norm(hint, axis=-1, keepdims=True)
+        hint = np.where(hn > _EPS, hint / np.where(hn > _EPS, hn, 1.0), 0.0)
+        short = np.maximum(0.1 * l1[:, None] - np.linalg.norm(bend, axis=-1, keepdims=True), 0.0)
+        bend = bend + short * hint
+    perp = bend - np.sum(bend * e, axis=-1, keepdims=True) * e
+    ok = np.linalg.norm(perp, axis=-1) > 1e-6 * np.maximum(l1, _EPS)
+    pole = np.where(ok[:, None], perp / np.where(ok, np.linalg.norm(perp, axis=-1), 1.0)[:, None],
+                    _any_perpendicular(e))
     new_knee = hip + x[:, None] * e + r[:, None] * pole
     new_ankle = hip + d[:, None] * e
     return new_knee, new_ankle, unreachable
@@ -295,54 +410,204 @@ def _check(joints, contact_prob, blend_frames, fps):
     return j, p, int(blend_frames)
 
 
+def foot_pins(heel, toe, heel_segments, toe_segments, reach=None) -> tuple[list, list]:
+    """One consistent placement per foot: heel and toe pins that a rigid foot can meet.
+
+    ``heel``, ``toe`` (T, 3) raw positions; ``*_segments`` as :func:`contact_segments`.
+    Returns ``(heel_pins, toe_pins)``, lists of (3,) per segment. Each pin starts at its
+    segment's per-coordinate median. Where a heel and a toe segment share frames (the foot
+    flat), the two medians come from different frames and need not be a foot's length
+    apart, so both joints could not be met at once; the pair is then replaced by the
+    nearest pair (least squares) whose offset toe - heel is the raw foot's own over the
+    shared frames (its per-coordinate median there, scaled to the median heel-toe
+    distance), and both are met exactly.
+
+    ``reach``: None, or ``(heel_centres (T, 3), toe_centres (T, 3), radii (T,))``: on frame
+    t the heel (toe) can only be within ``radii[t]`` of ``heel_centres[t]``
+    (``toe_centres[t]``). The pins of one stance (segments of both joints chained by shared
+    frames) are then moved together along the ground, as little as it takes for every
+    frame of the stance to reach them (:func:`reachable_pin`), so the foot keeps its shape.
+    """
+    heel_pins = [np.median(heel[a:b], axis=0) for a, b in heel_segments]
+    toe_pins = [np.median(toe[a:b], axis=0) for a, b in toe_segments]
+    links = []
+    for i, (ha, hb) in enumerate(heel_segments):
+        for k, (ta, tb) in enumerate(toe_segments):
+            lo, hi = max(ha, ta), min(hb, tb)
+            if lo >= hi:
+                continue
+            links.append((i, k))
+            span = toe[lo:hi] - heel[lo:hi]
+            v = np.median(span, axis=0)
+            # A per-coordinate median of a turning vector is short: keep the median length.
+            v *= np.median(np.linalg.norm(span, axis=-1)) / max(np.linalg.norm(v), _EPS)
+            mid = 0.5 * (heel_pins[i] + toe_pins[k])
+            heel_pins[i], toe_pins[k] = mid - 0.5 * v, mid + 0.5 * v
+    if reach is None:
+        return heel_pins, toe_pins
+    # Stances: connected groups of heel ("h", i) and toe ("t", k) segments.
+    group = {("h", i): ("h", i) for i in range(len(heel_segments))}
+    group.update({("t", k): ("t", k) for k in range(len(toe_segments))})
+
+    def root(x):
+        while group[x] != x:
+            x = group[x]
+        return x
+
+    for i, k in links:
+        group[root(("t", k))] = root(("h", i))
+    stances = {}
+    for x in group:
+        stances.setdefault(root(x), []).append(x)
+    heel_centres, toe_centres, radii = reach
+    for members in stances.values():
+        kind, n = members[0]
+        ref = heel_pins[n] if kind == "h" else toe_pins[n]
+        centres, rs = [], []
+        # Every member's frames, carried to the reference pin by the member's pin offset.
+        for kind_m, m in members:
+            a, b = (heel_segments if kind_m == "h" else toe_segments)[m]
+            pin = heel_pins[m] if kind_m == "h" else toe_pins[m]
+            c = (heel_centres if kind_m == "h" else toe_centres)[a:b]
+            centres.append(c - (pin - ref))
+            rs.append(radii[a:b])
+        delta = reachable_pin(ref, np.concatenate(centres), np.concatenate(rs)) - ref
+        for kind_m, m in members:
+            pins = heel_pins if kind_m == "h" else toe_pins
+            pins[m] = pins[m] + delta
+    return heel_pins, toe_pins
+
+
+def drop_to_reach(hip, target, reach) -> np.ndarray:
+    """How far each hip must come straight down to reach its target: (N,) >= 0.
+
+    ``hip``, ``target`` (N, 3), ``reach`` (N,) (thigh + shin). The least ``d`` with
+    ``|hip - (0, d, 0) - target| <= reach``; where the target is farther than ``reach``
+    in the ground plane no drop suffices and the hip's height above the target is given
+    (the drop that comes nearest)."""
+    h = np.hypot(hip[:, 0] - target[:, 0], hip[:, 2] - target[:, 2])
+    v = hip[:, 1] - target[:, 1]
+    return np.maximum(v - np.sqrt(np.maximum(reach ** 2 - h ** 2, 0.0)), 0.0)
+
+
+def smooth_above(x, half_width) -> np.ndarray:
+    """A smooth curve never below ``x``: (T,) -> (T,).
+
+    A running maximum over +-``half_width`` frames, then a raised-cosine average over the
+    same window: every frame's average covers only frames whose running maximum is at
+    least its own value, so the result is >= ``x`` everywhere, and it rises and falls
+    over ``2 * half_width + 1`` frames instead of jumping. Zero where ``x`` is zero
+    for more than ``2 * half_width`` frames around."""
+    x = np.asarray(x, dtype=np.float64)
+    k = int(half_width)
+    if k <= 0 or not x.any():
+        return x.copy()
+    pad = np.pad(x, k, mode="edge")
+    m = np.lib.stride_tricks.sliding_window_view(pad, 2 * k + 1).max(axis=1)
+    kernel = 0.5 * (1.0 + np.cos(np.pi * np.arange(-k, k + 1) / (k + 1)))
+    kernel /= kernel.sum()
+    out = np.convolve(np.pad(m, k, mode="edge"), kernel, mode="valid")
+    return np.maximum(out, x)  # rounding only
+
+
 def clean_feet_details(joints_mm, contact_prob, *, threshold=CONTACT_THRESHOLD,
-                       blend_frames=None, fps=12.5) -> FootCleanup:
+                       blend_frames=None, fps=12.5, soft_threshold=SOFT_THRESHOLD,
+                       max_drop=MAX_DROP, margin=HOLD_MARGIN) -> FootCleanup:
     """:func:`clean_feet` with everything it decided (see :class:`FootCleanup`).
 
     ``joints_mm`` (T, 21, 3) MMM joints, y up; ``contact_prob`` (T, 4) in FOOT_JOINTS order;
     ``blend_frames`` None: ``round(0.24 * fps)``. ValueError names a wrong shape.
     """
     j, p, blend = _check(joints_mm, contact_prob, blend_frames, fps)
+    if int(margin) != margin or margin < 0:
+        raise ValueError(f"margin must be a whole number >= 0, got {margin}")
+    if max_drop is not None and not max_drop >= 0:
+        raise ValueError(f"max_drop must be >= 0 or None, got {max_drop}")
+    margin = int(margin)
     raw = j.astype(np.float64)
-    out = raw.copy()
     T = len(raw)
-    weights = np.zeros((T, 4))
-    targets = raw[:, list(FOOT_MMM_INDICES)].copy()
-    segments = tuple(contact_segments(p[:, c], threshold) for c in range(4))
-    for leg in LEGS:
-        hip, knee, ankle = (raw[:, leg[k]] for k in ("hip", "knee", "ankle"))
-        # Thigh + shin, a hair short so a pin on the edge counts as reachable.
-        reach = (np.linalg.norm(knee - hip, axis=-1) + np.linalg.norm(ankle - knee, axis=-1)) * (1 - 1e-6)
-        for c, joint in ((leg["heel_channel"], leg["heel"]), (leg["toe_channel"], leg["toe"])):
-            # The foot moves as a whole: joint at the pin puts the ankle at pin + (ankle - joint).
-            centres = hip - (ankle - raw[:, joint])
-            off, weights[:, c] = hold_corrections(raw[:, joint], segments[c], blend, (centres, reach))
-            targets[:, c] += off
-    unreachable = np.zeros((T, 2), dtype=bool)
+    segments = tuple(contact_segments(p[:, c], threshold, soft_threshold) for c in range(4))
+    soft = [_shoulders(p[:, c], segments[c], threshold, soft_threshold) for c in range(4)]
+    hips = np.stack([raw[:, leg["hip"]] for leg in LEGS], axis=1)           # (T, 2, 3)
+    # Thigh + shin, a hair short so a pin on the edge counts as reachable.
+    reach = np.stack([(np.linalg.norm(raw[:, leg["knee"]] - raw[:, leg["hip"]], axis=-1)
+                       + np.linalg.norm(raw[:, leg["ankle"]] - raw[:, leg["knee"]], axis=-1))
+                      for leg in LEGS], axis=1) * (1 - 1e-6)                 # (T, 2)
+    pins = [None] * 4
     for side, leg in enumerate(LEGS):
         hc, tc = leg["heel_channel"], leg["toe_channel"]
+        # The foot moves as a whole: a joint at its pin puts the ankle at
+        # pin + (ankle - joint), which the hip reaches within thigh + shin.
+        centres = [hips[:, side] - (raw[:, leg["ankle"]] - raw[:, leg[k]]) for k in ("heel", "toe")]
+        pins[hc], pins[tc] = foot_pins(raw[:, leg["heel"]], raw[:, leg["toe"]], segments[hc],
+                                       segments[tc], (*centres, reach[:, side]))
+    cap = np.inf if max_drop is None else max_drop * np.median(reach)
+
+    weights = np.zeros((T, 4))
+    targets = raw[:, list(FOOT_MMM_INDICES)].copy()
+    for leg in LEGS:
+        for c, joint in ((leg["heel_channel"], leg["heel"]), (leg["toe_channel"], leg["toe"])):
+            off, weights[:, c] = hold_corrections(raw[:, joint], segments[c], blend,
+                                                  pins=pins[c], soft=soft[c][0], margin=margin,
+                                                  soft_runs=soft[c][1])
+            targets[:, c] += off
+    feet = []  # per leg: (frames with something held, (ankle, heel, toe) placed there)
+    for leg in LEGS:
+        hc, tc = leg["heel_channel"], leg["toe_channel"]
         f = np.flatnonzero((weights[:, hc] > 0) | (weights[:, tc] > 0))
-        if not len(f):
+        ankle, heel, toe = (raw[f, leg[k]] for k in ("ankle", "heel", "toe"))
+        # w / (1 - w): a held joint (w = 1) outweighs a fading one without bound, so it is
+        # met exactly; two held joints have consistent pins (foot_pins) and both are.
+        wh, wt = (weights[f, c] / (1.0 - weights[f, c] + 1e-9) for c in (hc, tc))
+        held_h, held_t = weights[f, hc] >= 1.0, weights[f, tc] >= 1.0
+        # Both held: two pins of one stance, so the foot takes their spacing and direction.
+        # One held: the other's target is a blend that may lean towards another stance's
+        # pin, so the turn fades out as the targets' direction leaves the raw one by more
+        # than 60 degrees (none past 90). Both fading: moved without turning.
+        agree = np.sum(_unit(targets[f, tc] - targets[f, hc], _UP[None])
+                       * _unit(toe - heel, _UP[None]), axis=-1)
+        turn = np.where(held_h & held_t, 1.0, (held_h | held_t) * np.clip(2.0 * agree, 0.0, 1.0))
+        feet.append((f, place_foot(ankle, heel, toe, targets[f, hc], targets[f, tc], wh, wt,
+                                   both_held=held_h & held_t, turn=turn)))
+    # The pelvis comes down so the placed ankles are in the legs' reach: the least drop per
+    # frame (capped), then smoothed without ever falling below it.
+    need = np.zeros(T)
+    for side, (f, (ankle_t, _, _)) in enumerate(feet):
+        need[f] = np.maximum(need[f], drop_to_reach(hips[f, side], ankle_t, reach[f, side]))
+    drop = smooth_above(np.minimum(need, cap), max(blend, 1))
+    out = raw.copy()
+    upper = [i for i in range(N_MMM) if i not in
+             {leg[k] for leg in LEGS for k in ("knee", "ankle", "heel", "toe")}]
+    out[:, upper] -= drop[:, None, None] * _UP
+    unreachable = np.zeros((T, 2), dtype=bool)
+    for side, (leg, (f, (ankle_t, heel_t, toe_t))) in enumerate(zip(LEGS, feet)):
+        # Legs are re-solved where a foot is held or the hips came down; a lowered hip
+        # over a free foot keeps the raw ankle.
+        g = np.union1d(f, np.flatnonzero(drop > 0))
+        if not len(g):
             continue
-        hip, knee, ankle, heel, toe = (raw[f, leg[k]] for k in ("hip", "knee", "ankle", "heel", "toe"))
-        ankle_t, heel_t, toe_t = place_foot(ankle, heel, toe, targets[f, hc], targets[f, tc],
-                                            weights[f, hc], weights[f, tc])
-        # A straight raw leg gives no bending plane: bend the knee towards the toes.
-        new_knee, new_ankle, unreachable[f, side] = two_bone_ik(hip, knee, ankle, ankle_t,
-                                                                pole_hint=toe - heel)
-        shift = new_ankle - ankle_t  # zero where reachable; else the foot follows the ankle
-        out[f, leg["knee"]] = new_knee
-        out[f, leg["ankle"]] = new_ankle
-        out[f, leg["heel"]] = heel_t + shift
-        out[f, leg["toe"]] = toe_t + shift
+        hip, knee, ankle, heel, toe = (raw[g, leg[k]] for k in ("hip", "knee", "ankle", "heel", "toe"))
+        a_t, h_t, t_t = ankle.copy(), heel.copy(), toe.copy()
+        at = np.searchsorted(g, f)
+        a_t[at], h_t[at], t_t[at] = ankle_t, heel_t, toe_t
+        down = drop[g, None] * _UP  # the raw leg lowered with its hip: same lengths and bend
+        # A straight raw leg bends its knee towards the toes.
+        new_knee, new_ankle, unreachable[g, side] = two_bone_ik(hip - down, knee - down, ankle - down,
+                                                                a_t, pole_hint=toe - heel)
+        shift = new_ankle - a_t  # zero where reachable; else the foot follows the ankle
+        out[g, leg["knee"]] = new_knee
+        out[g, leg["ankle"]] = new_ankle
+        out[g, leg["heel"]] = h_t + shift
+        out[g, leg["toe"]] = t_t + shift
     # float32 -> float64 -> float32 is exact, so untouched joints come back bit for bit.
     cleaned = out.astype(j.dtype, copy=False)
     return FootCleanup(joints=cleaned, weights=weights, targets=targets, unreachable=unreachable,
-                       segments=segments, blend_frames=blend)
+                       segments=segments, blend_frames=blend, pelvis_drop=drop)
 
 
 def clean_feet(joints_mm, contact_prob, *, threshold=CONTACT_THRESHOLD, blend_frames=None,
-               fps=12.5) -> np.ndarray:
+               fps=12.5, soft_threshold=SOFT_THRESHOLD, max_drop=MAX_DROP,
+               margin=HOLD_MARGIN) -> np.ndarray:
     """Pin the feet of a motion where its predicted contacts say so, and re-solve the legs.
 
     joints_mm: (T, 21, 3) MMM joints (generated motions: millimetres, y up, floor y = 0).
@@ -352,16 +617,25 @@ def clean_feet(joints_mm, contact_prob, *, threshold=CONTACT_THRESHOLD, blend_fr
     blend_frames: frames over which a pin fades in before and out after each contact
         segment; None: ``round(0.24 * fps)`` (3 at 12.5 fps). 0: no fade.
     fps: the motion's frame rate; only sets the default ``blend_frames``.
+    soft_threshold: frames next to a segment with ``soft_threshold <= prob < threshold`` are
+        pulled towards its pin with weight ``(prob - soft) / (threshold - soft)`` (a run of
+        such frames with no segment: towards its median), and two segments with only such
+        frames between them are one (0.2); None: none of this.
+    max_drop: the most the pelvis may come down, as a fraction of the legs' median
+        thigh + shin (0.1); 0: never; None: no limit.
+    margin: frames on each side of a segment held at its pin as well (1: its first and
+        last frames' central-difference speed is 0); 0: only the segment.
 
     Returns (T, 21, 3), same dtype as ``joints_mm`` (float input; integers come back
-    float64). Each foot joint is held at its median raw position over each of its contact
-    segments, the foot is placed rigidly, and the knee and ankle re-solved by two-bone IK
-    with the frame's own bone lengths (see the module docstring). Joints above the hips, and
-    legs with nothing held on a frame, are returned unchanged; with no contact anywhere the
-    result equals the input. Raises ValueError for wrong shapes or non-finite values.
+    float64). Each foot is held at one rigid placement per stance (see the module
+    docstring), the pelvis lowered where the legs could not reach, and the knee and ankle
+    re-solved by two-bone IK with the frame's own bone lengths. With every probability
+    below ``soft_threshold`` (below ``threshold`` when it is None) the result equals the
+    input. Raises ValueError for wrong shapes or non-finite values.
     """
-    return clean_feet_details(joints_mm, contact_prob, threshold=threshold,
-                              blend_frames=blend_frames, fps=fps).joints
+    return clean_feet_details(joints_mm, contact_prob, threshold=threshold, blend_frames=blend_frames,
+                              fps=fps, soft_threshold=soft_threshold, max_drop=max_drop,
+                              margin=margin).joints
 
 
 def foot_speeds(joints_mm, fps=12.5) -> np.ndarray:
@@ -388,5 +662,7 @@ def contact_weighted_speed(joints_mm, contact_prob, fps=12.5) -> np.ndarray:
 
 
 __all__ = ["clean_feet", "clean_feet_details", "FootCleanup", "contact_segments",
-           "hold_corrections", "reachable_pin", "place_foot", "two_bone_ik", "foot_speeds",
-           "contact_weighted_speed", "LEGS", "CONTACT_THRESHOLD", "DEFAULT_BLEND_SECONDS"]
+           "hold_corrections", "reachable_pin", "foot_pins", "drop_to_reach", "smooth_above",
+           "place_foot", "two_bone_ik", "foot_speeds", "contact_weighted_speed", "LEGS",
+           "CONTACT_THRESHOLD", "DEFAULT_BLEND_SECONDS", "SOFT_THRESHOLD", "MAX_DROP",
+           "HOLD_MARGIN"]

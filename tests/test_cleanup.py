@@ -5,7 +5,7 @@ import pytest
 from contactprep import cleanup
 from contactprep.skeletons import FOOT_MMM_INDICES, MMM_BONES
 
-LEFT_LEG = (12, 13, 14, 15)   # knee, ankle, heel, toe (the hip never moves)
+LEFT_LEG = (12, 13, 14, 15)   # knee, ankle, heel, toe (the hip moves only with the pelvis)
 RIGHT_LEG = (17, 18, 19, 20)
 UPPER = tuple(sorted(set(range(21)) - set(LEFT_LEG) - set(RIGHT_LEG)))
 
@@ -55,6 +55,10 @@ def test_contact_segments_are_maximal_runs_at_or_above_threshold():
     assert cleanup.contact_segments(p) == ((0, 2), (4, 6), (7, 8))
     assert cleanup.contact_segments(p, threshold=0.65) == ((4, 6), (7, 8))
     assert cleanup.contact_segments(np.zeros(5)) == ()
+    # bridged: the dip at frames 2-3 never falls below 0.0, the one at frame 6 falls to 0.2
+    assert cleanup.contact_segments(p, bridge=0.0) == ((0, 8),)
+    assert cleanup.contact_segments(p, bridge=0.3) == ((0, 2), (4, 6), (7, 8))
+    assert cleanup.contact_segments(p, bridge=0.2) == ((0, 2), (4, 8))
 
 
 def test_hold_corrections_pin_to_median_and_ease_in_and_out():
@@ -92,6 +96,37 @@ def test_hold_corrections_overlapping_fades_share_the_frame():
     assert not cleanup.hold_corrections(pos, (), 3)[0].any()
 
 
+def test_hold_corrections_margin_and_soft_shoulders():
+    pos = np.stack([np.arange(20) * 5.0, np.zeros(20), np.zeros(20)], axis=1)
+    p = np.zeros(20)
+    p[8:12] = 0.9
+    p[6:8] = [0.3, 0.44]         # shoulder before the segment
+    p[12] = 0.1                  # below the soft threshold: no shoulder after
+    soft, runs = cleanup._shoulders(p, ((8, 12),), 0.5, 0.2)
+    np.testing.assert_allclose(soft[6:8], [(0.3 - 0.2) / 0.3, (0.44 - 0.2) / 0.3])
+    assert not soft[:6].any() and not soft[8:].any() and runs == ()
+    off, w = cleanup.hold_corrections(pos, ((8, 12),), 3, soft=soft, margin=1)
+    fade = 0.5 * (1 + np.cos(np.pi * np.array([1, 2, 3]) / 4))
+    np.testing.assert_allclose(w[7:13], 1.0)                        # margin frames 7 and 12
+    np.testing.assert_allclose(w[4:7], [fade[2], fade[1], max(fade[0], soft[6])])
+    np.testing.assert_allclose(w[13:16], fade)
+    pin = np.median(pos[8:12], axis=0)
+    np.testing.assert_allclose((pos + off)[7:13], np.broadcast_to(pin, (6, 3)))
+
+
+def test_soft_run_without_contact_is_drawn_to_its_median_partly():
+    pos = np.stack([np.arange(20) * 5.0, np.zeros(20), np.zeros(20)], axis=1)
+    p = np.full(20, 0.05)
+    p[5:10] = 0.35                # never "contact", never "air"
+    soft, runs = cleanup._shoulders(p, (), 0.5, 0.2)
+    assert runs == ((5, 10),)
+    np.testing.assert_allclose(soft[5:10], 0.5)
+    off, w = cleanup.hold_corrections(pos, (), 3, soft=soft, soft_runs=runs)
+    pin = np.median(pos[5:10], axis=0)
+    np.testing.assert_allclose((pos + off)[5:10], 0.5 * pin + 0.5 * pos[5:10])
+    assert not off[:5].any() and not off[10:].any()
+
+
 def test_reachable_pin_moves_only_along_the_ground_and_only_when_needed():
     centres = np.array([[0.0, 800.0, 0.0], [300.0, 800.0, 0.0]])
     radii = np.array([820.0, 820.0])
@@ -123,34 +158,98 @@ def test_sliding_planted_foot_is_pinned_at_its_median():
 
 def test_swinging_foot_upper_body_and_far_frames_are_untouched():
     j, p = sliding_motion()
-    out = cleanup.clean_feet(j, p, blend_frames=3)
+    res = cleanup.clean_feet_details(j, p, blend_frames=3)
+    out = res.joints
+    assert not res.pelvis_drop.any()                                    # all in reach
     np.testing.assert_array_equal(out[:, RIGHT_LEG], j[:, RIGHT_LEG])   # no contact predicted
     np.testing.assert_array_equal(out[:, UPPER], j[:, UPPER])           # root and hips included
-    np.testing.assert_array_equal(out[:5], j[:5])      # before the fade-in (frames 5-7)
-    np.testing.assert_array_equal(out[25:], j[25:])    # after the fade-out (frames 22-24)
-    assert not np.array_equal(out[5:25, LEFT_LEG], j[5:25, LEFT_LEG])
+    # Frames 7 and 22 (next to the segment) are held too, then 3 frames fade on each side.
+    np.testing.assert_array_equal(out[:4], j[:4])      # before the fade-in (frames 4-6)
+    np.testing.assert_array_equal(out[26:], j[26:])    # after the fade-out (frames 23-25)
+    assert not np.array_equal(out[4:26, LEFT_LEG], j[4:26, LEFT_LEG])
+    np.testing.assert_array_equal(res.weights[7:23, 0], 1.0)
 
 
 def test_bone_lengths_kept_on_every_frame():
     j, p = sliding_motion()
     rng = np.random.default_rng(3)
     j[:, LEFT_LEG] += rng.normal(0, 4.0, size=(len(j), 4, 3))  # per-frame lengths vary
-    out = cleanup.clean_feet(j, p, blend_frames=3)
-    np.testing.assert_allclose(bone_lengths(out), bone_lengths(j), rtol=1e-9)
+    res = cleanup.clean_feet_details(j, p, blend_frames=3)
+    foot = [MMM_BONES.index(b) for b in ((14, 15), (13, 15))]   # heel-toe, ankle-toe
+    held = (res.weights[:, 0] >= 1) & (res.weights[:, 2] >= 1)
+    got, want = bone_lengths(res.joints), bone_lengths(j)
+    # Heel and toe both held: the foot takes its pins' spacing, so its bones change a little.
+    np.testing.assert_allclose(got[~held], want[~held], rtol=1e-9)
+    others = [i for i in range(len(MMM_BONES)) if i not in foot]
+    np.testing.assert_allclose(got[:, others], want[:, others], rtol=1e-9)
+    np.testing.assert_allclose(np.median(got, axis=0), np.median(want, axis=0), rtol=0.02)
 
 
-def test_knee_stays_in_the_plane_of_hip_raw_knee_and_ankle_target():
+def test_out_of_reach_foot_is_reached_by_lowering_the_pelvis():
+    # The hip walks on 18 mm/frame over a foot held for 14 frames with a nearly straight
+    # leg: no spot on the ground is in reach of every frame unless the hips come down.
+    j, p = sliding_motion(body_step=18.0, slide=0.0)
+    for t in range(len(j)):   # straighten the left leg: knee almost on the hip-ankle line
+        j[t, 12] = 0.5 * (j[t, 11] + j[t, 13]) + [0, 0, 5.0]
+    res = cleanup.clean_feet_details(j, p, blend_frames=3)
+    out = res.joints
+    assert res.pelvis_drop.max() > 0 and not res.unreachable.any()
+    for joint in (14, 15):   # held still at one spot, at its raw height
+        np.testing.assert_allclose(out[8:22, joint], np.broadcast_to(out[8, joint], (14, 3)), atol=1e-6)
+        assert out[8, joint, 1] == pytest.approx(np.median(j[8:22, joint, 1]))
+    # The drop is the least that reaches: on the worst frame the leg is straight.
+    hip = out[:, 11]
+    reach = np.linalg.norm(j[:, 12] - j[:, 11], axis=1) + np.linalg.norm(j[:, 13] - j[:, 12], axis=1)
+    worst = np.argmax(res.pelvis_drop)
+    assert np.linalg.norm(out[worst, 13] - hip[worst]) == pytest.approx(reach[worst], rel=1e-5)
+    need = cleanup.drop_to_reach(j[8:22, 11], out[8:22, 13], reach[8:22] * (1 - 1e-6))
+    assert (res.pelvis_drop[8:22] >= need - 1e-9).all()
+    # Upper body and root move straight down by the drop, ground trajectory unchanged.
+    np.testing.assert_allclose(out[:, UPPER], j[:, UPPER] - res.pelvis_drop[:, None, None] * [0, 1, 0],
+                               atol=1e-9)
+    assert np.abs(np.diff(res.pelvis_drop)).max() < 0.5 * res.pelvis_drop.max()   # no jump
+    np.testing.assert_allclose(bone_lengths(out)[:, :10], bone_lengths(j)[:, :10], rtol=1e-9)
+
+
+def test_smooth_above_never_below_and_zero_far_away():
+    x = np.zeros(30)
+    x[10], x[11] = 5.0, 3.0
+    y = cleanup.smooth_above(x, 3)
+    assert (y >= x).all() and y[:4].tolist() == [0.0] * 4 and y[18:].tolist() == [0.0] * 12
+    assert np.abs(np.diff(y)).max() < 5.0
+
+
+def test_knee_bends_the_way_the_raw_knee_does():
     j, p = sliding_motion()
     res = cleanup.clean_feet_details(j, p, blend_frames=3)
     hip = j[:, 11]
     # Both foot joints pinned rigidly by a translation: the ankle target is the raw ankle
     # moved by the heel's correction.
     target = j[:, 13] + (res.targets[:, 0] - j[:, 14])
-    normal = np.cross(target - hip, j[:, 12] - hip)
-    np.testing.assert_allclose(np.sum(normal * (res.joints[:, 12] - hip), axis=1), 0, atol=1e-6)
     np.testing.assert_allclose(res.joints[:, 13], target, atol=1e-9)   # reachable: met exactly
+    # The knee lies in the plane of the new hip-ankle axis and the raw knee's offset from the
+    # raw hip-ankle line (90 mm here, well above a tenth of the thigh: no hint mixed in).
+    axis = (j[:, 13] - hip) / np.linalg.norm(j[:, 13] - hip, axis=1, keepdims=True)
+    bend = (j[:, 12] - hip) - np.sum((j[:, 12] - hip) * axis, axis=1, keepdims=True) * axis
+    normal = np.cross(target - hip, bend)
+    np.testing.assert_allclose(np.sum(normal * (res.joints[:, 12] - hip), axis=1), 0, atol=1e-6)
     # same side of the hip-ankle line as the raw knee (it still bends forward)
     assert (res.joints[:, 12, 2] - res.joints[:, 13, 2] > 0).all()
+
+
+def test_straight_raw_leg_bends_forward_when_the_hip_comes_down():
+    j, p = sliding_motion(body_step=18.0, slide=0.0)
+    for t in range(len(j)):   # knee 5 mm behind the hip-ankle line: a straight, noisy leg
+        j[t, 12] = 0.5 * (j[t, 11] + j[t, 13]) + [0, 0, -5.0]
+    res = cleanup.clean_feet_details(j, p, blend_frames=3)
+    out = res.joints
+    bent = res.pelvis_drop > 1.0
+    assert bent.sum() >= 5
+    # the knee's offset from the new hip-ankle line points forward (+z, the toes' way)
+    h, k, a = out[bent, 11], out[bent, 12], out[bent, 13]
+    e = (a - h) / np.linalg.norm(a - h, axis=1, keepdims=True)
+    off = (k - h) - np.sum((k - h) * e, axis=1, keepdims=True) * e
+    assert (off[:, 2] > 0).all()
 
 
 def test_heel_only_contact_pins_the_heel_and_swings_the_toe_about_it():
@@ -168,12 +267,30 @@ def test_heel_only_contact_pins_the_heel_and_swings_the_toe_about_it():
     assert (np.sum(u * v, axis=1) > 0).all()
 
 
+def test_feet_never_turn_backwards_between_close_stances():
+    # The foot steps every 13 frames while the body moves 30 mm/frame; heel and toe hold in
+    # turn, and the fades of one stance overlap the next one's: a fading target pulled
+    # towards the next stance must not swing the foot round.
+    j, _ = sliding_motion(T=30, body_step=30.0, slide=0.0)
+    p = np.full((30, 4), 0.05)
+    p[3:10, 0] = p[16:23, 0] = 0.9      # heel
+    p[6:13, 2] = p[19:26, 2] = 0.9      # toe (the heel lifts first)
+    out = cleanup.clean_feet(j, p, blend_frames=3)
+    new, raw = out[:, 15] - out[:, 14], j[:, 15] - j[:, 14]
+    cos = np.sum(new * raw, axis=1) / (np.linalg.norm(new, axis=1) * np.linalg.norm(raw, axis=1))
+    assert cos.min() > 0.5
+    np.testing.assert_allclose(np.linalg.norm(new, axis=1), np.linalg.norm(raw, axis=1), rtol=0.02)
+
+
 def test_no_predicted_contact_returns_the_motion_unchanged():
     j, _ = sliding_motion()
     j32 = j.astype(np.float32)
-    out = cleanup.clean_feet(j32, np.full((len(j), 4), 0.49))
+    out = cleanup.clean_feet(j32, np.full((len(j), 4), 0.19))      # all below soft_threshold
     assert out.dtype == np.float32 and np.array_equal(out, j32)
     assert out is not j32
+    # 0.49 everywhere is a soft run (drawn part-way) unless soft holding is off
+    assert not np.array_equal(cleanup.clean_feet(j32, np.full((len(j), 4), 0.49)), j32)
+    assert np.array_equal(cleanup.clean_feet(j32, np.full((len(j), 4), 0.49), soft_threshold=None), j32)
 
 
 def test_unreachable_pin_extends_the_leg_towards_it_without_nan():
@@ -185,8 +302,13 @@ def test_unreachable_pin_extends_the_leg_towards_it_without_nan():
     assert np.isfinite(out).all()
     far = res.unreachable[:, 0]
     assert far[5:25].sum() >= 5 and not far[5:25].all() and not res.unreachable[:, 1].any()
-    hip, knee, ankle = j[far, 11], out[far, 12], out[far, 13]
-    reach = np.linalg.norm(j[far, 12] - hip, axis=1) + np.linalg.norm(j[far, 13] - j[far, 12], axis=1)
+    # The pelvis came down as far as allowed (MAX_DROP of the leg) and still fell short.
+    cap = cleanup.MAX_DROP * np.median(np.linalg.norm(j[:, 12] - j[:, 11], axis=1)
+                                       + np.linalg.norm(j[:, 13] - j[:, 12], axis=1))
+    np.testing.assert_allclose(res.pelvis_drop[far], cap, rtol=1e-3)   # both legs set the cap
+    np.testing.assert_allclose(j[:, 11] - out[:, 11], res.pelvis_drop[:, None] * [0, 1, 0], atol=1e-9)
+    hip, knee, ankle = out[far, 11], out[far, 12], out[far, 13]
+    reach = np.linalg.norm(j[far, 12] - j[far, 11], axis=1) + np.linalg.norm(j[far, 13] - j[far, 12], axis=1)
     np.testing.assert_allclose(np.linalg.norm(ankle - hip, axis=1), reach, rtol=1e-9)  # straight
     np.testing.assert_allclose(np.cross(knee - hip, ankle - hip), 0, atol=1e-6)
     target = j[far, 13] + (res.targets[far, 0] - j[far, 14])
@@ -229,6 +351,10 @@ def test_bad_shapes_raise_naming_the_shape():
         cleanup.clean_feet(np.where(np.arange(10)[:, None, None] == 3, np.nan, j), p)
     with pytest.raises(ValueError, match="blend_frames"):
         cleanup.clean_feet(j, p, blend_frames=-1)
+    with pytest.raises(ValueError, match="margin"):
+        cleanup.clean_feet(j, p, margin=0.5)
+    with pytest.raises(ValueError, match="max_drop"):
+        cleanup.clean_feet(j, p, max_drop=-0.1)
     with pytest.raises(ValueError, match=r"got shape \(10, 3\)"):
         cleanup.contact_weighted_speed(j, p[:, :3])
 
