@@ -1,4 +1,4 @@
-"""What ``--contact-weight`` does: a sweep on synthetic shards (issue 4 §7, the report's §4.2).
+"""What ``--contact-weight`` does: a sweep on synthetic shards (the report's §4.2).
 
 One synthetic universe (``contactprep synth``, 128 motions) goes through match and label
 once; then, for each contact weight and seed, a small model (1 layer, width 48, the default

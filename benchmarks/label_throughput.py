@@ -15,7 +15,7 @@ bundled manifest), matches it, then measures:
    (``body.joints_smplx``, as HuMoR's script does) + the same contact detection;
 4. peak memory (``ru_maxrss`` of a fresh subprocess) labelling one long sequence.
 
-Targets (issue 3): end to end >= 200k frames/s with 2 workers; FK + contacts >= 1M frames/s;
+Targets: end to end >= 200k frames/s with 2 workers; FK + contacts >= 1M frames/s;
 >= 100x the straightforward path; < 1 GB for a 200k-frame sequence.
 """
 from __future__ import annotations

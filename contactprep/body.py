@@ -1,6 +1,6 @@
 """SMPL-H body models: finding and loading them, and forward kinematics to the 22 body joints.
 
-Two layouts of the same model are supported (DESIGN.md §2):
+Two layouts of the same model are supported:
 
 - AMASS's "extended SMPL+H" ``smplh/{male,female,neutral}/model.npz`` (16 shape directions),
 - smplx's own ``SMPLH_{MALE,FEMALE,NEUTRAL}.npz`` or ``.pkl``.

@@ -1,4 +1,4 @@
-"""Foot contacts from SMPL body joints: HuMoR's velocity + height heuristic (DESIGN.md §3).
+"""Foot contacts from SMPL body joints: HuMoR's velocity + height heuristic.
 
 ``detect_contacts(joints, fps)`` labels the four foot channels ``FOOT_JOINTS`` =
 (LMrot, RMrot, LF, RF) from SMPL joints 7, 8 (ankles, or the heel vertices) and 10, 11

@@ -1,6 +1,6 @@
 """TEMOS's 64 "rifke" motion features of MMM joints, and their differentiable inverse.
 
-DESIGN.md §4. All functions are torch, batched over any leading dims, differentiable, and
+All functions are torch, batched over any leading dims, differentiable, and
 work in MMM units (millimetres, y up) like KIT-ML: this module is the one place where the
 library handles motion in the model's frame, so the ``_mm`` suffix is implied throughout.
 

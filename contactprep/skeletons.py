@@ -1,4 +1,4 @@
-"""Joint tables of the two skeletons the toolkit moves between (DESIGN.md §2).
+"""Joint tables of the two skeletons the toolkit moves between.
 
 SMPL(-H) joints live in AMASS world coordinates (metres, z up); MMM joints in KIT-ML's
 preprocessed files (millimetres, y up). Imports nothing of ours.

@@ -297,7 +297,7 @@ def _shard_record(i, split, T, discard=False):
 
 @pytest.fixture(scope="module")
 def tiny_run(tmp_path_factory):
-    """Shards with 4 train / 2 val / 3 test motions and a 2-step tiny model (owner E's trainer)."""
+    """Shards with 4 train / 2 val / 3 test motions and a 2-step tiny model from the trainer."""
     import torch
 
     from contactprep import train

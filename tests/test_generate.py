@@ -11,7 +11,7 @@ from contactprep import generate as G
 
 
 class WalkModel:
-    """Stands in for a trained model with owner E's ``sample`` contract: a walk along +z whose
+    """Stands in for a trained model with its ``sample`` method: a walk along +z whose
     speed is perturbed by fact * noise from the generator; contact logits likewise."""
 
     def __init__(self, contacts=True):
@@ -165,7 +165,7 @@ def test_read_texts(tmp_path):
 
 
 def test_generate_cli_end_to_end(tmp_path):
-    """A 2-step tiny model from owner E's trainer, then `contactprep generate` twice."""
+    """A 2-step tiny model from the trainer, then `contactprep generate` twice."""
     from types import SimpleNamespace
 
     from click.testing import CliRunner

@@ -285,7 +285,7 @@ def test_format_summary(records):
     assert "total" in text and "usable: 5 motions" in text
 
 
-# --- synth's fault universe (contactprep.synth, owner B) -----------------------------------
+# --- synth's fault universe (contactprep.synth) -------------------------------------------
 
 @pytest.fixture(scope="module")
 def synth_universe(tmp_path_factory):
