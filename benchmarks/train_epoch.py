@@ -34,6 +34,7 @@ def run_epoch(mode, items, device, warmup, model_config=None):
     import torch
 
     from contactprep.data import BucketBatchSampler, Collate, MotionDataset, to_device
+    from contactprep.model.contact_loss import CONTACT_LOSS_PRESETS
     from contactprep.model.temos import TemosConfig, build_model
     from contactprep.model.text import FrozenTextEncoder
     from contactprep.train import seed_everything, train_step
@@ -61,7 +62,7 @@ def run_epoch(mode, items, device, warmup, model_config=None):
             torch.cuda.synchronize(device)
 
     def step(batch):
-        return train_step(model, to_device(batch, device), opt, contact_weight=1e-6, device=device)
+        return train_step(model, to_device(batch, device), opt, contact_loss=CONTACT_LOSS_PRESETS["report"], device=device)
 
     # Warm-up on epoch 0's first batches (at most one epoch of them); the timed pass is all
     # of epoch 1.

@@ -72,6 +72,7 @@ def child(mode):
 
     torch.set_num_threads(2)
     from contactprep.data import BucketBatchSampler, Collate, MotionDataset
+    from contactprep.model.contact_loss import CONTACT_LOSS_PRESETS
     from contactprep.model.temos import TemosConfig, build_model
     from contactprep.model.text import FrozenTextEncoder
     from contactprep.train import seed_everything, train_step
@@ -108,7 +109,7 @@ def child(mode):
             it = iter(loader)
             batch = next(it)
         t_data = time.perf_counter()
-        losses = train_step(model, batch, opt, contact_weight=1e-6, device=dev)
+        losses = train_step(model, batch, opt, contact_loss=CONTACT_LOSS_PRESETS["report"], device=dev)
         float(losses["total"])
         t_end = time.perf_counter()
         lengths = batch["lengths"].tolist()

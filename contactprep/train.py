@@ -21,6 +21,7 @@ batch of ``batch_size * N`` samples across ranks (``batch_size`` is per process)
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
 import math
@@ -40,6 +41,8 @@ from contactprep.data import (BucketBatchSampler, Collate, MotionDataset, channe
                               feature_stats, load_motions, to_device)
 from contactprep.features import FEATURE_LAYOUT, features_to_joints
 from contactprep.io import InputError, atomic_output
+from contactprep.model.contact_loss import (DEFAULT_CONTACT_LOSS, ContactLoss, contact_loss_preset,
+                                            reference_foot_speed)
 from contactprep.model.temos import (CONTACT_TERMS, LOSS_TERMS, MM_PER_METRE, TemosConfig,
                                      build_model, temos_losses)
 from contactprep.model.text import DEFAULT_TEXT_ENCODER, FrozenTextEncoder, TextEncoderError
@@ -50,7 +53,7 @@ CHECKPOINT_FORMAT = "contactprep-temos-v1"
 # Model settings a resumed run must share with its checkpoint.
 _RESUME_MUST_MATCH = ("nfeats", "n_contacts", "latent_dim", "ff_size", "num_layers", "num_heads",
                       "dropout", "activation", "text_hidden", "text_encoder", "contact_weight",
-                      "contact_velocity_unit", "reference")
+                      "contact_loss", "reference")
 # Loop settings likewise: the optimizer state carries the old lr, and the epoch in progress is
 # replayed batch by batch from a sampler built with the seed and batch size (and world size).
 _RESUME_LOOP_MUST_MATCH = ("lr", "seed", "batch_size")
@@ -179,15 +182,14 @@ def _autocast(device: torch.device):
     return nullcontext()
 
 
-def train_step(model, batch, optimizer, *, contact_weight, device) -> dict:
+def train_step(model, batch, optimizer, *, contact_loss, device) -> dict:
     """Forward, every loss term, backward, AdamW step. ``batch`` already on ``device``.
     Returns the loss terms as a dict of 0-d tensors (detached)."""
     core = model.module if hasattr(model, "module") else model
     with _autocast(device):
         out = model(batch)
-        losses = temos_losses(out, batch, contact_weight=contact_weight,
-                              feature_mean=core.feature_mean, feature_std=core.feature_std,
-                              velocity_unit=core.cfg.contact_velocity_unit)
+        losses = temos_losses(out, batch, contact_loss=contact_loss,
+                              feature_mean=core.feature_mean, feature_std=core.feature_std)
     optimizer.zero_grad(set_to_none=True)
     losses["total"].backward()
     optimizer.step()
@@ -207,7 +209,7 @@ def ape_root_m(core, out, batch) -> torch.Tensor:
 
 
 @torch.no_grad()
-def validate(model, loader, *, contact_weight, device, seed=0, world=1) -> dict:
+def validate(model, loader, *, contact_loss, device, seed=0, world=1) -> dict:
     """Mean of every loss term over the validation set (weighted by batch size) and
     ``ape_root_m``. Eval mode; latents drawn from a generator seeded with ``seed`` so the
     global RNG (and thus an exact resume) is untouched."""
@@ -220,9 +222,8 @@ def validate(model, loader, *, contact_weight, device, seed=0, world=1) -> dict:
         batch = to_device(batch, device)
         with _autocast(device):
             out = core(batch, generator=gen)
-            losses = temos_losses(out, batch, contact_weight=contact_weight,
-                                  feature_mean=core.feature_mean, feature_std=core.feature_std,
-                                  velocity_unit=core.cfg.contact_velocity_unit)
+            losses = temos_losses(out, batch, contact_loss=contact_loss,
+                                  feature_mean=core.feature_mean, feature_std=core.feature_std)
         B = batch["mask"].shape[0]
         for k, v in losses.items():
             sums[k] = sums.get(k, 0.0) + float(v) * B
@@ -300,10 +301,42 @@ def _read_resume_checkpoint(path: Path) -> dict:
 
 
 # --------------------------------------------------------------------------------------
+# The contact loss of a run
+# --------------------------------------------------------------------------------------
+def resolve_contact_loss(contact_loss, scale, train_items, resumed=None) -> ContactLoss | None:
+    """The run's ContactLoss: a preset name or a ContactLoss, its weights multiplied by
+    ``scale`` (``--contact-weight``); None (plain TEMOS, no contact head) when that leaves no
+    weight. A loss in the "reference" unit gets its reference speed from ``train_items``
+    (contact_loss.reference_foot_speed), or, when resuming, from the checkpoint's loss
+    (``resumed``, its config dict) so the run goes on with the same number."""
+    if scale < 0:
+        raise ValueError(f"contact_weight must be >= 0, got {scale!r}")
+    if isinstance(contact_loss, str):
+        loss = contact_loss_preset(contact_loss, scale=scale)
+    elif isinstance(contact_loss, ContactLoss):
+        loss = contact_loss.scaled(scale)
+    else:
+        raise TypeError(f"contact_loss must be a preset name or a ContactLoss, got {contact_loss!r}")
+    if not loss.active:
+        return None
+    if loss.unit == "reference" and loss.reference_speed is None:
+        ref = (resumed or {}).get("reference_speed") or reference_foot_speed(train_items)
+        loss = dataclasses.replace(loss, reference_speed=float(ref))
+    return loss
+
+
+def describe_contact_loss(loss: ContactLoss) -> str:
+    unit = (f"foot speed / {loss.reference_speed:.3f} m/s (the training set's RMS foot speed)"
+            if loss.unit == "reference" else f"foot speed in {loss.unit}")
+    return (f"contact loss {loss.name!r}: {loss.bce_weight:g} x BCE + {loss.velocity_weight:g} x "
+            f"sum_j p_j ({unit})^{loss.power}")
+
+
+# --------------------------------------------------------------------------------------
 # The loop
 # --------------------------------------------------------------------------------------
 def train(shards, out_dir, *, epochs=1000, max_steps=None, batch_size=32, lr=1e-4,
-          contact_weight=1e-6, seed=0, device="auto", text_encoder=DEFAULT_TEXT_ENCODER,
+          contact_loss=DEFAULT_CONTACT_LOSS, contact_weight=1.0, seed=0, device="auto", text_encoder=DEFAULT_TEXT_ENCODER,
           resume=False, num_workers=0, quiet=False, cache_dir=None, manifest=None,
           model_config=None, reference=False, log_every=10) -> dict:
     """Train TEMOS (+ contact head when ``contact_weight > 0``) and write checkpoints.
@@ -372,10 +405,13 @@ def train(shards, out_dir, *, epochs=1000, max_steps=None, batch_size=32, lr=1e-
         text.release()  # the cache is complete; the language model is not needed any more
 
     # ---- model + optimiser ---------------------------------------------------------------
-    n_contacts = 4 if contact_weight > 0 else 0
+    contact_loss = resolve_contact_loss(contact_loss, contact_weight, train_items,
+                                        (ckpt or {}).get("config", {}).get("contact_loss"))
+    n_contacts = 4 if contact_loss is not None else 0
     cfg = TemosConfig(**(model_config or {}), n_contacts=n_contacts, text_hidden=text.hidden_size,
                       text_encoder=text.name, reference=reference)
-    config = dict(cfg.to_dict(), contact_weight=float(contact_weight))
+    config = dict(cfg.to_dict(), contact_weight=float(contact_weight),
+                  contact_loss=contact_loss.to_dict() if contact_loss is not None else None)
     model = build_model(cfg)  # same init on every rank (seeded above); DDP also broadcasts
     model.set_normalisation(mean, std)
     model.attach_text_model(text)
@@ -413,7 +449,7 @@ def train(shards, out_dir, *, epochs=1000, max_steps=None, batch_size=32, lr=1e-
     n_params = sum(p.numel() for p in model.parameters())
     say(f"model: {n_params / 1e6:.2f} M parameters, {cfg.num_layers} layers, latent {cfg.latent_dim}, "
         f"{'reference (TEMOS-way)' if reference else 'fast'} mode, contact head "
-        f"{'on, weight %g' % contact_weight if n_contacts else 'off (plain TEMOS)'}, device {device}"
+        f"{'on, ' + describe_contact_loss(contact_loss) if n_contacts else 'off (plain TEMOS)'}, device {device}"
         f"{', %d processes' % world if world > 1 else ''}")
     bce_baseline = channel_mean_bce(val_items) if n_contacts else math.nan
     if n_contacts and val_items:
@@ -463,7 +499,7 @@ def train(shards, out_dir, *, epochs=1000, max_steps=None, batch_size=32, lr=1e-
         nonlocal best_val
         if not len(val_set):
             return {}
-        val = validate(net, val_loader, contact_weight=contact_weight, device=device, seed=seed,
+        val = validate(net, val_loader, contact_loss=contact_loss, device=device, seed=seed,
                        world=world)
         metrics.write({"split": "val", "epoch": epoch, "step": step, **val})
         say(f"epoch {epoch} step {step}: val total {val['total']:.4f} recon_text "
@@ -489,7 +525,7 @@ def train(shards, out_dir, *, epochs=1000, max_steps=None, batch_size=32, lr=1e-
             for batch in loader:
                 t_got = time.perf_counter()
                 batch = to_device(batch, device)
-                losses = train_step(net, batch, optimizer, contact_weight=contact_weight, device=device)
+                losses = train_step(net, batch, optimizer, contact_loss=contact_loss, device=device)
                 step += 1
                 batch_in_epoch += 1
                 values = dict(zip(losses, torch.stack(list(losses.values())).float().tolist()))

@@ -8,10 +8,13 @@ import torch.nn.functional as F
 
 from contactprep import features as feat
 from contactprep.model import temos as M
+from contactprep.model.contact_loss import CONTACT_LOSS_PRESETS, ContactLoss
 from contactprep.model.text import DEFAULT_TEXT_ENCODER, FrozenTextEncoder, TextEncoderError
 
 torch.set_num_threads(1)
 
+REPORT = CONTACT_LOSS_PRESETS["report"]
+MPS = ContactLoss("m/s", bce_weight=1.0, velocity_weight=1.0, power=1, unit="m/s")
 SMALL = dict(latent_dim=32, ff_size=48, num_layers=2, num_heads=4, text_hidden=24)
 
 
@@ -53,7 +56,7 @@ def pair(**cfg):
 
 
 def losses(model, out, batch):
-    return M.temos_losses(out, batch, contact_weight=1e-6, feature_mean=model.feature_mean,
+    return M.temos_losses(out, batch, contact_loss=REPORT, feature_mean=model.feature_mean,
                           feature_std=model.feature_std)
 
 
@@ -75,7 +78,7 @@ def test_full_size_shapes_and_parameter_layout():
     assert plain.decoder.final_layer.out_features == 64
     o = plain(batch)
     assert o["contacts_text"] is None
-    L = M.temos_losses(o, batch, contact_weight=0.0, feature_mean=plain.feature_mean,
+    L = M.temos_losses(o, batch, contact_loss=None, feature_mean=plain.feature_mean,
                        feature_std=plain.feature_std)
     assert "bce_text" not in L and torch.isfinite(L["total"])
     # The published term names are what the loss returns (training sums them across ranks).
@@ -188,19 +191,19 @@ def test_velocity_term_is_contact_weighted_foot_speed_in_m_per_s():
     mean, std = f[0].mean(0), f[0].std(0).clamp_min(1e-3)
     logits = torch.full((1, T, 4), 30.0)  # sigmoid = 1
     bce, vel = M.contact_terms((f - mean) / std, logits, torch.ones(1, T, 4), torch.ones(1, T, dtype=torch.bool),
-                               mean, std)
+                               mean, std, MPS)
     lf = math.hypot(40.0, 20.0) * 12.5 / 1000
     assert vel.item() == pytest.approx(3 * 0.5 + lf, rel=1e-4)
     _, vel_mm = M.contact_terms((f - mean) / std, logits, torch.ones(1, T, 4),
-                                torch.ones(1, T, dtype=torch.bool), mean, std, "mm/frame")
+                                torch.ones(1, T, dtype=torch.bool), mean, std, REPORT)
     assert vel_mm.item() == pytest.approx(3 * 40 + math.hypot(40.0, 20.0), rel=1e-4)
     # Only frames with both neighbours real count: padding after length 6 changes nothing.
     mask = torch.arange(T)[None] < 6
-    _, vel6 = M.contact_terms((f - mean) / std, logits, torch.ones(1, T, 4), mask, mean, std)
+    _, vel6 = M.contact_terms((f - mean) / std, logits, torch.ones(1, T, 4), mask, mean, std, MPS)
     assert vel6.item() == pytest.approx(vel.item(), rel=1e-4)
     # And the probabilities weight it.
     _, half = M.contact_terms((f - mean) / std, torch.zeros(1, T, 4), torch.ones(1, T, 4),
-                              torch.ones(1, T, dtype=torch.bool), mean, std)
+                              torch.ones(1, T, dtype=torch.bool), mean, std, MPS)
     assert half.item() == pytest.approx(vel.item() / 2, rel=1e-4)
 
 

@@ -290,7 +290,7 @@ def test_checkpoint_contents_and_load(records, text_dir, tmp_path):
                 "rng", "epoch", "step", "batch_in_epoch"):
         assert key in ck
     assert ck["feature_layout"] == F.FEATURE_LAYOUT and ck["feature_mean"].shape == (64,)
-    assert ck["config"]["n_contacts"] == 4 and ck["config"]["contact_weight"] == 1e-6
+    assert ck["config"]["n_contacts"] == 4 and ck["config"]["contact_weight"] == 1.0
     assert ck["config"]["text_encoder"] == text_dir and ck["config"]["latent_dim"] == 32
     val = read_metrics(tmp_path / "r" / "metrics.jsonl", "val")
     assert [v["step"] for v in val] == [0, 5] and val[-1]["ape_root_m"] > 0  # start + 1 epoch

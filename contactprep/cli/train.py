@@ -11,6 +11,7 @@ import os
 import click
 
 from contactprep.io import InputError
+from contactprep.model.contact_loss import CONTACT_LOSS_PRESETS, DEFAULT_CONTACT_LOSS
 
 
 def _open_source(path):
@@ -30,12 +31,16 @@ def _open_source(path):
               help="Stop after this many optimiser steps in total (default: no limit).")
 @click.option("--batch-size", default=32, type=click.IntRange(min=1), help="Batch size per process.")
 @click.option("--lr", default=1e-4, type=float, help="AdamW learning rate.")
-@click.option("--contact-weight", default=1e-6, type=click.FloatRange(min=0),
-              help="Weight of the 4 contact terms (1e-6: the report's; it leaves the motion "
-                   "as plain TEMOS learns it, 1e-2 reduces foot sliding: README); 0 trains "
-                   "plain TEMOS (64 outputs).")
-@click.option("--contact-velocity-unit", default="m/s", type=click.Choice(["m/s", "mm/frame"]),
-              help="Units of the foot velocity in the contact term (see model/temos.py).")
+@click.option("--contact-loss", default=DEFAULT_CONTACT_LOSS,
+              type=click.Choice(sorted(CONTACT_LOSS_PRESETS)),
+              help="The contact loss. normalised: BCE + contact-weighted squared foot speed in "
+                   "units of the training set's RMS foot speed (unit-free weights, calibrated "
+                   "on synthetic data: README); report: the report's literal 1e-6 x (BCE + "
+                   "c|v|, v in mm per frame), which leaves the motion as plain TEMOS learns "
+                   "it; humor: HuMoR's 0.01 x BCE + 0.01 x c|v|^2 (v in m/s).")
+@click.option("--contact-weight", default=1.0, type=click.FloatRange(min=0),
+              help="Multiplies both weights of --contact-loss; 0 trains plain TEMOS (64 "
+                   "outputs, no contact head).")
 @click.option("--seed", default=0, type=int, help="Seed: same seed + data on CPU -> same curve.")
 @click.option("--device", default="auto", type=click.Choice(["auto", "cpu", "cuda"]),
               help="auto = cuda when available (bf16 autocast), else cpu.")
@@ -60,8 +65,8 @@ def _open_source(path):
 @click.option("--reference", is_flag=True,
               help="TEMOS-way implementation (stock layers, random batches): slower, for comparison.")
 @click.option("--quiet", is_flag=True, help="No progress bar or log lines on the terminal.")
-def command(shards_dir, out_dir, epochs, max_steps, batch_size, lr, contact_weight,
-            contact_velocity_unit, seed, device, text_encoder, cache_dir, manifest, resume,
+def command(shards_dir, out_dir, epochs, max_steps, batch_size, lr, contact_loss, contact_weight,
+            seed, device, text_encoder, cache_dir, manifest, resume,
             num_workers, latent_dim, ff_size, num_layers, num_heads, dropout, log_every,
             reference, quiet):
     """Train TEMOS with the foot-contact loss on labelled shards.
@@ -75,13 +80,13 @@ def command(shards_dir, out_dir, epochs, max_steps, batch_size, lr, contact_weig
     from contactprep.train import train
 
     model_config = {"latent_dim": latent_dim, "ff_size": ff_size, "num_layers": num_layers,
-                    "num_heads": num_heads, "dropout": dropout,
-                    "contact_velocity_unit": contact_velocity_unit}
+                    "num_heads": num_heads, "dropout": dropout}
     if latent_dim % num_heads:
         raise click.BadParameter(f"--latent-dim {latent_dim} is not divisible by --num-heads {num_heads}")
     try:
         summary = train(_open_source(shards_dir), out_dir, epochs=epochs, max_steps=max_steps,
-                        batch_size=batch_size, lr=lr, contact_weight=contact_weight, seed=seed,
+                        batch_size=batch_size, lr=lr, contact_loss=contact_loss,
+                        contact_weight=contact_weight, seed=seed,
                         device=device, text_encoder=text_encoder, resume=resume,
                         num_workers=num_workers, quiet=quiet, cache_dir=cache_dir,
                         manifest=load_manifest(manifest) if manifest else None,

@@ -1,0 +1,216 @@
+"""What the contact loss does to generated motion: plain TEMOS against the contact-loss presets
+on synthetic shards (the report's Table 2, TEMOS, against its Table 3, TEMOS + contact loss).
+
+One synthetic universe (``contactprep synth``, ``--motions`` motions, ``--universe-seed``)
+goes through match and label once. Then, for each configuration and seed, a small model
+(``--latent-dim 64 --ff-size 128 --num-layers 2 --num-heads 4``, the trainer's defaults
+otherwise: lr 1e-4, batch 32, dropout 0.1, the MiniLM text encoder) trains on one thread,
+two runs side by side, and is measured:
+
+- motion: CWV (mean of its 4 columns, m/s), APE and AVE of the root joint (m) under the
+  protocols (i), (ii), (iii) of ``contactprep evaluate`` on the test split (10 samples),
+- contact head, motion branch: F1 of its contacts (probability >= 0.5) against the labels
+  of the validation split (every frame and foot channel pooled), the motion encoded by the
+  motion encoder and decoded from its distribution mean,
+- contact head, generation: for "A person walks forward" and "A person is running" (5
+  samples of 62 frames each), the mean foot speed (m/s) on frames and channels with
+  predicted contact (>= 0.5) divided by the mean on the others (``speed_ratio``; lower =
+  the model plants the feet it says are planted).
+
+Configurations: ``plain`` (``--contact-weight 0``) or a preset name of ``contactprep train
+--contact-loss``, optionally with overrides, e.g. ``normalised:velocity_weight=3,power=1``
+(any ContactLoss field; the calibration sweep of BENCHMARKS.md is such a list).
+
+Printed: one line per run, a table of medians over the seeds (with min-max of CWV and APE
+root), the ratios to plain, and last ``cwv_ratio=<median CWV (ii) of the default / of
+plain>``.
+
+    python benchmarks/contact_effect.py            # plain, normalised, report, humor x 3 seeds
+    python benchmarks/contact_effect.py --quick    # smoke run: 2 configs, 1 seed, 3 epochs
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+import tempfile
+import time
+from concurrent.futures import ProcessPoolExecutor
+from multiprocessing import get_context
+from pathlib import Path
+
+MODEL = {"latent_dim": 64, "ff_size": 128, "num_layers": 2, "num_heads": 4}
+TEXTS = ("A person walks forward", "A person is running")
+PROTOCOLS = ("i", "ii", "iii")
+
+
+def make_shards(root: Path, n_motions: int, seed: int) -> Path:
+    from contactprep import label, match, synth
+
+    synth.make_universe(root / "u", n_motions=n_motions, seed=seed, progress=False)
+    records = match.match_all(root / "u" / "kitml", root / "u" / "amass", progress=False)
+    label.label_all(records, root / "u" / "kitml", root / "u" / "amass", root / "u" / "body_models",
+                    root / "shards", progress=False, quiet=True)
+    return root / "shards"
+
+
+def parse_config(spec: str):
+    """'plain' -> None; 'name' or 'name:field=value,...' -> a ContactLoss."""
+    from dataclasses import fields
+
+    from contactprep.model.contact_loss import ContactLoss, contact_loss_preset
+
+    if spec == "plain":
+        return None
+    name, _, rest = spec.partition(":")
+    kinds = {f.name: f.type for f in fields(ContactLoss)}
+    overrides = {}
+    for item in filter(None, rest.split(",")):
+        key, _, value = item.partition("=")
+        if key not in kinds or key == "name":
+            raise SystemExit(f"{spec}: {key!r} is not a ContactLoss field")
+        kind = str(kinds[key])
+        overrides[key] = (value if "str" in kind else value == "1" if "bool" in kind
+                          else int(value) if "int" in kind else float(value))
+    return contact_loss_preset(name, **overrides)
+
+
+def contact_f1(model, items, mean, std) -> float:
+    """F1 of the motion branch's contacts (decoded from the motion encoder's mean) on items."""
+    import torch
+
+    tp = fp = fn = 0
+    with torch.no_grad():
+        for it in items:
+            x = ((it.feats - mean) / std)[None].float()
+            mask = torch.ones(1, x.shape[1], dtype=torch.bool)
+            mu, _ = model.encode_motion(x, mask)
+            _, logits = model.decode(mu, mask)
+            pred, truth = torch.sigmoid(logits[0]) >= 0.5, it.contacts.bool()
+            tp += int((pred & truth).sum())
+            fp += int((pred & ~truth).sum())
+            fn += int((~pred & truth).sum())
+    return 2 * tp / max(2 * tp + fp + fn, 1)
+
+
+def generated_speed_ratio(model, seed: int) -> float:
+    """Mean foot speed on predicted-contact frames / on predicted-free frames, generated."""
+    import numpy as np
+
+    from contactprep.evaluate import foot_speeds
+    from contactprep.generate import generate_motions
+
+    speeds, probs = [], []
+    for r in generate_motions(model, list(TEXTS), samples=5, frames=62, seed=seed, progress=False):
+        speeds.append(foot_speeds(r["joints"][None], [len(r["joints"])])[0])
+        probs.append(r["contact_prob"])
+    s, on = np.concatenate(speeds), np.concatenate(probs) >= 0.5
+    if not on.any() or on.all():
+        return float("nan")
+    return float(s[on].mean() / s[~on].mean())
+
+
+def one_run(shards: str, out: str, spec: str, seed: int, epochs: int, model_cfg: dict) -> dict:
+    """Train and measure one (configuration, seed)."""
+    os.environ["OMP_NUM_THREADS"] = "1"
+    import torch
+
+    torch.set_num_threads(1)
+    from contactprep import evaluate, train
+    from contactprep.data import load_motions
+
+    loss = parse_config(spec)
+    t0 = time.perf_counter()
+    res = train.train(shards, out, epochs=epochs, contact_loss=loss if loss is not None else "normalised",
+                      contact_weight=0.0 if loss is None else 1.0, seed=seed, device="cpu",
+                      quiet=True, log_every=1000, model_config=model_cfg)
+    seconds = time.perf_counter() - t0
+    ev = evaluate.evaluate_checkpoint(res["last"], shards, split="test", samples=10, seed=seed,
+                                      progress=False)
+    row = {"train_s": seconds}
+    for p in PROTOCOLS:
+        row[f"cwv_{p}"] = statistics.fmean(ev[p]["CWV"])
+        row[f"ape_{p}"] = ev[p]["APE_root"]
+        row[f"ave_{p}"] = ev[p]["AVE_root"]
+    row["f1"] = row["speed_ratio"] = float("nan")
+    if loss is not None:
+        model, ckpt = train.load_checkpoint(res["last"])
+        val = load_motions(shards).splits["val"]
+        row["f1"] = contact_f1(model, val, ckpt["feature_mean"], ckpt["feature_std"])
+        row["speed_ratio"] = generated_speed_ratio(model, seed)
+    return row
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--configs", default="plain;normalised;report;humor",
+                    help="';'-separated: plain, a preset, or preset:field=value,...")
+    ap.add_argument("--default", default="normalised",
+                    help="the configuration cwv_ratio compares with plain")
+    ap.add_argument("--seeds", default="0,1,2")
+    ap.add_argument("--motions", type=int, default=150)
+    ap.add_argument("--universe-seed", type=int, default=7)
+    ap.add_argument("--epochs", type=int, default=300)
+    ap.add_argument("--num-layers", type=int, default=MODEL["num_layers"])
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--quick", action="store_true",
+                    help="a smoke run: plain and the default, seed 0, 3 epochs, 24 motions")
+    a = ap.parse_args(argv)
+    if a.quick:
+        a.configs, a.seeds, a.epochs, a.motions = "plain;normalised", "0", 3, 24
+    configs = [c.strip() for c in a.configs.split(";")]
+    seeds = [int(s) for s in a.seeds.split(",")]
+    for c in configs:
+        parse_config(c)  # fail before any training
+    model_cfg = dict(MODEL, num_layers=a.num_layers)
+
+    t_all = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="contact_effect_") as tmp:
+        root = Path(tmp)
+        t0 = time.perf_counter()
+        shards = make_shards(root, a.motions, a.universe_seed)
+        print(f"synth (seed {a.universe_seed}) + match + label of {a.motions} motions: "
+              f"{time.perf_counter() - t0:.1f} s", flush=True)
+        jobs = {(c, s): (str(shards), str(root / f"run_{i}_{s}"), c, s, a.epochs, model_cfg)
+                for i, c in enumerate(configs) for s in seeds}
+        with ProcessPoolExecutor(a.workers, mp_context=get_context("spawn")) as pool:
+            futures = {k: pool.submit(one_run, *args) for k, args in jobs.items()}
+            rows = {}
+            for k, f in futures.items():
+                rows[k] = f.result()
+                r = rows[k]
+                print(f"  {k[0]} seed {k[1]}: cwv_ii {r['cwv_ii']:.4f} ape_ii {r['ape_ii']:.4f} "
+                      f"ave_ii {r['ave_ii']:.4f} f1 {r['f1']:.3f} speed_ratio "
+                      f"{r['speed_ratio']:.3f} ({r['train_s']:.0f} s)", flush=True)
+
+    def med(c, key):
+        return statistics.median(rows[(c, s)][key] for s in seeds)
+
+    def spread(c, key):
+        v = [rows[(c, s)][key] for s in seeds]
+        return f"{min(v):.3f}-{max(v):.3f}"
+
+    print(f"\n{a.epochs} epochs, model {model_cfg}, seeds {a.seeds}; medians over seeds "
+          f"(CWV m/s, APE/AVE root m; protocols i / ii / iii)")
+    cols = ["cwv_i", "cwv_ii", "cwv_iii", "ape_i", "ape_ii", "ape_iii", "ave_i", "ave_ii",
+            "ave_iii", "f1", "speed_ratio"]
+    print("| config | " + " | ".join(cols) + " | cwv_ii range | ape_ii range |")
+    print("|---" * (len(cols) + 3) + "|")
+    for c in configs:
+        cells = [f"{med(c, k):.3f}" for k in cols]
+        print(f"| {c} | " + " | ".join(cells) + f" | {spread(c, 'cwv_ii')} | {spread(c, 'ape_ii')} |")
+    if "plain" in configs:
+        print("\nratios to plain (medians, protocol ii): CWV / APE root / AVE root")
+        for c in configs:
+            if c != "plain":
+                print(f"  {c}: " + " / ".join(f"{med(c, k) / med('plain', k):.2f}"
+                                              for k in ("cwv_ii", "ape_ii", "ave_ii")))
+    print(f"wall time {time.perf_counter() - t_all:.0f} s")
+    if "plain" in configs and a.default in configs:
+        print(f"cwv_ratio={med(a.default, 'cwv_ii') / med('plain', 'cwv_ii'):.4f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

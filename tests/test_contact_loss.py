@@ -1,0 +1,219 @@
+"""The contact loss (contactprep.model.contact_loss): its presets' weights, its value on
+hand-built motions computed independently, its gradient, the reference speed, and how the
+trainer resolves and stores it."""
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from contactprep import features as feat
+from contactprep import train as T
+from contactprep.io import InputError
+from contactprep.model import contact_loss as CL
+from contactprep.model import temos as M
+from contactprep.skeletons import FOOT_MMM_INDICES
+from test_train import make_records, run, tiny_text_encoder
+
+torch.set_num_threads(1)
+
+
+def sliding_body(T_=12, forward=40.0, lift=20.0):
+    """A rigid body sliding forward by ``forward`` mm per frame; the left toe (LF, foot
+    channel 2) also rises by ``lift`` mm per frame. -> features (1, T, 64), mean, std."""
+    rng = np.random.default_rng(0)
+    rest = rng.normal(0, 100, (21, 3)) + np.array([0, 900, 0])
+    rest[[5, 8, 11, 16], 0] = [-180, 180, -100, 100]  # shoulders / hips across x: faces +z
+    rest[list(FOOT_MMM_INDICES), 1] = [40, 40, 30, 30]
+    t = np.arange(T_)
+    joints = np.repeat(rest[None], T_, axis=0)
+    joints[..., 2] += forward * t[:, None]
+    joints[:, FOOT_MMM_INDICES[2], 1] += lift * t
+    f = feat.joints_to_features(torch.tensor(joints)).float()[None]
+    mean, std = f[0].mean(0), f[0].std(0).clamp_min(1e-3)
+    return f, mean, std
+
+
+def test_presets_weights():
+    p = CL.CONTACT_LOSS_PRESETS
+    assert CL.DEFAULT_CONTACT_LOSS == "normalised"
+    assert (p["report"].bce_weight, p["report"].velocity_weight, p["report"].power,
+            p["report"].unit) == (1e-6, 1e-6, 1, "mm/frame")
+    # HuMoR's train_humor.cfg: --contacts-loss 0.01 --contacts-vel-loss 0.01, the velocity
+    # term a mean over the 4 joints (ours sums them: 0.01 / 4).
+    assert (p["humor"].bce_weight, p["humor"].velocity_weight, p["humor"].power,
+            p["humor"].unit) == (0.01, 0.0025, 2, "m/s")
+    d = p["normalised"]
+    assert (d.bce_weight, d.velocity_weight, d.power, d.unit) == (
+        CL.NORMALISED_BCE_WEIGHT, CL.NORMALISED_VELOCITY_WEIGHT, 2, "reference")
+    assert d.reference_speed is None  # measured on each run's training data
+    s = CL.contact_loss_preset("humor", scale=3.0)
+    assert (s.bce_weight, s.velocity_weight) == pytest.approx((0.03, 0.0075))
+    with pytest.raises(ValueError, match="unknown contact loss"):
+        CL.contact_loss_preset("nope")
+    with pytest.raises(ValueError, match="reference_speed"):
+        CL.contact_loss_preset("normalised").speed_factor()
+
+
+def test_value_on_a_hand_built_motion():
+    """Body at 40 mm/frame, LF at hypot(40, 20) mm/frame; probabilities (0.9, 0.2, 0.5, 0.7)
+    on every frame; labels (1, 0, 1, 0); reference speed 0.8 m/s."""
+    f, mean, std = sliding_body()
+    T_ = f.shape[1]
+    probs = torch.tensor([0.9, 0.2, 0.5, 0.7])
+    logits = torch.logit(probs).expand(1, T_, 4).clone()
+    labels = torch.tensor([1.0, 0.0, 1.0, 0.0]).expand(1, T_, 4).clone()
+    mask = torch.ones(1, T_, dtype=torch.bool)
+    loss = CL.contact_loss_preset("normalised", reference_speed=0.8)
+    bce, vel = CL.contact_terms((f - mean) / std, logits, labels, mask, mean, std, loss)
+    # BCE by hand: mean over channels of -log p (label 1) / -log(1 - p) (label 0).
+    expect_bce = -(math.log(0.9) + math.log(0.8) + math.log(0.5) + math.log(0.3)) / 4
+    assert bce.item() == pytest.approx(expect_bce, rel=1e-5)
+    # Speeds in m/s: 40 mm per 1/12.5 s = 0.5 m/s; LF hypot(40, 20) mm per frame.
+    s = np.array([0.5, 0.5, math.hypot(40, 20) * 12.5 / 1000, 0.5])
+    expect_vel = float((probs.numpy() * (s / 0.8) ** 2).sum())
+    assert vel.item() == pytest.approx(expect_vel, rel=1e-4)
+    # The same motion through HuMoR's preset (m/s, squared) and the report's (mm/frame, |v|).
+    _, vh = CL.contact_terms((f - mean) / std, logits, labels, mask, mean, std,
+                             CL.CONTACT_LOSS_PRESETS["humor"])
+    assert vh.item() == pytest.approx(float((probs.numpy() * s ** 2).sum()), rel=1e-4)
+    _, vr = CL.contact_terms((f - mean) / std, logits, labels, mask, mean, std,
+                             CL.CONTACT_LOSS_PRESETS["report"])
+    assert vr.item() == pytest.approx(float((probs.numpy() * s * 80).sum()), rel=1e-4)
+    # The total: weights times terms of both branches.
+    out = {"feats_text": (f - mean) / std, "feats_motion": (f - mean) / std,
+           "contacts_text": logits, "contacts_motion": logits,
+           **{k: torch.zeros(1, 8) for k in ("mu_text", "logvar_text", "mu_motion",
+                                              "logvar_motion", "z_text", "z_motion")}}
+    batch = {"feats": (f - mean) / std, "mask": mask, "contacts": labels}
+    L = M.temos_losses(out, batch, contact_loss=loss, feature_mean=mean, feature_std=std)
+    assert L["total"].item() == pytest.approx(
+        2 * (loss.bce_weight * expect_bce + loss.velocity_weight * expect_vel), rel=1e-4)
+
+
+def test_reference_unit_makes_the_term_unit_and_rate_free():
+    """Doubling every speed and the reference speed (e.g. another frame rate or unit for
+    both) leaves the normalised term unchanged; HuMoR's m/s term grows 4x."""
+    f1, m1, s1 = sliding_body(forward=40.0, lift=20.0)
+    f2, m2, s2 = sliding_body(forward=80.0, lift=40.0)
+    T_ = f1.shape[1]
+    logits = torch.zeros(1, T_, 4)
+    labels = torch.ones(1, T_, 4)
+    mask = torch.ones(1, T_, dtype=torch.bool)
+    a = CL.contact_terms((f1 - m1) / s1, logits, labels, mask, m1, s1,
+                         CL.contact_loss_preset("normalised", reference_speed=0.5))[1]
+    b = CL.contact_terms((f2 - m2) / s2, logits, labels, mask, m2, s2,
+                         CL.contact_loss_preset("normalised", reference_speed=1.0))[1]
+    assert a.item() == pytest.approx(b.item(), rel=1e-4)
+    h = CL.CONTACT_LOSS_PRESETS["humor"]
+    ha = CL.contact_terms((f1 - m1) / s1, logits, labels, mask, m1, s1, h)[1]
+    hb = CL.contact_terms((f2 - m2) / s2, logits, labels, mask, m2, s2, h)[1]
+    assert hb.item() == pytest.approx(4 * ha.item(), rel=1e-4)
+
+
+def test_velocity_gradient_slows_the_predicted_contact_foot():
+    """Foot channel 0 predicted in contact (p ~ 1), the others free (p ~ 0): a small step
+    down the velocity term's gradient (on the decoded features) lowers channel 0's speed,
+    and the term's gradient on the contact logits lowers the probability of a moving foot."""
+    f, mean, std = sliding_body()
+    T_ = f.shape[1]
+    x = ((f - mean) / std).clone().requires_grad_(True)
+    logits = torch.tensor([20.0, -20.0, -20.0, -20.0]).expand(1, T_, 4).clone().requires_grad_(True)
+    mask = torch.ones(1, T_, dtype=torch.bool)
+    loss = CL.contact_loss_preset("normalised", reference_speed=1.0)
+    _, vel = CL.contact_terms(x, logits, torch.ones(1, T_, 4), mask, mean, std, loss)
+    vel.backward()
+    speed0 = CL.foot_speeds(x.detach() * std + mean)[..., 0].mean()
+    stepped = (x - x.grad / x.grad.norm()).detach()  # a unit step downhill
+    speed1 = CL.foot_speeds(stepped * std + mean)[..., 0].mean()
+    assert speed1 < 0.99 * speed0
+    # d vel / d logit_j = p_j (1 - p_j) (s_j / v_ref)^2 / 1 >= 0: larger where the foot moves.
+    lg = torch.logit(torch.full((1, T_, 4), 0.5)).requires_grad_(True)
+    _, v = CL.contact_terms(((f - mean) / std), lg, torch.ones(1, T_, 4), mask, mean, std, loss)
+    v.backward()
+    g = lg.grad[0, 1:-1]  # frames with a central difference
+    s = CL.foot_speeds(f)[0] * CL.SPEED_UNITS["m/s"]
+    assert torch.allclose(g, 0.25 * s ** 2 / (T_ - 2), rtol=1e-4)
+    assert (lg.grad[0, [0, -1]] == 0).all()
+
+
+def test_reference_foot_speed_is_the_rms_of_ground_truth_foot_speeds():
+    from contactprep.data import MotionItem
+
+    f, _, _ = sliding_body(T_=10, forward=40.0, lift=30.0)  # LF: 50 mm per frame
+    item = MotionItem("a", "train", f[0], torch.ones(10, 4), ["x"])
+    expect = math.sqrt((3 * 0.5 ** 2 + (50 * 12.5 / 1000) ** 2) / 4)
+    assert CL.reference_foot_speed([item]) == pytest.approx(expect, rel=1e-4)
+    with pytest.raises(ValueError):
+        CL.reference_foot_speed([MotionItem("b", "train", f[0, :2], torch.ones(2, 4), ["x"])])
+
+
+def test_resolve_contact_loss():
+    from contactprep.data import MotionItem
+
+    f, _, _ = sliding_body(T_=10, lift=0.0)  # every foot at 0.5 m/s
+    items = [MotionItem("a", "train", f[0], torch.ones(10, 4), ["x"])]
+    loss = T.resolve_contact_loss("normalised", 1.0, items)
+    assert loss.reference_speed == pytest.approx(0.5, rel=1e-4)
+    assert T.resolve_contact_loss("normalised", 0.0, items) is None  # plain TEMOS
+    twice = T.resolve_contact_loss("humor", 2.0, items)
+    assert (twice.bce_weight, twice.velocity_weight) == pytest.approx((0.02, 0.005))
+    # Resuming keeps the checkpoint's reference speed.
+    kept = T.resolve_contact_loss("normalised", 1.0, items, {"reference_speed": 0.7})
+    assert kept.reference_speed == 0.7
+
+
+@pytest.fixture(scope="module")
+def text_dir(tmp_path_factory):
+    return tiny_text_encoder(tmp_path_factory.mktemp("tinybert"))
+
+
+def test_checkpoint_stores_the_loss_and_old_ones_load_or_are_refused(text_dir, tmp_path):
+    records = make_records()
+    s = run(records, tmp_path / "r", text_dir, max_steps=2, contact_loss="humor", contact_weight=2.0)
+    ck = torch.load(tmp_path / "r" / "last.pt", weights_only=True)
+    assert ck["config"]["contact_weight"] == 2.0
+    assert ck["config"]["contact_loss"] == CL.contact_loss_preset("humor", scale=2.0).to_dict()
+    d = run(records, tmp_path / "d", text_dir, max_steps=2)
+    ref = torch.load(tmp_path / "d" / "last.pt", weights_only=True)["config"]["contact_loss"]
+    assert ref["name"] == "normalised" and ref["reference_speed"] > 0
+    assert "contact loss 'normalised'" in (tmp_path / "d" / "train.log").read_text()
+    # A checkpoint of the previous format (contact_weight 1e-6, contact_velocity_unit, no
+    # contact_loss) still loads for evaluation and generation ...
+    old = dict(ck)
+    old["config"] = {k: v for k, v in ck["config"].items() if k != "contact_loss"}
+    old["config"].update(contact_weight=1e-6, contact_velocity_unit="m/s")
+    torch.save(old, tmp_path / "r" / "last.pt")
+    model, _ = T.load_checkpoint(tmp_path / "r" / "last.pt")
+    assert model.cfg.n_contacts == 4
+    # ... and is refused for resuming, naming what differs.
+    with pytest.raises(InputError, match="contact_loss: None"):
+        run(records, tmp_path / "r", text_dir, max_steps=4, contact_loss="humor",
+            contact_weight=2.0, resume=True)
+    assert s["steps"] == 2
+
+
+def test_velocity_gradient_can_skip_the_trajectory():
+    """through_trajectory=False: same value, no gradient on the root velocity / heading
+    features, the same gradient on the local joints as with it."""
+    import dataclasses
+
+    from contactprep.features import LOCAL_JOINTS
+
+    f, mean, std = sliding_body()
+    T_ = f.shape[1]
+    logits = torch.zeros(1, T_, 4)
+    mask = torch.ones(1, T_, dtype=torch.bool)
+    full = CL.contact_loss_preset("normalised", reference_speed=1.0, through_trajectory=True)
+    legs = dataclasses.replace(full, through_trajectory=False)
+    grads, values = [], []
+    for loss in (full, legs):
+        x = ((f - mean) / std).clone().requires_grad_(True)
+        _, vel = CL.contact_terms(x, logits, torch.ones(1, T_, 4), mask, mean, std, loss)
+        vel.backward()
+        grads.append(x.grad)
+        values.append(vel.item())
+    assert values[0] == pytest.approx(values[1], rel=1e-6)
+    assert grads[0][..., CL.TRAJECTORY].abs().sum() > 0
+    assert (grads[1][..., CL.TRAJECTORY] == 0).all()
+    assert torch.allclose(grads[0][..., LOCAL_JOINTS], grads[1][..., LOCAL_JOINTS])
