@@ -3,9 +3,10 @@ on synthetic shards (the report's Table 2, TEMOS, against its Table 3, TEMOS + c
 
 One synthetic universe (``contactprep synth``, ``--motions`` motions, ``--universe-seed``)
 goes through match and label once. Then, for each configuration and seed, a small model
-(``--latent-dim 64 --ff-size 128 --num-layers 2 --num-heads 4``, the trainer's defaults
-otherwise: lr 1e-4, batch 32, dropout 0.1, the MiniLM text encoder) trains on one thread,
-two runs side by side, and is measured:
+(``--latent-dim 64 --ff-size 128 --num-layers 2 --num-heads 4``, dropout 0.1, the MiniLM
+text encoder, lr 1e-3 and batch 16 so that 60 epochs, 240 steps, train it within the CPU
+budget; ``--lr 1e-4 --batch-size 32`` are the trainer's defaults) trains on one thread, two
+runs side by side, and is measured:
 
 - motion: CWV (mean of its 4 columns, m/s), APE and AVE of the root joint (m) under the
   protocols (i), (ii), (iii) of ``contactprep evaluate`` on the test split (10 samples),
@@ -41,6 +42,7 @@ from multiprocessing import get_context
 from pathlib import Path
 
 MODEL = {"latent_dim": 64, "ff_size": 128, "num_layers": 2, "num_heads": 4}
+LR, BATCH = 1e-3, 16
 TEXTS = ("A person walks forward", "A person is running")
 PROTOCOLS = ("i", "ii", "iii")
 
@@ -111,7 +113,8 @@ def generated_speed_ratio(model, seed: int) -> float:
     return float(s[on].mean() / s[~on].mean())
 
 
-def one_run(shards: str, out: str, spec: str, seed: int, epochs: int, model_cfg: dict) -> dict:
+def one_run(shards: str, out: str, spec: str, seed: int, epochs: int, model_cfg: dict, lr: float,
+            batch_size: int) -> dict:
     """Train and measure one (configuration, seed)."""
     os.environ["OMP_NUM_THREADS"] = "1"
     import torch
@@ -122,7 +125,7 @@ def one_run(shards: str, out: str, spec: str, seed: int, epochs: int, model_cfg:
 
     loss = parse_config(spec)
     t0 = time.perf_counter()
-    res = train.train(shards, out, epochs=epochs, contact_loss=loss if loss is not None else "normalised",
+    res = train.train(shards, out, epochs=epochs, lr=lr, batch_size=batch_size, contact_loss=loss if loss is not None else "normalised",
                       contact_weight=0.0 if loss is None else 1.0, seed=seed, device="cpu",
                       quiet=True, log_every=1000, model_config=model_cfg)
     seconds = time.perf_counter() - t0
@@ -149,10 +152,12 @@ def main(argv=None) -> int:
     ap.add_argument("--default", default="normalised",
                     help="the configuration cwv_ratio compares with plain")
     ap.add_argument("--seeds", default="0,1,2")
-    ap.add_argument("--motions", type=int, default=150)
+    ap.add_argument("--motions", type=int, default=100)
     ap.add_argument("--universe-seed", type=int, default=7)
-    ap.add_argument("--epochs", type=int, default=300)
+    ap.add_argument("--epochs", type=int, default=60)
     ap.add_argument("--num-layers", type=int, default=MODEL["num_layers"])
+    ap.add_argument("--lr", type=float, default=LR)
+    ap.add_argument("--batch-size", type=int, default=BATCH)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--quick", action="store_true",
                     help="a smoke run: plain and the default, seed 0, 3 epochs, 24 motions")
@@ -172,7 +177,8 @@ def main(argv=None) -> int:
         shards = make_shards(root, a.motions, a.universe_seed)
         print(f"synth (seed {a.universe_seed}) + match + label of {a.motions} motions: "
               f"{time.perf_counter() - t0:.1f} s", flush=True)
-        jobs = {(c, s): (str(shards), str(root / f"run_{i}_{s}"), c, s, a.epochs, model_cfg)
+        jobs = {(c, s): (str(shards), str(root / f"run_{i}_{s}"), c, s, a.epochs, model_cfg, a.lr,
+                             a.batch_size)
                 for i, c in enumerate(configs) for s in seeds}
         with ProcessPoolExecutor(a.workers, mp_context=get_context("spawn")) as pool:
             futures = {k: pool.submit(one_run, *args) for k, args in jobs.items()}
@@ -191,7 +197,7 @@ def main(argv=None) -> int:
         v = [rows[(c, s)][key] for s in seeds]
         return f"{min(v):.3f}-{max(v):.3f}"
 
-    print(f"\n{a.epochs} epochs, model {model_cfg}, seeds {a.seeds}; medians over seeds "
+    print(f"\n{a.epochs} epochs, lr {a.lr:g}, batch {a.batch_size}, model {model_cfg}, seeds {a.seeds}; medians over seeds "
           f"(CWV m/s, APE/AVE root m; protocols i / ii / iii)")
     cols = ["cwv_i", "cwv_ii", "cwv_iii", "ape_i", "ape_ii", "ape_iii", "ave_i", "ave_ii",
             "ave_iii", "f1", "speed_ratio"]

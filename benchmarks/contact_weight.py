@@ -55,9 +55,13 @@ def one_run(shards: str, out: str, weight: float, seed: int, epochs: int) -> dic
 
     torch.set_num_threads(1)
     from contactprep import evaluate, train
+    from contactprep.model.contact_loss import ContactLoss
 
     t0 = time.perf_counter()
-    res = train.train(shards, out, epochs=epochs, batch_size=16, lr=1e-3, contact_weight=weight,
+    # The loss this sweep was written for: weight x (BCE + sum_j p_j |v_j|), v in m/s (the
+    # trainer's default before the contact-loss presets).
+    loss = ContactLoss("m/s", bce_weight=weight, velocity_weight=weight, power=1, unit="m/s")
+    res = train.train(shards, out, epochs=epochs, batch_size=16, lr=1e-3, contact_loss=loss,
                       seed=seed, device="cpu", quiet=True, log_every=1000, model_config=MODEL)
     seconds = time.perf_counter() - t0
     val = [r for r in map(json.loads, (Path(out) / "metrics.jsonl").read_text().splitlines())

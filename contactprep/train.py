@@ -8,7 +8,8 @@ the ``tensorboard`` package is installed).
 
 Checkpoints are plain dicts that ``torch.load(path, weights_only=True)`` reads:
 ``model`` (state dict), ``config`` (model sizes, ``n_contacts``, ``text_encoder``,
-``text_hidden``, ``contact_weight``), ``feature_mean`` / ``feature_std`` (64,),
+``text_hidden``, ``contact_weight`` (the scale), ``contact_loss`` (the ContactLoss as a dict:
+preset name, weights, power, unit, reference speed; None for plain TEMOS)), ``feature_mean`` / ``feature_std`` (64,),
 ``feature_layout``, ``train_config``, ``optimizer``, ``rng`` (torch / cuda / numpy /
 python states, per rank in ``rng_ranks``), ``epoch`` + ``batch_in_epoch`` (the sampler
 position to resume from), ``step``, ``best_val``, ``val`` (last validation), ``data``
@@ -341,13 +342,16 @@ def train(shards, out_dir, *, epochs=1000, max_steps=None, batch_size=32, lr=1e-
           model_config=None, reference=False, log_every=10) -> dict:
     """Train TEMOS (+ contact head when ``contact_weight > 0``) and write checkpoints.
 
+    ``contact_loss``: a preset name of contact_loss.CONTACT_LOSS_PRESETS or a ContactLoss;
+    ``contact_weight`` multiplies its weights (0: plain TEMOS, 64 outputs, no contact head).
+
     ``shards``: a shard folder or any Mapping id -> record (see contactprep.data).
     ``text_encoder``: hub id, local folder, or a loaded model.text.FrozenTextEncoder.
     ``out_dir``: run folder (best.pt, last.pt, metrics.jsonl, train.log). An existing
     last.pt needs ``resume=True`` (continue it) or another folder. ``epochs`` / ``max_steps``:
     stop at whichever comes first (both counted from the run's start, across resumes).
     ``model_config``: overrides of TemosConfig fields (latent_dim, ff_size, num_layers,
-    num_heads, dropout, contact_velocity_unit). ``reference``: the TEMOS-way implementation
+    num_heads, dropout). ``reference``: the TEMOS-way implementation
     (stock layers, random batches, per-step text encoding; slower, for the benchmark).
     Returns a summary dict: steps, epochs_done, best_val, last_val, interrupted, out_dir /
     last / best paths, n_train, n_val, config, ``model`` (the trained Temos, train mode) and
@@ -429,6 +433,9 @@ def train(shards, out_dir, *, epochs=1000, max_steps=None, batch_size=32, lr=1e-
         if ckpt["batch_in_epoch"] and old_loop.get("world_size", world) != world:
             diffs.append(f"world_size: {old_loop['world_size']} -> {world} in the middle of "
                          f"epoch {ckpt['epoch']} (change it only at an epoch boundary)")
+        if "contact_loss" not in ckpt["config"]:
+            diffs.append("the checkpoint predates --contact-loss (its loss was contact_weight x "
+                         "(BCE + p|v|)); evaluate and generate still read it")
         if diffs:
             raise InputError(last_path, "cannot resume with different settings: " + "; ".join(diffs))
         model.load_state_dict(ckpt["model"])

@@ -7,6 +7,8 @@ import os
 import re
 import subprocess
 import sys
+
+import pytest
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -48,3 +50,18 @@ def test_train_epoch_cpu_smoke():
     assert re.search(r"^\(b\) reference +epoch +[0-9.]+ s, 1 steps", out, re.M), out
     assert re.search(r"^speed-up \(a\)/\(b\): [0-9.]+x$", out, re.M)
     assert re.search(r"^train_epoch_s=[0-9.]+$", out, re.M)
+
+
+def test_contact_effect_quick():
+    out = run_script("contact_effect.py", "--quick")
+    rows = {m.group(1): m.group(2).split(" | ") for m in
+            re.finditer(r"^\| (plain|normalised) \| (.*) \|$", out, re.M)}
+    assert set(rows) == {"plain", "normalised"}
+    header = re.search(r"^\| config \| (.*) \|$", out, re.M).group(1).split(" | ")
+    plain = dict(zip(header, rows["plain"], strict=True))
+    default = dict(zip(header, rows["normalised"], strict=True))
+    assert plain["f1"] == "nan" and 0 <= float(default["f1"]) <= 1  # no head on plain TEMOS
+    for p in ("i", "ii", "iii"):
+        assert float(plain[f"cwv_{p}"]) > 0 and float(default[f"ape_{p}"]) > 0
+    ratio = float(re.search(r"^cwv_ratio=([0-9.]+)$", out.strip().splitlines()[-1]).group(1))
+    assert ratio == pytest.approx(float(default["cwv_ii"]) / float(plain["cwv_ii"]), rel=0.02)

@@ -44,8 +44,9 @@ def test_presets_weights():
     assert (p["humor"].bce_weight, p["humor"].velocity_weight, p["humor"].power,
             p["humor"].unit) == (0.01, 0.0025, 2, "m/s")
     d = p["normalised"]
-    assert (d.bce_weight, d.velocity_weight, d.power, d.unit) == (
-        CL.NORMALISED_BCE_WEIGHT, CL.NORMALISED_VELOCITY_WEIGHT, 2, "reference")
+    assert (d.bce_weight, d.velocity_weight, d.power, d.unit, d.weighting) == (
+        0.1, 0.01, 2, "reference", "detached")
+    assert p["report"].weighting == p["humor"].weighting == "predicted"
     assert d.reference_speed is None  # measured on each run's training data
     s = CL.contact_loss_preset("humor", scale=3.0)
     assert (s.bce_weight, s.velocity_weight) == pytest.approx((0.03, 0.0075))
@@ -112,9 +113,8 @@ def test_reference_unit_makes_the_term_unit_and_rate_free():
 
 
 def test_velocity_gradient_slows_the_predicted_contact_foot():
-    """Foot channel 0 predicted in contact (p ~ 1), the others free (p ~ 0): a small step
-    down the velocity term's gradient (on the decoded features) lowers channel 0's speed,
-    and the term's gradient on the contact logits lowers the probability of a moving foot."""
+    """Foot channel 0 predicted in contact (p ~ 1), the others free (p ~ 0): a step down the
+    velocity term's gradient (on the decoded features) lowers channel 0's speed."""
     f, mean, std = sliding_body()
     T_ = f.shape[1]
     x = ((f - mean) / std).clone().requires_grad_(True)
@@ -127,14 +127,20 @@ def test_velocity_gradient_slows_the_predicted_contact_foot():
     stepped = (x - x.grad / x.grad.norm()).detach()  # a unit step downhill
     speed1 = CL.foot_speeds(stepped * std + mean)[..., 0].mean()
     assert speed1 < 0.99 * speed0
-    # d vel / d logit_j = p_j (1 - p_j) (s_j / v_ref)^2 / 1 >= 0: larger where the foot moves.
-    lg = torch.logit(torch.full((1, T_, 4), 0.5)).requires_grad_(True)
-    _, v = CL.contact_terms(((f - mean) / std), lg, torch.ones(1, T_, 4), mask, mean, std, loss)
-    v.backward()
-    g = lg.grad[0, 1:-1]  # frames with a central difference
+    # Predicted weights (report, HuMoR): d vel / d logit_j = p_j (1 - p_j) (s_j / v_ref)^2 / n,
+    # larger where the foot moves; detached (the default): no gradient on the head at all.
+    import dataclasses
+
     s = CL.foot_speeds(f)[0] * CL.SPEED_UNITS["m/s"]
-    assert torch.allclose(g, 0.25 * s ** 2 / (T_ - 2), rtol=1e-4)
-    assert (lg.grad[0, [0, -1]] == 0).all()
+    for weighting, expect in (("predicted", 0.25 * s ** 2 / (T_ - 2)), ("detached", 0 * s)):
+        lg = torch.zeros(1, T_, 4, requires_grad=True)
+        xs = ((f - mean) / std).requires_grad_(True)
+        _, v = CL.contact_terms(xs, lg, torch.ones(1, T_, 4), mask, mean, std,
+                                dataclasses.replace(loss, weighting=weighting))
+        v.backward()
+        got = lg.grad if lg.grad is not None else torch.zeros_like(lg)
+        assert torch.allclose(got[0, 1:-1], expect, rtol=1e-4), weighting
+        assert (got[0, [0, -1]] == 0).all()  # no central difference there
 
 
 def test_reference_foot_speed_is_the_rms_of_ground_truth_foot_speeds():
@@ -187,33 +193,8 @@ def test_checkpoint_stores_the_loss_and_old_ones_load_or_are_refused(text_dir, t
     model, _ = T.load_checkpoint(tmp_path / "r" / "last.pt")
     assert model.cfg.n_contacts == 4
     # ... and is refused for resuming, naming what differs.
-    with pytest.raises(InputError, match="contact_loss: None"):
+    with pytest.raises(InputError, match="contact_loss: None.*predates --contact-loss"):
         run(records, tmp_path / "r", text_dir, max_steps=4, contact_loss="humor",
             contact_weight=2.0, resume=True)
     assert s["steps"] == 2
 
-
-def test_velocity_gradient_can_skip_the_trajectory():
-    """through_trajectory=False: same value, no gradient on the root velocity / heading
-    features, the same gradient on the local joints as with it."""
-    import dataclasses
-
-    from contactprep.features import LOCAL_JOINTS
-
-    f, mean, std = sliding_body()
-    T_ = f.shape[1]
-    logits = torch.zeros(1, T_, 4)
-    mask = torch.ones(1, T_, dtype=torch.bool)
-    full = CL.contact_loss_preset("normalised", reference_speed=1.0, through_trajectory=True)
-    legs = dataclasses.replace(full, through_trajectory=False)
-    grads, values = [], []
-    for loss in (full, legs):
-        x = ((f - mean) / std).clone().requires_grad_(True)
-        _, vel = CL.contact_terms(x, logits, torch.ones(1, T_, 4), mask, mean, std, loss)
-        vel.backward()
-        grads.append(x.grad)
-        values.append(vel.item())
-    assert values[0] == pytest.approx(values[1], rel=1e-6)
-    assert grads[0][..., CL.TRAJECTORY].abs().sum() > 0
-    assert (grads[1][..., CL.TRAJECTORY] == 0).all()
-    assert torch.allclose(grads[0][..., LOCAL_JOINTS], grads[1][..., LOCAL_JOINTS])

@@ -1,6 +1,66 @@
-"""The foot-contact loss of the TEMOS trainer: its presets, terms and units.
+"""The foot-contact loss of the TEMOS trainer: presets, terms, units, and why the default is
+what it is.
 
-DRAFT: the derivation is written once the calibration benchmark has run.
+The terms (per decoder branch, text and motion; :func:`contact_terms`):
+
+    bce = mean over real frames t and foot channels j of BCE(c_tj, y_tj)
+    vel = mean over frames t (with a central difference) of sum_j p_tj * s_tj ** power
+
+c the contact logits, p = sigmoid(c), y the labels, s_tj the speed of decoded foot joint j
+by central differences (x[t+1] - x[t-1]) / 2 of the joints rebuilt from the decoded
+features (``features_to_joints``), in the loss's unit. The loss adds
+``bce_weight * (bce_text + bce_motion) + velocity_weight * (vel_text + vel_motion)`` to
+TEMOS's (``temos.temos_losses``).
+
+Presets (``contactprep train --contact-loss``; ``--contact-weight`` multiplies both weights):
+
+- ``report``: Grislain & Plaud's loss as their report writes it, w (BCE + sum_j p_j ||v_j||)
+  with w = 1e-6 and v in MMM units, millimetres per 12.5 fps frame: bce_weight =
+  velocity_weight = 1e-6, power 1, unit "mm/frame".
+- ``humor``: HuMoR's (Rempe et al. 2021, ``humor/losses/humor_loss.py``: BCE on the contact
+  logits, and ``sigmoid(c) * ||v||**2`` with v the joint velocity in m/s, each averaged; its
+  ``configs/train_humor.cfg``: ``--contacts-loss 0.01 --contacts-vel-loss 0.01``):
+  bce_weight 0.01, power 2, unit "m/s", velocity_weight 0.01 / 4 (HuMoR averages over the
+  foot joints, ``vel`` here sums them).
+- ``normalised`` (the default): bce_weight 0.1, velocity_weight 0.01, power 2, unit
+  "reference": speeds divided by the training set's RMS foot speed v_ref
+  (:func:`reference_foot_speed`, measured when training starts and stored in the
+  checkpoint), and the probabilities weigh the speeds as constants (weighting "detached").
+
+Why the default is built this way:
+
+1. Units. TEMOS's reconstruction is SmoothL1 on features standardised by their training
+   std: dimensionless, O(0.1-0.5). A speed in mm/frame or m/s makes the velocity weight
+   carry that unit (the report's 1e-6 on mm per 12.5 fps frame is 8e-5 on m/s). s / v_ref,
+   with v_ref measured on the training data at the model's own frame rate, is the same
+   number in any length unit and at any frame rate (both speeds scale alike) and is O(1)
+   for a foot that moves as feet typically do; both terms are means over real frames, so
+   neither the batch size nor the motion lengths enter the weights.
+2. Power 2, as HuMoR: the pull on a foot, 2 velocity_weight p s / v_ref^2, fades as the foot
+   stops, so the term does not fight the small motion a labelled contact keeps (heel-to-toe
+   roll), and near its optimum it is quadratic like the SmoothL1 it is added to.
+3. Detached weights. With p = sigmoid(c) differentiable, the logit's stationary point on a
+   labelled contact, d/dc [bce_weight BCE / 4 + velocity_weight p q] = 0 with q = (s / v_ref)^2
+   (the BCE is a mean over the 4 channels), is p = bce_weight / (4 velocity_weight q): where
+   the decoded foot still moves the head is argued out of the contact; the report's units do
+   that to an extreme (the bar there is s < ~1 mm/frame). Measured on synthetic data with
+   predicted weights: velocity_weight >= 4 drove the BCE of both branches to 1.0-1.4 against
+   0.56 for predicting the channel means. Detached, the head learns from the labels alone
+   and the velocity term only slows the feet the head marks as planted.
+4. Weights, calibrated with ``benchmarks/contact_effect.py`` on a synthetic universe (seed
+   11, 100 motions, 60 epochs at lr 1e-3, one seed; BENCHMARKS.md), CWV / APE root / AVE root
+   against plain TEMOS: velocity_weight 0.003 gave 0.89 / 0.86 / 0.79, 0.01 gave 0.58 / 0.97
+   / 1.39, 0.03 gave 0.27 / 1.14 / 1.85, 0.1 gave 0.13 / 1.23 / 1.93. 0.01 is the lightest
+   of these that cuts CWV below 0.7x, with APE unchanged; the price is the AVE of the root
+   (+39% there). bce_weight 0.1 gave a contact F1 of 0.87 on val
+   (Adam scales the head's own parameters' steps, so a small weight still trains it; it
+   keeps the BCE from competing with the reconstruction for the shared decoder).
+   On synthetic data, keeping the velocity gradient off the trajectory features (so it can
+   only move a foot against the body) removed most of the effect: CWV 0.91x at
+   velocity_weight 1 (APE 1.21x). The synthetic gaits start at a random phase that no text
+   names, so a generated walk cannot plant its feet in the reference's stance frames, and
+   CWV (generated speed weighted by the reference's labels) falls mainly with how far and
+   how fast the generated feet move.
 """
 from __future__ import annotations
 
@@ -10,7 +70,7 @@ from dataclasses import asdict, dataclass, fields, replace
 import torch
 import torch.nn.functional as F
 
-from contactprep.features import VEL_ANGLE, VEL_TRAJ, features_to_joints
+from contactprep.features import features_to_joints
 from contactprep.skeletons import FOOT_MMM_INDICES
 
 FPS = 12.5  # the model's frame rate (TEMOS subsamples KIT-ML's 100 Hz to it)
@@ -18,12 +78,14 @@ MM_PER_METRE = 1000.0  # MMM units are millimetres
 # Speed units of the velocity term -> factor from millimetres per model frame.
 # "reference": divided by ContactLoss.reference_speed (m/s), i.e. dimensionless.
 SPEED_UNITS = {"m/s": FPS / MM_PER_METRE, "mm/frame": 1.0, "reference": None}
-WEIGHTINGS = ("predicted", "labels")
+# What weighs each foot's speed: the predicted probability (the report's and HuMoR's; the
+# term's gradient also lowers the probability of a moving foot), the same probability as a
+# constant (the head then learns from the labels only), or the labels.
+WEIGHTINGS = ("predicted", "detached", "labels")
 DEFAULT_CONTACT_LOSS = "normalised"
-TRAJECTORY = [VEL_ANGLE, *range(VEL_TRAJ.start, VEL_TRAJ.stop)]  # feature channels
 # The default's weights (calibrated by benchmarks/contact_effect.py, see the docstring).
-NORMALISED_BCE_WEIGHT = 1.0
-NORMALISED_VELOCITY_WEIGHT = 1.0
+NORMALISED_BCE_WEIGHT = 0.1
+NORMALISED_VELOCITY_WEIGHT = 0.01
 
 
 @dataclass(frozen=True)
@@ -35,9 +97,6 @@ class ContactLoss:
     unit: str = "m/s"
     reference_speed: float | None = None  # m/s, for unit "reference"
     weighting: str = "predicted"
-    # False: the velocity term's gradient skips the trajectory features (root velocity and
-    # heading rate), so it can only move the legs relative to the body, not slow the body.
-    through_trajectory: bool = True
 
     def __post_init__(self):
         if self.unit not in SPEED_UNITS:
@@ -77,7 +136,8 @@ class ContactLoss:
 
 CONTACT_LOSS_PRESETS = {
     "normalised": ContactLoss("normalised", bce_weight=NORMALISED_BCE_WEIGHT,
-                              velocity_weight=NORMALISED_VELOCITY_WEIGHT, power=2, unit="reference"),
+                              velocity_weight=NORMALISED_VELOCITY_WEIGHT, power=2, unit="reference",
+                              weighting="detached"),
     "report": ContactLoss("report", bce_weight=1e-6, velocity_weight=1e-6, power=1, unit="mm/frame"),
     "humor": ContactLoss("humor", bce_weight=0.01, velocity_weight=0.01 / 4, power=2, unit="m/s"),
 }
@@ -114,13 +174,12 @@ def contact_terms(feats, logits, target, mask, mean, std, loss: ContactLoss):
     bce = _masked_mean(F.binary_cross_entropy_with_logits(logits, target, reduction="none"), mask)
     if feats.shape[1] < 3:
         return bce, feats.new_zeros(())
-    x = feats * std + mean
-    if not loss.through_trajectory:
-        keep = torch.zeros(x.shape[-1], dtype=torch.bool, device=x.device)
-        keep[TRAJECTORY] = True
-        x = torch.where(keep, x.detach(), x)
-    speed = foot_speeds(x) * loss.speed_factor()
-    w = torch.sigmoid(logits[:, 1:-1]) if loss.weighting == "predicted" else target[:, 1:-1]
+    speed = foot_speeds(feats * std + mean) * loss.speed_factor()
+    if loss.weighting == "labels":
+        w = target[:, 1:-1]
+    else:
+        w = torch.sigmoid(logits[:, 1:-1])
+        w = w.detach() if loss.weighting == "detached" else w
     weighted = (w * speed ** loss.power).sum(-1)  # (B, T-2)
     # Frame t has a central difference when t+1 is real.
     return bce, _masked_mean(weighted, mask[:, 2:])

@@ -1,6 +1,6 @@
 """TEMOS (Petrovich, Black, Varol, ECCV 2022) with the report's foot-contact head, in one file.
 
-A text -> motion VAE (DESIGN.md §4, as TEMOS's code really runs):
+A text -> motion VAE (as TEMOS's code really runs):
 
 - text path: frozen Hugging Face encoder's last hidden states (model/text.py) -> ReLU ->
   Linear(hidden, 256) -> a transformer encoder with two learned distribution tokens (mu,
@@ -41,14 +41,15 @@ give the same outputs with dropout off):
   ``nn.TransformerEncoderLayer`` / ``nn.TransformerDecoderLayer`` in TEMOS's sequence-first
   layout, per-step tokenisation and language-model forward, two decoder calls.
 
-Loss (:func:`temos_losses`), TEMOS's plus the report's contact terms:
+Loss (:func:`temos_losses`), TEMOS's plus the contact terms:
   recon_text + recon_motion                    SmoothL1 on the 64 normalised features
   + 1e-5 (kl_text + kl_motion + kl_text_motion + kl_motion_text)
   + 1e-5 latent                                SmoothL1 between the two sampled latents
-  + contact_weight (bce_text + vel_text + bce_motion + vel_motion)
-with bce = BCE on the contact logits and vel = sum_j sigmoid(c_j) ||v_j||, v the central
-difference (x[t+1] - x[t-1]) / 2 of the decoded foot joints (features -> joints through
-``contactprep.features.features_to_joints`` on de-normalised features).
+  + w_bce (bce_text + bce_motion) + w_vel (vel_text + vel_motion)
+with bce = BCE on the contact logits and vel = sum_j sigmoid(c_j) s_j^power, s_j the speed
+of decoded foot joint j by central differences; the weights, power and speed unit are a
+``contact_loss.ContactLoss`` (presets ``normalised``, the default, ``report`` and ``humor``;
+their definitions, derivation and measured effect are in that module's docstring).
 
 TEMOS behaviour kept (the published numbers depend on it):
 - KL terms are averaged over the 256 latent dimensions (and the batch), not summed.
@@ -60,22 +61,6 @@ Fixed (bugs, documented):
 - reconstruction and contact means are over REAL frames only: TEMOS's mean includes the
   zero-padded frames, which scales the loss by the batch's fill ratio (about 0.55).
 - the heading angular velocity feature is wrapped into (-pi, pi] (contactprep.features).
-Units of the velocity term (``TemosConfig.contact_velocity_unit``): metres per second by
-default, the unit of the CWV metric. The report's literal MMM units (millimetres per 12.5 fps
-frame, ``"mm/frame"``, 80x larger numbers) are available but make the contact head useless:
-under Adam the contact logits' update direction depends only on the ratio of the BCE and
-velocity gradients, not on ``contact_weight``, and d/dc [BCE + sigmoid(c) v] = 0 at a true
-contact gives sigmoid(c) = 1/v, so with v in mm/frame any planted foot that the decoder
-moves by more than ~1 mm per frame is pushed towards "no contact" (measured on synthetic
-walks: BCE 2.4 vs 0.65 for predicting the channel means; 0.36 in m/s, and 0.22 in m/frame).
-In m/s the velocity term still wins where a foot moves faster than ~1 m/s (not a contact by
-HuMoR's 0.5 m/s rule either). The term's pull on the motion itself is
-``contact_weight * sigmoid(c)`` times the velocity gradient; ``contact_weight = 1e-6`` is
-the report's. In these units the contact terms are then about 4e-6 of the loss, and runs with
-0 and 1e-6 give the same recon and CWV within seed noise (``benchmarks/contact_weight.py`` on
-synthetic shards, BENCHMARKS.md). There, 1e-2 (contact terms ~3% of recon) lowered CWV by a
-third with APE unchanged; 1e-1 (19%, closer to the report's rule of "the same order of
-magnitude") by 88%, but by slowing the whole body (APE/AVE of the root +40%/+70%).
 
 Generation API (evaluate / generate use it)::
 
