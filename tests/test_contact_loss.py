@@ -45,7 +45,7 @@ def test_presets_weights():
             p["humor"].unit) == (0.01, 0.0025, 2, "m/s")
     d = p["normalised"]
     assert (d.bce_weight, d.velocity_weight, d.power, d.unit, d.weighting) == (
-        0.1, 0.01, 2, "reference", "detached")
+        0.1, 0.005, 2, "reference", "detached")
     assert p["report"].weighting == p["humor"].weighting == "predicted"
     assert d.reference_speed is None  # measured on each run's training data
     s = CL.contact_loss_preset("humor", scale=3.0)

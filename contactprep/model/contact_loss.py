@@ -22,7 +22,7 @@ Presets (``contactprep train --contact-loss``; ``--contact-weight`` multiplies b
   ``configs/train_humor.cfg``: ``--contacts-loss 0.01 --contacts-vel-loss 0.01``):
   bce_weight 0.01, power 2, unit "m/s", velocity_weight 0.01 / 4 (HuMoR averages over the
   foot joints, ``vel`` here sums them).
-- ``normalised`` (the default): bce_weight 0.1, velocity_weight 0.01, power 2, unit
+- ``normalised`` (the default): bce_weight 0.1, velocity_weight 0.005, power 2, unit
   "reference": speeds divided by the training set's RMS foot speed v_ref
   (:func:`reference_foot_speed`, measured when training starts and stored in the
   checkpoint), and the probabilities weigh the speeds as constants (weighting "detached").
@@ -42,19 +42,22 @@ Why the default is built this way:
 3. Detached weights. With p = sigmoid(c) differentiable, the logit's stationary point on a
    labelled contact, d/dc [bce_weight BCE / 4 + velocity_weight p q] = 0 with q = (s / v_ref)^2
    (the BCE is a mean over the 4 channels), is p = bce_weight / (4 velocity_weight q): where
-   the decoded foot still moves the head is argued out of the contact; the report's units do
-   that to an extreme (the bar there is s < ~1 mm/frame). Measured on synthetic data with
-   predicted weights: velocity_weight >= 4 drove the BCE of both branches to 1.0-1.4 against
-   0.56 for predicting the channel means. Detached, the head learns from the labels alone
+   the decoded foot still moves the head is argued out of the contact; the report's loss
+   does that to an extreme (equal weights, s in mm/frame: p < 1 once s > 0.25 mm/frame, i.e.
+   3 mm/s). Measured on synthetic data (trainer defaults, bce_weight 1, predicted weights):
+   velocity_weight 15 held the val BCE of both branches at 1.06-1.14 after 73 epochs, above
+   the ln 2 = 0.69 of a constant p = 0.5; and the report preset's head predicts no contact
+   at all (F1 0, BENCHMARKS.md). Detached, the head learns from the labels alone
    and the velocity term only slows the feet the head marks as planted.
-4. Weights, calibrated with ``benchmarks/contact_effect.py`` on a synthetic universe (seed
-   11, 100 motions, 60 epochs at lr 1e-3, one seed; BENCHMARKS.md), CWV / APE root / AVE root
-   against plain TEMOS: velocity_weight 0.003 gave 0.89 / 0.86 / 0.79, 0.01 gave 0.58 / 0.97
-   / 1.39, 0.03 gave 0.27 / 1.14 / 1.85, 0.1 gave 0.13 / 1.23 / 1.93. 0.01 is the lightest
-   of these that cuts CWV below 0.7x, with APE unchanged; the price is the AVE of the root
-   (+39% there). bce_weight 0.1 gave a contact F1 of 0.87 on val
-   (Adam scales the head's own parameters' steps, so a small weight still trains it; it
-   keeps the BCE from competing with the reconstruction for the shared decoder).
+4. Weights, calibrated with ``benchmarks/contact_effect.py`` (BENCHMARKS.md), CWV / APE
+   root / AVE root as multiples of plain TEMOS's. Universe seed 11 (100 motions, 60 epochs
+   at lr 1e-3, one seed), velocity_weight 0.003: 0.89 / 0.86 / 0.79; 0.01: 0.58 / 0.97 /
+   1.39; 0.03: 0.27 / 1.14 / 1.85; 0.1: 0.13 / 1.23 / 1.93. Universe seed 7 (3 seeds,
+   medians): 0.01: 0.48 / 1.16 / 1.69, and HuMoR's own loss 0.84 / 0.97 / 0.94. CWV falls
+   only as fast as the body changes, so the weight sits between those two: 0.005, expected
+   near 0.65x CWV with APE within 10%. bce_weight 0.1 gave a contact F1 of 0.85-0.87 on val
+   (Adam scales the steps of the head's own parameters, so a small weight still trains it,
+   and the BCE does not compete with the reconstruction for the shared decoder).
    On synthetic data, keeping the velocity gradient off the trajectory features (so it can
    only move a foot against the body) removed most of the effect: CWV 0.91x at
    velocity_weight 1 (APE 1.21x). The synthetic gaits start at a random phase that no text
@@ -85,7 +88,7 @@ WEIGHTINGS = ("predicted", "detached", "labels")
 DEFAULT_CONTACT_LOSS = "normalised"
 # The default's weights (calibrated by benchmarks/contact_effect.py, see the docstring).
 NORMALISED_BCE_WEIGHT = 0.1
-NORMALISED_VELOCITY_WEIGHT = 0.01
+NORMALISED_VELOCITY_WEIGHT = 0.005
 
 
 @dataclass(frozen=True)
