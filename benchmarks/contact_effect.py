@@ -125,7 +125,9 @@ def one_run(shards: str, out: str, spec: str, seed: int, epochs: int, model_cfg:
 
     loss = parse_config(spec)
     t0 = time.perf_counter()
-    res = train.train(shards, out, epochs=epochs, lr=lr, batch_size=batch_size, contact_loss=loss if loss is not None else "normalised",
+    # plain: the default preset scaled by 0 (no contact head), as --contact-weight 0 does.
+    res = train.train(shards, out, epochs=epochs, lr=lr, batch_size=batch_size,
+                      contact_loss=loss if loss is not None else "normalised",
                       contact_weight=0.0 if loss is None else 1.0, seed=seed, device="cpu",
                       quiet=True, log_every=1000, model_config=model_cfg)
     seconds = time.perf_counter() - t0
@@ -197,7 +199,8 @@ def main(argv=None) -> int:
         v = [rows[(c, s)][key] for s in seeds]
         return f"{min(v):.3f}-{max(v):.3f}"
 
-    print(f"\n{a.epochs} epochs, lr {a.lr:g}, batch {a.batch_size}, model {model_cfg}, seeds {a.seeds}; medians over seeds "
+    print(f"\n{a.epochs} epochs, lr {a.lr:g}, batch {a.batch_size}, model {model_cfg}, "
+          f"seeds {a.seeds}; medians over seeds "
           f"(CWV m/s, APE/AVE root m; protocols i / ii / iii)")
     cols = ["cwv_i", "cwv_ii", "cwv_iii", "ape_i", "ape_ii", "ape_iii", "ave_i", "ave_ii",
             "ave_iii", "f1", "speed_ratio"]

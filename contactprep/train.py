@@ -9,8 +9,9 @@ the ``tensorboard`` package is installed).
 Checkpoints are plain dicts that ``torch.load(path, weights_only=True)`` reads:
 ``model`` (state dict), ``config`` (model sizes, ``n_contacts``, ``text_encoder``,
 ``text_hidden``, ``contact_weight`` (the scale), ``contact_loss`` (the ContactLoss as a dict:
-preset name, weights, power, unit, reference speed; None for plain TEMOS)), ``feature_mean`` / ``feature_std`` (64,),
-``feature_layout``, ``train_config``, ``optimizer``, ``rng`` (torch / cuda / numpy /
+preset name, weights, power, unit, reference speed; None for plain TEMOS)),
+``feature_mean`` / ``feature_std`` (64,), ``feature_layout``, ``train_config``,
+``optimizer``, ``rng`` (torch / cuda / numpy /
 python states, per rank in ``rng_ranks``), ``epoch`` + ``batch_in_epoch`` (the sampler
 position to resume from), ``step``, ``best_val``, ``val`` (last validation), ``data``
 (counts), ``interrupted``. ``resume=True`` restores all of it, so N steps straight and
@@ -337,7 +338,8 @@ def describe_contact_loss(loss: ContactLoss) -> str:
 # The loop
 # --------------------------------------------------------------------------------------
 def train(shards, out_dir, *, epochs=1000, max_steps=None, batch_size=32, lr=1e-4,
-          contact_loss=DEFAULT_CONTACT_LOSS, contact_weight=1.0, seed=0, device="auto", text_encoder=DEFAULT_TEXT_ENCODER,
+          contact_loss=DEFAULT_CONTACT_LOSS, contact_weight=1.0, seed=0, device="auto",
+          text_encoder=DEFAULT_TEXT_ENCODER,
           resume=False, num_workers=0, quiet=False, cache_dir=None, manifest=None,
           model_config=None, reference=False, log_every=10) -> dict:
     """Train TEMOS (+ contact head when ``contact_weight > 0``) and write checkpoints.
@@ -456,7 +458,8 @@ def train(shards, out_dir, *, epochs=1000, max_steps=None, batch_size=32, lr=1e-
     n_params = sum(p.numel() for p in model.parameters())
     say(f"model: {n_params / 1e6:.2f} M parameters, {cfg.num_layers} layers, latent {cfg.latent_dim}, "
         f"{'reference (TEMOS-way)' if reference else 'fast'} mode, contact head "
-        f"{'on, ' + describe_contact_loss(contact_loss) if n_contacts else 'off (plain TEMOS)'}, device {device}"
+        f"{'on, ' + describe_contact_loss(contact_loss) if n_contacts else 'off (plain TEMOS)'}, "
+        f"device {device}"
         f"{', %d processes' % world if world > 1 else ''}")
     bce_baseline = channel_mean_bce(val_items) if n_contacts else math.nan
     if n_contacts and val_items:
@@ -574,4 +577,5 @@ def train(shards, out_dir, *, epochs=1000, max_steps=None, batch_size=32, lr=1e-
 
 
 __all__ = ["train", "train_step", "validate", "load_checkpoint", "ape_root_m", "resolve_device",
+           "resolve_contact_loss", "describe_contact_loss",
            "rng_state", "set_rng_state", "seed_everything", "atomic_torch_save", "CHECKPOINT_FORMAT"]

@@ -81,6 +81,11 @@ def test_value_on_a_hand_built_motion():
     _, vr = CL.contact_terms((f - mean) / std, logits, labels, mask, mean, std,
                              CL.CONTACT_LOSS_PRESETS["report"])
     assert vr.item() == pytest.approx(float((probs.numpy() * s * 80).sum()), rel=1e-4)
+    # Weighted by the labels instead: channels 0 and 2.
+    _, vl = CL.contact_terms((f - mean) / std, logits, labels, mask, mean, std,
+                             CL.contact_loss_preset("normalised", reference_speed=0.8,
+                                                    weighting="labels"))
+    assert vl.item() == pytest.approx(float(((s[[0, 2]] / 0.8) ** 2).sum()), rel=1e-4)
     # The total: weights times terms of both branches.
     out = {"feats_text": (f - mean) / std, "feats_motion": (f - mean) / std,
            "contacts_text": logits, "contacts_motion": logits,
@@ -198,3 +203,13 @@ def test_checkpoint_stores_the_loss_and_old_ones_load_or_are_refused(text_dir, t
             contact_weight=2.0, resume=True)
     assert s["steps"] == 2
 
+
+
+def test_train_help_names_the_presets():
+    from click.testing import CliRunner
+
+    from contactprep.cli.train import command
+
+    out = CliRunner().invoke(command, ["--help"], terminal_width=200).output
+    assert "--contact-loss [humor|normalised|report]" in out and "[default: normalised]" in out
+    assert "Multiplies both weights of --contact-loss; 0 trains plain TEMOS" in out

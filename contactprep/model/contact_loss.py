@@ -68,7 +68,7 @@ Why the default is built this way:
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import asdict, dataclass, replace
 
 import torch
 import torch.nn.functional as F
@@ -93,6 +93,11 @@ NORMALISED_VELOCITY_WEIGHT = 0.005
 
 @dataclass(frozen=True)
 class ContactLoss:
+    """One contact loss: ``bce_weight * bce + velocity_weight * vel`` (module docstring).
+    ``power`` 1 (|v|) or 2 (|v|^2); ``unit`` a key of SPEED_UNITS; ``reference_speed`` (m/s)
+    the unit of "reference"; ``weighting`` one of WEIGHTINGS. Stored in checkpoints as
+    :meth:`to_dict`."""
+
     name: str
     bce_weight: float
     velocity_weight: float
@@ -131,11 +136,6 @@ class ContactLoss:
     def to_dict(self) -> dict:
         return asdict(self)
 
-    @classmethod
-    def from_dict(cls, d: dict) -> "ContactLoss":
-        names = {f.name for f in fields(cls)}
-        return cls(**{k: v for k, v in d.items() if k in names})
-
 
 CONTACT_LOSS_PRESETS = {
     "normalised": ContactLoss("normalised", bce_weight=NORMALISED_BCE_WEIGHT,
@@ -173,7 +173,8 @@ def _masked_mean(x, mask):
 def contact_terms(feats, logits, target, mask, mean, std, loss: ContactLoss):
     """(bce, vel) of one branch. feats (B, T, 64) normalised, logits / target (B, T, 4),
     mask (B, T). bce: mean over real frames and channels; vel: mean over frames 1..len-2 of
-    sum_j w_j * s_j ** power, s the foot speed in the loss's unit, w = sigmoid(logit)."""
+    sum_j w_j * s_j ** power, s the foot speed in the loss's unit, w = sigmoid(logit) (as a
+    constant for weighting "detached") or the labels (weighting "labels")."""
     bce = _masked_mean(F.binary_cross_entropy_with_logits(logits, target, reduction="none"), mask)
     if feats.shape[1] < 3:
         return bce, feats.new_zeros(())

@@ -53,7 +53,8 @@ their definitions, derivation and measured effect are in that module's docstring
 
 TEMOS behaviour kept (the published numbers depend on it):
 - KL terms are averaged over the 256 latent dimensions (and the batch), not summed.
-- the latent loss compares the two *sampled* latents; nothing is detached anywhere.
+- the latent loss compares the two *sampled* latents; nothing of TEMOS's is detached (the
+  default contact loss uses its contact probabilities as constants: contact_loss.py).
 - the decoders decode sampled latents in training (fact 1); encoders' layers are deep
   copies of one initialised layer, as ``nn.TransformerEncoder`` makes them.
 - dropout also on the positional-encoding sums (TEMOS's PositionalEncoding has it).
