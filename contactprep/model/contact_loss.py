@@ -54,8 +54,9 @@ Why the default is built this way:
    at lr 1e-3, one seed), velocity_weight 0.003: 0.89 / 0.86 / 0.79; 0.01: 0.58 / 0.97 /
    1.39; 0.03: 0.27 / 1.14 / 1.85; 0.1: 0.13 / 1.23 / 1.93. Universe seed 7 (3 seeds,
    medians): 0.01: 0.48 / 1.16 / 1.69, and HuMoR's own loss 0.84 / 0.97 / 0.94. CWV falls
-   only as fast as the body changes, so the weight sits between those two: 0.005, expected
-   near 0.65x CWV with APE within 10%. bce_weight 0.1 gave a contact F1 of 0.85-0.87 on val
+   only as fast as the body changes, so the weight sits between those two: 0.005. On a
+   universe not used for tuning (seed 23, 3 seeds) it gave 0.67 / 0.87 / 1.44, and with the
+   trainer's own lr 1e-4 / batch 32 (150 motions, 200 epochs, one seed) 0.69 / 1.07 / 1.39. bce_weight 0.1 gave a contact F1 of 0.85-0.87 on val
    (Adam scales the steps of the head's own parameters, so a small weight still trains it,
    and the BCE does not compete with the reconstruction for the shared decoder).
    On synthetic data, keeping the velocity gradient off the trajectory features (so it can
