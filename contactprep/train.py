@@ -1,4 +1,4 @@
-"""The training loop: TEMOS + foot-contact loss on labelled shards (issue 4).
+"""The training loop: TEMOS + foot-contact loss on labelled shards.
 
 Read top to bottom: :func:`train` sets up (distributed, seeds, data, text cache, model,
 optimiser, resume), then loops epochs of :func:`train_step`, validates each epoch
