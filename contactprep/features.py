@@ -82,7 +82,8 @@ def subsample_step(fps_in, fps_out=12.5) -> int:
 
 
 def _as_tensor(x) -> torch.Tensor:
-    t = torch.as_tensor(x)
+    # A tensor stays where it is (as_tensor would move it to a default-device context's device).
+    t = x if isinstance(x, torch.Tensor) else torch.as_tensor(x)
     if not torch.is_floating_point(t):
         t = t.to(torch.get_default_dtype())
     return t

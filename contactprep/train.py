@@ -177,18 +177,19 @@ class MetricsLog:
 # --------------------------------------------------------------------------------------
 # One step, one validation
 # --------------------------------------------------------------------------------------
-def _autocast(device: torch.device):
-    """bf16 autocast on CUDA, nothing on CPU."""
-    if device.type == "cuda":
-        return torch.autocast("cuda", dtype=torch.bfloat16)
+def _autocast(device: torch.device, bf16: bool | None = None):
+    """bf16 autocast: by default on CUDA, nothing on CPU; ``bf16=True`` asks for it on the
+    CPU too (the CUDA path's arithmetic, tested there: tests/test_accel.py)."""
+    if device.type == "cuda" if bf16 is None else bf16:
+        return torch.autocast(device.type, dtype=torch.bfloat16)
     return nullcontext()
 
 
-def train_step(model, batch, optimizer, *, contact_loss, device) -> dict:
-    """Forward, every loss term, backward, AdamW step. ``batch`` already on ``device``.
-    Returns the loss terms as a dict of 0-d tensors (detached)."""
+def train_step(model, batch, optimizer, *, contact_loss, device, bf16=None) -> dict:
+    """Forward, every loss term, backward, AdamW step. ``batch`` already on ``device``;
+    ``bf16``: see ``_autocast``. Returns the loss terms as a dict of 0-d tensors (detached)."""
     core = model.module if hasattr(model, "module") else model
-    with _autocast(device):
+    with _autocast(device, bf16):
         out = model(batch)
         losses = temos_losses(out, batch, contact_loss=contact_loss,
                               feature_mean=core.feature_mean, feature_std=core.feature_std)

@@ -225,10 +225,20 @@ class _FeedForward(torch.autograd.Function):
         return gx, gpre.t() @ x2, gpre.sum(0), gw2, gb2, None, None, None
 
 
+def _cpu_autocast() -> bool:
+    try:
+        return torch.is_autocast_enabled("cpu")
+    except TypeError:  # torch < 2.4 takes no device type
+        return torch.is_autocast_cpu_enabled()
+
+
 def _memory_lean(x, weight) -> bool:
     """Use the mask-keeping attention / feed-forward above: CPU training with autograd on.
-    (On CUDA the fused SDPA kernels handle dropout themselves and memory is less tight.)"""
-    return x.device.type == "cpu" and torch.is_grad_enabled() and (x.requires_grad or weight.requires_grad)
+    (On CUDA the fused SDPA kernels handle dropout themselves and memory is less tight.) Not
+    under CPU autocast: their backward recomputes outside autocast and would meet float32
+    weights with bf16 activations; the stock layers run then, as they do on CUDA."""
+    return (x.device.type == "cpu" and torch.is_grad_enabled() and not _cpu_autocast()
+            and (x.requires_grad or weight.requires_grad))
 
 
 def feed_forward(layer, x):
