@@ -542,13 +542,6 @@ def load_eval_set(records: Mapping, split: str = "gtest", max_frames: int | None
             "skipped": skipped}
 
 
-def _pad(arrays: list[np.ndarray], T: int) -> np.ndarray:
-    out = np.zeros((len(arrays), T) + arrays[0].shape[1:], dtype=arrays[0].dtype)
-    for i, a in enumerate(arrays):
-        out[i, : len(a)] = a
-    return out
-
-
 # --------------------------------------------------------------------------- sampling a split
 
 def check_checkpoint(ckpt: Mapping, path) -> None:

@@ -233,3 +233,11 @@ def test_description_rule():
     assert E.description_index("val", 7, 1, 10, 0) == 4         # seed 0 -> randint(7) = 4
     with pytest.raises(ValueError):
         E.description_index("gtest", 0, 0, 1, 0)
+
+
+def test_cwv_in_the_reports_units():
+    """Rows (i)/(ii) of the report's Tables 2-3 are MMM mm per 12.5 fps frame (m/s x 1000 /
+    12.5 = x 80: its plain TEMOS 1.8 is 0.0225 m/s); row (iii) is printed 1000 times smaller."""
+    np.testing.assert_allclose(E.cwv_report_units([0.0225, 0.1], "i"), [1.8, 8.0], rtol=1e-12)
+    np.testing.assert_allclose(E.cwv_report_units(0.0225, "ii"), 1.8, rtol=1e-12)
+    np.testing.assert_allclose(E.cwv_report_units(0.025, "iii"), 0.002, rtol=1e-12)
