@@ -41,20 +41,12 @@ from concurrent.futures import ProcessPoolExecutor
 from multiprocessing import get_context
 from pathlib import Path
 
+from _shards import make_shards  # benchmarks/_shards.py, beside this script
+
 MODEL = {"latent_dim": 64, "ff_size": 128, "num_layers": 2, "num_heads": 4}
 LR, BATCH = 1e-3, 16
 TEXTS = ("A person walks forward", "A person is running")
 PROTOCOLS = ("i", "ii", "iii")
-
-
-def make_shards(root: Path, n_motions: int, seed: int) -> Path:
-    from contactprep import label, match, synth
-
-    synth.make_universe(root / "u", n_motions=n_motions, seed=seed, progress=False)
-    records = match.match_all(root / "u" / "kitml", root / "u" / "amass", progress=False)
-    label.label_all(records, root / "u" / "kitml", root / "u" / "amass", root / "u" / "body_models",
-                    root / "shards", progress=False, quiet=True)
-    return root / "shards"
 
 
 def parse_config(spec: str):

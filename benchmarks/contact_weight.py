@@ -33,17 +33,9 @@ from concurrent.futures import ProcessPoolExecutor
 from multiprocessing import get_context
 from pathlib import Path
 
+from _shards import make_shards  # benchmarks/_shards.py, beside this script
+
 MODEL = {"latent_dim": 48, "ff_size": 96, "num_layers": 1, "num_heads": 2, "dropout": 0.0}
-
-
-def make_shards(root: Path, n_motions: int) -> Path:
-    from contactprep import label, match, synth
-
-    synth.make_universe(root / "u", n_motions=n_motions, seed=0, progress=False)
-    records = match.match_all(root / "u" / "kitml", root / "u" / "amass", progress=False)
-    label.label_all(records, root / "u" / "kitml", root / "u" / "amass", root / "u" / "body_models",
-                    root / "shards", progress=False, quiet=True)
-    return root / "shards"
 
 
 def one_run(shards: str, out: str, weight: float, seed: int, epochs: int) -> dict:

@@ -18,6 +18,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from _shards import make_shards  # benchmarks/_shards.py, beside this script
+
 MODEL = dict(latent_dim=64, ff_size=128, num_layers=2, num_heads=4)
 
 
@@ -35,17 +37,14 @@ def main(argv=None) -> int:
     import torch
 
     from contactprep import evaluate as E
-    from contactprep import label, match, synth, train
+    from contactprep import train
     from contactprep.io.shards import open_shards
 
     torch.set_num_threads(int(os.environ["OMP_NUM_THREADS"]))
     with tempfile.TemporaryDirectory(prefix="eval_protocols_") as tmp:
         root = Path(tmp)
         t0 = time.perf_counter()
-        synth.make_universe(root / "u", n_motions=a.motions, seed=0, progress=False)
-        records = match.match_all(root / "u" / "kitml", root / "u" / "amass", progress=False)
-        label.label_all(records, root / "u" / "kitml", root / "u" / "amass", root / "u" / "body_models",
-                        root / "shards", progress=False, quiet=True)
+        make_shards(root, a.motions)
         res = train.train(root / "shards", root / "run", epochs=a.epochs, batch_size=16, lr=1e-3,
                           contact_weight=0.0, seed=0, device="cpu", quiet=True, log_every=1000,
                           model_config=MODEL)

@@ -22,14 +22,27 @@ def run_script(name, *args, timeout=300):
     return res.stdout
 
 
+def table(out, first, row_names):
+    """A markdown table the script printed: {row name: {column: cell}}, the header row the
+    one whose first cell is ``first``, the rows those whose first cell matches ``row_names``."""
+    header = re.search(rf"^\| {first} \| (.*) \|$", out, re.M).group(1).split(" | ")
+    return {m.group(1): dict(zip(header, m.group(2).split(" | "), strict=True))
+            for m in re.finditer(rf"^\| ({row_names}) \| (.*) \|$", out, re.M)}
+
+
+def test_eval_protocols_quick():
+    out = run_script("eval_protocols.py", "--quick")
+    rows = [m.groups() for m in re.finditer(r"^\| \((i|ii|iii)\) \| (APE_\w+|AVE_\w+) \| "
+                                             r"([0-9.]+) \| ([0-9.]+) \|", out, re.M)]
+    assert len(rows) == 24  # 3 rows x 8 metrics, each scored under both protocols
+    assert re.search(r"^max_gap=[0-9.]+$", out, re.M)
+
+
 def test_contact_weight_quick():
     out = run_script("contact_weight.py", "--quick")
-    rows = {m.group(1): m.group(2).split(" | ") for m in
-            re.finditer(r"^\| ([0-9.e-]+) \| (.*) \|$", out, re.M)}
+    rows = table(out, "weight", r"[0-9.e-]+")
     assert set(rows) == {"0", "0.1"}
-    header = re.search(r"^\| weight \| (.*) \|$", out, re.M).group(1).split(" | ")
-    zero = dict(zip(header, rows["0"], strict=True))
-    weighted = dict(zip(header, rows["0.1"], strict=True))
+    zero, weighted = rows["0"], rows["0.1"]
     assert zero["bce_text"] == "nan" and zero["contact_share"] == "0"  # plain TEMOS
     assert 0 < float(weighted["bce_motion"]) < 1 and float(weighted["contact_share"]) > 0
     bar = float(re.search(r"channel means: ([0-9.]+)", out).group(1))
@@ -54,12 +67,9 @@ def test_train_epoch_cpu_smoke():
 
 def test_contact_effect_quick():
     out = run_script("contact_effect.py", "--quick")
-    rows = {m.group(1): m.group(2).split(" | ") for m in
-            re.finditer(r"^\| (plain|normalised) \| (.*) \|$", out, re.M)}
+    rows = table(out, "config", "plain|normalised")
     assert set(rows) == {"plain", "normalised"}
-    header = re.search(r"^\| config \| (.*) \|$", out, re.M).group(1).split(" | ")
-    plain = dict(zip(header, rows["plain"], strict=True))
-    default = dict(zip(header, rows["normalised"], strict=True))
+    plain, default = rows["plain"], rows["normalised"]
     assert plain["f1"] == "nan" and 0 <= float(default["f1"]) <= 1  # no head on plain TEMOS
     for p in ("i", "ii", "iii"):
         assert float(plain[f"cwv_{p}"]) > 0 and float(default[f"ape_{p}"]) > 0
