@@ -68,7 +68,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .skeletons import FOOT_JOINTS, FOOT_MMM_INDICES, N_MMM
+from .skeletons import FOOT_JOINTS, FOOT_MMM_INDICES, MODEL_FPS, N_MMM
 
 CONTACT_THRESHOLD = 0.5
 # Fade length when blend_frames is not given: about a quarter second, 3 frames at 12.5 fps,
@@ -511,7 +511,7 @@ def smooth_above(x, half_width) -> np.ndarray:
 
 
 def clean_feet_details(joints_mm, contact_prob, *, threshold=CONTACT_THRESHOLD,
-                       blend_frames=None, fps=12.5, soft_threshold=SOFT_THRESHOLD,
+                       blend_frames=None, fps=MODEL_FPS, soft_threshold=SOFT_THRESHOLD,
                        max_drop=MAX_DROP, margin=HOLD_MARGIN) -> FootCleanup:
     """:func:`clean_feet` with everything it decided (see :class:`FootCleanup`).
 
@@ -606,7 +606,7 @@ def clean_feet_details(joints_mm, contact_prob, *, threshold=CONTACT_THRESHOLD,
 
 
 def clean_feet(joints_mm, contact_prob, *, threshold=CONTACT_THRESHOLD, blend_frames=None,
-               fps=12.5, soft_threshold=SOFT_THRESHOLD, max_drop=MAX_DROP,
+               fps=MODEL_FPS, soft_threshold=SOFT_THRESHOLD, max_drop=MAX_DROP,
                margin=HOLD_MARGIN) -> np.ndarray:
     """Pin the feet of a motion where its predicted contacts say so, and re-solve the legs.
 
@@ -638,7 +638,7 @@ def clean_feet(joints_mm, contact_prob, *, threshold=CONTACT_THRESHOLD, blend_fr
                               margin=margin).joints
 
 
-def foot_speeds(joints_mm, fps=12.5) -> np.ndarray:
+def foot_speeds(joints_mm, fps=MODEL_FPS) -> np.ndarray:
     """Speed of the four foot joints: (T, 21, 3) -> (T, 4) in joint units per second,
     FOOT_JOINTS order; central differences, one-sided at the ends (0 for a 1-frame motion)."""
     j = np.asarray(joints_mm, dtype=np.float64)
@@ -650,7 +650,7 @@ def foot_speeds(joints_mm, fps=12.5) -> np.ndarray:
     return np.linalg.norm(np.gradient(feet, axis=0), axis=-1) * float(fps)
 
 
-def contact_weighted_speed(joints_mm, contact_prob, fps=12.5) -> np.ndarray:
+def contact_weighted_speed(joints_mm, contact_prob, fps=MODEL_FPS) -> np.ndarray:
     """Foot sliding: (4,) ``sum_t prob[t, c] * speed[t, c] / T`` per foot channel (FOOT_JOINTS
     order), in joint units per second; the report's CWV with predicted probabilities as the
     contact weights. joints_mm (T, 21, 3), contact_prob (T, 4)."""

@@ -22,8 +22,8 @@ import numpy as np
 import torch
 
 from contactprep.features import N_FEATURES, joints_to_features, subsample_step
-from contactprep.model.temos import FPS
-from contactprep.skeletons import KITML_FPS
+from contactprep.io.kitml import KITML_FPS
+from contactprep.skeletons import MODEL_FPS
 
 log = logging.getLogger("contactprep.data")
 
@@ -122,7 +122,7 @@ def load_motions(source, *, splits=("train", "val"), manifest=None, min_frames=M
         if not texts:
             skipped["no_texts"] += 1
             continue
-        step = subsample_step(attrs.get("kitml_fps") or KITML_FPS, FPS)  # 100 Hz -> every 8th
+        step = subsample_step(attrs.get("kitml_fps") or KITML_FPS, MODEL_FPS)  # 100 Hz -> every 8th
         joints, contacts = joints[::step], np.asarray(contacts)[::step]
         n = joints.shape[0]
         if split in filter_splits and n < min_frames:
@@ -321,4 +321,4 @@ def padding_share(lengths_per_batch) -> float:
 __all__ = ["MotionItem", "MotionData", "load_motions", "record_split", "feature_stats",
            "channel_mean_bce", "text_constant_bce",
            "MotionDataset", "BucketBatchSampler", "Collate", "to_device", "padding_share",
-           "MIN_FRAMES", "MAX_FRAMES", "FPS"]
+           "MIN_FRAMES", "MAX_FRAMES"]

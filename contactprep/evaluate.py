@@ -60,9 +60,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from . import cleanup
 from . import features as feat
 from .io import InputError, atomic_output
-from .skeletons import FOOT_JOINTS, FOOT_MMM_INDICES, KITML_FPS, MMM_JOINTS
+from .io.kitml import KITML_FPS
+from .skeletons import FOOT_JOINTS, FOOT_MMM_INDICES, MM_PER_METRE, MMM_JOINTS, MODEL_FPS
 
 METRIC_KEYS = (
     "APE_root", "APE_traj", "APE_mean_pose", "APE_mean_joints",
@@ -75,10 +77,8 @@ CWV_COLUMNS = ("left toe", "right toe", "left heel", "right heel")
 CWV_CHANNELS = tuple(FOOT_JOINTS.index(n) for n in ("LF", "RF", "LMrot", "RMrot"))  # (2, 3, 0, 1)
 PROTOCOLS = ("i", "ii", "iii", "mean")  # the sampling rows
 PROTOCOL_LABELS = {"i": "(i)", "ii": "(ii)", "iii": "(iii)", "mean": "mean"}
-MM_PER_METRE = 1000.0  # TEMOS's factor for MMM joints in its evaluation
-GENERATED_FPS = 12.5
 # m/s -> the report's MMM millimetres per 12.5 fps frame (its rows (i)/(ii)).
-CWV_REPORT_FACTOR = MM_PER_METRE / GENERATED_FPS
+CWV_REPORT_FACTOR = MM_PER_METRE / MODEL_FPS
 TEMOS_SAMPLE_SEED = 1234  # TEMOS's sample.yaml seed (it only reaches the first description)
 LOCAL_JOINT_NAMES = MMM_JOINTS[1:]
 
@@ -107,7 +107,7 @@ class Protocol:
 
 PROTOCOLS_BY_NAME = {
     "temos": Protocol("temos", feat.TEMOS_HEADING_JOINTS, KITML_FPS, True, True, "temos"),
-    "contactprep": Protocol("contactprep", feat.HEADING_JOINTS, GENERATED_FPS, False, False, "first"),
+    "contactprep": Protocol("contactprep", feat.HEADING_JOINTS, MODEL_FPS, False, False, "first"),
 }
 DEFAULT_PROTOCOL = "temos"
 
@@ -271,20 +271,15 @@ def compute_metrics(generated, reference, lengths, *, protocol=DEFAULT_PROTOCOL)
     return {k: agg[k] for k in METRIC_KEYS}
 
 
-def foot_speeds(generated, lengths, fps=GENERATED_FPS) -> list[np.ndarray]:
+def foot_speeds(generated, lengths, fps=MODEL_FPS) -> list[np.ndarray]:
     """Speed of the 4 foot joints (FOOT_JOINTS order), m/s, central differences (one-sided
     at the ends): (B, T, 21, 3) mm -> list of B arrays (T_i, 4)."""
     gen = _as_batch(generated, "generated")
     lengths = _check_lengths(lengths, gen.shape[0], gen.shape[1])
-    out = []
-    for i, n in enumerate(lengths):
-        feet = gen[i, :n][:, list(FOOT_MMM_INDICES)]  # (n, 4, 3)
-        vel = torch.gradient(feet, dim=0)[0] * float(fps)  # mm per second
-        out.append((torch.linalg.vector_norm(vel, dim=-1) / MM_PER_METRE).numpy())
-    return out
+    return [cleanup.foot_speeds(gen[i, :n].numpy(), fps) / MM_PER_METRE for i, n in enumerate(lengths)]
 
 
-def contact_weighted_velocity_per_sequence(generated, contacts, lengths, fps=GENERATED_FPS) -> np.ndarray:
+def contact_weighted_velocity_per_sequence(generated, contacts, lengths, fps=MODEL_FPS) -> np.ndarray:
     """CWV of each sequence, m/s, report column order (``CWV_COLUMNS``): -> (B, 4).
 
     generated: (B, T, 21, 3) mm y up; contacts: (B, T, 4) labels (0/1, or probabilities) in
@@ -300,7 +295,7 @@ def contact_weighted_velocity_per_sequence(generated, contacts, lengths, fps=GEN
     return per_seq[:, list(CWV_CHANNELS)]
 
 
-def contact_weighted_velocity(generated, contacts, lengths, fps=GENERATED_FPS) -> np.ndarray:
+def contact_weighted_velocity(generated, contacts, lengths, fps=MODEL_FPS) -> np.ndarray:
     """The report's CWV averaged over sequences: (4,) m/s, columns left toe, right toe,
     left heel, right heel (``CWV_COLUMNS``). Arguments as in
     ``contact_weighted_velocity_per_sequence``."""
@@ -484,7 +479,7 @@ def record_step(record) -> int:
     """Subsampling step of a record's MMM joints to the model's 12.5 fps. The joints in the
     shards are KIT-ML frames (100 Hz, ``attrs['kitml_fps']`` if given): step 8."""
     attrs = getattr(record, "attrs", {}) or {}
-    return feat.subsample_step(attrs.get("kitml_fps") or KITML_FPS, GENERATED_FPS)
+    return feat.subsample_step(attrs.get("kitml_fps") or KITML_FPS, MODEL_FPS)
 
 
 def load_eval_set(records: Mapping, split: str = "gtest", max_frames: int | None = None,
@@ -627,7 +622,7 @@ def sample_split(model, eval_set: dict, *, split="gtest", samples=10, fact=1.0, 
                 if clean_feet:
                     j = clean_with_contacts(j, None if probs is None else probs[b, : frames[i]].numpy())
                 step = eval_set["steps"][i]
-                out[ids[i]] = feat.upsample(j, GENERATED_FPS, GENERATED_FPS * step).astype(np.float32)
+                out[ids[i]] = feat.upsample(j, MODEL_FPS, MODEL_FPS * step).astype(np.float32)
             bar.update(1)
         return out
 
@@ -641,12 +636,10 @@ def sample_split(model, eval_set: dict, *, split="gtest", samples=10, fact=1.0, 
 def clean_with_contacts(joints, contact_prob):
     """``cleanup.clean_feet`` of one generated motion (n, 21, 3) with its (n, 4) predicted
     contacts; a model without a contact head (plain TEMOS) has none to clean with."""
-    from .cleanup import clean_feet
-
     if contact_prob is None:
         raise ValueError("clean-feet needs the model's predicted contacts, and this checkpoint "
                          "has no contact head (trained with --contact-weight 0)")
-    return clean_feet(joints, contact_prob)
+    return cleanup.clean_feet(joints, contact_prob)
 
 
 def _eval_references(eval_set: dict) -> tuple[dict, dict]:
@@ -724,7 +717,7 @@ def evaluate_checkpoint(checkpoint, shards, *, split="gtest", samples=10, fact=1
     res["configuration"] = {
         "protocol": proto.name, "protocol_settings": _protocol_config(proto),
         "split": split, "samples": samples, "fact": fact, "mean": mean, "batch_size": batch_size,
-        "seed": seed, "device": str(device), "fps": GENERATED_FPS, "units": "m, m/s",
+        "seed": seed, "device": str(device), "fps": MODEL_FPS, "units": "m, m/s",
         "labelled_only": bool(labelled_only), "clean_feet": bool(clean_feet),
         "feature_layout": feat.FEATURE_LAYOUT, "cwv_columns": list(CWV_COLUMNS),
         "model_config": _jsonable(ckpt.get("config", {})),
@@ -779,7 +772,7 @@ def evaluate_motions(motions, kitml, *, split="gtest", ids_file=None, shards=Non
             raise InputError(folder, f"a second {kind}-sample folder (the first: {layouts[kind][0]})")
         layouts[kind] = (str(folder), sets)
     refs = {kid: read_fke(paths(kitml, kid)[0]) for kid in keyids}
-    contacts, step = {}, feat.subsample_step(KITML_FPS, GENERATED_FPS)
+    contacts, step = {}, feat.subsample_step(KITML_FPS, MODEL_FPS)
     if shards is not None:
         records, _ = _open_records(shards)
         for kid in keyids:

@@ -51,7 +51,8 @@ from typing import NamedTuple
 import numpy as np
 import torch
 
-from .skeletons import FOOT_MMM_INDICES, MMM_JOINTS, N_MMM
+from .io.kitml import KITML_FPS
+from .skeletons import FOOT_MMM_INDICES, MMM_JOINTS, MODEL_FPS, N_MMM
 
 FEATURE_LAYOUT = "temos-rifke64-v1"
 N_FEATURES = 64
@@ -69,7 +70,7 @@ TEMOS_HEADING_JOINTS = tuple(i + 1 for i in HEADING_JOINTS)  # (12, 17, 6, 9)
 FLOOR_SOFTNESS = 0.5  # TEMOS's get_floor constant
 
 
-def subsample_step(fps_in, fps_out=12.5) -> int:
+def subsample_step(fps_in, fps_out=MODEL_FPS) -> int:
     """Frame step for subsampling, TEMOS's rule int(fps_in / fps_out): 100 -> 8, 120 -> 9."""
     fps_in = float(fps_in)
     fps_out = float(fps_out)
@@ -242,13 +243,13 @@ def canonicalize(joints_mm, *, heading_joints=HEADING_JOINTS) -> torch.Tensor:
     return torch.stack((xz[..., 0], y, xz[..., 1]), dim=-1)
 
 
-def subsample(joints, fps_in, fps_out=12.5):
+def subsample(joints, fps_in, fps_out=MODEL_FPS):
     """Every ``subsample_step(fps_in, fps_out)``-th frame from frame 0 along axis 0 (numpy or
     torch, any trailing shape): (T, ...) -> (ceil(T / step), ...)."""
     return joints[:: subsample_step(fps_in, fps_out)]
 
 
-def upsample(motion, fps_in=12.5, fps_out=100.0) -> np.ndarray:
+def upsample(motion, fps_in=MODEL_FPS, fps_out=KITML_FPS) -> np.ndarray:
     """TEMOS's upsampler (``temos.data.sampling.upsample``, what its ``sample.py`` saves):
     between consecutive frames a and b, ``step = int(fps_out / fps_in)`` frames
     ``(1 - alpha_s) a + alpha_s b`` with alpha = linspace(0, 1, step + 1)[:step], then the

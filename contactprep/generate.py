@@ -22,15 +22,14 @@ import numpy as np
 import torch
 
 from . import features as feat
+from .cleanup import CONTACT_THRESHOLD
 from .io import InputError, atomic_output
-from .skeletons import FOOT_JOINTS, FOOT_MMM_INDICES, MMM_BONES, N_MMM
+from .skeletons import FOOT_JOINTS, FOOT_MMM_INDICES, MMM_BONES, MODEL_FPS, N_MMM
 
-GENERATED_FPS = 12.5
 DEFAULT_SECONDS = 5.0
-CONTACT_THRESHOLD = 0.5
 
 
-def frames_for(frames=None, seconds=None, fps=GENERATED_FPS, max_frames=None) -> int:
+def frames_for(frames=None, seconds=None, fps=MODEL_FPS, max_frames=None) -> int:
     """Number of frames from --frames or --seconds (default 5 s) at ``fps``; at most
     ``max_frames`` (the model's positional-encoding table) when given."""
     if frames is not None and seconds is not None:
@@ -131,7 +130,7 @@ def animation_format() -> str:
     return "mp4" if ffmpeg_available() else "gif"
 
 
-def animate_skeleton(joints_mm, contact_prob, path, fps=GENERATED_FPS, title=None,
+def animate_skeleton(joints_mm, contact_prob, path, fps=MODEL_FPS, title=None,
                      threshold=CONTACT_THRESHOLD):
     """Draw an MMM skeleton animation to ``path`` (.mp4 needs ffmpeg; .gif uses Pillow).
 
@@ -215,7 +214,7 @@ def animate_skeleton(joints_mm, contact_prob, path, fps=GENERATED_FPS, title=Non
     return path
 
 
-def write_generations(results: list[dict], out_dir, *, animation=True, fps=GENERATED_FPS,
+def write_generations(results: list[dict], out_dir, *, animation=True, fps=MODEL_FPS,
                       checkpoint=None, config=None, progress=True) -> dict:
     """Write the files of ``generate_motions``'s results into ``out_dir`` and an
     ``index.json`` (returned as a dict): texts, and per sample its files and frame count."""
@@ -275,7 +274,7 @@ def generate_from_checkpoint(checkpoint, texts, out_dir, *, samples=3, frames=No
     device = resolve_device(str(device))
     model, ckpt = load_checkpoint(checkpoint, device=device)
     check_checkpoint(ckpt, checkpoint)
-    fps = float((ckpt.get("config") or {}).get("fps", GENERATED_FPS))
+    fps = float((ckpt.get("config") or {}).get("fps", MODEL_FPS))
     n = frames_for(frames, seconds, fps, max_frames=(ckpt.get("config") or {}).get("max_frames"))
     results = generate_motions(model, texts, samples=samples, frames=n, fact=fact, seed=seed,
                                batch_size=batch_size, device=device, progress=progress,

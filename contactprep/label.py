@@ -47,7 +47,7 @@ import numpy as np
 from tqdm import tqdm
 
 from contactprep.io import InputError, amass, kitml, shards
-from contactprep.skeletons import FOOT_JOINTS, FOOT_MMM_INDICES, KITML_FPS
+from contactprep.skeletons import FOOT_JOINTS, FOOT_MMM_INDICES
 
 MATCHED = ("matched", "matched_resampled")
 REPORT_NAME = "report.jsonl"
@@ -244,7 +244,7 @@ def label_record(match: dict, settings: Settings) -> tuple[shards.ShardRecord, i
         "amass_path": match["amass_path"], "amass_fps": float(fps), "amass_frames": na,
         "n_frames": nk, "floor_height": float(c.floor_height), "discard": bool(c.discard),
         "split": match.get("split") or "-", "gtest": bool(match.get("gtest") or False),
-        "status": match["status"], "gender": gender, "kitml_fps": float(KITML_FPS),
+        "status": match["status"], "gender": gender, "kitml_fps": float(kitml.KITML_FPS),
     }
     rec = shards.ShardRecord(rid, motion.joints_mm, c.contacts[idx].astype(np.uint8),
                              c.foot_heights[idx], list(motion.texts), attrs)

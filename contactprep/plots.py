@@ -24,14 +24,16 @@ from pathlib import Path
 
 import numpy as np
 
+from contactprep.cleanup import CONTACT_THRESHOLD
 from contactprep.io import InputError, atomic_output
+from contactprep.io.kitml import KITML_FPS
 from contactprep.skeletons import (
     FOOT_JOINTS,
     FOOT_LABELS,
     FOOT_MMM_INDICES,
-    KITML_FPS,
     MMM_BONES,
     MMM_UNITS_PER_METRE,
+    MODEL_FPS,
     N_MMM,
 )
 
@@ -40,9 +42,6 @@ CONTACT_COLOUR = "#d62728"
 FREE_COLOUR = "#1f77b4"
 FIGURE_FORMATS = {".png": "png", ".svg": "svg", ".pdf": "pdf"}
 LAYOUTS = ("panels", "overlay")
-# Rate of motions the model generates (TEMOS works at 100 Hz / 8 = 12.5 fps).
-GENERATED_FPS = 12.5
-CONTACT_THRESHOLD = 0.5
 
 
 # --------------------------------------------------------------------------- plot data
@@ -106,7 +105,7 @@ def foot_heights_from_joints(joints_mm) -> tuple[np.ndarray, float]:
     return y - floor, floor
 
 
-def motion_plot_data(joints_mm, contact_probs=None, *, fps=GENERATED_FPS,
+def motion_plot_data(joints_mm, contact_probs=None, *, fps=MODEL_FPS,
                      title="generated motion", ident="generated",
                      threshold=CONTACT_THRESHOLD) -> dict:
     """The arrays drawn for a generated motion; same keys as :func:`contact_plot_data`.
@@ -319,7 +318,7 @@ def _write_atomic(out_path, write):
 
 # --------------------------------------------------------------------------- clean-up
 
-def clean_feet_figure(joints_mm, contact_probs, *, cleaned_mm=None, fps=GENERATED_FPS,
+def clean_feet_figure(joints_mm, contact_probs, *, cleaned_mm=None, fps=MODEL_FPS,
                       threshold=CONTACT_THRESHOLD, title="generated motion"):
     """A generated motion before and after :func:`contactprep.cleanup.clean_feet`.
 
@@ -389,7 +388,7 @@ def clean_feet_figure(joints_mm, contact_probs, *, cleaned_mm=None, fps=GENERATE
     return fig
 
 
-def plot_clean_feet(joints_mm, contact_probs, out_path, *, cleaned_mm=None, fps=GENERATED_FPS,
+def plot_clean_feet(joints_mm, contact_probs, out_path, *, cleaned_mm=None, fps=MODEL_FPS,
                     threshold=CONTACT_THRESHOLD, title="generated motion", dpi=130) -> Path:
     """Write :func:`clean_feet_figure` to ``out_path`` (.png, .svg or .pdf, by extension;
     a temporary file renamed into place). Returns the path."""

@@ -58,7 +58,10 @@ MMM_FROM_SMPL = {
 
 # SMPL metres -> MMM units (TEMOS's factor); MMM units are treated as millimetres.
 MMM_UNITS_PER_METRE = 480.0 / 0.75
-KITML_FPS = 100.0
+# Metres = MMM units / MM_PER_METRE: TEMOS's evaluation reads MMM units as millimetres.
+MM_PER_METRE = 1000.0
+# The rate TEMOS models motions at: KIT-ML's 100 Hz, every 8th frame.
+MODEL_FPS = 12.5
 
 
 def smpl_to_mmm_mm(joints_zup_m):

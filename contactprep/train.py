@@ -45,9 +45,10 @@ from contactprep.features import FEATURE_LAYOUT, features_to_joints
 from contactprep.io import InputError, atomic_output
 from contactprep.model.contact_loss import (DEFAULT_CONTACT_LOSS, ContactLoss, contact_loss_preset,
                                             reference_foot_speed)
-from contactprep.model.temos import (CONTACT_TERMS, LOSS_TERMS, MM_PER_METRE, TemosConfig,
+from contactprep.model.temos import (CONTACT_TERMS, LOSS_TERMS, TemosConfig,
                                      build_model, temos_losses)
 from contactprep.model.text import DEFAULT_TEXT_ENCODER, FrozenTextEncoder, TextEncoderError
+from contactprep.skeletons import MM_PER_METRE
 
 log = logging.getLogger("contactprep.train")
 

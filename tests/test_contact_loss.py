@@ -128,15 +128,15 @@ def test_velocity_gradient_slows_the_predicted_contact_foot():
     loss = CL.contact_loss_preset("normalised", reference_speed=1.0)
     _, vel = CL.contact_terms(x, logits, torch.ones(1, T_, 4), mask, mean, std, loss)
     vel.backward()
-    speed0 = CL.foot_speeds(x.detach() * std + mean)[..., 0].mean()
+    speed0 = CL.decoded_foot_speeds(x.detach() * std + mean)[..., 0].mean()
     stepped = (x - x.grad / x.grad.norm()).detach()  # a unit step downhill
-    speed1 = CL.foot_speeds(stepped * std + mean)[..., 0].mean()
+    speed1 = CL.decoded_foot_speeds(stepped * std + mean)[..., 0].mean()
     assert speed1 < 0.99 * speed0
     # Predicted weights (report, HuMoR): d vel / d logit_j = p_j (1 - p_j) (s_j / v_ref)^2 / n,
     # larger where the foot moves; detached (the default): no gradient on the head at all.
     import dataclasses
 
-    s = CL.foot_speeds(f)[0] * CL.SPEED_UNITS["m/s"]
+    s = CL.decoded_foot_speeds(f)[0] * CL.SPEED_UNITS["m/s"]
     for weighting, expect in (("predicted", 0.25 * s ** 2 / (T_ - 2)), ("detached", 0 * s)):
         lg = torch.zeros(1, T_, 4, requires_grad=True)
         xs = ((f - mean) / std).requires_grad_(True)

@@ -6,6 +6,7 @@ from pathlib import Path
 import click
 
 from contactprep.io import InputError
+from contactprep.skeletons import MODEL_FPS
 
 
 @click.command(name="plot-contacts", context_settings={"help_option_names": ["-h", "--help"]})
@@ -75,7 +76,7 @@ def command(shards_dir, ids, grid, seed, npy_path, contacts_path, title, clean_f
                     raise click.UsageError("--clean-feet needs --contacts (the predicted contacts)")
                 from contactprep.cleanup import clean_feet as clean
 
-                rate = plots.GENERATED_FPS if fps is None else fps
+                rate = MODEL_FPS if fps is None else fps
                 cleaned = clean(joints, probs, fps=rate)
                 written = plots.plot_clean_feet(joints, probs, out_path, cleaned_mm=cleaned,
                                                 fps=rate, title=title or npy_path.stem)
@@ -85,7 +86,7 @@ def command(shards_dir, ids, grid, seed, npy_path, contacts_path, title, clean_f
                     click.echo(f"glb: {glb}")
                 return
             data = plots.motion_plot_data(
-                joints, probs, fps=plots.GENERATED_FPS if fps is None else fps,
+                joints, probs, fps=MODEL_FPS if fps is None else fps,
                 title=title or npy_path.stem, ident=npy_path.stem)
             items, glb_source = [data], (joints, probs)
         else:

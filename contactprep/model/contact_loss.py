@@ -75,13 +75,11 @@ import torch
 import torch.nn.functional as F
 
 from contactprep.features import features_to_joints
-from contactprep.skeletons import FOOT_MMM_INDICES
+from contactprep.skeletons import FOOT_MMM_INDICES, MM_PER_METRE, MODEL_FPS
 
-FPS = 12.5  # the model's frame rate (TEMOS subsamples KIT-ML's 100 Hz to it)
-MM_PER_METRE = 1000.0  # MMM units are millimetres
 # Speed units of the velocity term -> factor from millimetres per model frame.
 # "reference": divided by ContactLoss.reference_speed (m/s), i.e. dimensionless.
-SPEED_UNITS = {"m/s": FPS / MM_PER_METRE, "mm/frame": 1.0, "reference": None}
+SPEED_UNITS = {"m/s": MODEL_FPS / MM_PER_METRE, "mm/frame": 1.0, "reference": None}
 # What weighs each foot's speed: the predicted probability (the report's and HuMoR's; the
 # term's gradient also lowers the probability of a moving foot), the same probability as a
 # constant (the head then learns from the labels only), or the labels.
@@ -157,7 +155,7 @@ def contact_loss_preset(name: str = DEFAULT_CONTACT_LOSS, *, scale: float = 1.0,
     return loss
 
 
-def foot_speeds(feats_denorm: torch.Tensor) -> torch.Tensor:
+def decoded_foot_speeds(feats_denorm: torch.Tensor) -> torch.Tensor:
     """Decoded foot-joint speeds, central differences (x[t+1] - x[t-1]) / 2, in millimetres
     per model frame: (B, T, 64) de-normalised features -> (B, T-2, 4) for frames 1..T-2,
     FOOT_JOINTS order."""
@@ -179,7 +177,7 @@ def contact_terms(feats, logits, target, mask, mean, std, loss: ContactLoss):
     bce = _masked_mean(F.binary_cross_entropy_with_logits(logits, target, reduction="none"), mask)
     if feats.shape[1] < 3:
         return bce, feats.new_zeros(())
-    speed = foot_speeds(feats * std + mean) * loss.speed_factor()
+    speed = decoded_foot_speeds(feats * std + mean) * loss.speed_factor()
     if loss.weighting == "labels":
         w = target[:, 1:-1]
     else:
@@ -197,7 +195,7 @@ def reference_foot_speed(items) -> float:
     for it in items:
         if it.feats.shape[0] < 3:
             continue
-        s = foot_speeds(it.feats[None].float())[0] * SPEED_UNITS["m/s"]
+        s = decoded_foot_speeds(it.feats[None].float())[0] * SPEED_UNITS["m/s"]
         total += float((s.double() ** 2).sum())
         n += s.numel()
     if not n:
