@@ -58,7 +58,8 @@ class MotionData:
         return f"motions used: {used}; left out: {left}"
 
 
-def _records(source) -> Mapping:
+def open_records(source) -> Mapping:
+    """A shard directory (opened as KIT-ML records) or a Mapping of records, as given."""
     if isinstance(source, (str, PathLike)):
         from contactprep.io.shards import open_shards
 
@@ -95,7 +96,7 @@ def load_motions(source, *, splits=("train", "val"), manifest=None, min_frames=M
     """
     from tqdm.auto import tqdm
 
-    records = _records(source)
+    records = open_records(source)
     if manifest is None:
         from contactprep.manifest import load_manifest
 
@@ -318,7 +319,7 @@ def padding_share(lengths_per_batch) -> float:
     return 1.0 - real / total if total else 0.0
 
 
-__all__ = ["MotionItem", "MotionData", "load_motions", "record_split", "feature_stats",
+__all__ = ["MotionItem", "MotionData", "load_motions", "open_records", "record_split", "feature_stats",
            "channel_mean_bce", "text_constant_bce",
            "MotionDataset", "BucketBatchSampler", "Collate", "to_device", "padding_share",
            "MIN_FRAMES", "MAX_FRAMES"]

@@ -42,7 +42,7 @@ def test_help_lists_every_stage_in_order():
     assert res.exit_code == 0, res.output
     stages, other = res.output.split("Commands (run in this order):")[1].split("Other commands:")
     assert [ln.split()[0] for ln in stages.splitlines() if ln.strip()] == STAGES
-    assert [ln.split()[0] for ln in other.splitlines() if ln.strip()] == ["export"]
+    assert [ln.split()[0] for ln in other.splitlines() if ln.strip()] == ["compare", "export"]
 
 
 def test_match_help():

@@ -351,12 +351,14 @@ def test_evaluate_cli_end_to_end(tiny_run, tmp_path):
     for p in ("i", "ii", "iii", "mean"):
         assert {k: same[p][k] for k in E.METRIC_KEYS} == {k: res[p][k] for k in E.METRIC_KEYS}
 
-    # Two runs side by side: a higher noise scale, then --compare.
+    # Two runs side by side: a higher noise scale, then `contactprep compare`.
     r2 = CliRunner().invoke(main, args + ["--fact", "3", "--out", str(tmp_path / "b")])
     assert r2.exit_code == 0, r2.output
     b = E.read_results(tmp_path / "b")
-    rc = CliRunner().invoke(main, ["evaluate", "--compare", str(tmp_path / "a"), str(tmp_path / "b")])
+    rc = CliRunner().invoke(main, ["compare", str(tmp_path / "a"), str(tmp_path / "b")])
     assert rc.exit_code == 0, rc.output
+    moved = CliRunner().invoke(main, ["evaluate", "--compare", str(tmp_path / "a"), str(tmp_path / "b")])
+    assert moved.exit_code == 2 and "contactprep compare" in moved.output
     diff = b["i"]["APE_root"] - res["i"]["APE_root"]
     assert f"| (i) | APE_root | {res['i']['APE_root']:.3f} | {b['i']['APE_root']:.3f} | {diff:+.3f} |" in rc.output
     assert "| | fact (differs) | 1.0 | 3.0 | |" in rc.output  # what explains the difference

@@ -64,7 +64,7 @@ def test_walkthrough_runs_in_order(tmp_path, monkeypatch):
     runner = CliRunner()
     for argv in commands:
         args = argv[1:]
-        if "--compare" not in args and "--motions" not in args:
+        if args[0] != "compare" and "--motions" not in args:
             key = "generate --split" if args[0] == "generate" and "--split" in args else args[0]
             args = args + SHRINK.get(key, [])
         result = runner.invoke(main, args, catch_exceptions=False)

@@ -21,8 +21,11 @@ COMMANDS = {
     "demo": ("demo", "Run the whole pipeline on synthetic data, from nothing."),
 }
 
-# Not a stage of the KIT-ML run: listed apart.
-EXTRA_COMMANDS = {"export": ("export", "Write labels in another dataset's layout.")}
+# Not stages of the KIT-ML run: listed apart.
+EXTRA_COMMANDS = {
+    "compare": ("compare", "Two evaluations side by side, with B - A."),
+    "export": ("export", "Write labels in another dataset's layout."),
+}
 
 
 class LazyGroup(click.Group):

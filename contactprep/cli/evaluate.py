@@ -51,10 +51,7 @@ PROTOCOL_HELP = (
 @click.option("--labelled-only", is_flag=True,
               help="Only motions with contact labels, APE/AVE included (the report's Tables "
                    "2-3: its 472 labelled test motions).")
-@click.option("--compare", nargs=2, type=click.Path(exists=True), default=None,
-              metavar="RUN_A RUN_B",
-              help="Instead of evaluating: print two evaluations (metrics.json or their "
-                   "folders) side by side with B - A.")
+@click.option("--compare", nargs=2, default=None, hidden=True)  # moved to `contactprep compare`
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def command(checkpoint, shards, motion_dirs, kitml, ids_file, split, protocol, samples, fact, mean,
             clean_feet, out_dir, batch_size, seed, device, labelled_only, compare, quiet):
@@ -77,13 +74,8 @@ def command(checkpoint, shards, motion_dirs, kitml, ids_file, split, protocol, s
     from contactprep import evaluate as ev
 
     if compare:
-        try:
-            a, b = ev.read_results(compare[0]), ev.read_results(compare[1])
-        except InputError as err:
-            raise click.ClickException(str(err)) from err
-        click.echo(f"A = {compare[0]}\nB = {compare[1]}\n")
-        click.echo(ev.compare_tables(a, b, "A", "B"))
-        return
+        raise click.UsageError(f"--compare is now its own command: contactprep compare "
+                               f"{compare[0]} {compare[1]}")
     try:
         if motion_dirs:
             if checkpoint is not None:
@@ -97,7 +89,7 @@ def command(checkpoint, shards, motion_dirs, kitml, ids_file, split, protocol, s
         else:
             if checkpoint is None or shards is None:
                 raise click.UsageError("give --checkpoint and --shards, or --motions DIR --kitml "
-                                       "DIR, or --compare A B")
+                                       "DIR (to compare two evaluations: contactprep compare A B)")
             res = ev.evaluate_checkpoint(checkpoint, shards, split=split, samples=samples, fact=fact,
                                          mean=mean, batch_size=batch_size, seed=seed, device=device,
                                          progress=not quiet, labelled_only=labelled_only,

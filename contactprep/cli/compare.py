@@ -1,0 +1,29 @@
+"""``contactprep compare``: two evaluations side by side (a thin wrapper over
+:func:`contactprep.evaluate.compare_tables`)."""
+from __future__ import annotations
+
+import click
+
+from contactprep.io import InputError
+
+
+@click.command("compare")
+@click.argument("run_a", type=click.Path(exists=True))
+@click.argument("run_b", type=click.Path(exists=True))
+def command(run_a, run_b):
+    """Print two evaluations (their metrics.json, or the folders holding them) side by side,
+    with B - A for every metric, and the settings in which they differ.
+
+    \b
+    contactprep evaluate --checkpoint runs/plain/best.pt --shards shards --out eval/plain
+    contactprep evaluate --checkpoint runs/contact/best.pt --shards shards --out eval/contact
+    contactprep compare eval/plain eval/contact
+    """
+    from contactprep import evaluate as ev
+
+    try:
+        a, b = ev.read_results(run_a), ev.read_results(run_b)
+    except InputError as err:
+        raise click.ClickException(str(err)) from err
+    click.echo(f"A = {run_a}\nB = {run_b}\n")
+    click.echo(ev.compare_tables(a, b, "A", "B"))
