@@ -122,143 +122,160 @@ def run_demo(out_dir=DEFAULT_OUT, *, motions=None, epochs=None, quick=False, see
         torch.set_num_threads(threads)
 
 
-def _run(out, s, echo, progress):
-    import numpy as np
+@dataclass
+class _Demo:
+    """What the seven steps share: the settings, the paths, and each step's results."""
 
-    from contactprep import evaluate, generate, label, match, plots, synth, train
+    out: Path
+    s: DemoSettings
+    echo: object
+    progress: bool
+    steps: list = field(default_factory=list)
+    shard_set: object = None
+    checkpoint: Path | None = None
+    results: dict | None = None
+    metrics_md: Path | None = None
+    metrics_json: Path | None = None
+    plotted_id: str | None = None
+    animation: Path | None = None
+    glb: Path | None = None
+    clean_figure: Path | None = None
+
+    def path(self, name: str) -> Path:
+        return self.out / name
+
+
+def _synth(d: _Demo):
+    from contactprep import synth
+
+    synth.make_universe(d.path("universe"), n_motions=d.s.motions, seed=d.s.seed, progress=d.progress)
+    return d.path("universe"), f"{d.s.motions} motions, SMPL-H body models, AMASS and KIT-ML files"
+
+
+def _match(d: _Demo):
+    from contactprep import match
+
+    uni = d.path("universe")
+    recs = match.match_all(uni / "kitml", uni / "amass", progress=d.progress)
+    match.write_matches(d.path("matches.jsonl"), recs)
+    n_ok = sum(r["status"] in match.MATCHED for r in recs)
+    return d.path("matches.jsonl"), f"{n_ok} of {len(recs)} matched"
+
+
+def _label(d: _Demo):
+    from contactprep import label
     from contactprep.io.shards import open_shards
 
-    steps: list[dict] = []
+    uni = d.path("universe")
+    summary = label.label_all(d.path("matches.jsonl"), uni / "kitml", uni / "amass",
+                              uni / "body_models", d.path("shards"), workers=1,
+                              progress=d.progress, quiet=not d.progress,
+                              log=lambda msg: d.echo(f"      {msg}"))
+    d.shard_set = open_shards(d.path("shards"))
+    return d.path("shards"), f"{len(summary.labelled)} motions labelled"
+
+
+def _train(d: _Demo):
+    from contactprep import train
+
+    s = d.s
+    res = train.train(d.path("shards"), d.path("run"), epochs=s.epochs, batch_size=s.batch_size,
+                      lr=s.lr, seed=s.seed, device="cpu", quiet=not d.progress,
+                      model_config=s.model, log_every=5)
+    d.checkpoint = Path(res["best"] or res["last"])
+    return d.checkpoint, (f"{res['steps']} steps, {res['n_train']} train / {res['n_val']} val "
+                          f"motions, model {s.model['num_layers']} layers x {s.model['latent_dim']}")
+
+
+def _evaluate(d: _Demo):
+    from contactprep import evaluate
+
+    split = "test" if d.shard_set.split("test") else "val"
+    d.results = evaluate.evaluate_checkpoint(d.checkpoint, d.shard_set, split=split,
+                                             samples=d.s.eval_samples, seed=d.s.seed,
+                                             progress=d.progress)
+    d.metrics_md, d.metrics_json = evaluate.write_results(d.results, d.path("eval"))
+    return d.metrics_md, f"{d.results['n_sequences']} {split} motions, {d.s.eval_samples} samples per text"
+
+
+def _plot(d: _Demo):
+    from contactprep import plots
+
+    ids = d.shard_set.ids
+    d.plotted_id = _walking_id(d.shard_set) or ids[0]
+    plots.plot_contacts(d.shard_set[d.plotted_id], d.path("contacts.png"))
+    grid = plots.pick_ids(ids, 4, seed=d.s.seed)
+    plots.plot_contacts([d.shard_set[i] for i in grid], d.path("contacts_grid.png"))
+    return d.path("contacts.png"), f"motion {d.plotted_id}; a grid of {len(grid)} in {d.path('contacts_grid.png')}"
+
+
+def _generate(d: _Demo):
+    import numpy as np
+
+    from contactprep import generate, plots
+
+    gen_dir, text = d.path("generated"), d.shard_set[d.plotted_id].texts[0]
+    index = generate.generate_from_checkpoint(d.checkpoint, [text], gen_dir, samples=1,
+                                              seconds=d.s.gen_seconds, seed=d.s.seed,
+                                              progress=d.progress)
+    entry = index["motions"][0]
+    joints = np.load(gen_dir / entry["joints"], allow_pickle=False)
+    probs = np.load(gen_dir / entry["contacts"], allow_pickle=False) if entry.get("contacts") else None
+    plots.plot_contacts(plots.motion_plot_data(joints, probs, fps=index["fps"], title=text,
+                                               ident="generated motion"),
+                        d.path("generated_contacts.png"))
+    if probs is not None:  # clean-up needs the predicted contacts
+        d.clean_figure = plots.plot_clean_feet(joints, probs, d.path("generated_clean_feet.png"),
+                                               fps=index["fps"], title=text)
+    try:
+        d.glb = plots.export_glb(joints, probs, d.path("generated.glb"),
+                                 frames=f"0:{len(joints)}:{max(1, len(joints) // 6)}", spread=0.0)
+    except ImportError:
+        pass
+    d.animation = gen_dir / entry["animation"] if entry.get("animation") else None
+    return d.animation or gen_dir, f'"{text}"'
+
+
+STEPS = (("synth", _synth), ("match", _match), ("label", _label), ("train", _train),
+         ("evaluate", _evaluate), ("plot-contacts", _plot), ("generate", _generate))
+
+
+def _run(out, s, echo, progress):
+    d = _Demo(out, s, echo, progress)
     t_start = time.perf_counter()
-    quiet = not progress
-
-    def step(n, name, fn):
-        echo(f"[{n}/7] {name} ...")
+    for n, (name, fn) in enumerate(STEPS, 1):
+        echo(f"[{n}/{len(STEPS)}] {name} ...")
         t0 = time.perf_counter()
-        result, where, note = fn()
+        where, note = fn(d)
         dt = time.perf_counter() - t0
-        steps.append({"name": name, "seconds": dt, "output": str(where)})
-        echo(f"[{n}/7] {name}: {dt:.1f} s{' - ' + note if note else ''} -> {where}")
-        return result
-
-    # 1. synthetic universe ------------------------------------------------------------
-    uni = out / "universe"
-
-    def do_synth():
-        summary = synth.make_universe(uni, n_motions=s.motions, seed=s.seed, progress=progress)
-        return summary, uni, f"{s.motions} motions, SMPL-H body models, AMASS and KIT-ML files"
-    step(1, "synth", do_synth)
-
-    # 2. match ---------------------------------------------------------------------------
-    matches_path = out / "matches.jsonl"
-
-    def do_match():
-        recs = match.match_all(uni / "kitml", uni / "amass", progress=progress)
-        match.write_matches(matches_path, recs)
-        n_ok = sum(r["status"] in match.MATCHED for r in recs)
-        return recs, matches_path, f"{n_ok} of {len(recs)} matched"
-    step(2, "match", do_match)
-
-    # 3. label ---------------------------------------------------------------------------
-    shards_dir = out / "shards"
-
-    def do_label():
-        summary = label.label_all(matches_path, uni / "kitml", uni / "amass", uni / "body_models",
-                                  shards_dir, workers=1, progress=progress, quiet=quiet,
-                                  log=lambda msg: echo(f"      {msg}"))
-        return summary, shards_dir, f"{len(summary.labelled)} motions labelled"
-    step(3, "label", do_label)
-    shard_set = open_shards(shards_dir)
-
-    # 4. train ---------------------------------------------------------------------------
-    run_dir = out / "run"
-
-    def do_train():
-        res = train.train(shards_dir, run_dir, epochs=s.epochs, batch_size=s.batch_size,
-                          lr=s.lr, seed=s.seed, device="cpu", quiet=quiet, model_config=s.model,
-                          log_every=5)
-        ckpt = res["best"] or res["last"]
-        note = (f"{res['steps']} steps, {res['n_train']} train / {res['n_val']} val motions, "
-                f"model {s.model['num_layers']} layers x {s.model['latent_dim']}")
-        return res, ckpt, note
-    train_res = step(4, "train", do_train)
-    checkpoint = Path(train_res["best"] or train_res["last"])
-
-    # 5. evaluate ------------------------------------------------------------------------
-    eval_dir = out / "eval"
-
-    def do_evaluate():
-        split = "test" if shard_set.split("test") else "val"
-        res = evaluate.evaluate_checkpoint(checkpoint, shard_set, split=split,
-                                           samples=s.eval_samples, seed=s.seed,
-                                           progress=progress)
-        md, js = evaluate.write_results(res, eval_dir)
-        return (res, md, js), md, (f"{res['n_sequences']} {split} motions, "
-                                   f"{s.eval_samples} samples per text")
-    eval_res, metrics_md, metrics_json = step(5, "evaluate", do_evaluate)
-
-    # 6. plot-contacts -------------------------------------------------------------------
-    figure = out / "contacts.png"
-
-    def do_plot():
-        ids = shard_set.ids
-        first = _walking_id(shard_set) or ids[0]
-        plots.plot_contacts(shard_set[first], figure)
-        grid = plots.pick_ids(ids, 4, seed=s.seed)
-        plots.plot_contacts([shard_set[i] for i in grid], out / "contacts_grid.png")
-        note = f"motion {first}; a grid of {len(grid)} in {out / 'contacts_grid.png'}"
-        return first, figure, note
-    plotted_id = step(6, "plot-contacts", do_plot)
-
-    # 7. generate ------------------------------------------------------------------------
-    gen_dir = out / "generated"
-    text = shard_set[plotted_id].texts[0]
-
-    def do_generate():
-        index = generate.generate_from_checkpoint(checkpoint, [text], gen_dir, samples=1,
-                                                  seconds=s.gen_seconds, seed=s.seed,
-                                                  progress=progress)
-        entry = index["motions"][0]
-        joints = np.load(gen_dir / entry["joints"], allow_pickle=False)
-        probs = (np.load(gen_dir / entry["contacts"], allow_pickle=False)
-                 if entry.get("contacts") else None)
-        plots.plot_contacts(plots.motion_plot_data(joints, probs, fps=index["fps"], title=text,
-                                                   ident="generated motion"),
-                            out / "generated_contacts.png")
-        clean_fig = None
-        if probs is not None:  # clean-up needs the predicted contacts
-            clean_fig = plots.plot_clean_feet(joints, probs, out / "generated_clean_feet.png",
-                                              fps=index["fps"], title=text)
-        glb = None
-        try:
-            glb = plots.export_glb(joints, probs, out / "generated.glb",
-                                   frames=f"0:{len(joints)}:{max(1, len(joints) // 6)}",
-                                   spread=0.0)
-        except ImportError:
-            pass
-        anim = gen_dir / entry["animation"] if entry.get("animation") else None
-        return (anim, glb, clean_fig), anim or gen_dir, f'"{text}"'
-    animation, glb, clean_figure = step(7, "generate", do_generate)
-
+        d.steps.append({"name": name, "seconds": dt, "output": str(where)})
+        echo(f"[{n}/{len(STEPS)}] {name}: {dt:.1f} s{' - ' + note if note else ''} -> {where}")
     total = time.perf_counter() - t_start
-    table = metrics_md.read_text(encoding="utf-8")
+    table = d.metrics_md.read_text(encoding="utf-8")
+    _print_summary(d, table, total)
+    return {"out_dir": str(out), "steps": d.steps, "metrics_table": table,
+            "metrics": str(d.metrics_md), "metrics_json": str(d.metrics_json),
+            "figure": str(d.path("contacts.png")), "generated_figure": str(d.path("generated_contacts.png")),
+            "animation": _str(d.animation), "checkpoint": str(d.checkpoint), "glb": _str(d.glb),
+            "clean_feet_figure": _str(d.clean_figure), "seconds": total, "results": d.results}
+
+
+def _str(path):
+    return None if path is None else str(path)
+
+
+def _print_summary(d: _Demo, table: str, total: float) -> None:
+    echo = d.echo
     echo("")
     echo(table.rstrip())
     echo("")
     echo(f"done in {total:.0f} s")
-    echo(f"  figure:    {figure}")
-    echo(f"  animation: {animation}")
-    echo(f"  predicted contacts of the generated motion: {out / 'generated_contacts.png'}")
-    echo(f"  feet before/after clean-up: {clean_figure or 'skipped (no predicted contacts)'}")
-    echo(f"  metrics:   {metrics_md}")
-    echo(f"  3-D view:  {glb if glb else 'skipped (needs: pip install contactprep[glb])'}")
-    return {"out_dir": str(out), "steps": steps, "metrics_table": table,
-            "metrics": str(metrics_md), "metrics_json": str(metrics_json),
-            "figure": str(figure), "generated_figure": str(out / "generated_contacts.png"),
-            "animation": None if animation is None else str(animation),
-            "checkpoint": str(checkpoint), "glb": None if glb is None else str(glb),
-            "clean_feet_figure": None if clean_figure is None else str(clean_figure),
-            "seconds": total, "results": eval_res}
+    echo(f"  figure:    {d.path('contacts.png')}")
+    echo(f"  animation: {d.animation}")
+    echo(f"  predicted contacts of the generated motion: {d.path('generated_contacts.png')}")
+    echo(f"  feet before/after clean-up: {d.clean_figure or 'skipped (no predicted contacts)'}")
+    echo(f"  metrics:   {d.metrics_md}")
+    echo(f"  3-D view:  {d.glb if d.glb else 'skipped (needs: pip install contactprep[glb])'}")
 
 
 def _walking_id(shard_set):
