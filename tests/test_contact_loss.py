@@ -97,6 +97,23 @@ def test_value_on_a_hand_built_motion():
         2 * (loss.bce_weight * expect_bce + loss.velocity_weight * expect_vel), rel=1e-4)
 
 
+def test_padding_never_enters_the_velocity_term():
+    """A motion of 8 real frames padded to 12 with wild features: the velocity term equals
+    the unpadded motion's. Frame 7's central difference would reach frame 8 (padding), so
+    only frames 1..6 count: with any other mask the 1000 mm jumps in the padding show."""
+    f, mean, std = sliding_body(T_=8)
+    pad = torch.cat((f, f[:, -1:].expand(1, 4, -1) + 1000.0), 1)  # (1, 12, 64)
+    probs = torch.tensor([0.9, 0.2, 0.5, 0.7])
+    loss = CL.contact_loss_preset("humor")
+    vel = []
+    for x, n in ((f, 8), (pad, 12)):
+        logits = torch.logit(probs).expand(1, n, 4).clone()
+        mask = torch.arange(n)[None] < 8
+        vel.append(CL.contact_terms((x - mean) / std, logits, torch.zeros(1, n, 4), mask, mean,
+                                    std, loss)[1].item())
+    assert vel[1] == pytest.approx(vel[0], rel=1e-6)
+
+
 def test_reference_unit_makes_the_term_unit_and_rate_free():
     """Doubling every speed and the reference speed (e.g. another frame rate or unit for
     both) leaves the normalised term unchanged; HuMoR's m/s term grows 4x."""

@@ -376,6 +376,18 @@ def _attn_mask(mask):
     return None if bool(mask.all()) else mask[:, None, None, :]
 
 
+def _transformer(cfg: TemosConfig, *, decoder: bool) -> nn.Module:
+    """cfg.num_layers encoder or decoder layers: PyTorch's stock modules with cfg.reference
+    (TEMOS's code), else this module's fast layers (same parameters, same initialisation)."""
+    args = (cfg.latent_dim, cfg.num_heads, cfg.ff_size, cfg.dropout, cfg.activation)
+    if cfg.reference and decoder:
+        return nn.TransformerDecoder(nn.TransformerDecoderLayer(*args), cfg.num_layers)
+    if cfg.reference:
+        return nn.TransformerEncoder(nn.TransformerEncoderLayer(*args), cfg.num_layers,
+                                     enable_nested_tensor=False)
+    return Stack((DecoderLayer if decoder else EncoderLayer)(*args), cfg.num_layers)
+
+
 # --------------------------------------------------------------------------------------
 # The model
 # --------------------------------------------------------------------------------------
@@ -389,12 +401,7 @@ class VAEEncoder(nn.Module):
         self.recompute_above_tokens = cfg.recompute_above_tokens
         self.mu_token = nn.Parameter(torch.randn(d))
         self.logvar_token = nn.Parameter(torch.randn(d))
-        if cfg.reference:
-            layer = nn.TransformerEncoderLayer(d, cfg.num_heads, cfg.ff_size, cfg.dropout, cfg.activation)
-            self.transformer = nn.TransformerEncoder(layer, cfg.num_layers, enable_nested_tensor=False)
-        else:
-            layer = EncoderLayer(d, cfg.num_heads, cfg.ff_size, cfg.dropout, cfg.activation)
-            self.transformer = Stack(layer, cfg.num_layers)
+        self.transformer = _transformer(cfg, decoder=False)
 
     def forward(self, x, mask, pos):
         """x (B, S, D) embedded inputs, mask (B, S) bool -> mu (B, D), logvar (B, D)."""
@@ -423,16 +430,10 @@ class MotionDecoder(nn.Module):
 
     def __init__(self, cfg: TemosConfig):
         super().__init__()
-        d = cfg.latent_dim
         self.reference = cfg.reference
         self.recompute_above_tokens = cfg.recompute_above_tokens
-        if cfg.reference:
-            layer = nn.TransformerDecoderLayer(d, cfg.num_heads, cfg.ff_size, cfg.dropout, cfg.activation)
-            self.transformer = nn.TransformerDecoder(layer, cfg.num_layers)
-        else:
-            layer = DecoderLayer(d, cfg.num_heads, cfg.ff_size, cfg.dropout, cfg.activation)
-            self.transformer = Stack(layer, cfg.num_layers)
-        self.final_layer = nn.Linear(d, cfg.nfeats + cfg.n_contacts)
+        self.transformer = _transformer(cfg, decoder=True)
+        self.final_layer = nn.Linear(cfg.latent_dim, cfg.nfeats + cfg.n_contacts)
 
     def forward(self, z, mask, pos):
         """z (N, D), mask (N, T) bool -> (N, T, nfeats + n_contacts)."""
