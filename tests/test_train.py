@@ -163,11 +163,23 @@ def test_load_motions_subsamples_filters_and_counts():
     recs["90003"] = Rec("90003", recs["00000"].mmm_joints[:40], recs["00000"].contacts[:40], ["x"],
                         {"split": "val"})
     recs["90004"] = Rec("90004", recs["00000"].mmm_joints, recs["00000"].contacts, ["x"], {"split": "-"})
+    # TEMOS's length filter at its edge: 73 frames at 100 Hz are 10 at 12.5 fps (kept), 65
+    # are 9 (too short).
+    for rid, n100 in (("90005", 73), ("90006", 65)):
+        recs[rid] = Rec(rid, recs["00000"].mmm_joints[:n100], recs["00000"].contacts[:n100], ["x"],
+                        {"split": "train"})
+    # Contacts that flip every frame, so the subsampled labels show any offset against the
+    # subsampled joints (frames 0, 8, 16, ...: channel c is c % 2 there; 1, 9, ...: not).
+    flip = ((np.arange(len(recs["00000"].contacts))[:, None] + np.arange(4)) % 2).astype(np.uint8)
+    recs["90007"] = Rec("90007", recs["00000"].mmm_joints, flip, ["x"], {"split": "train"})
     data = D.load_motions(recs, manifest={})
-    assert len(data.splits["train"]) == 6 and len(data.splits["val"]) == 2
+    assert len(data.splits["train"]) == 8 and len(data.splits["val"]) == 2
     assert data.skipped["no_labels"] == 1 and data.skipped["no_texts"] == 1
-    assert data.skipped["discarded"] == 1 and data.skipped["too_short"] == 1
+    assert data.skipped["discarded"] == 1 and data.skipped["too_short"] == 2
     assert data.skipped["not_in_splits"] == 1
+    items = {it.id: it for it in data.splits["train"]}
+    assert items["90005"].feats.shape == (10, 64) and "90006" not in items
+    assert torch.equal(items["90007"].contacts, torch.tensor([[0.0, 1.0, 0.0, 1.0]]).expand_as(items["90007"].contacts))
     item = data.splits["train"][0]
     rec = recs[item.id]
     n = len(range(0, rec.mmm_joints.shape[0], 8))  # every 8th frame from frame 0
