@@ -247,6 +247,19 @@ def test_bucket_sampler_splits_ranks_like_distributed_sampler():
                 assert picks.setdefault(i, u) == u
 
 
+def test_feature_stats_std_floor_is_exactly_1e_3():
+    """Dimensions with std 2e-3 and 5e-4 (and a constant one): the first keeps its std, the
+    other two get 1. Two frames x, x + d have sample std |d| / sqrt(2)."""
+    d = torch.zeros(F.N_FEATURES)
+    d[0], d[1] = 2e-3 * math.sqrt(2), 5e-4 * math.sqrt(2)
+    f = torch.stack((torch.zeros(F.N_FEATURES), d)).float()
+    item = D.MotionItem("a", "train", f, torch.zeros(2, 4), ["x"])
+    mean, std = D.feature_stats([item])
+    assert std[0].item() == pytest.approx(2e-3, rel=1e-4)
+    assert std[1].item() == 1.0 and std[2].item() == 1.0
+    assert torch.allclose(mean, f.double().mean(0).float())
+
+
 def test_random_text_seeded_first_text_in_val(records):
     data = D.load_motions(records, manifest={})
     mean, std = D.feature_stats(data.splits["train"])
