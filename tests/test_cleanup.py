@@ -288,8 +288,11 @@ def test_no_predicted_contact_returns_the_motion_unchanged():
     out = cleanup.clean_feet(j32, np.full((len(j), 4), 0.19))      # all below soft_threshold
     assert out.dtype == np.float32 and np.array_equal(out, j32)
     assert out is not j32
-    # 0.49 everywhere is a soft run (drawn part-way) unless soft holding is off
+    # 0.49 everywhere is a soft run (drawn part-way) unless soft holding is off; so is 0.21,
+    # just above the default soft threshold (0.2), pulled with weight (0.21 - 0.2) / 0.3
     assert not np.array_equal(cleanup.clean_feet(j32, np.full((len(j), 4), 0.49)), j32)
+    res = cleanup.clean_feet_details(j32, np.full((len(j), 4), 0.21))
+    np.testing.assert_allclose(res.weights, (0.21 - 0.2) / 0.3)
     assert np.array_equal(cleanup.clean_feet(j32, np.full((len(j), 4), 0.49), soft_threshold=None), j32)
 
 
