@@ -295,6 +295,11 @@ def test_velocity_contacts_rule():
     j[1:, 7, 0] = [0.0, 0.05, 0.05]   # left ankle: still, moves 0.05 m (0.0025 m^2), still
     c = H.velocity_contacts(j)
     assert c.shape == (3, 4) and c[:, 0].tolist() == [1.0, 0.0, 1.0] and c[:, 1:].all()
+    # Strictly below the threshold, as HumanML3D's foot_detect: a squared step of exactly
+    # 0.25 m^2 (0.5 m, exact in binary) is not planted at threshold 0.25, just above it is.
+    j[1:, 7, 0] = [0.0, 0.5, 0.5]
+    assert H.velocity_contacts(j, threshold=0.25)[:, 0].tolist() == [1.0, 0.0, 1.0]
+    assert H.velocity_contacts(j, threshold=0.25 + 1e-12)[:, 0].tolist() == [1.0, 1.0, 1.0]
 
 
 def test_kitml_tables_unchanged_by_dataset_option(tmp_path):
