@@ -70,7 +70,7 @@ def test_layout_ids_and_splits(universe):
     ids = clean_ids(expected)
     assert len(ids) == N_CLEAN and summary["n_faults"] == len(synth.FAULTS)
     assert {expected["splits"][i] for i in ids} == {"train", "val", "test"}
-    assert synth._split_counts(N_CLEAN) == {"train": 4, "val": 2, "test": 2}
+    assert synth.universe.split_counts(N_CLEAN) == {"train": 4, "val": 2, "test": 2}
     subs = {expected["subdatasets"][i] for i in ids}
     assert {"KIT", "CMU", "EKUT"} <= subs
     spaced = False
@@ -207,13 +207,13 @@ def test_determinism_and_cli(universe, tmp_path):
 
 def test_descriptions_follow_the_plan():
     rng = np.random.default_rng(0)
-    texts = synth._describe("turn", {"angle": -120.0, "steps": 4}, "female", rng, 5)
+    texts = synth.texts.describe("turn", {"angle": -120.0, "steps": 4}, "female", rng, 5)
     assert len(set(texts)) == 5 and all("right" in t or "around" in t for t in texts)
-    texts = synth._describe("kick", {"side": "left"}, "male", rng, 3)
+    texts = synth.texts.describe("kick", {"side": "left"}, "male", rng, 3)
     assert all("left" in t or "in front of him" in t for t in texts)
     for kind in synth.KINDS:
         model = synth.synthetic_model()
-        _, _, _, _, info = synth._generate(kind, 30.0, 3.0, np.random.default_rng(1), model, None)
-        assert synth._describe(kind, info, "neutral", np.random.default_rng(2), 2)
+        info = synth.motion.generate(kind, 30.0, 3.0, np.random.default_rng(1), model)[4]
+        assert synth.texts.describe(kind, info, "neutral", np.random.default_rng(2), 2)
     with pytest.raises(ValueError, match="unknown motion kind"):
         synth.make_sequence("dance", 30.0, 2.0, np.random.default_rng(0))
