@@ -94,8 +94,9 @@ def upper_body(t, *, arm_l=0.0, arm_r=0.0, down=np.radians(76), elbow_l=0.2, elb
             18: rot(1, -b(elbow_l)), 19: rot(1, b(elbow_r))}
 
 
-def _still(n, heading, z, lean, xy):
-    """A pelvis with no twist or roll."""
+def _untwisted(xy, heading, z, lean) -> Pelvis:
+    """A pelvis with no twist or roll: ``xy (T, 2)``, ``heading (T,)``, ``z``, ``lean``."""
+    n = len(heading)
     return Pelvis(xy=xy, heading=heading, z=z, yaw=np.zeros(n), lean=lean, roll=np.zeros(n))
 
 
@@ -271,7 +272,7 @@ def _stand_plan(rng, sk, seconds) -> Plan:
         xy = xy0 + left * lat[:, None]
         z = sk.stand_z - 0.01 + 0.003 * np.sin(2 * np.pi * 0.25 * t)
         n = len(t)
-        return _still(n, np.full(n, phi0), z, np.full(n, 0.02), xy)
+        return _untwisted(xy, np.full(n, phi0), z, lean=np.full(n, 0.02))
 
     def upper(t, pel):
         head = 0.0
@@ -314,8 +315,8 @@ def _turn_plan(rng, sk, seconds) -> Plan:
 
     def pelvis(t, limit_at):
         n = len(t)
-        return _still(n, heading(t), np.full(n, sk.stand_z - 0.02), np.full(n, 0.03),
-                      np.broadcast_to(xy0, (n, 2)).copy())
+        return _untwisted(np.broadcast_to(xy0, (n, 2)).copy(), heading(t),
+                          z=np.full(n, sk.stand_z - 0.02), lean=np.full(n, 0.03))
 
     def upper(t, pel):
         return upper_body(t, arm_l=0.05, arm_r=0.05, head_yaw=0.25 * np.sign(angle) *
@@ -361,7 +362,7 @@ def _jump_plan(rng, sk, seconds) -> Plan:
         tau = t - t_to
         z = np.where((tau > 0) & (t < t_land), z_to + v0 * tau - 0.5 * 9.81 * tau * tau, z)
         lean = keyframes(t, key_t, [0.03, 0.35, 0.1, 0.1, 0.3, 0.03])
-        return _still(n, np.full(n, phi0), z, lean, xy)
+        return _untwisted(xy, np.full(n, phi0), z, lean)
 
     def upper(t, pel):
         swing = keyframes(t, [t_c0, t_c1, t_to, t_land, t_land + 0.5], [0.0, -0.7, 1.2, 0.4, 0.0])
@@ -397,8 +398,8 @@ def _kick_plan(rng, sk, seconds) -> Plan:
         n = len(t)
         w = keyframes(t, [t_k0 - 0.3, t_k0, t_k1, t_k1 + 0.3], [0.0, 1.0, 1.0, 0.0])
         xy = xy0 + left * (shift * w)[:, None]
-        return _still(n, np.full(n, phi0), sk.stand_z - 0.015 - 0.03 * w,
-                      0.03 - 0.15 * raised(t), xy)
+        return _untwisted(xy, np.full(n, phi0), z=sk.stand_z - 0.015 - 0.03 * w,
+                          lean=0.03 - 0.15 * raised(t))
 
     def upper(t, pel):
         up = raised(t)
@@ -437,8 +438,8 @@ def _crouch_plan(rng, sk, seconds) -> Plan:
     def pelvis(t, limit_at):
         n = len(t)
         d = keyframes(t, keys_t, keys_v)
-        return _still(n, np.full(n, phi0), z0 - depth * d, 0.03 + 0.45 * d,
-                      xy0 - fwd * (back * d)[:, None])
+        return _untwisted(xy0 - fwd * (back * d)[:, None], np.full(n, phi0),
+                          z=z0 - depth * d, lean=0.03 + 0.45 * d)
 
     def upper(t, pel):
         d = keyframes(t, keys_t, keys_v)
