@@ -540,11 +540,10 @@ def load_eval_set(records: Mapping, split: str = "gtest", max_frames: int | None
 # --------------------------------------------------------------------------- sampling a split
 
 def check_checkpoint(ckpt: Mapping, path) -> None:
-    """InputError naming both layouts when the checkpoint's features are not ours."""
-    layout = ckpt.get("feature_layout")
-    if layout != feat.FEATURE_LAYOUT:
-        raise InputError(path, f"feature layout {layout!r} of the checkpoint does not match "
-                               f"this toolkit's {feat.FEATURE_LAYOUT!r}")
+    """InputError naming both layouts when the checkpoint's features are not ours (the
+    check load_checkpoint makes)."""
+    from .model.checkpoint import check_feature_layout
+    check_feature_layout(ckpt, path)
 
 
 def sample_joints(model, texts, lengths, *, fact=1.0, mean=False, generator=None, noise=None):
@@ -675,7 +674,8 @@ def load_split_model(checkpoint, shards, *, split="gtest", device="cpu", max_fra
                      labelled_only=False):
     """(model, checkpoint dict, eval set, shards description) for a split of shards; the
     evaluation set is checked first: an empty one is a mistake to report before loading."""
-    from .train import load_checkpoint, resolve_device
+    from .model.checkpoint import load_checkpoint
+    from .runtime import resolve_device
 
     records, shards_desc = _open_records(shards)
     eval_set = load_eval_set(records, split, max_frames=max_frames, labelled_only=labelled_only)
@@ -685,7 +685,6 @@ def load_split_model(checkpoint, shards, *, split="gtest", device="cpu", max_fra
         raise InputError(shards_desc, f"no usable {what} to evaluate (left out: {left}); "
                                       f"is it the right --split?")
     model, ckpt = load_checkpoint(checkpoint, device=resolve_device(str(device)))
-    check_checkpoint(ckpt, checkpoint)
     if hasattr(model, "eval"):
         model.eval()
     return model, ckpt, eval_set, shards_desc

@@ -268,12 +268,11 @@ def generate_from_checkpoint(checkpoint, texts, out_dir, *, samples=3, frames=No
                              fact=1.0, seed=0, batch_size=32, device="cpu", animation=True,
                              progress=True, clean_feet=False) -> dict:
     """Load a checkpoint, generate, write the files; returns the index dict."""
-    from .evaluate import check_checkpoint
-    from .train import load_checkpoint, resolve_device
+    from .model.checkpoint import load_checkpoint
+    from .runtime import resolve_device
 
     device = resolve_device(str(device))
     model, ckpt = load_checkpoint(checkpoint, device=device)
-    check_checkpoint(ckpt, checkpoint)
     fps = float((ckpt.get("config") or {}).get("fps", MODEL_FPS))
     n = frames_for(frames, seconds, fps, max_frames=(ckpt.get("config") or {}).get("max_frames"))
     results = generate_motions(model, texts, samples=samples, frames=n, fact=fact, seed=seed,

@@ -1,21 +1,17 @@
 """The training loop: TEMOS + foot-contact loss on labelled shards.
 
-Read top to bottom: :func:`train` sets up (distributed, seeds, data, text cache, model,
-optimiser, resume), then loops epochs of :func:`train_step`, validates each epoch
-(:func:`validate`: every loss term and APE of the root joint in metres) and writes
-``best.pt`` / ``last.pt`` atomically, plus ``metrics.jsonl`` (and TensorBoard events when
-the ``tensorboard`` package is installed).
+Read top to bottom. :class:`TrainConfig` holds a run's settings; :func:`run` sets up in
+named steps (processes, resume point, seeds, data, text cache, model and optimiser,
+loaders, metrics) and hands over to :func:`_loop`: epochs of :func:`train_step`, after
+each one :func:`validate` (every loss term and APE of the root joint in metres) and the
+checkpoints ``best.pt`` / ``last.pt`` (model.checkpoint, written atomically), plus
+``metrics.jsonl`` (and TensorBoard events when the ``tensorboard`` package is installed).
+:func:`train` is the keyword-argument front door that builds the TrainConfig.
 
-Checkpoints are plain dicts that ``torch.load(path, weights_only=True)`` reads:
-``model`` (state dict), ``config`` (model sizes, ``n_contacts``, ``text_encoder``,
-``text_hidden``, ``contact_weight`` (the scale), ``contact_loss`` (the ContactLoss as a dict:
-preset name, weights, power, unit, reference speed; None for plain TEMOS)),
-``feature_mean`` / ``feature_std`` (64,), ``feature_layout``, ``train_config``,
-``optimizer``, ``rng`` (torch / cuda / numpy /
-python states, per rank in ``rng_ranks``), ``epoch`` + ``batch_in_epoch`` (the sampler
-position to resume from), ``step``, ``best_val``, ``val`` (last validation), ``data``
-(counts), ``interrupted``. ``resume=True`` restores all of it, so N steps straight and
-N/2 + resume + N/2 give identical weights (single process; tests check it).
+Where the run is (epoch, batch in the epoch, step, best validation loss) lives in one
+:class:`Progress`, saved in every checkpoint with the optimizer and every RNG, so
+``resume=True`` continues exactly: N steps straight and N/2 + resume + N/2 give identical
+weights (single process; tests check it).
 
 Multi-GPU / multi-process: ``torchrun --nproc-per-node N -m contactprep train ...``;
 DistributedDataParallel (NCCL on CUDA, gloo on CPU), the batch sampler splits each global
@@ -25,34 +21,32 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import logging
 import math
 import os
-import random
 import sys
 import time
-from contextlib import nullcontext
+from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
-import numpy as np
 import torch
 import torch.distributed as dist
 
-from contactprep import __version__
-from contactprep.data import (BucketBatchSampler, Collate, MotionDataset, channel_mean_bce,
-                              feature_stats, load_motions, to_device)
-from contactprep.features import FEATURE_LAYOUT, features_to_joints
-from contactprep.io import InputError, atomic_output
+from contactprep.data import (BucketBatchSampler, Collate, MotionData, MotionDataset,
+                              channel_mean_bce, feature_stats, load_motions, to_device)
+from contactprep.features import features_to_joints
+from contactprep.io import InputError
+from contactprep.model.checkpoint import (CHECKPOINT_FORMAT, Checkpoint, atomic_torch_save,
+                                          load_checkpoint, read_training_state,
+                                          remove_stale_temporaries, save_checkpoint)
 from contactprep.model.contact_loss import (DEFAULT_CONTACT_LOSS, ContactLoss, contact_loss_preset,
                                             reference_foot_speed)
-from contactprep.model.temos import (CONTACT_TERMS, LOSS_TERMS, TemosConfig,
-                                     build_model, temos_losses)
-from contactprep.model.text import DEFAULT_TEXT_ENCODER, FrozenTextEncoder, TextEncoderError
+from contactprep.model.temos import CONTACT_TERMS, LOSS_TERMS, TemosConfig, build_model, temos_losses
+from contactprep.model.text import DEFAULT_TEXT_ENCODER, FrozenTextEncoder
+from contactprep.runtime import (autocast, gather_rng_states, resolve_device, rng_state,
+                                 seed_everything, set_rng_state, setup_distributed)
 from contactprep.skeletons import MM_PER_METRE
 
-log = logging.getLogger("contactprep.train")
-
-CHECKPOINT_FORMAT = "contactprep-temos-v1"
 # Model settings a resumed run must share with its checkpoint.
 _RESUME_MUST_MATCH = ("nfeats", "n_contacts", "latent_dim", "ff_size", "num_layers", "num_heads",
                       "dropout", "activation", "text_hidden", "text_encoder", "contact_weight",
@@ -63,72 +57,69 @@ _RESUME_LOOP_MUST_MATCH = ("lr", "seed", "batch_size")
 
 
 # --------------------------------------------------------------------------------------
-# Small helpers: devices, distributed, RNG, atomic files
+# The settings, the position, the logs
 # --------------------------------------------------------------------------------------
-def resolve_device(device: str) -> torch.device:
-    """'auto' -> cuda when available else cpu; 'cpu' / 'cuda' / 'cuda:N' as given."""
-    if device == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    dev = torch.device(device)
-    if dev.type == "cuda" and not torch.cuda.is_available():
-        raise ValueError("--device cuda asked for, but no CUDA device is available")
-    return dev
+@dataclass(frozen=True)
+class TrainConfig:
+    """A run's settings, the options of ``contactprep train``.
+
+    ``out_dir``: run folder (best.pt, last.pt, metrics.jsonl, train.log); an existing
+    last.pt needs ``resume=True`` (continue it) or another folder. ``epochs`` /
+    ``max_steps``: stop at whichever comes first (both counted from the run's start, across
+    resumes). ``batch_size`` is per process. ``contact_loss``: a preset name of
+    contact_loss.CONTACT_LOSS_PRESETS or a ContactLoss; ``contact_weight`` multiplies its
+    weights (0: plain TEMOS, 64 outputs, no contact head). ``text_encoder``: hub id, local
+    folder, or a loaded model.text.FrozenTextEncoder; ``cache_dir`` keeps its encodings on
+    disk. ``model_config``: overrides of TemosConfig fields (latent_dim, ff_size,
+    num_layers, num_heads, dropout). ``reference``: the TEMOS-way implementation (stock
+    layers, random batches, per-step text encoding; slower, for the benchmark).
+    ``log_every``: training steps per metrics line; ``quiet``: nothing on the terminal."""
+
+    out_dir: Path
+    epochs: int = 1000
+    max_steps: int | None = None
+    batch_size: int = 32
+    lr: float = 1e-4
+    contact_loss: str | ContactLoss = DEFAULT_CONTACT_LOSS
+    contact_weight: float = 1.0
+    seed: int = 0
+    device: str = "auto"
+    text_encoder: str | FrozenTextEncoder = DEFAULT_TEXT_ENCODER
+    cache_dir: str | None = None
+    model_config: dict | None = None
+    reference: bool = False
+    resume: bool = False
+    num_workers: int = 0
+    log_every: int = 10
+    quiet: bool = False
+
+    def __post_init__(self):
+        object.__setattr__(self, "out_dir", Path(self.out_dir))
+
+    @property
+    def last_path(self) -> Path:
+        return self.out_dir / "last.pt"
+
+    @property
+    def best_path(self) -> Path:
+        return self.out_dir / "best.pt"
+
+    def loop_record(self, world: int) -> dict:
+        """The loop settings as a checkpoint keeps them (``train_config``)."""
+        return {"epochs": self.epochs, "max_steps": self.max_steps, "batch_size": self.batch_size,
+                "lr": self.lr, "seed": self.seed, "world_size": world,
+                "num_workers": self.num_workers}
 
 
-def _setup_distributed(device: torch.device):
-    """(rank, world_size, device) from torchrun's environment; single process otherwise."""
-    world = int(os.environ.get("WORLD_SIZE", "1"))
-    if world <= 1:
-        return 0, 1, device
-    rank, local = int(os.environ["RANK"]), int(os.environ.get("LOCAL_RANK", os.environ["RANK"]))
-    if device.type == "cuda":
-        device = torch.device("cuda", local)
-        torch.cuda.set_device(device)
-    if not dist.is_initialized():
-        dist.init_process_group("nccl" if device.type == "cuda" else "gloo")
-    return rank, world, device
+@dataclass
+class Progress:
+    """Where a run is: the sampler position to resume from, the steps done, the best
+    validation total so far."""
 
-
-def rng_state() -> dict:
-    """Every RNG the loop touches, as weights_only-loadable values."""
-    np_state = np.random.get_state()
-    py_state = random.getstate()
-    return {
-        "torch": torch.get_rng_state(),
-        "cuda": torch.cuda.get_rng_state_all() if torch.cuda.is_available() else [],
-        "numpy": [np_state[0], torch.from_numpy(np_state[1].astype(np.int64)), int(np_state[2]),
-                  int(np_state[3]), float(np_state[4])],
-        "python": [py_state[0], list(py_state[1]), py_state[2]],
-    }
-
-
-def set_rng_state(state: dict) -> None:
-    torch.set_rng_state(state["torch"])
-    if state.get("cuda") and torch.cuda.is_available():
-        torch.cuda.set_rng_state_all(state["cuda"])
-    n = state["numpy"]
-    np.random.set_state((n[0], n[1].numpy().astype(np.uint32), n[2], n[3], n[4]))
-    p = state["python"]
-    random.setstate((p[0], tuple(p[1]), p[2]))
-
-
-def seed_everything(seed: int) -> None:
-    random.seed(seed)
-    np.random.seed(seed % 2**32)
-    torch.manual_seed(seed)
-
-
-def atomic_torch_save(obj, path: Path) -> None:
-    """torch.save to a temporary name in the same folder, flushed to disk, then renamed."""
-    with atomic_output(path, fsync=True) as tmp:
-        torch.save(obj, tmp)
-
-
-def remove_stale_temporaries(out_dir: Path) -> None:
-    """Temporary checkpoint files a killed run left behind (never complete: delete them)."""
-    for name in ("last.pt", "best.pt"):
-        for tmp in Path(out_dir).glob(f".{name}.*.tmp"):
-            tmp.unlink(missing_ok=True)
+    epoch: int = 0
+    batch_in_epoch: int = 0
+    step: int = 0
+    best_val: float = math.inf
 
 
 class MetricsLog:
@@ -175,22 +166,26 @@ class MetricsLog:
             self.tb.close()
 
 
+def _reporter(out_dir: Path, enabled: bool, quiet: bool) -> Callable[[str], None]:
+    """say(msg): a line in train.log and, unless ``quiet``, on stderr (rank 0 only)."""
+    def say(msg):
+        if enabled:
+            with open(out_dir / "train.log", "a") as fh:
+                fh.write(msg + "\n")
+            if not quiet:
+                print(msg, file=sys.stderr, flush=True)
+    return say
+
+
 # --------------------------------------------------------------------------------------
 # One step, one validation
 # --------------------------------------------------------------------------------------
-def _autocast(device: torch.device, bf16: bool | None = None):
-    """bf16 autocast: by default on CUDA, nothing on CPU; ``bf16=True`` asks for it on the
-    CPU too (the CUDA path's arithmetic, tested there: tests/test_accel.py)."""
-    if device.type == "cuda" if bf16 is None else bf16:
-        return torch.autocast(device.type, dtype=torch.bfloat16)
-    return nullcontext()
-
-
 def train_step(model, batch, optimizer, *, contact_loss, device, bf16=None) -> dict:
     """Forward, every loss term, backward, AdamW step. ``batch`` already on ``device``;
-    ``bf16``: see ``_autocast``. Returns the loss terms as a dict of 0-d tensors (detached)."""
+    ``bf16``: see ``runtime.autocast``. Returns the loss terms as a dict of 0-d tensors
+    (detached)."""
     core = model.module if hasattr(model, "module") else model
-    with _autocast(device, bf16):
+    with autocast(device, bf16):
         out = model(batch)
         losses = temos_losses(out, batch, contact_loss=contact_loss,
                               feature_mean=core.feature_mean, feature_std=core.feature_std)
@@ -224,7 +219,7 @@ def validate(model, loader, *, contact_loss, device, seed=0, world=1) -> dict:
     sums, n = {}, 0
     for batch in loader:
         batch = to_device(batch, device)
-        with _autocast(device):
+        with autocast(device):
             out = core(batch, generator=gen)
             losses = temos_losses(out, batch, contact_loss=contact_loss,
                                   feature_mean=core.feature_mean, feature_std=core.feature_std)
@@ -243,65 +238,6 @@ def validate(model, loader, *, contact_loss, device, seed=0, world=1) -> dict:
         sums, n = dict(zip(keys, t[:-1].tolist())), int(t[-1].item())
     core.train(was_training)
     return {k: v / max(n, 1) for k, v in sums.items()}
-
-
-# --------------------------------------------------------------------------------------
-# Checkpoints
-# --------------------------------------------------------------------------------------
-def load_checkpoint(path, device="cpu", *, text_encoder=None, cache_dir=None, reference=False):
-    """Load a checkpoint for generation/evaluation -> (model in eval mode on ``device`` with
-    its text encoder attached, checkpoint dict). ``text_encoder`` overrides where the
-    encoder is loaded from (e.g. a local copy of the checkpoint's). InputError naming both
-    sides when the feature layout or the text encoder does not match this toolkit's."""
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(path, "no such checkpoint file")
-    try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as err:
-        raise InputError(path, f"not a checkpoint written by contactprep train "
-                               f"({_refusal(err)})") from err
-    if not isinstance(ckpt, dict) or "model" not in ckpt or "config" not in ckpt:
-        raise InputError(path, "not a contactprep checkpoint (no 'model'/'config' entries)")
-    layout = ckpt.get("feature_layout")
-    if layout != FEATURE_LAYOUT:
-        raise InputError(path, f"feature layout {layout!r} of the checkpoint does not match "
-                               f"this contactprep's {FEATURE_LAYOUT!r}")
-    cfg = dict(ckpt["config"], reference=reference)
-    trained_with = cfg.get("text_encoder")
-    name = text_encoder or trained_with
-    if text_encoder and text_encoder != trained_with and not Path(text_encoder).expanduser().is_dir():
-        raise InputError(path, f"checkpoint was trained with text encoder {trained_with!r}, "
-                               f"not {text_encoder!r}")
-    device = resolve_device(str(device))
-    try:
-        text = FrozenTextEncoder(name, device=device, cache_dir=cache_dir)
-    except TextEncoderError as err:
-        raise InputError(path, f"needs text encoder {trained_with!r}: {err}") from err
-    if text.hidden_size != cfg.get("text_hidden"):
-        raise InputError(path, f"text encoder {name!r} has hidden size {text.hidden_size}, the "
-                               f"checkpoint's {trained_with!r} had {cfg.get('text_hidden')}")
-    model = build_model(cfg)
-    try:
-        model.load_state_dict(ckpt["model"])
-    except RuntimeError as err:
-        raise InputError(path, f"weights do not fit the model its config describes ({err})") from err
-    model.attach_text_model(text)
-    model.to(device).eval()
-    return model, ckpt
-
-
-def _refusal(err: Exception) -> str:
-    # Not torch's own text: it suggests weights_only=False, i.e. running the file's code.
-    return (f"torch.load(weights_only=True) refused it: {type(err).__name__}; files that "
-            "need unpickling are never loaded")
-
-
-def _read_resume_checkpoint(path: Path) -> dict:
-    try:
-        return torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as err:
-        raise InputError(path, f"cannot resume from this checkpoint ({_refusal(err)})") from err
 
 
 # --------------------------------------------------------------------------------------
@@ -337,247 +273,354 @@ def describe_contact_loss(loss: ContactLoss) -> str:
 
 
 # --------------------------------------------------------------------------------------
-# The loop
+# Set-up, in the order run() takes the steps (the order fixes how the seeded RNG is used)
 # --------------------------------------------------------------------------------------
-def train(shards, out_dir, *, epochs=1000, max_steps=None, batch_size=32, lr=1e-4,
-          contact_loss=DEFAULT_CONTACT_LOSS, contact_weight=1.0, seed=0, device="auto",
-          text_encoder=DEFAULT_TEXT_ENCODER,
-          resume=False, num_workers=0, quiet=False, cache_dir=None, manifest=None,
-          model_config=None, reference=False, log_every=10) -> dict:
-    """Train TEMOS (+ contact head when ``contact_weight > 0``) and write checkpoints.
+@dataclass
+class _Data:
+    """The motions of a run: train/val items and datasets normalised with mean/std (64,)."""
 
-    ``contact_loss``: a preset name of contact_loss.CONTACT_LOSS_PRESETS or a ContactLoss;
-    ``contact_weight`` multiplies its weights (0: plain TEMOS, 64 outputs, no contact head).
+    motions: MotionData
+    train_set: MotionDataset
+    val_set: MotionDataset
+    mean: torch.Tensor
+    std: torch.Tensor
 
-    ``shards``: a shard folder or any Mapping id -> record (see contactprep.data).
-    ``text_encoder``: hub id, local folder, or a loaded model.text.FrozenTextEncoder.
-    ``out_dir``: run folder (best.pt, last.pt, metrics.jsonl, train.log). An existing
-    last.pt needs ``resume=True`` (continue it) or another folder. ``epochs`` / ``max_steps``:
-    stop at whichever comes first (both counted from the run's start, across resumes).
-    ``model_config``: overrides of TemosConfig fields (latent_dim, ff_size, num_layers,
-    num_heads, dropout). ``reference``: the TEMOS-way implementation
-    (stock layers, random batches, per-step text encoding; slower, for the benchmark).
-    Returns a summary dict: steps, epochs_done, best_val, last_val, interrupted, out_dir /
-    last / best paths, n_train, n_val, config, ``model`` (the trained Temos, train mode) and
-    ``bce_baseline`` (data.channel_mean_bce of the val split; NaN without a contact head).
-    """
-    out_dir = Path(out_dir)
-    device = resolve_device(str(device))
-    rank, world, device = _setup_distributed(device)
-    main = rank == 0
+    @property
+    def counts(self) -> dict:
+        return {"train": len(self.train_set), "val": len(self.val_set),
+                "skipped": dict(self.motions.skipped)}
+
+
+@dataclass
+class _Run:
+    """What the loop works with, once set up."""
+
+    cfg: TrainConfig
+    rank: int
+    world: int
+    device: torch.device
+    say: Callable[[str], None]
+    model: torch.nn.Module  # the Temos itself
+    net: torch.nn.Module  # what steps run through: the model, or DDP around it
+    optimizer: torch.optim.Optimizer
+    contact_loss: ContactLoss | None
+    model_record: dict  # the checkpoint's "config"
+    data: _Data
+    sampler: BucketBatchSampler  # the train loader's: set_epoch picks the epoch and batch
+    loader: torch.utils.data.DataLoader
+    val_loader: torch.utils.data.DataLoader
+    metrics: MetricsLog
+
+
+def _open_run_folder(cfg: TrainConfig, main: bool) -> Checkpoint | None:
+    """Create the run folder; the checkpoint to resume from, or None for a new run."""
     if main:
-        out_dir.mkdir(parents=True, exist_ok=True)
-        remove_stale_temporaries(out_dir)
-    last_path, best_path = out_dir / "last.pt", out_dir / "best.pt"
-    if last_path.exists() and not resume:
-        raise InputError(last_path, "this run folder already has a checkpoint: pass --resume to "
-                                    "continue it, or choose another --out")
-    ckpt = _read_resume_checkpoint(last_path) if (resume and last_path.exists()) else None
-
-    def say(msg):
-        if main:
-            with open(out_dir / "train.log", "a") as fh:
-                fh.write(msg + "\n")
-            if not quiet:
-                print(msg, file=sys.stderr, flush=True)
-
-    if resume and ckpt is None:
+        cfg.out_dir.mkdir(parents=True, exist_ok=True)
+        remove_stale_temporaries(cfg.out_dir)
+    if cfg.last_path.exists() and not cfg.resume:
+        raise InputError(cfg.last_path, "this run folder already has a checkpoint: pass --resume "
+                                        "to continue it, or choose another --out")
+    if cfg.resume and cfg.last_path.exists():
+        return read_training_state(cfg.last_path)
+    if cfg.resume:
         # Allowed (a job killed before its first checkpoint reruns with the same command), but
         # said on the terminal even with --quiet: a mistyped --out must not pass unnoticed.
-        print(f"--resume: no checkpoint at {last_path}: starting a new run", file=sys.stderr,
+        print(f"--resume: no checkpoint at {cfg.last_path}: starting a new run", file=sys.stderr,
               flush=True)
+    return None
 
-    seed_everything(seed)
 
-    # ---- data: features once per motion, mean/std of the training split ----------------
-    data = load_motions(shards, manifest=manifest, progress=main and not quiet)
-    say(data.summary())
-    train_items, val_items = data.splits["train"], data.splits["val"]
+def _load_data(shards, manifest, resumed: Checkpoint | None, say, progress: bool) -> _Data:
+    """Features once per motion; the training split's mean/std (a resumed run's own)."""
+    motions = load_motions(shards, manifest=manifest, progress=progress)
+    say(motions.summary())
+    train_items, val_items = motions.splits["train"], motions.splits["val"]
     if not train_items:
         raise InputError(shards if not hasattr(shards, "keys") else "<records>",
                          "no labelled training motions (split 'train', 10..500 frames)")
-    if ckpt is not None:  # the run's normalisation, not a recomputed one
-        mean, std = ckpt["feature_mean"], ckpt["feature_std"]
+    if resumed is not None:  # the run's normalisation, not a recomputed one
+        mean, std = resumed.feature_mean, resumed.feature_std
     else:
         mean, std = feature_stats(train_items)
-    train_set, val_set = MotionDataset(train_items, mean, std), MotionDataset(val_items, mean, std)
+    return _Data(motions, MotionDataset(train_items, mean, std), MotionDataset(val_items, mean, std),
+                 mean, std)
 
-    # ---- frozen text encoder: every description encoded once ----------------------------
-    if isinstance(text_encoder, FrozenTextEncoder):  # an already loaded one (notebooks, tests)
-        text = text_encoder.to(device)
+
+def _text_encoder(cfg: TrainConfig, data: _Data, device, say, progress: bool) -> FrozenTextEncoder:
+    """The frozen text encoder with every description of the run encoded once."""
+    if isinstance(cfg.text_encoder, FrozenTextEncoder):  # already loaded (notebooks, tests)
+        text = cfg.text_encoder.to(device)
     else:
-        text = FrozenTextEncoder(text_encoder, device=device, cache_dir=cache_dir)
-    n_new = text.precompute(train_set.all_texts() + val_set.all_texts(), progress=main and not quiet)
+        text = FrozenTextEncoder(cfg.text_encoder, device=device, cache_dir=cfg.cache_dir)
+    n_new = text.precompute(data.train_set.all_texts() + data.val_set.all_texts(), progress=progress)
     say(f"text encoder {text.name!r}: {len(text)} descriptions cached ({n_new} encoded now)")
-    if not reference:
+    if not cfg.reference:
         text.release()  # the cache is complete; the language model is not needed any more
+    return text
 
-    # ---- model + optimiser ---------------------------------------------------------------
-    contact_loss = resolve_contact_loss(contact_loss, contact_weight, train_items,
-                                        (ckpt or {}).get("config", {}).get("contact_loss"))
-    n_contacts = 4 if contact_loss is not None else 0
-    cfg = TemosConfig(**(model_config or {}), n_contacts=n_contacts, text_hidden=text.hidden_size,
-                      text_encoder=text.name, reference=reference)
-    config = dict(cfg.to_dict(), contact_weight=float(contact_weight),
+
+def _build_model(cfg: TrainConfig, data: _Data, text, contact_loss, device):
+    """(model on ``device``, AdamW, the checkpoint's "config" dict). Same init on every
+    rank (seeded before); DDP broadcasts it too."""
+    temos_cfg = TemosConfig(**(cfg.model_config or {}),
+                            n_contacts=4 if contact_loss is not None else 0,
+                            text_hidden=text.hidden_size, text_encoder=text.name,
+                            reference=cfg.reference)
+    record = dict(temos_cfg.to_dict(), contact_weight=float(cfg.contact_weight),
                   contact_loss=contact_loss.to_dict() if contact_loss is not None else None)
-    model = build_model(cfg)  # same init on every rank (seeded above); DDP also broadcasts
-    model.set_normalisation(mean, std)
+    model = build_model(temos_cfg)
+    model.set_normalisation(data.mean, data.std)
     model.attach_text_model(text)
     model.to(device)
-    optimizer = torch.optim.AdamW(model.parameters(), lr=lr)
-    train_config = {"epochs": epochs, "max_steps": max_steps, "batch_size": batch_size, "lr": lr,
-                    "seed": seed, "world_size": world, "num_workers": num_workers}
-    epoch, batch_in_epoch, step, best_val = 0, 0, 0, math.inf
-    if ckpt is not None:
-        diffs = [f"{k}: {ckpt['config'].get(k)!r} -> {config.get(k)!r}" for k in _RESUME_MUST_MATCH
-                 if ckpt["config"].get(k) != config.get(k)]
-        old_loop = ckpt.get("train_config") or {}
-        diffs += [f"{k}: {old_loop[k]!r} -> {train_config[k]!r}" for k in _RESUME_LOOP_MUST_MATCH
-                  if k in old_loop and old_loop[k] != train_config[k]]
-        if ckpt["batch_in_epoch"] and old_loop.get("world_size", world) != world:
-            diffs.append(f"world_size: {old_loop['world_size']} -> {world} in the middle of "
-                         f"epoch {ckpt['epoch']} (change it only at an epoch boundary)")
-        if "contact_loss" not in ckpt["config"]:
-            diffs.append("the checkpoint predates --contact-loss (its loss was contact_weight x "
-                         "(BCE + p|v|)); evaluate and generate still read it")
-        if diffs:
-            raise InputError(last_path, "cannot resume with different settings: " + "; ".join(diffs))
-        model.load_state_dict(ckpt["model"])
-        optimizer.load_state_dict(ckpt["optimizer"])
-        epoch, batch_in_epoch, step = ckpt["epoch"], ckpt["batch_in_epoch"], ckpt["step"]
-        best_val = ckpt["best_val"]
-        ranks = ckpt.get("rng_ranks") or []
-        set_rng_state(ranks[rank] if len(ranks) == world else ckpt["rng"])
-        if len(ranks) != world and rank:
-            torch.manual_seed(seed + 1000 * rank + step)
-        say(f"resumed {last_path} at epoch {epoch}, batch {batch_in_epoch}, step {step}")
-    else:
+    return model, torch.optim.AdamW(model.parameters(), lr=cfg.lr), record
+
+
+def _check_resumable(ckpt: Checkpoint, model_record: dict, loop_record: dict, path) -> None:
+    """InputError naming every setting a resume would change that it must not."""
+    old, old_loop, world = ckpt.config, ckpt.train_config, loop_record["world_size"]
+    diffs = [f"{k}: {old.get(k)!r} -> {model_record.get(k)!r}" for k in _RESUME_MUST_MATCH
+             if old.get(k) != model_record.get(k)]
+    diffs += [f"{k}: {old_loop[k]!r} -> {loop_record[k]!r}" for k in _RESUME_LOOP_MUST_MATCH
+              if k in old_loop and old_loop[k] != loop_record[k]]
+    if ckpt.batch_in_epoch and old_loop.get("world_size", world) != world:
+        diffs.append(f"world_size: {old_loop['world_size']} -> {world} in the middle of "
+                     f"epoch {ckpt.epoch} (change it only at an epoch boundary)")
+    if "contact_loss" not in old:
+        diffs.append("the checkpoint predates --contact-loss (its loss was contact_weight x "
+                     "(BCE + p|v|)); evaluate and generate still read it")
+    if diffs:
+        raise InputError(path, "cannot resume with different settings: " + "; ".join(diffs))
+
+
+def _restore(ckpt: Checkpoint | None, model, optimizer, rank: int, world: int, seed: int) -> Progress:
+    """Weights, optimizer, RNG and position of ``ckpt``; a new run's per-rank seeds."""
+    if ckpt is None:
         torch.manual_seed(seed + 1000 * rank)  # dropout streams differ across ranks
-    net = model
-    if world > 1:
-        net = torch.nn.parallel.DistributedDataParallel(
-            model, device_ids=[device.index] if device.type == "cuda" else None)
-    n_params = sum(p.numel() for p in model.parameters())
-    say(f"model: {n_params / 1e6:.2f} M parameters, {cfg.num_layers} layers, latent {cfg.latent_dim}, "
-        f"{'reference (TEMOS-way)' if reference else 'fast'} mode, contact head "
-        f"{'on, ' + describe_contact_loss(contact_loss) if n_contacts else 'off (plain TEMOS)'}, "
-        f"device {device}"
-        f"{', %d processes' % world if world > 1 else ''}")
-    bce_baseline = channel_mean_bce(val_items) if n_contacts else math.nan
-    if n_contacts and val_items:
-        say(f"val contact BCE of predicting each channel's mean (the bar for bce_*): "
-            f"{bce_baseline:.4f}")
+        return Progress()
+    model.load_state_dict(ckpt.model)
+    optimizer.load_state_dict(ckpt.optimizer)
+    progress = Progress(ckpt.epoch, ckpt.batch_in_epoch, ckpt.step, ckpt.best_val)
+    ranks = ckpt.rng_ranks
+    set_rng_state(ranks[rank] if len(ranks) == world else ckpt.rng)
+    if len(ranks) != world and rank:  # another world size: fresh streams for the new ranks
+        torch.manual_seed(seed + 1000 * rank + progress.step)
+    return progress
 
-    # ---- loaders ---------------------------------------------------------------------
-    sampler = BucketBatchSampler(train_set.lengths, batch_size, seed=seed, bucketed=not reference,
-                                 num_replicas=world, rank=rank)
-    collate = Collate(None if reference else text)
-    loader_gen = torch.Generator().manual_seed(seed)  # keeps DataLoader off the global RNG
-    loader = torch.utils.data.DataLoader(train_set, batch_sampler=sampler, collate_fn=collate,
-                                         num_workers=num_workers, generator=loader_gen,
+
+def _loaders(cfg: TrainConfig, data: _Data, text, rank: int, world: int, device):
+    """(train sampler, train loader, val loader): bucketed training batches split across
+    ranks; validation in a fixed order with the first description of each motion."""
+    sampler = BucketBatchSampler(data.train_set.lengths, cfg.batch_size, seed=cfg.seed,
+                                 bucketed=not cfg.reference, num_replicas=world, rank=rank)
+    collate = Collate(None if cfg.reference else text)
+    loader_gen = torch.Generator().manual_seed(cfg.seed)  # keeps DataLoader off the global RNG
+    loader = torch.utils.data.DataLoader(data.train_set, batch_sampler=sampler, collate_fn=collate,
+                                         num_workers=cfg.num_workers, generator=loader_gen,
                                          pin_memory=device.type == "cuda")
-    val_sampler = BucketBatchSampler(val_set.lengths, batch_size, seed=seed, shuffle=False,
-                                     random_text=False, num_replicas=world, rank=rank,
-                                     pad_replicas=False)
-    val_loader = torch.utils.data.DataLoader(val_set, batch_sampler=val_sampler, collate_fn=collate,
-                                             num_workers=0, generator=torch.Generator())
-    steps_per_epoch = sampler.batches_per_epoch()
-    total_steps = epochs * steps_per_epoch if max_steps is None else min(max_steps, epochs * steps_per_epoch)
+    val_sampler = BucketBatchSampler(data.val_set.lengths, cfg.batch_size, seed=cfg.seed,
+                                     shuffle=False, random_text=False, num_replicas=world,
+                                     rank=rank, pad_replicas=False)
+    val_loader = torch.utils.data.DataLoader(data.val_set, batch_sampler=val_sampler,
+                                             collate_fn=collate, num_workers=0,
+                                             generator=torch.Generator())
+    return sampler, loader, val_loader
 
-    metrics = MetricsLog(out_dir, keep_until_step=step if ckpt is not None else None, enabled=main)
-    say(f"metrics: {metrics.path}" + (f" and TensorBoard {out_dir / 'tensorboard'}" if metrics.tb
-                                       else f" (TensorBoard: {metrics.tb_problem})"))
-    data_counts = {"train": len(train_set), "val": len(val_set), "skipped": dict(data.skipped)}
 
-    def checkpoint(path, val, interrupted=False):
-        rngs = [rng_state()]
-        if world > 1:
-            rngs = [None] * world
-            dist.all_gather_object(rngs, rng_state())
-        if not main:
-            return
-        atomic_torch_save({
-            "format": CHECKPOINT_FORMAT, "contactprep_version": __version__,
-            "model": model.state_dict(), "config": config, "train_config": train_config,
-            "feature_mean": model.feature_mean.detach().cpu().clone(),
-            "feature_std": model.feature_std.detach().cpu().clone(),
-            "feature_layout": FEATURE_LAYOUT, "optimizer": optimizer.state_dict(),
-            "rng": rngs[0], "rng_ranks": rngs, "epoch": epoch, "batch_in_epoch": batch_in_epoch,
-            "step": step, "best_val": best_val, "val": val or {}, "data": data_counts,
-            "interrupted": interrupted,
-        }, path)
+def _describe_model(model, contact_loss, device, world: int) -> str:
+    cfg = model.cfg
+    n_params = sum(p.numel() for p in model.parameters())
+    head = ("on, " + describe_contact_loss(contact_loss) if cfg.n_contacts
+            else "off (plain TEMOS)")
+    return (f"model: {n_params / 1e6:.2f} M parameters, {cfg.num_layers} layers, latent "
+            f"{cfg.latent_dim}, {'reference (TEMOS-way)' if cfg.reference else 'fast'} mode, "
+            f"contact head {head}, device {device}{', %d processes' % world if world > 1 else ''}")
 
-    def run_validation():
-        nonlocal best_val
-        if not len(val_set):
-            return {}
-        val = validate(net, val_loader, contact_loss=contact_loss, device=device, seed=seed,
-                       world=world)
-        metrics.write({"split": "val", "epoch": epoch, "step": step, **val})
-        say(f"epoch {epoch} step {step}: val total {val['total']:.4f} recon_text "
-            f"{val['recon_text']:.4f} ape_root {val['ape_root_m']:.3f} m")
-        if val["total"] < best_val:
-            best_val = val["total"]
-            checkpoint(best_path, val)
-        return val
 
+def _bce_baseline(val_items, contact_loss, say) -> float:
+    """The val BCE of predicting each contact channel's mean (NaN without a contact head)."""
+    if contact_loss is None:
+        return math.nan
+    bce = channel_mean_bce(val_items)
+    if val_items:
+        say(f"val contact BCE of predicting each channel's mean (the bar for bce_*): {bce:.4f}")
+    return bce
+
+
+def _open_metrics(cfg: TrainConfig, resumed_step: int | None, main: bool, say) -> MetricsLog:
+    """metrics.jsonl (a resumed run keeps its lines up to ``resumed_step``), TensorBoard."""
+    metrics = MetricsLog(cfg.out_dir, keep_until_step=resumed_step, enabled=main)
+    say(f"metrics: {metrics.path}" + (f" and TensorBoard {cfg.out_dir / 'tensorboard'}"
+                                      if metrics.tb else f" (TensorBoard: {metrics.tb_problem})"))
+    return metrics
+
+
+# --------------------------------------------------------------------------------------
+# Checkpoint, validation, the loop
+# --------------------------------------------------------------------------------------
+def _save(r: _Run, p: Progress, path: Path, val: dict, interrupted=False) -> None:
+    """Write a checkpoint of the run at ``p`` (every rank's RNG gathered; rank 0 writes)."""
+    rngs = gather_rng_states(r.world)
+    if r.rank != 0:
+        return
+    save_checkpoint(Checkpoint(
+        model=r.model.state_dict(), config=r.model_record, train_config=r.cfg.loop_record(r.world),
+        feature_mean=r.model.feature_mean.detach().cpu().clone(),
+        feature_std=r.model.feature_std.detach().cpu().clone(),
+        optimizer=r.optimizer.state_dict(), rng=rngs[0], rng_ranks=rngs, epoch=p.epoch,
+        batch_in_epoch=p.batch_in_epoch, step=p.step, best_val=p.best_val, val=val or {},
+        data=r.data.counts, interrupted=interrupted), path)
+
+
+def _validate_and_log(r: _Run, p: Progress) -> dict:
+    """Validate, log it, and write best.pt when the total improves ({} without val data)."""
+    if not len(r.data.val_set):
+        return {}
+    val = validate(r.net, r.val_loader, contact_loss=r.contact_loss, device=r.device,
+                   seed=r.cfg.seed, world=r.world)
+    r.metrics.write({"split": "val", "epoch": p.epoch, "step": p.step, **val})
+    r.say(f"epoch {p.epoch} step {p.step}: val total {val['total']:.4f} recon_text "
+          f"{val['recon_text']:.4f} ape_root {val['ape_root_m']:.3f} m")
+    if val["total"] < p.best_val:
+        p.best_val = val["total"]
+        _save(r, p, r.cfg.best_path, val)
+    return val
+
+
+@dataclass
+class _Window:
+    """Sums over the training steps since the last metrics line."""
+
+    losses: dict = field(default_factory=dict)
+    n: int = 0
+    wait_s: float = 0.0  # waiting for the loader
+    total_s: float = 0.0
+
+    def add(self, values: dict, wait_s: float, total_s: float) -> None:
+        for k, v in values.items():
+            self.losses[k] = self.losses.get(k, 0.0) + v
+        self.n, self.wait_s, self.total_s = self.n + 1, self.wait_s + wait_s, self.total_s + total_s
+
+    def record(self, r: _Run, p: Progress) -> dict:
+        return {"split": "train", "epoch": p.epoch, "step": p.step,
+                **{k: v / self.n for k, v in self.losses.items()},
+                "lr": r.optimizer.param_groups[0]["lr"],
+                "data_wait_share": self.wait_s / max(self.total_s, 1e-12),
+                "samples_per_s": self.n * r.cfg.batch_size * r.world / max(self.total_s, 1e-12)}
+
+
+def _train_epoch(r: _Run, p: Progress, bar, window: _Window) -> _Window:
+    """The rest of epoch ``p.epoch`` from batch ``p.batch_in_epoch``, or up to max_steps.
+    Returns the metrics window (a new one after each line written)."""
+    cfg = r.cfg
+    r.sampler.set_epoch(p.epoch, start_batch=p.batch_in_epoch)  # resumes mid-epoch
+    t_prev = time.perf_counter()
+    for batch in r.loader:
+        t_got = time.perf_counter()
+        batch = to_device(batch, r.device)
+        losses = train_step(r.net, batch, r.optimizer, contact_loss=r.contact_loss, device=r.device)
+        p.step += 1
+        p.batch_in_epoch += 1
+        values = dict(zip(losses, torch.stack(list(losses.values())).float().tolist()))
+        now = time.perf_counter()
+        window.add(values, wait_s=t_got - t_prev, total_s=now - t_prev)
+        t_prev = now
+        bar.update(1)
+        bar.set_postfix(loss=f"{values['total']:.4f}", epoch=p.epoch)
+        if window.n == cfg.log_every or p.step == cfg.max_steps:
+            r.metrics.write(window.record(r, p))
+            window = _Window()
+        if cfg.max_steps is not None and p.step >= cfg.max_steps:
+            break
+    return window
+
+
+def _loop(r: _Run, p: Progress) -> tuple[dict, bool]:
+    """Train until ``epochs`` or ``max_steps``; validate and write last.pt after each epoch
+    (and where max_steps stops it), last.pt on Ctrl-C. -> (last validation, interrupted)."""
     from tqdm.auto import tqdm
 
-    bar = tqdm(total=total_steps, initial=step, desc="train", unit="step", dynamic_ncols=True,
-               disable=True if (quiet or not main) else None)
-    window, window_n, t_wait, t_total = {}, 0, 0.0, 0.0
-    val, interrupted = {}, False
-    net.train()
+    cfg = r.cfg
+    steps_per_epoch = r.sampler.batches_per_epoch()
+    total_steps = cfg.epochs * steps_per_epoch
+    bar = tqdm(total=total_steps if cfg.max_steps is None else min(cfg.max_steps, total_steps),
+               initial=p.step, desc="train", unit="step", dynamic_ncols=True,
+               disable=True if (cfg.quiet or r.rank != 0) else None)
+    window, val, interrupted = _Window(), {}, False
+    r.net.train()
     try:
-        if step == 0:  # where the curves start
-            val = run_validation()
-        while epoch < epochs and (max_steps is None or step < max_steps):
-            sampler.set_epoch(epoch, start_batch=batch_in_epoch)  # resumes mid-epoch exactly
-            t_prev = time.perf_counter()
-            for batch in loader:
-                t_got = time.perf_counter()
-                batch = to_device(batch, device)
-                losses = train_step(net, batch, optimizer, contact_loss=contact_loss, device=device)
-                step += 1
-                batch_in_epoch += 1
-                values = dict(zip(losses, torch.stack(list(losses.values())).float().tolist()))
-                now = time.perf_counter()
-                t_wait, t_total = t_wait + (t_got - t_prev), t_total + (now - t_prev)
-                t_prev = now
-                for k, v in values.items():
-                    window[k] = window.get(k, 0.0) + v
-                window_n += 1
-                bar.update(1)
-                bar.set_postfix(loss=f"{values['total']:.4f}", epoch=epoch)
-                if window_n == log_every or step == max_steps:
-                    metrics.write({"split": "train", "epoch": epoch, "step": step,
-                                   **{k: v / window_n for k, v in window.items()},
-                                   "lr": optimizer.param_groups[0]["lr"],
-                                   "data_wait_share": t_wait / max(t_total, 1e-12),
-                                   "samples_per_s": window_n * batch_size * world / max(t_total, 1e-12)})
-                    window, window_n, t_wait, t_total = {}, 0, 0.0, 0.0
-                if max_steps is not None and step >= max_steps:
-                    break
-            if batch_in_epoch >= steps_per_epoch:  # the epoch is complete
-                epoch, batch_in_epoch = epoch + 1, 0
-            val = run_validation()  # each epoch, and where max_steps stops the run
-            checkpoint(last_path, val)
+        if p.step == 0:  # where the curves start
+            val = _validate_and_log(r, p)
+        while p.epoch < cfg.epochs and (cfg.max_steps is None or p.step < cfg.max_steps):
+            window = _train_epoch(r, p, bar, window)
+            if p.batch_in_epoch >= steps_per_epoch:  # the epoch is complete
+                p.epoch, p.batch_in_epoch = p.epoch + 1, 0
+            val = _validate_and_log(r, p)
+            _save(r, p, cfg.last_path, val)
     except KeyboardInterrupt:
         interrupted = True
-        say(f"interrupted at epoch {epoch}, step {step}: writing {last_path}")
-        checkpoint(last_path, val, interrupted=True)
+        r.say(f"interrupted at epoch {p.epoch}, step {p.step}: writing {cfg.last_path}")
+        _save(r, p, cfg.last_path, val, interrupted=True)
     finally:
         bar.close()
-        metrics.close()
+        r.metrics.close()
+    return val, interrupted
+
+
+# --------------------------------------------------------------------------------------
+# The run
+# --------------------------------------------------------------------------------------
+def run(cfg: TrainConfig, shards, manifest=None) -> dict:
+    """Train TEMOS (+ contact head when ``cfg.contact_weight > 0``) and write checkpoints.
+
+    ``shards``: a shard folder or any Mapping id -> record (see contactprep.data);
+    ``manifest``: splits for records without ``attrs['split']`` (default: the bundled one).
+    Returns a summary dict: steps, epochs_done, best_val, last_val, interrupted, out_dir /
+    last / best paths, n_train, n_val, config, ``model`` (the trained Temos, train mode) and
+    ``bce_baseline`` (data.channel_mean_bce of the val split; NaN without a contact head)."""
+    rank, world, device = setup_distributed(resolve_device(str(cfg.device)))
+    main, show = rank == 0, rank == 0 and not cfg.quiet
+    resumed = _open_run_folder(cfg, main)
+    say = _reporter(cfg.out_dir, enabled=main, quiet=cfg.quiet)
+    seed_everything(cfg.seed)
+
+    data = _load_data(shards, manifest, resumed, say, progress=show)
+    text = _text_encoder(cfg, data, device, say, progress=show)
+    old_loss = resumed.config.get("contact_loss") if resumed is not None else None
+    contact_loss = resolve_contact_loss(cfg.contact_loss, cfg.contact_weight,
+                                        data.motions.splits["train"], old_loss)
+    model, optimizer, model_record = _build_model(cfg, data, text, contact_loss, device)
+    if resumed is not None:
+        _check_resumable(resumed, model_record, cfg.loop_record(world), cfg.last_path)
+    progress = _restore(resumed, model, optimizer, rank, world, cfg.seed)
+    if resumed is not None:
+        say(f"resumed {cfg.last_path} at epoch {progress.epoch}, batch "
+            f"{progress.batch_in_epoch}, step {progress.step}")
+    net = model if world == 1 else torch.nn.parallel.DistributedDataParallel(
+        model, device_ids=[device.index] if device.type == "cuda" else None)
+    say(_describe_model(model, contact_loss, device, world))
+    bce_baseline = _bce_baseline(data.motions.splits["val"], contact_loss, say)
+    sampler, loader, val_loader = _loaders(cfg, data, text, rank, world, device)
+    metrics = _open_metrics(cfg, None if resumed is None else progress.step, main, say)
+
+    r = _Run(cfg, rank, world, device, say, model, net, optimizer, contact_loss, model_record,
+             data, sampler, loader, val_loader, metrics)
+    val, interrupted = _loop(r, progress)
     if world > 1 and dist.is_initialized():
         dist.barrier()
-    return {"steps": step, "epochs_done": epoch, "best_val": best_val, "last_val": val,
-            "interrupted": interrupted, "out_dir": str(out_dir), "last": str(last_path),
-            "best": str(best_path) if best_path.exists() else None,
-            "n_train": len(train_set), "n_val": len(val_set), "config": config, "model": model,
-            "bce_baseline": bce_baseline}
+    return {"steps": progress.step, "epochs_done": progress.epoch, "best_val": progress.best_val,
+            "last_val": val, "interrupted": interrupted, "out_dir": str(cfg.out_dir),
+            "last": str(cfg.last_path),
+            "best": str(cfg.best_path) if cfg.best_path.exists() else None,
+            "n_train": len(data.train_set), "n_val": len(data.val_set), "config": model_record,
+            "model": model, "bce_baseline": bce_baseline}
 
 
-__all__ = ["train", "train_step", "validate", "load_checkpoint", "ape_root_m", "resolve_device",
-           "resolve_contact_loss", "describe_contact_loss",
+def train(shards, out_dir, *, manifest=None, **settings) -> dict:
+    """:func:`run` with the settings as keyword arguments: ``train(shards, out_dir,
+    epochs=..., batch_size=..., ...)``, any field of :class:`TrainConfig` (defaults there)."""
+    return run(TrainConfig(out_dir=out_dir, **settings), shards, manifest=manifest)
+
+
+__all__ = ["TrainConfig", "Progress", "run", "train", "train_step", "validate", "load_checkpoint",
+           "ape_root_m", "resolve_device", "resolve_contact_loss", "describe_contact_loss",
            "rng_state", "set_rng_state", "seed_everything", "atomic_torch_save", "CHECKPOINT_FORMAT"]
