@@ -1,4 +1,4 @@
-"""``contactprep train``: a thin wrapper over :func:`contactprep.train.train`.
+"""``contactprep train``: a thin wrapper over :func:`contactprep.train.run`.
 
 Multi-GPU / multi-process: ``torchrun --nproc-per-node N -m contactprep train ...``
 (``--batch-size`` is per process).
@@ -78,20 +78,20 @@ def command(shards_dir, out_dir, epochs, max_steps, batch_size, lr, contact_loss
     """
     from contactprep.manifest import load_manifest
     from contactprep.model.text import TextEncoderError
-    from contactprep.train import train
+    from contactprep.train import TrainConfig, run
 
-    model_config = {"latent_dim": latent_dim, "ff_size": ff_size, "num_layers": num_layers,
-                    "num_heads": num_heads, "dropout": dropout}
     if latent_dim % num_heads:
         raise click.BadParameter(f"--latent-dim {latent_dim} is not divisible by --num-heads {num_heads}")
+    cfg = TrainConfig(
+        out_dir=out_dir, epochs=epochs, max_steps=max_steps, batch_size=batch_size, lr=lr,
+        contact_loss=contact_loss, contact_weight=contact_weight, seed=seed, device=device,
+        text_encoder=text_encoder, cache_dir=cache_dir, reference=reference, resume=resume,
+        num_workers=num_workers, log_every=log_every, quiet=quiet,
+        model_config={"latent_dim": latent_dim, "ff_size": ff_size, "num_layers": num_layers,
+                      "num_heads": num_heads, "dropout": dropout})
     try:
-        summary = train(_open_source(shards_dir), out_dir, epochs=epochs, max_steps=max_steps,
-                        batch_size=batch_size, lr=lr, contact_loss=contact_loss,
-                        contact_weight=contact_weight, seed=seed,
-                        device=device, text_encoder=text_encoder, resume=resume,
-                        num_workers=num_workers, quiet=quiet, cache_dir=cache_dir,
-                        manifest=load_manifest(manifest) if manifest else None,
-                        model_config=model_config, reference=reference, log_every=log_every)
+        summary = run(cfg, _open_source(shards_dir),
+                      manifest=load_manifest(manifest) if manifest else None)
     except (InputError, TextEncoderError, ValueError) as err:
         raise click.ClickException(str(err)) from err
     if int(os.environ.get("RANK", "0")) != 0:  # torchrun: one report, from rank 0
