@@ -37,8 +37,7 @@ from contactprep.data import (BucketBatchSampler, Collate, MotionData, MotionDat
 from contactprep.features import features_to_joints
 from contactprep.io import InputError
 from contactprep.model.checkpoint import (CHECKPOINT_FORMAT, Checkpoint, atomic_torch_save,
-                                          load_checkpoint, read_training_state,
-                                          remove_stale_temporaries, save_checkpoint)
+                                          load_checkpoint, read_training_state, save_checkpoint)
 from contactprep.model.contact_loss import (DEFAULT_CONTACT_LOSS, ContactLoss, contact_loss_preset,
                                             reference_foot_speed)
 from contactprep.model.temos import CONTACT_TERMS, LOSS_TERMS, TemosConfig, build_model, temos_losses
@@ -316,7 +315,9 @@ def _open_run_folder(cfg: TrainConfig, main: bool) -> Checkpoint | None:
     """Create the run folder; the checkpoint to resume from, or None for a new run."""
     if main:
         cfg.out_dir.mkdir(parents=True, exist_ok=True)
-        remove_stale_temporaries(cfg.out_dir)
+        for path in (cfg.last_path, cfg.best_path):  # a killed run's half-written files
+            for tmp in cfg.out_dir.glob(f".{path.name}.*.tmp"):
+                tmp.unlink(missing_ok=True)
     if cfg.last_path.exists() and not cfg.resume:
         raise InputError(cfg.last_path, "this run folder already has a checkpoint: pass --resume "
                                         "to continue it, or choose another --out")

@@ -25,7 +25,6 @@ from contactprep.model.text import FrozenTextEncoder, TextEncoderError
 from contactprep.runtime import resolve_device
 
 CHECKPOINT_FORMAT = "contactprep-temos-v1"
-_FILE_NAMES = ("last.pt", "best.pt")  # what a run folder holds
 
 
 @dataclass(kw_only=True)
@@ -86,13 +85,6 @@ def atomic_torch_save(obj, path: Path) -> None:
     """torch.save to a temporary name in the same folder, flushed to disk, then renamed."""
     with atomic_output(path, fsync=True) as tmp:
         torch.save(obj, tmp)
-
-
-def remove_stale_temporaries(out_dir: Path) -> None:
-    """Temporary checkpoint files a killed run left behind (never complete: delete them)."""
-    for name in _FILE_NAMES:
-        for tmp in Path(out_dir).glob(f".{name}.*.tmp"):
-            tmp.unlink(missing_ok=True)
 
 
 def _refusal(err: Exception) -> str:
@@ -168,5 +160,4 @@ def _checkpoint_text_encoder(path, cfg: dict, override, device, cache_dir) -> Fr
 
 
 __all__ = ["CHECKPOINT_FORMAT", "Checkpoint", "save_checkpoint", "read_training_state",
-           "load_checkpoint", "check_feature_layout", "atomic_torch_save",
-           "remove_stale_temporaries"]
+           "load_checkpoint", "check_feature_layout", "atomic_torch_save"]
