@@ -215,6 +215,15 @@ def test_cwv_is_read_at_the_model_rate_from_100_hz_files():
         res = E.score_samples({"x": [sample]}, {"x": ref}, {"x": labels}, protocol=protocol)
         np.testing.assert_allclose(res["i"]["CWV"], [0.125, 0, 0, 0], rtol=1e-6)
         assert res["n_cwv"] == 1
+    # Accelerating (z = t^2 mm at model frame t): speeds differ frame to frame, so the mean
+    # shows which frames count: all 11 model frames, central differences inside, one-sided
+    # at the ends: |gradient(t^2)| = 1, 2, 4, ..., 18, 19 mm per frame.
+    accel = _standing(11)
+    accel[..., 2] += (np.arange(11.0) ** 2)[:, None]
+    expect = np.abs(np.gradient(np.arange(11.0) ** 2)).mean() * 12.5 / 1000
+    for protocol in ("temos", "contactprep"):
+        res = E.score_samples({"x": [upsample(accel)]}, {"x": ref}, {"x": labels}, protocol=protocol)
+        np.testing.assert_allclose(res["i"]["CWV"], [expect, 0, 0, 0], rtol=1e-6)
 
 
 def test_description_rule():
