@@ -171,7 +171,7 @@ def sample_split(model, eval_set: dict, *, split="gtest", samples=10, fact=1.0, 
     """
     from tqdm import tqdm
 
-    from .train import resolve_device
+    from .runtime import resolve_device
 
     if samples < 1:
         raise ValueError("samples must be >= 1")

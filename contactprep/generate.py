@@ -66,7 +66,7 @@ def generate_motions(model, texts, *, samples=3, frames=62, fact=1.0, mean=False
     if samples < 1 or batch_size < 1:
         raise ValueError("samples and batch_size must be >= 1")
     pairs = [(ti, k) for ti in range(len(texts)) for k in range(samples)]
-    from .train import resolve_device
+    from .runtime import resolve_device
 
     device = resolve_device(str(device))
     gen = torch.Generator(device=device).manual_seed(int(seed))

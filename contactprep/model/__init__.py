@@ -1,6 +1,6 @@
 """TEMOS with the foot-contact head (``temos``) and its frozen text encoder (``text``).
 
-``contactprep.train.load_checkpoint(path)`` gives a ready model; ``model.sample(texts,
+``contactprep.model.checkpoint.load_checkpoint(path)`` gives a ready model; ``model.sample(texts,
 lengths)`` generates (documented in ``temos``).
 """
 from contactprep.model.temos import Temos, TemosConfig, build_model, temos_losses
