@@ -46,11 +46,11 @@ MM_PER_M = 1000.0  # the toolkit's metrics read MMM units as millimetres
 def truth_motion(kind, rng):
     """(T, 21, 3) MMM joints, floor at y = 0, and (T, 4) ground-truth contacts."""
     from contactprep import synth
-    from contactprep.body import joints_from_poses
+    from contactprep.body import joints_and_heels
 
     model = synth.synthetic_model()
     poses, trans, betas, contacts = synth.make_sequence(kind, FPS, SECONDS, rng, model)
-    joints, heels = joints_from_poses(model, poses, trans, betas, heels=True)
+    joints, heels = joints_and_heels(model, poses, trans, betas)
     mmm = synth.mmm_from_fk(joints, heels).astype(np.float64)
     mmm[..., 1] -= mmm[:, [14, 15, 19, 20], 1].min()
     return mmm, contacts.astype(bool)

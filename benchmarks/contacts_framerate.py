@@ -53,7 +53,7 @@ def motion(source, kind, fps, seed, noise=3e-4):
             model = synth.synthetic_model()
             poses, trans, betas, truth = synth.make_sequence(
                 kind, fps, SECONDS, np.random.default_rng(seed), model)
-            j, heels = body.joints_from_poses(model, poses, trans, betas, heels=True)
+            j, heels = body.joints_and_heels(model, poses, trans, betas)
             _CACHE[key] = (j, truth.astype(bool), heels)
     return _CACHE[key]
 

@@ -11,8 +11,8 @@ Forward kinematics comes in two flavours that agree to ~1e-6 m (a test holds the
   regressed once per sequence (``J_regressor @ (v_template + shapedirs @ betas)``, with the
   regressor folded into the template and shape directions once per model), then the kinematic
   chain runs over the 22 body joints only, vectorised over time in float32, a chunk of frames at
-  a time so memory stays bounded for any length. No vertex is skinned, except optionally the two
-  heel vertices 3387/6787 (pose blend shapes plus linear blend skinning for those two only).
+  a time so memory stays bounded for any length. No vertex is skinned; :func:`joints_and_heels`
+  adds the two heel vertices 3387/6787 (pose blend shapes and skinning for those two only).
 - :func:`smplx_layer` + :func:`joints_smplx`, the straightforward reference: smplx's full
   forward pass with all 6890 vertices, loaded the way HuMoR loads AMASS models.
 
@@ -206,7 +206,7 @@ def load_model(path, *, posedirs: bool = True) -> BodyModel:
     ``posedirs=False`` (the labeller without heel vertices: joints never need them): the
     76 MB pose blend shapes of an npz are not read, only their shape is checked from the
     member's header; ``BodyModel.posedirs`` is then None and the first use that needs them
-    (``joints_from_poses(heels=True)``) loads and validates the whole model.
+    (``joints_and_heels``) loads and validates the whole model.
     """
     arrays = read_model_arrays(path, defer=() if posedirs else ("posedirs",))
     try:
@@ -371,19 +371,141 @@ def _rodrigues(aa: np.ndarray) -> np.ndarray:
     return out
 
 
-def joints_from_poses(model: BodyModel, poses, trans, betas, *, heels: bool = False,
-                      chunk: int = 2048):
-    """Fast forward kinematics: SMPL-H body joints in AMASS world coordinates (metres, z up).
+def joints_from_poses(model: BodyModel, poses, trans, betas, *, chunk: int = 2048,
+                      heels: bool = False):
+    """Fast forward kinematics: SMPL-H body joints ``(T, 22, 3)`` float32 in AMASS world
+    coordinates (metres, z up), equal to smplx's ``model(...).joints[:, :22]`` to ~1e-6 m.
 
     ``poses`` ``(T, 156)`` (or 165 / 66, see the module doc), ``trans`` ``(T, 3)``, ``betas``
-    ``(n,)``. Returns ``(T, 22, 3)`` float32; with ``heels=True`` a tuple of that and the heel
-    vertices 3387/6787 ``(T, 2, 3)`` float32 (pose blend shapes and skinning of those two only).
-    The arrays are transposed views of component-major ``(22, 3, T)`` buffers (so
+    ``(n,)``. The result is a transposed view of a component-major ``(22, 3, T)`` buffer (so
     ``joints[:, j, k]`` is contiguous in time); ``np.ascontiguousarray`` gives C order.
-    Frames are processed ``chunk`` at a time: besides the output (264 bytes per frame, 288
-    with heels) the working memory is about 3 kB per frame of the chunk.
-    Equal to smplx's ``model(...).joints[:, :22]`` and ``vertices[:, [3387, 6787]]`` to ~1e-6 m.
+    Frames are processed ``chunk`` at a time: besides the output (264 bytes per frame) the
+    working memory is about 3 kB per frame of the chunk.
+
+    :func:`joints_and_heels` adds the heel vertices; ``heels=True`` is its older spelling
+    here (it returns that function's pair), kept for the callers written before it.
     """
+    joints, heel_vertices = _forward_kinematics(model, poses, trans, betas, heels, chunk)
+    return (joints, heel_vertices) if heels else joints
+
+
+def joints_and_heels(model: BodyModel, poses, trans, betas, *, chunk: int = 2048):
+    """:func:`joints_from_poses` plus the heel vertices 3387/6787: (joints ``(T, 22, 3)``,
+    heels ``(T, 2, 3)``), float32, both transposed views of component-major buffers.
+
+    Only those two vertices are posed (pose blend shapes) and skinned (linear blend
+    skinning); they equal smplx's ``vertices[:, [3387, 6787]]`` to ~1e-6 m. The output takes
+    288 bytes per frame, the joints are bit-identical to :func:`joints_from_poses`'s.
+    """
+    return _forward_kinematics(model, poses, trans, betas, True, chunk)
+
+
+@dataclass(eq=False)
+class _Chain:
+    """One sequence's kinematic chain, prepared once for all its chunks (see ``_fk_plan``)."""
+
+    plan: dict
+    parents: np.ndarray     # (J,) int64
+    rest: np.ndarray        # (J, 3) float64 shaped rest joints
+    offsets32: np.ndarray   # (J, 3) float32 rest offset of each joint from its parent
+    lidx: dict              # joint -> its row among the local rotations plan["local"]
+    gather: np.ndarray      # pose columns of the local rotations: all x, then all y, then z
+    pad: bool               # some local joints are absent from the poses: read a zero column
+    width: int              # leading pose columns read
+    n_posed: int            # joints positioned: the 22 body joints, or all J for the heels
+
+
+def _chain(model: BodyModel, n_dims: int, b: np.ndarray, heels: bool) -> _Chain:
+    cols = _pose_columns(n_dims)
+    plan = _fk_plan(model, heels)
+    parents = model.parents
+    rest = model.rest_joints(b)
+    offsets = rest.copy()
+    offsets[1:] -= rest[parents[1:]]
+    local = plan["local"]
+    src_cols = cols[local]
+    pad = bool(np.any(src_cols < 0))
+    gather = np.concatenate([src_cols, src_cols + 1, src_cols + 2])
+    if pad:
+        gather = np.where(np.tile(src_cols < 0, 3), n_dims, gather)
+    return _Chain(plan, parents, rest, offsets.astype(np.float32),
+                  {j: i for i, j in enumerate(local)}, gather, pad, int(gather.max()) + 1,
+                  len(parents) if heels else N_SMPL_BODY)
+
+
+def _pose_chunk(ch: _Chain, poses: np.ndarray, body_out: np.ndarray):
+    """The chain over one chunk of ``n`` frames, before the translation.
+
+    poses (n, D); body_out (22, 3, n) float32, where the body joints are written when only
+    they are posed. Returns positions (n_posed, 3, n), global rotations {joint: (3, 3, n)}
+    of the joints in ``plan["rot"]`` and the local rotations (3, 3, n_local, n).
+    """
+    n = poses.shape[0]
+    block = poses[:, :ch.width]
+    if ch.pad:
+        block = np.concatenate([block, np.zeros((n, 1), dtype=block.dtype)], axis=1)
+    aa = np.ascontiguousarray(block[:, ch.gather].T, dtype=np.float32)          # (3 nl, n)
+    rl = _rodrigues(aa.reshape(3, -1)).reshape(3, 3, len(ch.plan["local"]), n)
+    glob = {0: rl[:, :, ch.lidx[0]]}
+    pos = body_out
+    if ch.n_posed > N_SMPL_BODY:
+        pos = np.concatenate([pos, np.empty((ch.n_posed - N_SMPL_BODY, 3, n), np.float32)])
+    pos[0] = ch.offsets32[0][:, None]
+    parents, direct, composed = ch.parents, ch.plan["direct"], ch.plan["rot"]
+    for j in ch.plan["nodes"][1:]:
+        p = parents[j]
+        if direct[j]:
+            # offset @ G (3, 3, n) -> (3, n): one BLAS matrix-vector product per row.
+            np.add(pos[p], np.matmul(ch.offsets32[j], glob[p]), out=pos[j])
+        else:  # G_p = G_pp R_p was not composed: G_pp @ (R_p @ offset)
+            rv = np.matmul(ch.offsets32[j], rl[:, :, ch.lidx[p]])
+            np.add(pos[p], np.einsum("ijt,jt->it", glob[parents[p]], rv), out=pos[j])
+        if j in composed:
+            glob[j] = np.einsum("ijt,jkt->ikt", glob[p], rl[:, :, ch.lidx[j]])
+    return pos, glob, rl
+
+
+@dataclass(eq=False)
+class _HeelSkin:
+    """What posing and skinning the two heel vertices needs, once per sequence."""
+
+    skin: np.ndarray      # (k,) joints whose transforms move the heels
+    blend: np.ndarray     # (m,) joints whose pose blend shapes move them
+    weights: np.ndarray   # (2, k) float32 skinning weights
+    pdirs: np.ndarray     # (2, 3, 9m) float32 pose blend shapes
+    v_shaped: np.ndarray  # (2, 3) float32 shaped rest vertices
+    rest32: np.ndarray    # (J, 3) float32 shaped rest joints
+
+
+def _heel_skin(model: BodyModel, ch: _Chain, b: np.ndarray) -> _HeelSkin:
+    hv = list(SMPLH_HEEL_VERTICES)
+    skin, blend = ch.plan["skin_joints"], ch.plan["blend_joints"]
+    pcols = (9 * (blend[:, None] - 1) + np.arange(9)).reshape(-1)
+    return _HeelSkin(skin, blend, model.weights[hv][:, skin].astype(np.float32),
+                     _posedirs(model)[hv][:, :, pcols].astype(np.float32),
+                     model.shaped_vertices(hv, b).astype(np.float32), ch.rest.astype(np.float32))
+
+
+def _skin_heels(hs: _HeelSkin, ch: _Chain, pos, glob, rl) -> np.ndarray:
+    """Heel vertices (2, 3, n) of one chunk, before the translation.
+
+    Linear blend skinning of two vertices: blend the joints' rigid transforms
+    A_j = [G_j | p_j - G_j J_j] with the vertices' weights, apply to the posed vertex.
+    """
+    n = rl.shape[-1]
+    eye = np.eye(3, dtype=np.float32)[:, :, None]
+    feats = np.concatenate([(rl[:, :, ch.lidx[j]] - eye).reshape(9, n) for j in hs.blend], axis=0) \
+        if len(hs.blend) else np.zeros((0, n), dtype=np.float32)
+    v_posed = hs.v_shaped[:, :, None] + np.einsum("vkp,pt->vkt", hs.pdirs, feats)      # (2,3,n)
+    gs = np.stack([glob[j] for j in hs.skin])                                          # (k,3,3,n)
+    ts = np.stack([pos[j] - np.einsum("ijt,j->it", glob[j], hs.rest32[j]) for j in hs.skin])
+    m = np.einsum("vk,kijt->vijt", hs.weights, gs)
+    tv = np.einsum("vk,kit->vit", hs.weights, ts)
+    return np.einsum("vijt,vjt->vit", m, v_posed) + tv
+
+
+def _forward_kinematics(model: BodyModel, poses, trans, betas, heels: bool, chunk: int):
+    """(joints (T, 22, 3), heel vertices (T, 2, 3) or None when not ``heels``), float32."""
     poses = np.asarray(poses)
     trans = np.asarray(trans)
     if poses.ndim != 2:
@@ -393,85 +515,25 @@ def joints_from_poses(model: BodyModel, poses, trans, betas, *, heels: bool = Fa
         raise ValueError(f"trans must be ({n_frames}, 3), got shape {trans.shape}")
     if chunk < 1:
         raise ValueError("chunk must be >= 1")
-    cols = _pose_columns(poses.shape[1])
-    plan = _fk_plan(model, heels)
-    parents = model.parents
     b = _betas(betas, model.num_betas)
-    rest = model.rest_joints(b)                      # (J, 3) float64
-    offsets = rest.copy()
-    offsets[1:] -= rest[parents[1:]]
-    offsets32 = offsets.astype(np.float32)
-
-    local = plan["local"]
-    lidx = {j: i for i, j in enumerate(local)}
-    composed = set(plan["rot"])
-    direct = plan["direct"]
-    src_cols = cols[local]
-    pad = bool(np.any(src_cols < 0))
-    # Component-major gather: all x, then all y, then all z of the joints in `local`.
-    gather = np.concatenate([src_cols, src_cols + 1, src_cols + 2])
-    if pad:
-        gather = np.where(np.tile(src_cols < 0, 3), poses.shape[1], gather)
-
-    # Outputs live component-major, (22, 3, T): every per-chunk operation below is then a
+    ch = _chain(model, poses.shape[1], b, heels)
+    hs = _heel_skin(model, ch, b) if heels else None
+    # Outputs live component-major, (22, 3, T): every per-chunk operation is then a
     # contiguous loop over time, and the returned (T, 22, 3) arrays are transposed views.
     buf = np.empty((N_SMPL_BODY, 3, n_frames), dtype=np.float32)
     heel_buf = np.empty((2, 3, n_frames), dtype=np.float32) if heels else None
-    if heels:
-        hv = list(SMPLH_HEEL_VERTICES)
-        skin = plan["skin_joints"]
-        w = model.weights[hv][:, skin].astype(np.float32)                      # (2, k)
-        blend = plan["blend_joints"]
-        pcols = (9 * (blend[:, None] - 1) + np.arange(9)).reshape(-1)
-        pdirs = _posedirs(model)[hv][:, :, pcols].astype(np.float32)             # (2, 3, 9m)
-        v_shaped = model.shaped_vertices(hv, b).astype(np.float32)             # (2, 3)
-        rest32 = rest.astype(np.float32)
-        eye = np.eye(3, dtype=np.float32)[:, :, None]
-    n_extra = len(parents) if heels else N_SMPL_BODY
-    width = int(gather.max()) + 1
-
     for a in range(0, n_frames, chunk):
         e = min(n_frames, a + chunk)
-        n = e - a
-        block = poses[a:e, :width]
-        if pad:
-            block = np.concatenate([block, np.zeros((n, 1), dtype=block.dtype)], axis=1)
-        aa = np.ascontiguousarray(block[:, gather].T, dtype=np.float32)      # (3 nl, n)
-        rl = _rodrigues(aa.reshape(3, -1)).reshape(3, 3, len(local), n)       # local rotations
-        glob = {0: rl[:, :, lidx[0]]}
-        pos = buf[:, :, a:e]
-        if n_extra > N_SMPL_BODY:
-            pos = np.concatenate([pos, np.empty((n_extra - N_SMPL_BODY, 3, n), np.float32)])
-        pos[0] = offsets32[0][:, None]
-        for j in plan["nodes"][1:]:
-            p = parents[j]
-            if direct[j]:
-                # offset @ G (3, 3, n) -> (3, n): one BLAS matrix-vector product per row.
-                np.add(pos[p], np.matmul(offsets32[j], glob[p]), out=pos[j])
-            else:  # G_p = G_pp R_p was not composed: G_pp @ (R_p @ offset)
-                rv = np.matmul(offsets32[j], rl[:, :, lidx[p]])
-                np.add(pos[p], np.einsum("ijt,jt->it", glob[parents[p]], rv), out=pos[j])
-            if j in composed:
-                glob[j] = np.einsum("ijt,jkt->ikt", glob[p], rl[:, :, lidx[j]])
+        pos, glob, rl = _pose_chunk(ch, poses[a:e], buf[:, :, a:e])
         tr = trans[a:e].T.astype(np.float32)                                  # (3, n)
         if heels:
-            # Linear blend skinning of two vertices: blend the joints' rigid transforms
-            # A_j = [G_j | p_j - G_j J_j] with the vertices' weights, apply to the posed vertex.
-            feats = np.concatenate([(rl[:, :, lidx[j]] - eye).reshape(9, n) for j in blend], axis=0) \
-                if len(blend) else np.zeros((0, n), dtype=np.float32)
-            v_posed = v_shaped[:, :, None] + np.einsum("vkp,pt->vkt", pdirs, feats)     # (2,3,n)
-            gs = np.stack([glob[j] for j in skin])                                       # (k,3,3,n)
-            ts = np.stack([pos[j] - np.einsum("ijt,j->it", glob[j], rest32[j]) for j in skin])
-            m = np.einsum("vk,kijt->vijt", w, gs)
-            tv = np.einsum("vk,kit->vit", w, ts)
-            np.add(np.einsum("vijt,vjt->vit", m, v_posed) + tv, tr, out=heel_buf[:, :, a:e])
-            if n_extra > N_SMPL_BODY:
+            np.add(_skin_heels(hs, ch, pos, glob, rl), tr, out=heel_buf[:, :, a:e])
+            if ch.n_posed > N_SMPL_BODY:
                 buf[:, :, a:e] = pos[:N_SMPL_BODY]
         buf[:, :, a:e] += tr
     if not np.isfinite(buf).all():
         raise ValueError("forward kinematics gave NaN/Inf: poses, trans or betas are not finite")
-    joints = buf.transpose(2, 0, 1)
-    return (joints, heel_buf.transpose(2, 0, 1)) if heels else joints
+    return buf.transpose(2, 0, 1), (heel_buf.transpose(2, 0, 1) if heels else None)
 
 
 # --------------------------------------------------------------------------------------------

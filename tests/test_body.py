@@ -44,7 +44,7 @@ def test_fast_path_equals_smplx(models, gender, one_thread):
     layer = body.smplx_layer(path, gender, num_betas=16)
     rng = np.random.default_rng(GENDERS.index(gender))
     poses, trans, betas = random_motion(rng, 96)
-    joints, heels = body.joints_from_poses(model, poses, trans, betas, heels=True, chunk=40)
+    joints, heels = body.joints_and_heels(model, poses, trans, betas, chunk=40)
     ref_joints, ref_heels = body.joints_smplx(layer, poses, trans, betas, batch=50)
     assert joints.shape == (96, 22, 3) and joints.dtype == np.float32
     assert heels.shape == (96, 2, 3) and heels.dtype == np.float32
@@ -54,6 +54,9 @@ def test_fast_path_equals_smplx(models, gender, one_thread):
     assert np.array_equal(body.joints_from_poses(model, poses, trans, betas, chunk=40), joints)
     moved = body.joints_from_poses(model, poses, trans, betas + np.eye(16)[15], chunk=40)
     assert np.abs(moved - joints).max() > 1e-4
+    # heels=True, the older spelling of joints_and_heels, returns the same pair.
+    old_j, old_h = body.joints_from_poses(model, poses, trans, betas, heels=True, chunk=40)
+    assert np.array_equal(old_j, joints) and np.array_equal(old_h, heels)
 
 
 def test_general_model_heels_use_hand_joints(models, tmp_path, one_thread):
@@ -71,18 +74,18 @@ def test_general_model_heels_use_hand_joints(models, tmp_path, one_thread):
     model = body.load_model(path)
     layer = body.smplx_layer(path, "male")
     poses, trans, betas = random_motion(rng, 64)
-    joints, heels = body.joints_from_poses(model, poses, trans, betas, heels=True, chunk=17)
+    joints, heels = body.joints_and_heels(model, poses, trans, betas, chunk=17)
     ref_joints, ref_heels = body.joints_smplx(layer, poses, trans, betas)
     assert np.abs(joints - ref_joints).max() < 1e-5
     assert np.abs(heels - ref_heels).max() < 1e-5
     # Hands now move the heels: the SMPL-X layout must read them from 75:165.
     smplx_poses = np.concatenate([poses[:, :66], rng.normal(size=(64, 9)), poses[:, 66:]], axis=1)
-    j2, h2 = body.joints_from_poses(model, smplx_poses, trans, betas, heels=True)
+    j2, h2 = body.joints_and_heels(model, smplx_poses, trans, betas)
     assert np.abs(j2 - joints).max() < 1e-6 and np.abs(h2 - heels).max() < 1e-6
-    _, h_flat = body.joints_from_poses(model, poses[:, :66], trans, betas, heels=True)
+    _, h_flat = body.joints_and_heels(model, poses[:, :66], trans, betas)
     hands_zero = poses.copy()
     hands_zero[:, 66:] = 0.0
-    _, h_zero = body.joints_from_poses(model, hands_zero, trans, betas, heels=True)
+    _, h_zero = body.joints_and_heels(model, hands_zero, trans, betas)
     assert np.abs(h_flat - h_zero).max() < 1e-6
     assert np.abs(h_flat - heels).max() > 1e-4
 
@@ -119,7 +122,7 @@ def test_rest_pose_feet_on_the_ground(models):
     poses = np.zeros((2, 156))
     poses[:, 0] = np.pi / 2
     trans = np.tile([0.0, 0.0, rest[0, 1] - rest[0, 2] - sole], (2, 1))
-    joints, heels = body.joints_from_poses(model, poses, trans, np.zeros(16), heels=True)
+    joints, heels = body.joints_and_heels(model, poses, trans, np.zeros(16))
     assert np.abs(heels[..., 2]).max() < 1e-5
     height = model.v_template[:, 1].max() - model.v_template[:, 1].min()
     assert 1.6 < height < 1.8

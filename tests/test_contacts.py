@@ -106,7 +106,7 @@ def synth_motion(kind, fps, seed, seconds=8.0):
         model = synth.synthetic_model()
         poses, trans, betas, truth = synth.make_sequence(kind, fps, seconds,
                                                          np.random.default_rng(seed), model)
-        joints, heels = body.joints_from_poses(model, poses, trans, betas, heels=True)
+        joints, heels = body.joints_and_heels(model, poses, trans, betas)
         _SYNTH[key] = (joints, truth.astype(bool), heels)
     return _SYNTH[key]
 

@@ -16,7 +16,7 @@ from click.testing import CliRunner
 from scipy.spatial.transform import Rotation
 
 from contactprep import humanml3d as H
-from contactprep.body import joints_from_poses, load_model
+from contactprep.body import joints_and_heels, joints_from_poses, load_model
 from contactprep.cli import main
 from contactprep.contacts import detect_contacts
 from contactprep.io import amass, shards
@@ -249,7 +249,7 @@ def test_label_resumes_and_heel_vertex(universe, labelled, tmp_path):
     assert res.exit_code == 0, res.output
     poses, trans, betas, fps = seqs["000001"]
     model = load_model(bm / "smplh" / "female" / "model.npz")
-    j, hv = joints_from_poses(model, poses, trans, betas[:10], heels=True)
+    j, hv = joints_and_heels(model, poses, trans, betas[:10])
     det = detect_contacts(j, fps, preset="metric", heel="vertex", heel_vertices=hv)
     rec = shards.open_shards(tmp_path / "V")["000001"]
     assert np.array_equal(rec.contacts, det.contacts[_expected_native("000001", len(poses))])

@@ -123,7 +123,7 @@ def test_output_loads_with_smplx_and_equals_fast_path(universe):
         path = body.find_model_file(out / "body_models", seq.gender)
         model = body.load_model(path)
         layer = body.smplx_layer(path, seq.gender, num_betas=16)
-        joints, heels = body.joints_from_poses(model, seq.poses, seq.trans, seq.betas, heels=True)
+        joints, heels = body.joints_and_heels(model, seq.poses, seq.trans, seq.betas)
         part = slice(0, None, 4)   # smplx skins all 6890 vertices: every 4th frame is enough
         ref_joints, ref_heels = body.joints_smplx(layer, seq.poses[part], seq.trans[part], seq.betas)
         assert np.abs(joints[part] - ref_joints).max() < 1e-5
