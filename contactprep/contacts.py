@@ -22,7 +22,7 @@ quirks and arithmetic included:
 metres per second, thresholds in m/s and seconds, noise points kept out of the floor, a
 frame bounding an interval where the joint rested counts as static (the "rest rule", see
 ``_central_speed``), a speed hysteresis, and an optional minimum contact duration (see
-``PRESETS`` for the defaults and ``BENCHMARKS.md`` for the measurements behind them).
+``METRIC`` for the defaults and ``BENCHMARKS.md`` for the measurements behind them).
 
 Heel source: ``heel="ankle"`` (SMPL joints 7/8) is HuMoR's and the report's; ``heel="vertex"``
 takes the SMPL-H heel vertices 3387/6787 (``heel_vertices``), the point TEMOS maps to MMM
@@ -35,7 +35,7 @@ synthetic ground truth, BENCHMARKS.md). ``heel_height_thresh`` overrides either.
 
 Everything is vectorised numpy; the only sort is over the static toe samples of the sequence.
 """
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass, fields, replace
 import math
 
 import numpy as np
@@ -43,62 +43,134 @@ import numpy as np
 from .skeletons import FOOT_JOINTS, FOOT_SMPL_INDICES, N_SMPL_BODY
 
 PELVIS = 0
+HEEL_SOURCES = ("ankle", "vertex")
+# How each preset measures foot speed (the "speed" and "speed_unit" settings).
+_SPEED = {"humor": ("forward", "m/frame"), "metric": ("central", "m/s")}
+_METRIC_ONLY = ("release_speed_thresh", "rest_speed_thresh", "min_contact_s")
+_NOT_THRESHOLDS = ("preset", "heel", "speed", "speed_unit")  # a preset fixes these
+# Heights may be negative; speeds, sizes and durations may not.
+_SIGNED = ("floor_height_offset", "heel_height_thresh", "toe_height_thresh",
+           "terrain_height_thresh", "root_height_thresh")
 
-# Thresholds by preset. "humor" values are HuMoR's constants (process_amass_data.py);
-# speeds are metres per frame there and metres per second in "metric".
-PRESETS = {
-    "humor": {
-        "speed": "forward",             # ||x[t+1]-x[t]||, last value repeated, m/frame
-        "speed_unit": "m/frame",
-        "floor_speed_thresh": 0.005,    # FLOOR_VEL_THRESH
-        "floor_height_offset": 0.01,    # FLOOR_HEIGHT_OFFSET (only in humor_returned_floor)
-        "contact_speed_thresh": 0.005,  # CONTACT_VEL_THRESH
-        "heel_height_thresh": 0.08,     # CONTACT_ANKLE_HEIGHT_THRESH
-        "toe_height_thresh": 0.04,      # CONTACT_TOE_HEIGHT_THRESH
-        "terrain_height_thresh": 0.04,  # TERRAIN_HEIGHT_THRESH
-        "root_height_thresh": 0.04,     # ROOT_HEIGHT_THRESH
-        "cluster_size_thresh": 0.25,    # CLUSTER_SIZE_THRESH: group size > int(0.25 * fps)
-        "dbscan_eps": 0.005,
-        "dbscan_min_samples": 3,
-        "floor_use_noise": True,        # HuMoR's loop includes DBSCAN's noise label -1
-    },
-    # Defaults measured on motions with ground truth sampled at 30/60/100/120 fps
-    # (contactprep.synth and tests' synthetic gaits; benchmarks/contacts_framerate.py,
-    # BENCHMARKS.md): 0.5 m/s is HuMoR's 0.005 m/frame at KIT's 100 fps and is at or near the
-    # best F1 at 100 fps (0.3 m/s: worse under jitter, 0.8 m/s: slow strides lose contacts);
-    # leaving contact only at 0.6 m/s keeps 2 mm joint jitter from breaking contacts; the
-    # rest rule takes synth running's 30-vs-120 fps agreement from 0.956 to 0.988; a minimum
-    # contact duration never helped (jitter splits contacts into short runs that it then
-    # drops), so it is off.
-    "metric": {
-        "speed": "central",             # |x[t+1]-x[t-1]| * fps / 2, one-sided at the ends
-        "speed_unit": "m/s",
-        "floor_speed_thresh": 0.5,      # static toe for the floor estimate
-        "floor_height_offset": 0.01,
-        "contact_speed_thresh": 0.5,    # enter contact below this speed
-        "release_speed_thresh": 0.6,    # hysteresis: leave contact at or above this speed
-        "rest_speed_thresh": 0.1,       # a frame next to an interval slower than this is static
-        "heel_height_thresh": 0.08,
-        "toe_height_thresh": 0.04,
-        "terrain_height_thresh": 0.04,
-        "root_height_thresh": 0.04,
-        "cluster_size_thresh": 0.25,    # seconds
-        "dbscan_eps": 0.005,            # metres: a height tolerance, rate independent
-        "dbscan_min_samples": 3,
-        "floor_use_noise": False,       # noise points count only when no cluster exists
-        "min_contact_s": 0.0,           # drop contact runs shorter than this (seconds)
-    },
-}
+
+@dataclass(frozen=True)
+class ContactConfig:
+    """The detector's settings: a preset, the heel source and every threshold.
+
+    Start from a preset (``HUMOR``, ``METRIC``, or ``ContactConfig.named(preset, heel)``,
+    which also gives the heel vertex its "metric" threshold) and change it with
+    ``dataclasses.replace``; every instance is validated (ValueError). The defaults are
+    HuMoR's constants (process_amass_data.py, names in the comments). Speeds are metres per
+    frame in "humor", metres per second in "metric"; "metric"'s own three settings are None
+    in "humor". ``as_dict()`` is the form shards store.
+    """
+
+    preset: str = "humor"
+    heel: str = "ankle"                  # "ankle": SMPL joints 7/8; "vertex": 3387/6787
+    speed: str = "forward"               # ||x[t+1]-x[t]||, last value repeated; or "central"
+    speed_unit: str = "m/frame"
+    floor_speed_thresh: float = 0.005    # FLOOR_VEL_THRESH: a static toe, for the floor
+    floor_height_offset: float = 0.01    # FLOOR_HEIGHT_OFFSET (only in humor_returned_floor)
+    contact_speed_thresh: float = 0.005  # CONTACT_VEL_THRESH: enter contact below this speed
+    release_speed_thresh: float | None = None  # leave contact at or above this speed
+    rest_speed_thresh: float | None = None     # a frame next to a slower interval is static
+    heel_height_thresh: float = 0.08     # CONTACT_ANKLE_HEIGHT_THRESH
+    toe_height_thresh: float = 0.04      # CONTACT_TOE_HEIGHT_THRESH
+    terrain_height_thresh: float = 0.04  # TERRAIN_HEIGHT_THRESH
+    root_height_thresh: float = 0.04     # ROOT_HEIGHT_THRESH
+    cluster_size_thresh: float = 0.25    # CLUSTER_SIZE_THRESH: group size > int(0.25 * fps)
+    dbscan_eps: float = 0.005            # metres: a height tolerance, rate independent
+    dbscan_min_samples: int = 3
+    floor_use_noise: bool = True         # HuMoR's floor loop includes DBSCAN's noise label -1
+    min_contact_s: float | None = None   # drop contact runs shorter than this (seconds)
+
+    def __post_init__(self):
+        if self.preset not in _SPEED:
+            raise ValueError(f"preset must be one of {tuple(_SPEED)}; got {self.preset!r}")
+        if self.heel not in HEEL_SOURCES:
+            raise ValueError(f"heel must be one of {HEEL_SOURCES}; got {self.heel!r}")
+        if (self.speed, self.speed_unit) != _SPEED[self.preset]:
+            raise ValueError(f"preset {self.preset!r} measures speed as {_SPEED[self.preset]}; "
+                             f"got {(self.speed, self.speed_unit)}")
+        metric = self.preset == "metric"
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if f.name in _NOT_THRESHOLDS:
+                continue
+            if f.name in _METRIC_ONLY and value is None and metric:
+                raise ValueError(f"preset 'metric' needs {f.name}; got None")
+            if f.name in _METRIC_ONLY and value is not None and not metric:
+                raise ValueError(f"{f.name} is a setting of preset 'metric' only; got "
+                                 f"{value!r} for preset {self.preset!r}")
+            if value is not None:  # frozen: the normalised value replaces the given one
+                object.__setattr__(self, f.name, _checked(f.name, value))
+        if metric and self.release_speed_thresh < self.contact_speed_thresh:
+            raise ValueError("release_speed_thresh must be >= contact_speed_thresh")
+
+    @classmethod
+    def named(cls, preset: str = "humor", heel: str = "ankle", **thresholds) -> "ContactConfig":
+        """A preset by name for a heel source, with some thresholds changed.
+
+        In "metric" the heel vertex gets ``METRIC_VERTEX_HEEL_HEIGHT`` unless
+        ``heel_height_thresh`` is given. ValueError for an unknown preset, heel or threshold.
+        """
+        if preset not in PRESETS:
+            raise ValueError(f"preset must be one of {tuple(PRESETS)}; got {preset!r}")
+        config = replace(PRESETS[preset], heel=heel)
+        if preset == "metric" and heel == "vertex":
+            config = replace(config, heel_height_thresh=METRIC_VERTEX_HEEL_HEIGHT)
+        allowed = sorted(config.thresholds())
+        for key in thresholds:
+            if key not in allowed:
+                raise ValueError(f"unknown threshold {key!r} for preset {preset!r}; "
+                                 f"allowed: {allowed}")
+        return replace(config, **thresholds)
+
+    def thresholds(self) -> dict:
+        """The settings a preset may change (all but preset, heel and the speed measure)."""
+        return {k: v for k, v in self.as_dict().items() if k not in _NOT_THRESHOLDS}
+
+    def as_dict(self) -> dict:
+        """Every setting in field order, "metric"'s own ones only in "metric" (as stored)."""
+        return {k: v for k, v in asdict(self).items() if v is not None}
+
+
+def _checked(key: str, value):
+    """One threshold as stored: bool, positive int or finite float (>= 0 unless signed)."""
+    if key == "floor_use_noise":
+        return bool(value)
+    if key == "dbscan_min_samples":
+        if int(value) != value or value < 1:
+            raise ValueError(f"dbscan_min_samples must be a positive integer; got {value!r}")
+        return int(value)
+    v = float(value)
+    signed = key in _SIGNED
+    if not math.isfinite(v) or (v < 0 and not signed):
+        raise ValueError(f"{key} must be a finite number{'' if signed else ' >= 0'}; "
+                         f"got {value!r}")
+    return v
+
+
+HUMOR = ContactConfig()
+# Defaults measured on motions with ground truth sampled at 30/60/100/120 fps
+# (contactprep.synth and tests' synthetic gaits; benchmarks/contacts_framerate.py,
+# BENCHMARKS.md): 0.5 m/s is HuMoR's 0.005 m/frame at KIT's 100 fps and is at or near the
+# best F1 at 100 fps (0.3 m/s: worse under jitter, 0.8 m/s: slow strides lose contacts);
+# leaving contact only at 0.6 m/s keeps 2 mm joint jitter from breaking contacts; the
+# rest rule takes synth running's 30-vs-120 fps agreement from 0.956 to 0.988; a minimum
+# contact duration never helped (jitter splits contacts into short runs that it then
+# drops), so it is off. The heights, cluster size (seconds) and DBSCAN are HuMoR's.
+METRIC = ContactConfig(
+    "metric", speed="central", speed_unit="m/s",  # |x[t+1]-x[t-1]| * fps / 2, one-sided ends
+    floor_speed_thresh=0.5, contact_speed_thresh=0.5, release_speed_thresh=0.6,
+    rest_speed_thresh=0.1, floor_use_noise=False,  # noise counts only when no cluster exists
+    min_contact_s=0.0)
+PRESETS = {"humor": HUMOR, "metric": METRIC}
 
 # heel="vertex" in "metric": the heel vertex sits on the sole, below the toe joint that sets
 # the floor, so it gets the toe's 0.04 m (synth walk F1 0.933 -> 0.947 at 100 fps; "humor"
 # keeps HuMoR's 0.08 for either source)
 METRIC_VERTEX_HEEL_HEIGHT = 0.04
-HEEL_SOURCES = ("ankle", "vertex")
-_STRING_KEYS = ("speed", "speed_unit")
-_BOOL_KEYS = ("floor_use_noise",)
-_SIGNED_KEYS = ("floor_height_offset", "heel_height_thresh", "toe_height_thresh",
-                "terrain_height_thresh", "root_height_thresh")
 
 
 @dataclass
@@ -111,7 +183,7 @@ class Contacts:
     contacts: (T, 4) bool, columns ``FOOT_JOINTS`` = (LMrot, RMrot, LF, RF).
     foot_heights: (T, 4) float32, metres above ``floor_height`` (same columns).
     discard: HuMoR's terrain flag (stairs / platforms).
-    config: preset, heel source and every threshold used.
+    config: the ContactConfig used (preset, heel source and every threshold).
     n_static: number of static toe samples the floor was estimated from (0: floor = 0.0).
     dtype: the dtype the comparisons ran in ("float32" or "float64").
     """
@@ -120,7 +192,7 @@ class Contacts:
     contacts: np.ndarray
     foot_heights: np.ndarray
     discard: bool
-    config: dict
+    config: ContactConfig
     n_static: int = 0
     dtype: str = "float64"
 
@@ -130,7 +202,7 @@ class Contacts:
         if self.n_static == 0:
             return 0.0
         t = np.dtype(self.dtype).type  # float32 -> float -> float32 round-trips exactly
-        return float(t(self.floor_height) - t(self.config["floor_height_offset"]))
+        return float(t(self.floor_height) - t(self.config.floor_height_offset))
 
     @property
     def columns(self):
@@ -361,7 +433,7 @@ def _hysteresis(enter, leave):
 def _floor_and_terrain(toe_z, toe_static, root_z, fps, cfg, dt):
     """Floor height and terrain flag from static toe heights (HuMoR's steps 2-3).
 
-    toe_z (T, 2), toe_static (T, 2) bool, root_z (T,), all in dtype dt.
+    toe_z (T, 2), toe_static (T, 2) bool, root_z (T,), all in dtype dt; cfg a ContactConfig.
     Returns (floor as a dt scalar, discard bool, number of static toe samples).
     """
     t = toe_z.shape[0]
@@ -374,10 +446,10 @@ def _floor_and_terrain(toe_z, toe_static, root_z, fps, cfg, dt):
     if n == 0:
         return dt(0.0), False, 0
 
-    labels, order = _dbscan_1d(heights.astype(np.float64), cfg["dbscan_eps"],
-                               cfg["dbscan_min_samples"])
+    labels, order = _dbscan_1d(heights.astype(np.float64), cfg.dbscan_eps,
+                               cfg.dbscan_min_samples)
     g = labels + 1                                 # 0 = noise, clusters 1..: np.unique order
-    if not cfg["floor_use_noise"] and g.max() > 0:
+    if not cfg.floor_use_noise and g.max() > 0:
         g = np.where(g > 0, g, -1)                 # noise leaves the floor estimate
     # group medians of the toe heights: sort by (group, height) reusing the height order
     gs = g[order]
@@ -397,11 +469,11 @@ def _floor_and_terrain(toe_z, toe_static, root_z, fps, cfg, dt):
     best = int(np.argmin(toe_med))                 # first on ties, as HuMoR's strict <
     floor = toe_med[best]
     # terrain: a big group well above the floor whose pelvis is higher too
-    cand = np.flatnonzero((toe_med > floor + dt(cfg["terrain_height_thresh"]))
-                          & (sizes > int(cfg["cluster_size_thresh"] * fps)))
+    cand = np.flatnonzero((toe_med > floor + dt(cfg.terrain_height_thresh))
+                          & (sizes > int(cfg.cluster_size_thresh * fps)))
     discard = False
     if cand.size:
-        limit = root_median(best) + dt(cfg["root_height_thresh"])
+        limit = root_median(best) + dt(cfg.root_height_thresh)
         discard = any(root_median(k) > limit for k in cand)
     return floor, discard, n
 
@@ -438,8 +510,6 @@ def _check_inputs(joints, fps, heel, heel_vertices):
     if not math.isfinite(fps_f) or fps_f <= 0:
         raise ValueError(f"fps must be a finite number > 0; got {fps_f}")
 
-    if heel not in HEEL_SOURCES:
-        raise ValueError(f"heel must be one of {HEEL_SOURCES}; got {heel!r}")
     hv = None
     if heel == "vertex":
         if heel_vertices is None:
@@ -457,83 +527,54 @@ def _check_inputs(joints, fps, heel, heel_vertices):
     return j, fps_f, hv
 
 
-def make_config(preset="humor", heel="ankle", **overrides):
-    """The full configuration dict for a preset with overrides (what Contacts.config holds)."""
-    if preset not in PRESETS:
-        raise ValueError(f"preset must be one of {tuple(PRESETS)}; got {preset!r}")
-    if heel not in HEEL_SOURCES:
-        raise ValueError(f"heel must be one of {HEEL_SOURCES}; got {heel!r}")
-    cfg = {"preset": preset, "heel": heel}
-    cfg.update(PRESETS[preset])
-    if preset == "metric" and heel == "vertex":
-        cfg["heel_height_thresh"] = METRIC_VERTEX_HEEL_HEIGHT
-    for key, value in overrides.items():
-        if key not in PRESETS[preset] or key in _STRING_KEYS:
-            allowed = sorted(k for k in PRESETS[preset] if k not in _STRING_KEYS)
-            raise ValueError(f"unknown threshold {key!r} for preset {preset!r}; "
-                             f"allowed: {allowed}")
-        if key in _BOOL_KEYS:
-            cfg[key] = bool(value)
-        elif key == "dbscan_min_samples":
-            if int(value) != value or value < 1:
-                raise ValueError(f"dbscan_min_samples must be a positive integer; got {value!r}")
-            cfg[key] = int(value)
-        else:
-            v = float(value)
-            signed = key in _SIGNED_KEYS  # heights may be negative; speeds/sizes may not
-            if not math.isfinite(v) or (v < 0 and not signed):
-                raise ValueError(f"{key} must be a finite number{'' if signed else ' >= 0'}; "
-                                 f"got {value!r}")
-            cfg[key] = v
-    if preset == "metric" and cfg["release_speed_thresh"] < cfg["contact_speed_thresh"]:
-        raise ValueError("release_speed_thresh must be >= contact_speed_thresh")
-    return cfg
-
-
-def detect_contacts(joints, fps, *, preset="humor", heel="ankle", heel_vertices=None,
-                    **overrides):
+def detect_contacts(joints, fps, config: ContactConfig | None = None, *, heel_vertices=None,
+                    **by_name):
     """Foot contacts of one sequence.
 
     joints: (T, 22, 3) SMPL body joints, z up, metres, at the sequence's own frame rate
         (float32 is computed in float32, as HuMoR does; anything else in float64).
     fps: the sequence's frame rate (> 0).
-    preset: "humor" (HuMoR's rule exactly) or "metric" (frame-rate independent).
-    heel: "ankle" (SMPL joints 7/8, HuMoR) or "vertex" (heel_vertices (T, 2, 3): SMPL-H
-        vertices 3387/6787, the point TEMOS maps to MMM LMrot/RMrot). The heel height
-        threshold is 0.08 m, except 0.04 m for the vertex in "metric" (module docstring);
-        ``heel_height_thresh`` overrides it.
-    overrides: any threshold of the preset (see ``PRESETS``).
+    config: the detector's settings (default ``HUMOR``: HuMoR's rule exactly; ``METRIC``:
+        frame-rate independent). Its heel source "ankle" is SMPL joints 7/8 (HuMoR's),
+        "vertex" takes ``heel_vertices`` (T, 2, 3): SMPL-H vertices 3387/6787, the point
+        TEMOS maps to MMM LMrot/RMrot.
+    by_name: instead of ``config``, ``preset=``, ``heel=`` and thresholds by name, as
+        ``ContactConfig.named`` takes them (a shorthand for scripts).
     Returns Contacts: contacts (T, 4) bool and foot_heights (T, 4) float32 in FOOT_JOINTS
     order (LMrot, RMrot, LF, RF), floor_height, discard, config.
     """
-    j, fps_f, hv = _check_inputs(joints, fps, heel, heel_vertices)
-    cfg = make_config(preset, heel, **overrides)
+    if config is None:
+        config = ContactConfig.named(**by_name) if by_name else HUMOR
+    elif by_name:
+        raise TypeError(f"detect_contacts takes config or {sorted(by_name)}, not both")
+    cfg = config
+    j, fps_f, hv = _check_inputs(joints, fps, cfg.heel, heel_vertices)
     dt = j.dtype.type
 
     feet = j[:, list(FOOT_SMPL_INDICES), :]                    # (T, 4, 3): heels then toes
     if hv is not None:
         feet[:, 0:2] = hv
-    if cfg["speed"] == "forward":
+    if cfg.speed == "forward":
         speed = _forward_speed(feet)
     else:
-        speed = _central_speed(feet, fps_f, cfg["rest_speed_thresh"])
+        speed = _central_speed(feet, fps_f, cfg.rest_speed_thresh)
     toe_speed = speed[:, 2:4]
     toe_z = feet[:, 2:4, 2]
     root_z = j[:, PELVIS, 2]
 
     floor, discard, n_static = _floor_and_terrain(
-        toe_z, toe_speed < dt(cfg["floor_speed_thresh"]), root_z, fps_f, cfg, dt)
+        toe_z, toe_speed < dt(cfg.floor_speed_thresh), root_z, fps_f, cfg, dt)
 
     heights = feet[..., 2] - floor                       # (T, 4) in dtype, as HuMoR
-    height_thr = np.array([cfg["heel_height_thresh"]] * 2 + [cfg["toe_height_thresh"]] * 2,
+    height_thr = np.array([cfg.heel_height_thresh] * 2 + [cfg.toe_height_thresh] * 2,
                           dtype=j.dtype)
     low = heights < height_thr
-    contacts = (speed < dt(cfg["contact_speed_thresh"])) & low
-    if preset == "metric":
-        if cfg["release_speed_thresh"] > cfg["contact_speed_thresh"]:
-            leave = (speed >= dt(cfg["release_speed_thresh"])) | ~low
+    contacts = (speed < dt(cfg.contact_speed_thresh)) & low
+    if cfg.preset == "metric":
+        if cfg.release_speed_thresh > cfg.contact_speed_thresh:
+            leave = (speed >= dt(cfg.release_speed_thresh)) | ~low
             contacts = _hysteresis(contacts, leave)
-        min_frames = int(math.ceil(cfg["min_contact_s"] * fps_f - 1e-9))
+        min_frames = int(math.ceil(cfg.min_contact_s * fps_f - 1e-9))
         contacts = _run_filter(contacts, min_frames)
 
     return Contacts(
@@ -547,4 +588,5 @@ def detect_contacts(joints, fps, *, preset="humor", heel="ankle", heel_vertices=
     )
 
 
-__all__ = ["Contacts", "PRESETS", "detect_contacts", "dbscan_1d", "make_config"]
+__all__ = ["Contacts", "ContactConfig", "HUMOR", "METRIC", "PRESETS", "detect_contacts",
+           "dbscan_1d"]

@@ -1,21 +1,8 @@
-"""Label matched KIT-ML motions with foot contacts and write HDF5 shards (``contactprep label``).
+"""Label matched motions with foot contacts and write HDF5 shards (``contactprep label``).
 
-Per motion (a match record with status ``matched`` or ``matched_resampled``):
-
-1. read the AMASS sequence (``io.amass.read_sequence``);
-2. forward kinematics to the 22 SMPL body joints at the sequence's native rate over the whole
-   sequence (``body.joints_from_poses``; the two heel vertices too when ``heel="vertex"``);
-3. ``contacts.detect_contacts`` -> (T_amass, 4) contacts and foot heights, FOOT_JOINTS order;
-4. put them on the KIT-ML 100 Hz timeline (``timeline_indices``): identity when the frame
-   counts are equal, else nearest frame by normalised time;
-5. read the KIT-ML joints and descriptions and store everything in a shard (``io.shards``).
-
-A HumanML3D match record (``match --dataset humanml3d``) gives two shard records instead,
-``<name>`` and its mirror ``M<name>`` (``label_humanml3d_record``): steps 2-3 with
-HumanML3D's body model choice (``humanml3d.body_model_gender``) and first 10 betas, then
-each HumanML3D frame takes the native frame it was subsampled from
-(``humanml3d.native_frames``: every ``int(fps / 20)``-th, after its trim and crop), and the
-joints are stored as its ``joints/<name>.npy`` has them (22 body joints, y up, x negated).
+One motion's labelling (FK -> contacts -> the dataset's timeline -> shard record) lives in
+``label_motion``, the worker processes in ``label_pool``; this module is the batch job and
+re-exports label_motion's names.
 
 Batch behaviour (``label_all``):
 
@@ -38,71 +25,29 @@ import os
 import sys
 import time
 import zlib
-from concurrent.futures import ProcessPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
 from tqdm import tqdm
 
-from contactprep.io import InputError, amass, kitml, shards
-from contactprep.skeletons import FOOT_JOINTS, FOOT_MMM_INDICES
+from contactprep.contacts import HUMOR, ContactConfig
+from contactprep.io import InputError, atomic_output, shards
+from contactprep.label_motion import (HUMANML3D_BODY_MODEL, HUMANML3D_TIMELINE_RULE, TIMELINE_RULE,
+                                      Settings, forget_models, label_config,
+                                      label_humanml3d_record, label_record, output_ids,
+                                      timeline_indices)
+from contactprep.label_pool import results_inline, results_pool
+from contactprep.match import read_matches, record_dataset
 
 MATCHED = ("matched", "matched_resampled")
 REPORT_NAME = "report.jsonl"
-TIMELINE_RULE = ("identity when the AMASS and KIT-ML frame counts are equal, else the nearest "
-                 "AMASS frame by normalised time: a = floor(k * (Na - 1) / (Nk - 1) + 1/2)")
-HUMANML3D_TIMELINE_RULE = ("HumanML3D frame k takes AMASS frame arange(Na)[::int(fps / 20)]"
-                           "[trim:][start_frame:end_frame][k]; contacts detected on the whole "
-                           "sequence at its native rate; mirror M<name>: left/right exchanged")
-HUMANML3D_BODY_MODEL = ("SMPL+H male model if the stored gender is 'male', else female; first "
-                        "10 betas; joints @ [[1,0,0],[0,0,1],[0,1,0]], then x negated")
 
 
 class LabelError(RuntimeError):
     """The run as a whole cannot go on (lock held, folder labelled with another config)."""
 
 
-# ------------------------------------------------------------------------- pure helpers
-
-def timeline_indices(n_amass: int, n_kitml: int) -> np.ndarray:
-    """AMASS frame for each KIT-ML frame: (n_kitml,) int64.
-
-    Identity when the counts are equal; otherwise the nearest frame by normalised time,
-    ``a = round(k * (Na - 1) / (Nk - 1))`` with halves rounded up, in exact integer arithmetic
-    (first frame -> first frame, last -> last).
-    """
-    if n_amass < 1 or n_kitml < 1:
-        raise ValueError(f"frame counts must be >= 1, got {n_amass} and {n_kitml}")
-    k = np.arange(n_kitml, dtype=np.int64)
-    if n_amass == n_kitml:
-        return k
-    if n_kitml == 1:
-        return np.zeros(1, dtype=np.int64)
-    num, den = n_amass - 1, n_kitml - 1
-    return (2 * k * num + den) // (2 * den)
-
-
-def label_config(preset: str = "humor", heel: str = "ankle", *, dataset: str = "kitml",
-                 **overrides) -> dict:
-    """The full labelling configuration stored in every shard: the contact detector's
-    (preset, heel source, every threshold) plus the timeline rule and the channel order
-    (and for ``dataset="humanml3d"`` its body-model and frame rules)."""
-    from contactprep.contacts import make_config
-
-    cfg = dict(make_config(preset, heel, **overrides))
-    if dataset == "humanml3d":
-        cfg.update(dataset=dataset, timeline=HUMANML3D_TIMELINE_RULE, foot_joints=list(FOOT_JOINTS),
-                   foot_smpl_indices=list(shards.FOOT_SMPL_INDICES),
-                   body_model=HUMANML3D_BODY_MODEL, fk="contactprep.body.joints_from_poses")
-        return cfg
-    if dataset != "kitml":
-        raise ValueError(f"dataset must be 'kitml' or 'humanml3d', got {dataset!r}")
-    cfg.update(timeline=TIMELINE_RULE, foot_joints=list(FOOT_JOINTS),
-               foot_mmm_indices=list(FOOT_MMM_INDICES), fk="contactprep.body.joints_from_poses")
-    return cfg
-
+# ---------------------------------------------------------------------------------- parts
 
 def parse_part(text) -> tuple[int, int]:
     """``"K/N"`` (1 <= K <= N) -> (K, N). ValueError otherwise."""
@@ -137,289 +82,6 @@ def lock_name(part: tuple[int, int]) -> str:
 def _parts_overlap(a: tuple[int, int], b: tuple[int, int]) -> bool:
     # Parts of the same N are disjoint unless equal; anything else may share ids.
     return a == b or a[1] == 1 or b[1] == 1 or a[1] != b[1]
-
-
-# ---------------------------------------------------------------------- one motion
-
-@dataclass
-class Settings:
-    """What a worker needs (picklable: sent once to each spawned worker)."""
-
-    kitml_dir: str          # "" for HumanML3D tables
-    amass_dir: str          # resolved
-    body_models_dir: str
-    preset: str = "humor"
-    heel: str = "ankle"
-    overrides: dict = field(default_factory=dict)
-
-
-_MODELS: dict = {}   # (body_models_dir, gender) -> BodyModel or the exception it raised
-
-
-def _model_for(body_models_dir: str, gender: str, heels: bool = False):
-    from contactprep import body
-
-    key = (body_models_dir, gender, heels)
-    if key not in _MODELS:
-        try:
-            # Without heel vertices the joints never use posedirs (76 MB per model): not read.
-            _MODELS[key] = body.load_model(body.find_model_file(body_models_dir, gender),
-                                           posedirs=heels)
-        except Exception as err:  # remembered: a missing model fails each id fast, same words
-            _MODELS[key] = err
-    m = _MODELS[key]
-    if isinstance(m, Exception):
-        raise m
-    return m
-
-
-def _amass_file(amass_root: Path, rel) -> Path:
-    from contactprep.match import resolve_in_root
-
-    if not isinstance(rel, str):
-        raise InputError(amass_root, f"match record has no AMASS path ({rel!r})")
-    path, why = resolve_in_root(amass_root, rel)
-    if why:
-        raise InputError(amass_root / rel, why)
-    if path is None:
-        raise InputError(amass_root / rel, "file not found (it existed when matched: rerun match)")
-    return path
-
-
-def _read_matched_sequence(match: dict, settings: Settings):
-    """The match record's AMASS sequence, refused when its length changed since matching."""
-    seq = amass.read_sequence(_amass_file(Path(settings.amass_dir), match.get("amass_path")))
-    if match.get("amass_frames") is not None and match["amass_frames"] != seq.n_frames:
-        raise InputError(seq.path, f"{seq.n_frames} frames but the match table says "
-                                   f"{match['amass_frames']}: the file changed, rerun match")
-    return seq
-
-
-def _fk(seq, model, settings: Settings, betas):
-    """Native-rate SMPL-H joints (T, 22, 3) z up of a whole sequence, and the heel vertices
-    (T, 2, 3) when ``settings.heel == "vertex"`` (else None)."""
-    from contactprep import body
-
-    heels = settings.heel == "vertex"
-    try:
-        out = body.joints_from_poses(model, seq.poses, seq.trans, betas, heels=heels)
-    except ValueError as err:  # non-finite joints from extreme values, mismatched betas
-        raise InputError(seq.path, f"forward kinematics failed ({err})") from err
-    return out if heels else (out, None)
-
-
-def _contacts(joints, heel_vertices, fps, path, settings: Settings):
-    from contactprep.contacts import detect_contacts
-
-    try:
-        return detect_contacts(joints, fps, preset=settings.preset, heel=settings.heel,
-                               heel_vertices=heel_vertices, **settings.overrides)
-    except ValueError as err:  # NaN joints from extreme values, etc.: name the file
-        raise InputError(path, f"contact detection refused the sequence ({err})") from err
-
-
-def label_record(match: dict, settings: Settings) -> tuple[shards.ShardRecord, int]:
-    """Label one matched motion. Returns (ShardRecord on the KIT-ML timeline, AMASS frames).
-
-    Raises InputError (bad or changed files) or ValueError (values the detector refuses).
-    """
-    rid = match["id"]
-    seq = _read_matched_sequence(match, settings)
-    na = seq.n_frames
-    model = _model_for(settings.body_models_dir, seq.gender, settings.heel == "vertex")
-    joints, heel_vertices = _fk(seq, model, settings, seq.betas)
-    fps, gender, seq_path = seq.fps, seq.gender, seq.path
-    del seq  # (T, 156) float64 poses: 1.2 kB a frame, not needed any more
-    c = _contacts(joints, heel_vertices, fps, seq_path, settings)
-    del joints, heel_vertices
-
-    motion = kitml.read_motion(settings.kitml_dir, rid)
-    nk = motion.n_frames
-    if match.get("kitml_frames") is not None and match["kitml_frames"] != nk:
-        raise InputError(kitml.paths(settings.kitml_dir, rid)[0],
-                         f"{nk} frames but the match table says {match['kitml_frames']}: the "
-                         f"file changed, rerun match")
-    idx = timeline_indices(na, nk)
-    attrs = {
-        "amass_path": match["amass_path"], "amass_fps": float(fps), "amass_frames": na,
-        "n_frames": nk, "floor_height": float(c.floor_height), "discard": bool(c.discard),
-        "split": match.get("split") or "-", "gtest": bool(match.get("gtest") or False),
-        "status": match["status"], "gender": gender, "kitml_fps": float(kitml.KITML_FPS),
-    }
-    rec = shards.ShardRecord(rid, motion.joints_mm, c.contacts[idx].astype(np.uint8),
-                             c.foot_heights[idx], list(motion.texts), attrs)
-    return rec, na
-
-
-
-
-def label_humanml3d_record(match: dict, settings: Settings) -> tuple[list, int]:
-    """Label one HumanML3D index row: ([ShardRecord <name>, ShardRecord M<name>], AMASS frames).
-
-    Raises InputError (bad or changed files) or ValueError (values the detector refuses).
-    """
-    from contactprep import humanml3d
-
-    rid = match["id"]
-    seq = _read_matched_sequence(match, settings)
-    na = seq.n_frames
-    if seq.layout != "smplh":
-        raise InputError(seq.path, "an SMPL-X G file; HumanML3D was made from SMPL+H G")
-    step = humanml3d.subsample_step(seq.fps)
-    if step < 1:
-        raise InputError(seq.path, f"{seq.fps:g} fps is below 20 (HumanML3D's step would be 0)")
-    for key in ("trim_frames", "start_frame", "end_frame"):
-        if not isinstance(match.get(key), int):
-            raise InputError(seq.path, f"match record {rid} has no integer {key!r}: not a "
-                                       f"`match --dataset humanml3d` record")
-    idx = humanml3d.native_frames(na, step, match["trim_frames"], match["start_frame"],
-                                  match["end_frame"])
-    if len(idx) == 0 or (match.get("frames") is not None and match["frames"] != len(idx)):
-        raise InputError(seq.path, f"gives {len(idx)} HumanML3D frames but the match table "
-                                   f"says {match.get('frames')}: the file changed, rerun match")
-    model_gender = humanml3d.body_model_gender(seq.stored_gender)
-    model = _model_for(settings.body_models_dir, model_gender, settings.heel == "vertex")
-    joints, heel_vertices = _fk(seq, model, settings, seq.betas[:humanml3d.NUM_BETAS])
-    fps, gender, seq_path = seq.fps, seq.gender, seq.path
-    del seq  # the poses are not needed any more
-    c = _contacts(joints, heel_vertices, fps, seq_path, settings)
-    del heel_vertices
-    plain = humanml3d.to_humanml3d(joints[idx])
-    contacts = c.contacts[idx].astype(np.uint8)
-    heights = np.ascontiguousarray(c.foot_heights[idx], dtype=np.float32)
-    del joints
-    attrs = {
-        "amass_path": match["amass_path"], "amass_fps": float(fps), "amass_frames": na,
-        "n_frames": len(idx), "floor_height": float(c.floor_height), "discard": bool(c.discard),
-        "split": match.get("split") or "-", "gtest": bool(match.get("gtest") or False),
-        "status": match["status"], "gender": gender, "dataset": "humanml3d",
-        "mirrored": False, "source_path": match["source_path"],
-        "start_frame": match["start_frame"], "end_frame": match["end_frame"],
-        "trim_frames": match["trim_frames"], "step": step, "fps": float(humanml3d.FPS),
-        "body_model": model_gender,
-    }
-    recs = [shards.ShardRecord(rid, None, contacts, heights, [], attrs, joints=plain),
-            shards.ShardRecord(humanml3d.MIRROR_PREFIX + rid, None, humanml3d.mirror_feet(contacts),
-                               humanml3d.mirror_feet(heights), [], dict(attrs, mirrored=True),
-                               joints=humanml3d.mirror_joints(plain))]
-    return recs, na
-
-
-def output_ids(match: dict) -> list[str]:
-    """The shard ids a match record labels into: its id, and for HumanML3D its mirror."""
-    from contactprep.humanml3d import MIRROR_PREFIX
-    from contactprep.match import record_dataset
-
-    rid = match["id"]
-    return [rid, MIRROR_PREFIX + rid] if record_dataset(match) == "humanml3d" else [rid]
-
-
-# ----------------------------------------------------------------------------- workers
-
-_SETTINGS: Settings | None = None
-
-
-def _exit_with_parent(parent: int) -> None:
-    # A SIGKILLed parent cannot stop its workers, and a spawned worker never sees EOF on its
-    # task queue (it holds a copy of the writing end): leave as soon as the parent is gone.
-    while True:
-        time.sleep(0.5)
-        if os.getppid() != parent:
-            os._exit(1)
-
-
-def _init_worker(settings: Settings, parent: int | None = None, threads: int = 1) -> None:
-    global _SETTINGS
-    _SETTINGS = settings
-    if parent is not None:  # the parent's pid, passed by it: it may be dead already
-        if os.getppid() != parent:
-            os._exit(1)
-        import threading
-        threading.Thread(target=_exit_with_parent, args=(parent,), daemon=True).start()
-    if "torch" in sys.modules:  # thread pools of several workers would fight for the cores
-        sys.modules["torch"].set_num_threads(threads)
-
-
-def _task(match: dict):
-    """Worker body: ("ok", [EncodedRecord, ...], amass_frames) or ("error", message)."""
-    try:
-        if match.get("dataset") == "humanml3d":
-            recs, na = label_humanml3d_record(match, _SETTINGS)
-        else:
-            rec, na = label_record(match, _SETTINGS)
-            recs = [rec]
-        return "ok", [shards.encode_record(r) for r in recs], na
-    except (InputError, ValueError) as err:
-        return "error", str(err)
-    except MemoryError:
-        return "error", f"{match.get('amass_path')}: out of memory while labelling"
-    except Exception as err:  # keep the batch going; the message says it is unexpected
-        return "error", f"{match.get('amass_path')}: unexpected {type(err).__name__}: {err}"
-
-
-def _results_inline(tasks, settings: Settings):
-    global _SETTINGS
-    _SETTINGS = settings
-    _MODELS.clear()  # a notebook may have fixed a model file since the last run
-    for m in tasks:
-        yield m, _task(m)
-
-
-# Tasks in flight per worker. Writing a 64-motion shard takes the parent ~0.1 s, while a
-# worker labels a typical motion in ~10 ms: with only 3 queued each, workers sat idle during
-# every shard write. A result is ~200 kB per 1000 frames, so 8 per worker stays small.
-WINDOW_PER_WORKER = 8
-
-
-def _results_pool(tasks, settings: Settings, workers: int, task=None):
-    """Yield (match, result) in task order from a pool of spawned workers.
-
-    At most ``WINDOW_PER_WORKER * workers`` tasks are in flight (bounded memory; enough that
-    the workers keep busy while the parent writes a shard). If a worker dies (killed,
-    out of memory) the pool is rebuilt and the tasks that were in flight are rerun one at a
-    time, so only the one that kills a worker on its own is reported as an error.
-    """
-    import multiprocessing as mp
-
-    task = task or _task  # (tests pass a task that kills its worker)
-    ctx = mp.get_context("spawn")
-    pending = list(tasks)[::-1]   # stack: pop() gives the next task in order
-    window = WINDOW_PER_WORKER * workers
-    suspects: list = []           # tasks to rerun alone after a crash
-
-    def new_pool():
-        return ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
-                                   initializer=_init_worker, initargs=(settings, os.getpid()))
-
-    pool = new_pool()
-    try:
-        while pending or suspects:
-            if suspects:
-                m = suspects.pop(0)
-                try:
-                    yield m, pool.submit(task, m).result()
-                except BrokenProcessPool:
-                    pool.shutdown(cancel_futures=True)
-                    pool = new_pool()
-                    yield m, ("error", f"{m.get('amass_path')}: the worker process died while "
-                                       f"labelling it (killed or out of memory)")
-                continue
-            inflight = []
-            try:
-                while pending or inflight:
-                    while pending and len(inflight) < window:
-                        m = pending.pop()
-                        inflight.append((m, pool.submit(task, m)))
-                    m, fut = inflight[0]
-                    res = fut.result()
-                    inflight.pop(0)
-                    yield m, res
-            except BrokenProcessPool:
-                pool.shutdown(cancel_futures=True)
-                pool = new_pool()
-                suspects = [m for m, _ in inflight]
-    finally:
-        pool.shutdown(cancel_futures=True)
 
 
 # ------------------------------------------------------------------------ the batch
@@ -577,13 +239,10 @@ def _write_report(out: Path, responsible: set, lines: dict) -> None:
     except (OSError, UnicodeDecodeError):
         pass  # an unreadable old report is replaced
     merged.update(lines)
-    tmp = path.with_name(f"{path.name}.tmp-{os.getpid()}")
-    with open(tmp, "w", encoding="utf-8", newline="\n") as fh:
-        for rid in sorted(merged):
-            fh.write(json.dumps(merged[rid], ensure_ascii=False, sort_keys=True) + "\n")
-        fh.flush()
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    with atomic_output(path, fsync=True) as tmp:
+        with open(tmp, "w", encoding="utf-8", newline="\n") as fh:
+            for rid in sorted(merged):
+                fh.write(json.dumps(merged[rid], ensure_ascii=False, sort_keys=True) + "\n")
 
 
 def read_report(out_dir) -> dict:
@@ -600,29 +259,9 @@ def read_report(out_dir) -> dict:
     return out
 
 
-def label_all(matches, kitml_dir, amass_dir, body_models_dir, out_dir, *, workers: int = 1,
-              preset: str = "humor", heel: str = "ankle", shard_size: int = 64,
-              part="1/1", overwrite: bool = False, progress: bool = True,
-              quiet: bool = False, log=None, **overrides) -> LabelSummary:
-    """Label every matched motion of a match table into shards in ``out_dir``.
-
-    ``matches``: a match table path (``match.write_matches``) or a list of records.
-    ``overrides``: thresholds of the preset (``contacts.PRESETS``). Per-id errors do not stop
-    the batch: they are printed (``log``, default stderr), listed in the summary and in
-    ``report.jsonl``. Raises LabelError when the run cannot start (lock, other config) and
-    InputError for a bad match table or folder. ``kitml_dir`` may be None for a HumanML3D
-    match table (one table holds one dataset).
-    """
-    from contactprep.match import read_matches, record_dataset
-
-    t0 = time.perf_counter()
-    log = log or _stderr
-    info = (lambda msg: None) if quiet else log
-    if workers < 1:
-        raise ValueError(f"workers must be >= 1, got {workers}")
-    if shard_size < 1:
-        raise ValueError(f"shard_size must be >= 1, got {shard_size}")
-    part = parse_part(part)
+def _read_table(matches, kitml_dir, amass_dir, body_models_dir) -> tuple[list, str]:
+    """The match records and their dataset, refused (InputError) when the table mixes
+    datasets, repeats an output id, or a folder it needs is missing."""
     records = read_matches(matches) if isinstance(matches, (str, os.PathLike)) else list(matches)
     source = matches if isinstance(matches, (str, os.PathLike)) else "<matches>"
     datasets = sorted({record_dataset(r) for r in records})
@@ -630,7 +269,6 @@ def label_all(matches, kitml_dir, amass_dir, body_models_dir, out_dir, *, worker
         raise InputError(source, f"mixes {' and '.join(datasets)} records; label each "
                                  f"dataset's match table into its own --out")
     dataset = datasets[0] if datasets else "kitml"
-    config = json.loads(json.dumps(label_config(preset, heel, dataset=dataset, **overrides)))
     seen = set()
     for r in records:
         for oid in output_ids(r):
@@ -646,10 +284,131 @@ def label_all(matches, kitml_dir, amass_dir, body_models_dir, out_dir, *, worker
     for d, what in folders:
         if not Path(d).is_dir():
             raise InputError(d, f"{what} folder not found")
+    return records, dataset
+
+
+def _sort_out(mine: list, done: dict, good: dict, summary: LabelSummary) -> tuple[dict, list]:
+    """This run's records: skipped (match status) and already in shards get their report
+    lines now; returns (those lines by id, the records to label)."""
+    lines, todo = {}, []
+    for r in mine:
+        rid = r["id"]
+        if r["status"] not in MATCHED:
+            reason = f"match status {r['status']}" + (f": {r['reason']}" if r.get("reason") else "")
+            summary.skipped[rid] = reason
+            lines[rid] = {"id": rid, "status": "skipped", "match_status": r["status"],
+                          "reason": reason}
+        elif all(oid in done for oid in output_ids(r)):
+            summary.already.append(rid)
+            lines[rid] = {"id": rid, "status": "labelled", "match_status": r["status"],
+                          "shard": done[rid], "amass_path": r.get("amass_path"),
+                          "n_frames": good[done[rid]]["records"][rid]["n_frames"]}
+        else:
+            todo.append(r)
+    return lines, todo
+
+
+@dataclass
+class _ShardWriter:
+    """Labelled records, buffered and written ``shard_size`` at a time as numbered shards,
+    each indexed as soon as it is complete; a written id's report line gets its shard."""
+
+    out: Path
+    config: dict
+    prefix: str
+    next_num: int
+    shard_size: int
+    lines: dict
+    summary: LabelSummary
+    buffer: list = field(default_factory=list)
+
+    def add(self, encoded: list) -> None:
+        self.buffer.extend(encoded)
+        if len(self.buffer) >= self.shard_size:
+            self.flush()
+
+    def flush(self) -> None:
+        if not self.buffer:
+            return
+        name = f"{self.prefix}{self.next_num:05d}.h5"
+        entry = shards.write_shard_file(self.out / name, self.buffer, self.config)
+        shards.update_index_entries(self.out, self.config, {name: entry})
+        for rec in self.buffer:
+            if rec.id in self.lines:  # a mirror shares its motion's report line
+                self.lines[rec.id]["shard"] = name
+        self.summary.shards_written.append(name)
+        self.next_num += 1
+        self.buffer.clear()
+
+
+def _task(match: dict, settings: Settings):
+    """One motion, in a worker: ("ok", [EncodedRecord, ...], AMASS frames) or ("error",
+    message); a bad file or an unexpected failure never stops the batch."""
+    try:
+        if match.get("dataset") == "humanml3d":
+            recs, na = label_humanml3d_record(match, settings)
+        else:
+            rec, na = label_record(match, settings)
+            recs = [rec]
+        return "ok", [shards.encode_record(r) for r in recs], na
+    except (InputError, ValueError) as err:
+        return "error", str(err)
+    except MemoryError:
+        return "error", f"{match.get('amass_path')}: out of memory while labelling"
+    except Exception as err:  # keep the batch going; the message says it is unexpected
+        return "error", f"{match.get('amass_path')}: unexpected {type(err).__name__}: {err}"
+
+
+def _collect(results, writer: _ShardWriter, log, bar) -> None:
+    """The workers' results in id order: records into shards, errors into the report."""
+    lines, summary = writer.lines, writer.summary
+    for m, res in results:
+        rid = m["id"]
+        if res[0] == "ok":
+            encs, na = res[1], res[2]
+            summary.labelled.append(rid)
+            summary.amass_frames += na
+            summary.kitml_frames += sum(e.n_frames for e in encs)
+            lines[rid] = {"id": rid, "status": "labelled", "match_status": m["status"],
+                          "shard": None, "amass_path": m.get("amass_path"),
+                          "n_frames": encs[0].n_frames}
+            writer.add(encs)
+        else:
+            summary.errors[rid] = res[1]
+            lines[rid] = {"id": rid, "status": "error", "match_status": m["status"],
+                          "amass_path": m.get("amass_path"), "error": res[1]}
+            log(f"error {rid}: {res[1]}")
+        bar.update(1)
+    writer.flush()
+
+
+def label_all(matches, kitml_dir, amass_dir, body_models_dir, out_dir, *, workers: int = 1,
+              contact_config: ContactConfig = HUMOR, shard_size: int = 64, part="1/1",
+              overwrite: bool = False, progress: bool = True, quiet: bool = False,
+              log=None) -> LabelSummary:
+    """Label every matched motion of a match table into shards in ``out_dir``.
+
+    ``matches``: a match table path (``match.write_matches``) or a list of records.
+    ``contact_config``: the contact detector's settings (``contacts.HUMOR``, ``METRIC``,
+    ``ContactConfig.named(preset, heel)``, changed with ``dataclasses.replace``), stored in
+    every shard. Per-id errors do not stop the batch: they are printed (``log``, default
+    stderr), listed in the summary and in ``report.jsonl``. Raises LabelError when the run
+    cannot start (lock, other config) and InputError for a bad match table or folder.
+    ``kitml_dir`` may be None for a HumanML3D match table (one table holds one dataset).
+    """
+    t0 = time.perf_counter()
+    log = log or _stderr
+    info = (lambda msg: None) if quiet else log
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    if shard_size < 1:
+        raise ValueError(f"shard_size must be >= 1, got {shard_size}")
+    part = parse_part(part)
+    records, dataset = _read_table(matches, kitml_dir, amass_dir, body_models_dir)
+    config = json.loads(json.dumps(label_config(contact_config, dataset=dataset)))
     mine = sorted((r for r in records if in_part(r["id"], part)), key=lambda r: r["id"])
     settings = Settings("" if kitml_dir is None else str(kitml_dir),
-                        str(Path(amass_dir).resolve()), str(body_models_dir),
-                        preset, heel, dict(overrides))
+                        str(Path(amass_dir).resolve()), str(body_models_dir), contact_config)
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -668,66 +427,20 @@ def label_all(matches, kitml_dir, amass_dir, body_models_dir, out_dir, *, worker
                    and (part[1] != 1 or shards.SHARD_RE.match(n).group("k") is None)]
         next_num = max(numbers, default=-1) + 1
 
-        lines, todo = {}, []
-        for r in mine:
-            rid = r["id"]
-            if r["status"] not in MATCHED:
-                reason = f"match status {r['status']}" + (f": {r['reason']}" if r.get("reason") else "")
-                summary.skipped[rid] = reason
-                lines[rid] = {"id": rid, "status": "skipped", "match_status": r["status"],
-                              "reason": reason}
-            elif all(oid in done for oid in output_ids(r)):
-                summary.already.append(rid)
-                lines[rid] = {"id": rid, "status": "labelled", "match_status": r["status"],
-                              "shard": done[rid], "amass_path": r.get("amass_path"),
-                              "n_frames": good[done[rid]]["records"][rid]["n_frames"]}
-            else:
-                todo.append(r)
+        lines, todo = _sort_out(mine, done, good, summary)
         info(f"label: {len(mine)} id(s){'' if part[1] == 1 else f' in part {part[0]}/{part[1]}'}: "
              f"{len(todo)} to label, {len(summary.already)} already in shards, "
              f"{len(summary.skipped)} skipped (match status)")
-
-        buffer: list = []
-
-        def flush():
-            nonlocal next_num
-            if not buffer:
-                return
-            name = f"{prefix}{next_num:05d}.h5"
-            entry = shards.write_shard_file(out / name, buffer, config)
-            shards.update_index_entries(out, config, {name: entry})
-            for rec in buffer:
-                if rec.id in lines:  # a mirror shares its motion's report line
-                    lines[rec.id]["shard"] = name
-            summary.shards_written.append(name)
-            next_num += 1
-            buffer.clear()
-
+        writer = _ShardWriter(out, config, prefix, next_num, shard_size, lines, summary)
         bar = tqdm(total=len(todo), desc="label", unit="motion",
                    disable=not progress or quiet or not sys.stderr.isatty())
-        results = (_results_inline(todo, settings) if workers == 1 or len(todo) <= 1
-                   else _results_pool(todo, settings, workers))
+        if workers == 1 or len(todo) <= 1:
+            forget_models()  # a notebook may have fixed a model file since the last run
+            results = results_inline(todo, settings, _task)
+        else:
+            results = results_pool(todo, settings, workers, _task)
         try:
-            for m, res in results:
-                rid = m["id"]
-                if res[0] == "ok":
-                    encs, na = res[1], res[2]
-                    buffer.extend(encs)
-                    summary.labelled.append(rid)
-                    summary.amass_frames += na
-                    summary.kitml_frames += sum(e.n_frames for e in encs)
-                    lines[rid] = {"id": rid, "status": "labelled", "match_status": m["status"],
-                                  "shard": None, "amass_path": m.get("amass_path"),
-                                  "n_frames": encs[0].n_frames}
-                    if len(buffer) >= shard_size:
-                        flush()
-                else:
-                    summary.errors[rid] = res[1]
-                    lines[rid] = {"id": rid, "status": "error", "match_status": m["status"],
-                                  "amass_path": m.get("amass_path"), "error": res[1]}
-                    log(f"error {rid}: {res[1]}")
-                bar.update(1)
-            flush()
+            _collect(results, writer, log, bar)
         finally:
             bar.close()
             if hasattr(results, "close"):
@@ -741,5 +454,7 @@ def label_all(matches, kitml_dir, amass_dir, body_models_dir, out_dir, *, worker
     return summary
 
 
-__all__ = ["label_all", "label_record", "label_humanml3d_record", "output_ids", "label_config", "timeline_indices", "parse_part",
-           "in_part", "LabelSummary", "LabelError", "format_summary", "read_report", "Settings"]
+__all__ = ["label_all", "label_record", "label_humanml3d_record", "output_ids", "label_config",
+           "timeline_indices", "parse_part", "in_part", "LabelSummary", "LabelError",
+           "format_summary", "read_report", "Settings", "ContactConfig", "TIMELINE_RULE",
+           "HUMANML3D_TIMELINE_RULE", "HUMANML3D_BODY_MODEL"]

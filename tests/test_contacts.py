@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 
 from contactprep import body, synth
-from contactprep.contacts import (METRIC_VERTEX_HEEL_HEIGHT, PRESETS, Contacts, _central_speed,
-                                  _hysteresis, _run_filter, detect_contacts, make_config)
+from contactprep.contacts import (HUMOR, METRIC, METRIC_VERTEX_HEEL_HEIGHT, PRESETS, ContactConfig,
+                                  Contacts, _central_speed, _hysteresis, _run_filter,
+                                  detect_contacts)
 from contactprep.skeletons import FOOT_JOINTS
 
 # period s, stride m, swing lift (ankle, toe) m, stance windows (phase of the cycle) of the
@@ -150,25 +151,25 @@ def test_contacts_fields_and_config():
         assert c.foot_heights.shape == (300, 4) and c.foot_heights.dtype == np.float32
         assert isinstance(c.floor_height, float) and isinstance(c.discard, bool)
         assert c.columns == FOOT_JOINTS == ("LMrot", "RMrot", "LF", "RF")
-        assert c.config == make_config(preset, "ankle")
-        assert c.config["preset"] == preset and c.config["heel"] == "ankle"
+        assert c.config == ContactConfig.named(preset, "ankle") == PRESETS[preset]
+        assert c.config.preset == preset and c.config.heel == "ankle"
         for key in ("floor_speed_thresh", "contact_speed_thresh", "heel_height_thresh",
                     "toe_height_thresh", "terrain_height_thresh", "root_height_thresh",
                     "cluster_size_thresh", "dbscan_eps", "dbscan_min_samples", "speed_unit"):
-            assert key in c.config
+            assert key in c.config.as_dict()
         # heights are the joints' z minus the floor, in the input's dtype
         expect = joints[:, [7, 8, 10, 11], 2] - np.float32(c.floor_height)
         np.testing.assert_array_equal(c.foot_heights, expect)
         assert c.humor_returned_floor == float(np.float32(c.floor_height) - np.float32(0.01))
-    assert make_config("humor")["speed_unit"] == "m/frame"
-    assert make_config("metric")["speed_unit"] == "m/s"
+    assert ContactConfig.named("humor").speed_unit == "m/frame"
+    assert ContactConfig.named("metric").speed_unit == "m/s"
 
 
 def test_overrides_change_the_result_and_are_recorded():
     joints, _ = synthetic_gait("walk", 100, seconds=3)
     base = detect_contacts(joints, 100)
     tight = detect_contacts(joints, 100, toe_height_thresh=-1.0)
-    assert tight.config["toe_height_thresh"] == -1.0
+    assert tight.config.toe_height_thresh == -1.0
     assert not tight.contacts[:, 2:].any() and base.contacts[:, 2:].any()
     np.testing.assert_array_equal(tight.contacts[:, :2], base.contacts[:, :2])
     with pytest.raises(ValueError, match="unknown threshold"):
@@ -179,6 +180,49 @@ def test_overrides_change_the_result_and_are_recorded():
         detect_contacts(joints, 100, preset="metric", release_speed_thresh=0.1)
     with pytest.raises(ValueError, match="preset"):
         detect_contacts(joints, 100, preset="fast")
+
+
+# The stored layout of each preset's settings (shards keep it in their config, key order too).
+HUMOR_KEYS = ["preset", "heel", "speed", "speed_unit", "floor_speed_thresh", "floor_height_offset",
+              "contact_speed_thresh", "heel_height_thresh", "toe_height_thresh",
+              "terrain_height_thresh", "root_height_thresh", "cluster_size_thresh", "dbscan_eps",
+              "dbscan_min_samples", "floor_use_noise"]
+METRIC_KEYS = HUMOR_KEYS[:7] + ["release_speed_thresh", "rest_speed_thresh"] + HUMOR_KEYS[7:] \
+    + ["min_contact_s"]
+
+
+def test_contact_config_presets_replace_and_stored_form():
+    import dataclasses
+    import pickle
+
+    assert ContactConfig() == HUMOR and PRESETS == {"humor": HUMOR, "metric": METRIC}
+    assert list(HUMOR.as_dict()) == HUMOR_KEYS and list(METRIC.as_dict()) == METRIC_KEYS
+    assert HUMOR.as_dict()["floor_speed_thresh"] == 0.005 and METRIC.rest_speed_thresh == 0.1
+    assert ContactConfig.named("metric", "vertex") == dataclasses.replace(
+        METRIC, heel="vertex", heel_height_thresh=METRIC_VERTEX_HEEL_HEIGHT)
+    # replace validates and normalises like ContactConfig.named
+    tight = dataclasses.replace(HUMOR, toe_height_thresh=-1, dbscan_min_samples=4.0)
+    assert tight == ContactConfig.named(toe_height_thresh=-1.0, dbscan_min_samples=4)
+    assert type(tight.toe_height_thresh) is float and type(tight.dbscan_min_samples) is int
+    for bad in (dict(min_contact_s=0.1), dict(speed="central"), dict(heel="knee"),
+                dict(contact_speed_thresh=-0.1), dict(dbscan_min_samples=2.5),
+                dict(floor_speed_thresh=float("nan"))):
+        with pytest.raises(ValueError):
+            dataclasses.replace(HUMOR, **bad)
+    with pytest.raises(ValueError, match="release_speed_thresh"):
+        dataclasses.replace(METRIC, release_speed_thresh=0.1)
+    with pytest.raises(ValueError, match="needs min_contact_s"):
+        dataclasses.replace(METRIC, min_contact_s=None)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        HUMOR.heel = "vertex"
+    assert pickle.loads(pickle.dumps(METRIC)) == METRIC      # sent to label's workers
+    # config= and the by-name shorthand give the same result; not both at once
+    joints, _ = synthetic_gait("walk", 100, seconds=3)
+    by_config = detect_contacts(joints, 100, METRIC)
+    np.testing.assert_array_equal(by_config.contacts,
+                                  detect_contacts(joints, 100, preset="metric").contacts)
+    with pytest.raises(TypeError, match="not both"):
+        detect_contacts(joints, 100, METRIC, preset="metric")
 
 
 def test_channel_order_follows_foot_joints():
@@ -214,7 +258,7 @@ def test_heel_vertex_source():
     moved[:, [7, 8]] += np.float32(5.0) * np.sin(np.arange(400, dtype=np.float32))[:, None, None]
     by_vertex = detect_contacts(moved, 100, heel="vertex", heel_vertices=heel_vertices)
     by_ankle = detect_contacts(joints, 100)
-    assert by_vertex.config["heel"] == "vertex"
+    assert by_vertex.config.heel == "vertex"
     np.testing.assert_array_equal(by_vertex.contacts, by_ankle.contacts)
     np.testing.assert_allclose(by_vertex.foot_heights[:, :2], by_ankle.foot_heights[:, :2] - 0.07,
                                atol=1e-6)
@@ -278,7 +322,7 @@ def test_metric_options_hysteresis_and_min_contact():
     joints, truth = synthetic_gait("walk", 120, seconds=4, noise=2e-3, seed=3)
     plain = detect_contacts(joints, 120, preset="metric", release_speed_thresh=0.5)
     hyst = detect_contacts(joints, 120, preset="metric")          # default release 0.6 m/s
-    assert hyst.config["release_speed_thresh"] == 0.6
+    assert hyst.config.release_speed_thresh == 0.6
     # hysteresis only ever extends contacts, and with 2 mm jitter it closes flicker gaps
     assert (hyst.contacts >= plain.contacts).all()
     runs = lambda m: int((np.diff(m.astype(int), axis=0) == 1).sum())  # noqa: E731
@@ -324,7 +368,7 @@ def metric_trajectory():
 
 def test_metric_preset_on_a_hand_built_trajectory():
     j = metric_trajectory()
-    speed = _central_speed(j[:, [7, 8, 10, 11]], 1.0, PRESETS["metric"]["rest_speed_thresh"])
+    speed = _central_speed(j[:, [7, 8, 10, 11]], 1.0, PRESETS["metric"].rest_speed_thresh)
     np.testing.assert_array_equal(speed[:, [0, 3]], 0.0)
     np.testing.assert_allclose(speed[:, 1], [1.3, 1.3, 0, 0] + [1.3] * 8, rtol=1e-12)
     assert speed[2, 2] == 0.5 and speed[6, 2] == 0.6          # exactly the thresholds
@@ -426,10 +470,10 @@ def test_synth_motions_at_four_rates_metric_agrees_humor_does_not():
 
 
 def test_metric_vertex_heel_threshold():
-    assert make_config("metric", "vertex")["heel_height_thresh"] == METRIC_VERTEX_HEEL_HEIGHT
-    assert make_config("metric", "ankle")["heel_height_thresh"] == 0.08
-    assert make_config("humor", "vertex")["heel_height_thresh"] == 0.08
-    assert make_config("metric", "vertex", heel_height_thresh=0.1)["heel_height_thresh"] == 0.1
+    assert ContactConfig.named("metric", "vertex").heel_height_thresh == METRIC_VERTEX_HEEL_HEIGHT
+    assert ContactConfig.named("metric", "ankle").heel_height_thresh == 0.08
+    assert ContactConfig.named("humor", "vertex").heel_height_thresh == 0.08
+    assert ContactConfig.named("metric", "vertex", heel_height_thresh=0.1).heel_height_thresh == 0.1
 
 
 @pytest.mark.parametrize("preset", ["humor", "metric"])

@@ -1,5 +1,6 @@
 """``contactprep label``: timeline, exact wiring, determinism, faults, kills, reruns, locks, parts."""
 import contextlib
+import dataclasses
 import json
 import os
 import random
@@ -15,9 +16,9 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from contactprep import body, label, match, open_shards, synth
+from contactprep import body, label, label_pool, match, open_shards, synth
 from contactprep.cli import main
-from contactprep.contacts import detect_contacts
+from contactprep.contacts import HUMOR, METRIC, PRESETS, detect_contacts
 from contactprep.io import amass, kitml
 from contactprep.io import shards as S
 from contactprep.manifest import load_manifest
@@ -151,7 +152,7 @@ def test_labels_equal_the_pipeline_by_hand(universe, reference):
     assert u["records"][ids[2]]["status"] == "matched_resampled"
     ss = open_shards(out)
     assert ss.ids == good
-    assert ss.config == json.loads(json.dumps(label.label_config("humor", "ankle")))
+    assert ss.config == json.loads(json.dumps(label.label_config(HUMOR)))
     models = {}
     for rid in good:
         m = u["records"][rid]
@@ -204,7 +205,8 @@ def scored(tmp_path_factory):
     out = {}
     for preset in LABEL_F1:
         label.label_all(recs, u / "kitml", u / "amass", u / "body_models", root / preset,
-                        preset=preset, progress=False, quiet=True, log=lambda m: None)
+                        contact_config=PRESETS[preset], progress=False, quiet=True,
+                        log=lambda m: None)
         out[preset] = open_shards(root / preset)
     truth = {i: np.load(u / "truth" / f"{i}.npz")["contacts"].astype(bool)
              for i in out["humor"].ids}
@@ -295,9 +297,13 @@ def test_workers_and_reruns_give_identical_output(universe, reference, tmp_path)
     assert (tmp_path / "report.jsonl").read_bytes() == (ref_out / "report.jsonl").read_bytes()
     # another configuration is refused, --overwrite starts over
     with pytest.raises(label.LabelError, match="another configuration.*preset"):
-        run_label(universe, tmp_path, preset="metric")
-    s3 = run_label(universe, tmp_path, preset="metric", overwrite=True)
+        run_label(universe, tmp_path, contact_config=METRIC)
+    s3 = run_label(universe, tmp_path, contact_config=METRIC, overwrite=True)
     assert s3.labelled == s.labelled and open_shards(tmp_path).config["preset"] == "metric"
+    # one threshold changed is another configuration too
+    with pytest.raises(label.LabelError, match="another configuration.*toe_height_thresh"):
+        run_label(universe, tmp_path,
+                  contact_config=dataclasses.replace(METRIC, toe_height_thresh=0.03))
 
 
 DRIVER = textwrap.dedent("""
@@ -423,16 +429,16 @@ def test_random_kills(universe, reference, tmp_path):
         assert not (out / "label.lock").exists()
 
 
-def _dies_on_03(m):
+def _dies_on_03(m, settings):
     if m["id"] == "03":
         os._exit(3)  # what the OOM killer does to a worker
-    return "ok", m["id"]
+    return "ok", m["id"] if settings.kitml_dir == "k" else "settings did not arrive"
 
 
 def test_a_dying_worker_costs_only_its_motion():
     tasks = [{"id": f"{i:02d}", "amass_path": f"x/{i}.npz"} for i in range(8)]
     settings = label.Settings("k", "a", "b")
-    got = list(label._results_pool(tasks, settings, workers=2, task=_dies_on_03))
+    got = list(label_pool.results_pool(tasks, settings, 2, _dies_on_03))
     assert [m["id"] for m, _ in got] == [t["id"] for t in tasks]  # order kept
     for m, res in got:
         if m["id"] == "03":

@@ -54,12 +54,14 @@ def command(matches, kitml_dir, amass_dir, body_models_dir, out_dir, workers, pr
     joints, plus its mirror M<name>. A rerun resumes: motions already in complete shards are
     kept, the rest (earlier errors included) is labelled.
     """
+    from contactprep.contacts import ContactConfig
     from contactprep.label import LabelError, format_summary, label_all
 
     try:
         summary = label_all(matches, kitml_dir, amass_dir, body_models_dir, out_dir,
-                            workers=workers, preset=preset, heel=heel, shard_size=shard_size,
-                            part=part, overwrite=overwrite, progress=not quiet, quiet=quiet,
+                            workers=workers, contact_config=ContactConfig.named(preset, heel),
+                            shard_size=shard_size, part=part, overwrite=overwrite,
+                            progress=not quiet, quiet=quiet,
                             log=lambda msg: click.echo(msg, err=True))
     except (InputError, LabelError) as err:
         raise click.ClickException(str(err)) from err

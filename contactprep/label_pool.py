@@ -1,0 +1,106 @@
+"""label's worker processes: ``task(match, settings)`` over the match records, in order.
+
+``results_inline`` runs the task in this process (one worker), ``results_pool`` in a pool
+of spawned processes that survives a worker's death. Both yield ``(match, result)`` in task
+order, so the parent writes the same shards whatever the number of workers. The settings
+travel once to each worker; a task is a module-level function (workers import it by name).
+"""
+from __future__ import annotations
+
+import os
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+
+_SETTINGS = None  # this worker's settings, from _init_worker
+
+
+def _exit_with_parent(parent: int) -> None:
+    # A SIGKILLed parent cannot stop its workers, and a spawned worker never sees EOF on its
+    # task queue (it holds a copy of the writing end): leave as soon as the parent is gone.
+    while True:
+        time.sleep(0.5)
+        if os.getppid() != parent:
+            os._exit(1)
+
+
+def _init_worker(settings, parent: int | None = None, threads: int = 1) -> None:
+    global _SETTINGS
+    _SETTINGS = settings
+    if parent is not None:  # the parent's pid, passed by it: it may be dead already
+        if os.getppid() != parent:
+            os._exit(1)
+        import threading
+        threading.Thread(target=_exit_with_parent, args=(parent,), daemon=True).start()
+    if "torch" in sys.modules:  # thread pools of several workers would fight for the cores
+        sys.modules["torch"].set_num_threads(threads)
+
+
+def _run(task, match: dict):
+    return task(match, _SETTINGS)
+
+
+def results_inline(tasks, settings, task):
+    """Yield (match, task(match, settings)) in task order, in this process."""
+    for m in tasks:
+        yield m, task(m, settings)
+
+
+# Tasks in flight per worker. Writing a 64-motion shard takes the parent ~0.1 s, while a
+# worker labels a typical motion in ~10 ms: with only 3 queued each, workers sat idle during
+# every shard write. A result is ~200 kB per 1000 frames, so 8 per worker stays small.
+WINDOW_PER_WORKER = 8
+
+
+def results_pool(tasks, settings, workers: int, task):
+    """Yield (match, task(match, settings)) in task order from a pool of spawned workers.
+
+    At most ``WINDOW_PER_WORKER * workers`` tasks are in flight (bounded memory; enough that
+    the workers keep busy while the parent writes a shard). If a worker dies (killed,
+    out of memory) the pool is rebuilt and the tasks that were in flight are rerun one at a
+    time, so only the one that kills a worker on its own is reported as an error.
+    """
+    import multiprocessing as mp
+
+    ctx = mp.get_context("spawn")
+    pending = list(tasks)[::-1]   # stack: pop() gives the next task in order
+    window = WINDOW_PER_WORKER * workers
+    suspects: list = []           # tasks to rerun alone after a crash
+
+    def new_pool():
+        return ProcessPoolExecutor(max_workers=workers, mp_context=ctx,
+                                   initializer=_init_worker, initargs=(settings, os.getpid()))
+
+    pool = new_pool()
+    try:
+        while pending or suspects:
+            if suspects:
+                m = suspects.pop(0)
+                try:
+                    yield m, pool.submit(_run, task, m).result()
+                except BrokenProcessPool:
+                    pool.shutdown(cancel_futures=True)
+                    pool = new_pool()
+                    yield m, ("error", f"{m.get('amass_path')}: the worker process died while "
+                                       f"labelling it (killed or out of memory)")
+                continue
+            inflight = []
+            try:
+                while pending or inflight:
+                    while pending and len(inflight) < window:
+                        m = pending.pop()
+                        inflight.append((m, pool.submit(_run, task, m)))
+                    m, fut = inflight[0]
+                    res = fut.result()
+                    inflight.pop(0)
+                    yield m, res
+            except BrokenProcessPool:
+                pool.shutdown(cancel_futures=True)
+                pool = new_pool()
+                suspects = [m for m, _ in inflight]
+    finally:
+        pool.shutdown(cancel_futures=True)
+
+
+__all__ = ["results_inline", "results_pool", "WINDOW_PER_WORKER"]
