@@ -371,8 +371,7 @@ def _rodrigues(aa: np.ndarray) -> np.ndarray:
     return out
 
 
-def joints_from_poses(model: BodyModel, poses, trans, betas, *, chunk: int = 2048,
-                      heels: bool = False):
+def joints_from_poses(model: BodyModel, poses, trans, betas, *, chunk: int = 2048) -> np.ndarray:
     """Fast forward kinematics: SMPL-H body joints ``(T, 22, 3)`` float32 in AMASS world
     coordinates (metres, z up), equal to smplx's ``model(...).joints[:, :22]`` to ~1e-6 m.
 
@@ -381,12 +380,9 @@ def joints_from_poses(model: BodyModel, poses, trans, betas, *, chunk: int = 204
     ``joints[:, j, k]`` is contiguous in time); ``np.ascontiguousarray`` gives C order.
     Frames are processed ``chunk`` at a time: besides the output (264 bytes per frame) the
     working memory is about 3 kB per frame of the chunk.
-
-    :func:`joints_and_heels` adds the heel vertices; ``heels=True`` is its older spelling
-    here (it returns that function's pair), kept for the callers written before it.
+    :func:`joints_and_heels` adds the heel vertices.
     """
-    joints, heel_vertices = _forward_kinematics(model, poses, trans, betas, heels, chunk)
-    return (joints, heel_vertices) if heels else joints
+    return _forward_kinematics(model, poses, trans, betas, False, chunk)[0]
 
 
 def joints_and_heels(model: BodyModel, poses, trans, betas, *, chunk: int = 2048):

@@ -54,9 +54,6 @@ def test_fast_path_equals_smplx(models, gender, one_thread):
     assert np.array_equal(body.joints_from_poses(model, poses, trans, betas, chunk=40), joints)
     moved = body.joints_from_poses(model, poses, trans, betas + np.eye(16)[15], chunk=40)
     assert np.abs(moved - joints).max() > 1e-4
-    # heels=True, the older spelling of joints_and_heels, returns the same pair.
-    old_j, old_h = body.joints_from_poses(model, poses, trans, betas, heels=True, chunk=40)
-    assert np.array_equal(old_j, joints) and np.array_equal(old_h, heels)
 
 
 def test_general_model_heels_use_hand_joints(models, tmp_path, one_thread):

@@ -29,7 +29,7 @@ from typing import Optional
 import numpy as np
 from tqdm import tqdm
 
-from contactprep.body import GENDERS, joints_from_poses
+from contactprep.body import GENDERS, joints_and_heels
 from contactprep.io import amass, atomic_output, kitml
 from contactprep.io.amass import write_npz
 from contactprep.manifest import load_manifest
@@ -178,7 +178,7 @@ def _motion_files(m: Motion, seed: int, models: dict):
     rng = np.random.default_rng([int(seed), int(m.id), 11])
     model = models[m.gender]
     poses, trans, betas, contacts, info = generate(m.kind, m.fps, m.seconds, rng, model, None)
-    joints, heels = joints_from_poses(model, poses, trans, betas, heels=True)
+    joints, heels = joints_and_heels(model, poses, trans, betas)
     n_texts = int(rng.choice([n for n, _ in _N_TEXTS_P], p=[p for _, p in _N_TEXTS_P]))
     texts = describe(m.kind, info, m.gender, rng, n_texts)
     return MotionFiles(poses, trans, betas, mmm_from_fk(joints, heels), texts,
