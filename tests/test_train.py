@@ -247,6 +247,35 @@ def test_bucket_sampler_splits_ranks_like_distributed_sampler():
                 assert picks.setdefault(i, u) == u
 
 
+def test_val_ape_root_ignores_padding():
+    """A decoder that is exact on the real frames and writes garbage on padding: the APE of
+    the root is 0 for each sequence, so no padded frame may enter it (features_to_joints'
+    frame t depends on frames <= t only, so the garbage cannot reach a real frame). One
+    sequence is 4 frames shorter than the other, and their lengths are the divisors."""
+    recs = make_records(2, min_frames=120, max_frames=121)
+    items = D.load_motions(recs, manifest={}).splits["train"][:2]
+    mean, std = D.feature_stats(items)
+    T_ = max(len(it.feats) for it in items)
+    feats = torch.zeros(2, T_, F.N_FEATURES)
+    mask = torch.zeros(2, T_, dtype=torch.bool)
+    for i, it in enumerate(items):
+        n = len(it.feats) - 4 * i
+        feats[i, :n], mask[i, :n] = (it.feats[:n] - mean) / std, True
+
+    class Core:
+        feature_mean, feature_std = mean, std
+
+        def decode(self, mu, m):
+            return torch.where(m[..., None], feats, torch.full_like(feats, 1e3)), None
+
+    err = T.ape_root_m(Core(), {"mu_text": torch.zeros(2, 8)}, {"feats": feats, "mask": mask})
+    assert err.shape == (2,) and torch.equal(err, torch.zeros(2))
+    # The same decoder off by 50 mm in root height on real frames: exactly 0.05 m.
+    up = feats + (50.0 / std[0]) * (torch.arange(F.N_FEATURES) == 0)
+    Core.decode = lambda self, mu, m: (torch.where(m[..., None], up, torch.full_like(feats, 1e3)), None)
+    np.testing.assert_allclose(T.ape_root_m(Core(), {"mu_text": None}, {"feats": feats, "mask": mask}).numpy(), 0.05, rtol=1e-4)
+
+
 def test_feature_stats_std_floor_is_exactly_1e_3():
     """Dimensions with std 2e-3 and 5e-4 (and a constant one): the first keeps its std, the
     other two get 1. Two frames x, x + d have sample std |d| / sqrt(2)."""
