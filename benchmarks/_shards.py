@@ -1,5 +1,6 @@
-"""Labelled shards of a synthetic universe, for the benchmark scripts beside this file:
-``contactprep synth`` -> ``match`` -> ``label`` into ``root/u`` and ``root/shards``."""
+"""What the training sweeps beside this file share: labelled shards of a synthetic universe
+(``contactprep synth`` -> ``match`` -> ``label`` into ``root/u`` and ``root/shards``) and
+their common command-line options."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -16,3 +17,12 @@ def make_shards(root: Path, n_motions: int, seed: int = 0) -> Path:
     label.label_all(records, root / "u" / "kitml", root / "u" / "amass", root / "u" / "body_models",
                     root / "shards", progress=False, quiet=True)
     return root / "shards"
+
+
+def add_sweep_options(ap, *, motions: int, quick: str) -> None:
+    """--seeds, --motions, --epochs, --workers and --quick (whose help says what it runs)."""
+    ap.add_argument("--seeds", default="0,1,2")
+    ap.add_argument("--motions", type=int, default=motions)
+    ap.add_argument("--epochs", type=int, default=60)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--quick", action="store_true", help=quick)

@@ -41,7 +41,7 @@ from concurrent.futures import ProcessPoolExecutor
 from multiprocessing import get_context
 from pathlib import Path
 
-from _shards import make_shards  # benchmarks/_shards.py, beside this script
+from _shards import add_sweep_options, make_shards  # benchmarks/_shards.py, beside this script
 
 MODEL = {"latent_dim": 64, "ff_size": 128, "num_layers": 2, "num_heads": 4}
 LR, BATCH = 1e-3, 16
@@ -145,16 +145,12 @@ def main(argv=None) -> int:
                     help="';'-separated: plain, a preset, or preset:field=value,...")
     ap.add_argument("--default", default="normalised",
                     help="the configuration cwv_ratio compares with plain")
-    ap.add_argument("--seeds", default="0,1,2")
-    ap.add_argument("--motions", type=int, default=100)
+    add_sweep_options(ap, motions=100,
+                      quick="a smoke run: plain and the default, seed 0, 3 epochs, 24 motions")
     ap.add_argument("--universe-seed", type=int, default=7)
-    ap.add_argument("--epochs", type=int, default=60)
     ap.add_argument("--num-layers", type=int, default=MODEL["num_layers"])
     ap.add_argument("--lr", type=float, default=LR)
     ap.add_argument("--batch-size", type=int, default=BATCH)
-    ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--quick", action="store_true",
-                    help="a smoke run: plain and the default, seed 0, 3 epochs, 24 motions")
     a = ap.parse_args(argv)
     if a.quick:
         a.configs, a.seeds, a.epochs, a.motions = "plain;normalised", "0", 3, 24

@@ -33,7 +33,7 @@ from concurrent.futures import ProcessPoolExecutor
 from multiprocessing import get_context
 from pathlib import Path
 
-from _shards import make_shards  # benchmarks/_shards.py, beside this script
+from _shards import add_sweep_options, make_shards  # benchmarks/_shards.py, beside this script
 
 MODEL = {"latent_dim": 48, "ff_size": 96, "num_layers": 1, "num_heads": 2, "dropout": 0.0}
 
@@ -74,12 +74,7 @@ def one_run(shards: str, out: str, weight: float, seed: int, epochs: int) -> dic
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--weights", default="0,1e-6,1e-3,1e-2,1e-1,1")
-    ap.add_argument("--seeds", default="0,1,2")
-    ap.add_argument("--motions", type=int, default=128)
-    ap.add_argument("--epochs", type=int, default=60)
-    ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--quick", action="store_true",
-                    help="a smoke run: weights 0,1e-1, seed 0, 10 epochs, 48 motions")
+    add_sweep_options(ap, motions=128, quick="a smoke run: weights 0,1e-1, seed 0, 10 epochs, 48 motions")
     a = ap.parse_args(argv)
     if a.quick:
         a.weights, a.seeds, a.epochs, a.motions = "0,1e-1", "0", 10, 48

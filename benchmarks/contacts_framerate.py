@@ -24,7 +24,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from contactprep import body, synth  # noqa: E402
-from contactprep.contacts import detect_contacts  # noqa: E402
+from contactprep.contacts import agreement_across_rates, detect_contacts  # noqa: E402
 from tests.test_contacts import RATES, f1_per_joint, synthetic_gait  # noqa: E402
 
 CONFIGS = {
@@ -61,16 +61,7 @@ def motion(source, kind, fps, seed, noise=3e-4):
 def agreement(source, kind, seed, noise, kw):
     labels = {r: detect_contacts(motion(source, kind, r, seed, noise)[0], r, **kw).contacts
               for r in RATES}
-    grid = np.arange(int(SECONDS * min(RATES))) / min(RATES)
-    on_grid = {r: labels[r][np.minimum(np.round(grid * r).astype(int), len(labels[r]) - 1)]
-               for r in RATES}
-    pc, a4 = [], []
-    for i, a in enumerate(RATES):
-        for b in RATES[i + 1:]:
-            same = on_grid[a] == on_grid[b]
-            pc.append(same.mean())
-            a4.append(same.all(axis=1).mean())
-    return min(pc), min(a4)
+    return agreement_across_rates(labels, SECONDS)
 
 
 def agreement_table(source, kinds, seeds, noises):

@@ -588,5 +588,18 @@ def detect_contacts(joints, fps, config: ContactConfig | None = None, *, heel_ve
     )
 
 
+def agreement_across_rates(labels, seconds: float) -> tuple[float, float]:
+    """How far the labels of one motion sampled at several rates agree. ``labels``: rate ->
+    (T_r, 4) contacts of the same ``seconds`` of motion. Each rate is read at the slowest
+    rate's frame times (its nearest frame) and every pair of rates compared: -> (the worst
+    pair's share of equal (frame, channel) labels, its share of frames equal on all 4)."""
+    rates = sorted(labels)
+    grid = np.arange(int(seconds * rates[0])) / rates[0]
+    on_grid = {r: labels[r][np.minimum(np.round(grid * r).astype(int), len(labels[r]) - 1)]
+               for r in rates}
+    pairs = [on_grid[a] == on_grid[b] for i, a in enumerate(rates) for b in rates[i + 1:]]
+    return min(p.mean() for p in pairs), min(p.all(axis=1).mean() for p in pairs)
+
+
 __all__ = ["Contacts", "ContactConfig", "HUMOR", "METRIC", "PRESETS", "detect_contacts",
-           "dbscan_1d"]
+           "dbscan_1d", "agreement_across_rates"]

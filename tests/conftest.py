@@ -45,21 +45,21 @@ class ReliabilityLog:
         yield
         self.inputs[(case, route)] = True
 
+    @staticmethod
     @contextmanager
-    def check(self, kind: str):
-        """Any other property checked (determinism, no network, nothing outside --out)."""
+    def _counted(entries: list, kind: str):
         entry = [kind, False]
-        self.checks.append(entry)
+        entries.append(entry)
         yield
         entry[1] = True
 
-    @contextmanager
+    def check(self, kind: str):
+        """Any other property checked (determinism, no network, nothing outside --out)."""
+        return self._counted(self.checks, kind)
+
     def fault(self, kind: str):
         """An injected fault of ``kind`` (SIGKILL, truncated shard, ...) and its recovery."""
-        entry = [kind, False]
-        self.faults.append(entry)
-        yield
-        entry[1] = True
+        return self._counted(self.faults, kind)
 
     def items(self, where: str, expected, got) -> None:
         """Ids ``expected`` in an output and the ids it really holds (``got``)."""

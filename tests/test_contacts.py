@@ -14,7 +14,7 @@ import pytest
 from contactprep import body, synth
 from contactprep.contacts import (HUMOR, METRIC, METRIC_VERTEX_HEEL_HEIGHT, PRESETS, ContactConfig,
                                   Contacts, _central_speed, _hysteresis, _run_filter,
-                                  detect_contacts)
+                                  agreement_across_rates, detect_contacts)
 from contactprep.skeletons import FOOT_JOINTS
 
 # period s, stride m, swing lift (ankle, toe) m, stance windows (phase of the cycle) of the
@@ -127,16 +127,7 @@ def framerate_agreement(kind, rates=RATES, seconds=8.0, seed=0, noise=3e-4, sour
         else:
             joints, _ = synthetic_gait(kind, r, seconds=seconds, seed=seed, noise=noise)
         labels[r] = detect_contacts(joints, r, **kw).contacts
-    grid = np.arange(int(seconds * min(rates))) / min(rates)
-    on_grid = {r: labels[r][np.minimum(np.round(grid * r).astype(int), len(labels[r]) - 1)]
-               for r in rates}
-    per_channel, all4 = [], []
-    for i, a in enumerate(rates):
-        for b in rates[i + 1:]:
-            same = on_grid[a] == on_grid[b]
-            per_channel.append(same.mean())
-            all4.append(same.all(axis=1).mean())
-    return min(per_channel), min(all4)
+    return agreement_across_rates(labels, seconds)
 
 
 # ----------------------------------------------------------------------------------- API

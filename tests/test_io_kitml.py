@@ -161,18 +161,30 @@ def test_fke_not_utf8(tmp_path):
 
 # --- invalid annotations / meta ------------------------------------------------------------
 
-@pytest.mark.parametrize("content,words", [
+# (file, its reader, content, words the error must contain)
+BAD_JSON = [("annotations", content, words) for content, words in [
     ('{"a": 1}', ["JSON list", "dict"]),
     ('"just a string"', ["JSON list", "str"]),
     ('["ok", 3]', ["item 1", "int"]),
     ('["ok", null]', ["item 1"]),
     ('["unterminated', ["invalid JSON"]),
     ("", ["invalid JSON"]),
-])
-def test_annotations_invalid(tmp_path, content, words):
-    path = tmp_path / "00001_annotations.json"
+]] + [("meta", content, words) for content, words in [
+    ("{}", ["missing key 'nb_annotations'"]),
+    ('{"nb_annotations": "2"}', ["nb_annotations is '2'"]),
+    ('{"nb_annotations": -1}', ["nb_annotations is -1"]),
+    ('{"nb_annotations": true}', ["nb_annotations is True"]),
+    ('{"nb_annotations": 1.5}', ["nb_annotations is 1.5"]),
+    ("[1, 2]", ["JSON object", "list"]),
+    ("{nope", ["invalid JSON"]),
+]]
+
+
+@pytest.mark.parametrize("which,content,words", BAD_JSON)
+def test_annotations_and_meta_invalid(tmp_path, which, content, words):
+    path = tmp_path / f"00001_{which}.json"
     path.write_text(content, encoding="utf-8")
-    _raises(path, kitml.read_annotations, *words)
+    _raises(path, kitml.read_annotations if which == "annotations" else kitml.read_meta, *words)
 
 
 def test_annotations_not_utf8_and_missing(tmp_path):
@@ -186,21 +198,6 @@ def test_annotations_utf8_read(tmp_path):
     path = tmp_path / "00001_annotations.json"
     path.write_text(json.dumps(["café", "naïve"], ensure_ascii=False), encoding="utf-8")
     assert kitml.read_annotations(path) == ["café", "naïve"]
-
-
-@pytest.mark.parametrize("content,words", [
-    ("{}", ["missing key 'nb_annotations'"]),
-    ('{"nb_annotations": "2"}', ["nb_annotations is '2'"]),
-    ('{"nb_annotations": -1}', ["nb_annotations is -1"]),
-    ('{"nb_annotations": true}', ["nb_annotations is True"]),
-    ('{"nb_annotations": 1.5}', ["nb_annotations is 1.5"]),
-    ("[1, 2]", ["JSON object", "list"]),
-    ("{nope", ["invalid JSON"]),
-])
-def test_meta_invalid(tmp_path, content, words):
-    path = tmp_path / "00001_meta.json"
-    path.write_text(content, encoding="utf-8")
-    _raises(path, kitml.read_meta, *words)
 
 
 def test_meta_count_must_match_annotations(tmp_path):

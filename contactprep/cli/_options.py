@@ -12,6 +12,12 @@ def input_folder(flag: str, dest: str, text: str, required: bool = True):
                         type=click.Path(exists=True, file_okay=False, dir_okay=True))
 
 
+def device_option(default: str, note: str = ""):
+    """--device auto|cpu|cuda; auto = cuda when available."""
+    return click.option("--device", default=default, type=click.Choice(["auto", "cpu", "cuda"]),
+                        help=f"auto = cuda when available{note}.")
+
+
 def need_kitml(kitml_dir, why: str) -> None:
     """--kitml is optional only for HumanML3D work: refuse its absence otherwise."""
     if kitml_dir is None:

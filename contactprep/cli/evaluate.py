@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import click
 
+from contactprep.cli._options import device_option
 from contactprep.io import InputError
 
 PROTOCOL_HELP = (
@@ -46,8 +47,7 @@ PROTOCOL_HELP = (
                    "eval-SPLIT-fFACT[-labelled][-contactprep][-clean]/; required with --motions).")
 @click.option("--batch-size", default=32, type=click.IntRange(min=1), help="Texts per model call.")
 @click.option("--seed", default=0, type=int, help="Seed of the sampling noise.")
-@click.option("--device", default="cpu", type=click.Choice(["cpu", "cuda", "auto"]),
-              help="auto = cuda when available.")
+@device_option("cpu")
 @click.option("--labelled-only", is_flag=True,
               help="Only motions with contact labels, APE/AVE included (the report's Tables "
                    "2-3: its 472 labelled test motions).")

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import click
 
+from contactprep.cli._options import device_option
 from contactprep.io import InputError
 
 
@@ -22,8 +23,7 @@ from contactprep.io import InputError
               help="Output folder.")
 @click.option("--seed", default=0, type=int, help="Seed: same seed and arguments, same motions.")
 @click.option("--batch-size", default=32, type=click.IntRange(min=1), help="Motions per model call.")
-@click.option("--device", default="cpu", type=click.Choice(["cpu", "cuda", "auto"]),
-              help="auto = cuda when available.")
+@device_option("cpu")
 @click.option("--no-animation", is_flag=True, help="Write only the .npy files.")
 @click.option("--clean-feet", is_flag=True,
               help="Pin each foot where the model predicts contact and re-solve the legs with "

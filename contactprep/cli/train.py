@@ -10,6 +10,7 @@ import os
 
 import click
 
+from contactprep.cli._options import device_option
 from contactprep.io import InputError
 from contactprep.model.contact_loss import CONTACT_LOSS_PRESETS, DEFAULT_CONTACT_LOSS
 from contactprep.model.text import DEFAULT_TEXT_ENCODER
@@ -43,8 +44,7 @@ def _open_source(path):
               help="Multiplies both weights of --contact-loss; 0 trains plain TEMOS (64 "
                    "outputs, no contact head).")
 @click.option("--seed", default=0, type=int, help="Seed: same seed + data on CPU -> same curve.")
-@click.option("--device", default="auto", type=click.Choice(["auto", "cpu", "cuda"]),
-              help="auto = cuda when available (bf16 autocast), else cpu.")
+@device_option("auto", " (bf16 autocast), else cpu")
 @click.option("--text-encoder", default=DEFAULT_TEXT_ENCODER,
               help="Hugging Face encoder (hub id or local folder), frozen. The default is the "
                    "offline package; the report used distilbert-base-uncased.")
