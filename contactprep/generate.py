@@ -24,6 +24,7 @@ import torch
 from . import features as feat
 from .cleanup import CONTACT_THRESHOLD
 from .io import InputError, atomic_output
+from .io.kitml import KITML_FPS
 from .skeletons import FOOT_JOINTS, FOOT_MMM_INDICES, MMM_BONES, MODEL_FPS, N_MMM
 
 DEFAULT_SECONDS = 5.0
@@ -310,7 +311,7 @@ def generate_split_samples(checkpoint, shards, out_dir, *, split="gtest", sample
         tmp.write_text("".join(f"{kid}\n" for kid in eval_set["ids"]), encoding="utf-8")
     info = {"checkpoint": str(Path(checkpoint).resolve()), "shards": shards_desc, "split": split,
             "samples": samples, "fact": fact, "seed": seed, "batch_size": batch_size,
-            "protocol": proto.name, "clean_feet": bool(clean_feet), "fps": 100.0,
+            "protocol": proto.name, "clean_feet": bool(clean_feet), "fps": KITML_FPS,
             "units": "MMM millimetres, y up", "ids": eval_set["ids"], "texts": drawn["texts"]}
     with atomic_output(out / "samples.json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
         json.dump(info, fh, indent=1)
