@@ -16,7 +16,15 @@ runs side by side, and is measured:
 - contact head, generation: for "A person walks forward" and "A person is running" (5
   samples of 62 frames each), the mean foot speed (m/s) on frames and channels with
   predicted contact (>= 0.5) divided by the mean on the others (``speed_ratio``; lower =
-  the model plants the feet it says are planted).
+  the model plants the feet it says are planted),
+- ``travel``: the mean ground distance the generated root covers on the test split (first to
+  last frame, 3 samples per text) over the references' own.
+
+Once per universe, before any training: the CWV of the test references' own joints with
+their own labels, and with their labels at a random phase (``reference_cwv_floor``). The
+synthetic gaits start at a phase no text names, so a generator that moves exactly like the
+data still scores the second: below it, CWV falls only as the generated body covers less
+ground (``travel``), which AVE root sees.
 
 Configurations: ``plain`` (``--contact-weight 0``) or a preset name of ``contactprep train
 --contact-loss``, optionally with overrides, e.g. ``normalised:velocity_weight=3,power=1``
@@ -105,6 +113,49 @@ def generated_speed_ratio(model, seed: int) -> float:
     return float(s[on].mean() / s[~on].mean())
 
 
+def reference_cwv_floor(shards: str, draws: int = 20, seed: int = 0) -> tuple[float, float]:
+    """CWV (m/s, mean of the 4 channels) of the test references' own joints: with their own
+    labels, and with their labels at a random phase (circularly shifted by a random number of
+    frames, ``draws`` times each). The second is what a generator that walks exactly like
+    the data, but in a phase no text names, scores: the floor CWV can reach without moving
+    less."""
+    import numpy as np
+
+    from contactprep.data import open_records
+    from contactprep.evaluate import foot_speeds, load_eval_set
+
+    es = load_eval_set(open_records(shards), "test", labelled_only=True)
+    rng = np.random.default_rng(seed)
+    own, shifted = [], []
+    for j, c in zip(es["joints"], es["contacts"]):
+        j12, c12 = np.asarray(j)[::8], np.asarray(c)[::8].astype(np.float64)
+        s = foot_speeds(j12[None], [len(j12)])[0]
+        own.append((c12 * s).mean())
+        shifted += [(np.roll(c12, int(rng.integers(1, len(c12))), axis=0) * s).mean()
+                    for _ in range(draws)]
+    return float(np.mean(own)), float(np.mean(shifted))
+
+
+def travel_ratio(checkpoint: str, shards: str, seed: int, samples: int = 3) -> float:
+    """Mean ground distance the generated root covers on the test split (first to last model
+    frame, ``samples`` per text) over the references'."""
+    import numpy as np
+
+    from contactprep import evaluate
+
+    model, _, es, _ = evaluate.load_split_model(checkpoint, shards, split="test")
+    drawn = evaluate.sample_split(model, es, split="test", samples=samples, seed=seed, progress=False)
+    gen, ref = [], []
+    for kid, j in zip(es["ids"], es["joints"]):
+        r = np.asarray(j)[::8][:, 0]
+        for g in drawn["samples"][kid]:
+            g = np.asarray(g)[::8][:, 0]
+            n = min(len(g), len(r))
+            gen.append(np.linalg.norm(g[n - 1, [0, 2]] - g[0, [0, 2]]))
+            ref.append(np.linalg.norm(r[n - 1, [0, 2]] - r[0, [0, 2]]))
+    return float(np.mean(gen) / np.mean(ref))
+
+
 def one_run(shards: str, out: str, spec: str, seed: int, epochs: int, model_cfg: dict, lr: float,
             batch_size: int) -> dict:
     """Train and measure one (configuration, seed)."""
@@ -125,7 +176,7 @@ def one_run(shards: str, out: str, spec: str, seed: int, epochs: int, model_cfg:
     seconds = time.perf_counter() - t0
     ev = evaluate.evaluate_checkpoint(res["last"], shards, split="test", samples=10, seed=seed,
                                       progress=False)
-    row = {"train_s": seconds}
+    row = {"train_s": seconds, "travel": travel_ratio(res["last"], shards, seed)}
     for p in PROTOCOLS:
         row[f"cwv_{p}"] = statistics.fmean(ev[p]["CWV"])
         row[f"ape_{p}"] = ev[p]["APE_root"]
@@ -167,6 +218,9 @@ def main(argv=None) -> int:
         shards = make_shards(root, a.motions, a.universe_seed)
         print(f"synth (seed {a.universe_seed}) + match + label of {a.motions} motions: "
               f"{time.perf_counter() - t0:.1f} s", flush=True)
+        own, floor = reference_cwv_floor(str(shards))
+        print(f"CWV of the test references (m/s, at 12.5 fps): {own:.4f} with their own labels, "
+              f"{floor:.4f} with their labels at a random phase", flush=True)
         jobs = {(c, s): (str(shards), str(root / f"run_{i}_{s}"), c, s, a.epochs, model_cfg, a.lr,
                              a.batch_size)
                 for i, c in enumerate(configs) for s in seeds}
@@ -177,7 +231,7 @@ def main(argv=None) -> int:
                 rows[k] = f.result()
                 r = rows[k]
                 print(f"  {k[0]} seed {k[1]}: cwv_ii {r['cwv_ii']:.4f} ape_ii {r['ape_ii']:.4f} "
-                      f"ave_ii {r['ave_ii']:.4f} f1 {r['f1']:.3f} speed_ratio "
+                      f"ave_ii {r['ave_ii']:.4f} travel {r['travel']:.3f} f1 {r['f1']:.3f} speed_ratio "
                       f"{r['speed_ratio']:.3f} ({r['train_s']:.0f} s)", flush=True)
 
     def med(c, key):
@@ -191,7 +245,7 @@ def main(argv=None) -> int:
           f"seeds {a.seeds}; medians over seeds "
           f"(CWV m/s, APE/AVE root m; protocols i / ii / iii)")
     cols = ["cwv_i", "cwv_ii", "cwv_iii", "ape_i", "ape_ii", "ape_iii", "ave_i", "ave_ii",
-            "ave_iii", "f1", "speed_ratio"]
+            "ave_iii", "travel", "f1", "speed_ratio"]
     print("| config | " + " | ".join(cols) + " | cwv_ii range | ape_ii range |")
     print("|---" * (len(cols) + 3) + "|")
     for c in configs:
