@@ -1,6 +1,6 @@
 """Training-step speed and memory: this trainer (a) vs the TEMOS-way reference mode (b).
 
-Issue 4 part 6. Both compute the same model (full size: latent 256, ff 1024, 6 layers,
+Both compute the same model (full size: latent 256, ff 1024, 6 layers,
 4 heads, contact head) and the same loss, at batch 32, on motions whose lengths are drawn
 uniformly from 20..200 frames (12.5 fps) with a fixed seed, ``torch.set_num_threads(2)``:
 
@@ -19,8 +19,9 @@ of (a), one step of (b), and so on, each process waiting for its turn; a load ch
 both alike. Per step we time the wait for the batch (DataLoader: sampler + collate + cached
 text lookup) and the step itself (forward, every loss term, backward, AdamW). Reported:
 median step time over the measured steps after warm-up, samples/s = 32 / median (and by
-mean), their ratio, peak memory and the share of the step spent waiting for data. Last
-line: ``train_step_s_bs32=<median seconds of (a)>``.
+mean), their ratio by mean (total samples over total time, what a user sees) and by
+median, peak memory and the share of the step spent waiting for data. Last line:
+``train_step_s_bs32=<mean seconds per step of (a)>``.
 
     python benchmarks/train_step.py            # full: 2 warm-up + 12 measured steps each
     python benchmarks/train_step.py --quick    # 1 + 3 steps, a smoke run
@@ -191,11 +192,12 @@ def main():
     print(f"{'samples/s (32 / mean)':28s}{BATCH / a['mean_step_s']:>14.2f}{BATCH / b['mean_step_s']:>16.2f}")
     print(f"per step (longest motion, s): (a) {a['per_step']}")
     print(f"                              (b) {b['per_step']}")
-    print(f"speed-up (a)/(b): {sa / sb:.2f}x by median, {b['mean_step_s'] / a['mean_step_s']:.2f}x "
-          f"by mean (target >= 1.5x)")
+    # What a user sees is total samples / total time, i.e. the mean step; the median beside it.
+    print(f"speed-up (a)/(b): {b['mean_step_s'] / a['mean_step_s']:.2f}x by mean (total samples / "
+          f"total time; target >= 2x), {sa / sb:.2f}x by median")
     print(f"peak memory (a)/(b): {a['peak_rss_mb'] / b['peak_rss_mb']:.2f} (target <= 0.5)")
     print(f"data-wait share of (a): {a['wait_share']:.2%} (target < 5%)")
-    print(f"train_step_s_bs32={a['median_step_s']:.4f}")
+    print(f"train_step_s_bs32={a['mean_step_s']:.4f}")  # the mean: total time / steps
 
 
 if __name__ == "__main__":
