@@ -75,3 +75,16 @@ def test_contact_effect_quick():
         assert float(plain[f"cwv_{p}"]) > 0 and float(default[f"ape_{p}"]) > 0
     ratio = float(re.search(r"^cwv_ratio=([0-9.]+)$", out.strip().splitlines()[-1]).group(1))
     assert ratio == pytest.approx(float(default["cwv_ii"]) / float(plain["cwv_ii"]), rel=0.02)
+
+
+def test_scale_quick():
+    """The scale script's points, fits and --part halves: the two halves of a 2-job array
+    label every motion and frame of the whole, once."""
+    out = run_script("scale.py", "--quick", timeout=600)
+    cover = next(ln for ln in out.splitlines() if ln.startswith("parts cover:"))
+    motions, frames = cover.removeprefix("parts cover: ").split(" motions, ")
+    for side in (motions, frames.removesuffix(" frames")):
+        parts, whole = side.split(" = ")
+        assert sum(int(x) for x in parts.split(" + ")) == int(whole) > 0
+    assert float(out.strip().splitlines()[-1].split("=")[1]) > 0  # label_frames_per_s_2w
+    assert "train step: seconds = " in out
