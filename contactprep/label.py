@@ -38,8 +38,11 @@ from contactprep.label_motion import (HUMANML3D_BODY_MODEL, HUMANML3D_TIMELINE_R
                                       timeline_indices)
 from contactprep.label_pool import results_inline, results_pool
 from contactprep.match import read_matches, record_dataset
+from contactprep.skeletons import FOOT_JOINTS, FOOT_MMM_INDICES, FOOT_SMPL_INDICES
 
 MATCHED = ("matched", "matched_resampled")
+# The foot channels' attributes every shard carries (their one home: skeletons).
+SHARD_FEET = shards.FootTables(FOOT_JOINTS, FOOT_MMM_INDICES, FOOT_SMPL_INDICES)
 REPORT_NAME = "report.jsonl"
 
 
@@ -159,7 +162,7 @@ def _remove_own_outputs(out: Path, part: tuple[int, int]) -> None:
     """--overwrite: delete this part's shards (all shards, index and report for a full run)."""
     prefix = part_prefix(part)
     for p in out.iterdir():
-        m = shards.SHARD_RE.match(p.name.removesuffix(shards.PARTIAL_SUFFIX))
+        m = shards.parse_shard_name(p.name)
         if m and (part[1] == 1 or p.name.startswith(prefix)):
             p.unlink()
     if part[1] == 1:
@@ -171,8 +174,8 @@ def _remove_partials(out: Path, part: tuple[int, int]) -> None:
     # Our part's lock is held, so a .partial of our prefix is a leftover of a killed run.
     prefix = part_prefix(part)
     for p in out.glob(f"{prefix}*{shards.PARTIAL_SUFFIX}"):
-        m = shards.SHARD_RE.match(p.name.removesuffix(shards.PARTIAL_SUFFIX))
-        if m and (part[1] != 1 or m.group("k") is None):
+        m = shards.parse_shard_name(p.name)
+        if m and (part[1] != 1 or m.part is None):
             p.unlink(missing_ok=True)
 
 
@@ -193,7 +196,7 @@ def _reconcile(out: Path, config: dict, log) -> tuple[dict, list]:
     for path in shards.shard_files(out):
         entry = index["shards"].get(path.name)
         try:
-            size, digest = shards._file_digest(path)
+            size, digest = shards.file_digest(path)
             if entry and entry.get("size") == size and entry.get("sha256") == digest:
                 info = dict(entry, records={i: index["records"][i] for i, s in
                                             index["index"].items() if s == path.name},
@@ -331,7 +334,7 @@ class _ShardWriter:
         if not self.buffer:
             return
         name = f"{self.prefix}{self.next_num:05d}.h5"
-        entry = shards.write_shard_file(self.out / name, self.buffer, self.config)
+        entry = shards.write_shard_file(self.out / name, self.buffer, self.config, feet=SHARD_FEET)
         shards.update_index_entries(self.out, self.config, {name: entry})
         for rec in self.buffer:
             if rec.id in self.lines:  # a mirror shares its motion's report line
@@ -423,8 +426,8 @@ def label_all(matches, kitml_dir, amass_dir, body_models_dir, out_dir, *, worker
             good, summary.shards_removed = _reconcile(out, config, log)
         done = {rid: name for name, e in good.items() for rid in e["records"]}
         prefix = part_prefix(part)
-        numbers = [int(shards.SHARD_RE.match(n).group("num")) for n in good if n.startswith(prefix)
-                   and (part[1] != 1 or shards.SHARD_RE.match(n).group("k") is None)]
+        numbers = [shards.parse_shard_name(n).number for n in good if n.startswith(prefix)
+                   and (part[1] != 1 or shards.parse_shard_name(n).part is None)]
         next_num = max(numbers, default=-1) + 1
 
         lines, todo = _sort_out(mine, done, good, summary)

@@ -16,6 +16,7 @@ import pytest
 
 from contactprep import open_shards, skeletons
 from contactprep.io import InputError
+from contactprep.io import shard_reader
 from contactprep.io import shards as S
 
 CONFIG = {"preset": "humor", "heel": "ankle", "contact_speed_thresh": 0.005}
@@ -79,8 +80,11 @@ def test_round_trip(tmp_path, records):
     ss.close()
 
 
+FEET = S.FootTables(skeletons.FOOT_JOINTS, skeletons.FOOT_MMM_INDICES, skeletons.FOOT_SMPL_INDICES)
+
+
 def test_file_schema(tmp_path, records):
-    S.write_shard(tmp_path / "shard-00000.h5", records, CONFIG)
+    S.write_shard(tmp_path / "shard-00000.h5", records, CONFIG, feet=FEET)
     with h5py.File(tmp_path / "shard-00000.h5", "r") as f:
         assert f.attrs["schema"] == "contactprep-shards"
         assert int(f.attrs["schema_version"]) == 1
@@ -97,9 +101,14 @@ def test_file_schema(tmp_path, records):
             assert g[name].compression == "gzip" and g[name].shuffle
         assert g["texts"].dtype.kind == "O"
         assert set(S.REQUIRED_ATTRS) <= set(g.attrs)
-    # the io layer's copies of the joint tables agree with skeletons
-    assert S.FOOT_JOINTS == skeletons.FOOT_JOINTS
-    assert S.FOOT_MMM_INDICES == skeletons.FOOT_MMM_INDICES
+    # the file format's array shapes are the skeletons' (io may not import skeletons)
+    from contactprep.io import shard_schema
+    assert (shard_schema.N_MMM, shard_schema.N_SMPL_BODY, shard_schema.N_FEET) == (
+        skeletons.N_MMM, skeletons.N_SMPL_BODY, len(skeletons.FOOT_JOINTS))
+    # without foot tables from its caller the writer stores none (it keeps no copy of them)
+    S.write_shard(tmp_path / "bare" / "shard-00000.h5", records[:1], CONFIG)
+    with h5py.File(tmp_path / "bare" / "shard-00000.h5", "r") as f:
+        assert not {"foot_joints", "foot_mmm_indices", "foot_smpl_indices"} & set(f.attrs)
 
 
 def test_direct_chunks_equal_hdf5_filters(tmp_path, records):
@@ -148,8 +157,9 @@ def test_index_of_4000_ids_opens_without_reading_shards(tmp_path, monkeypatch):
         entries[name] = S.write_shard_file(tmp_path / name, recs[s:s + 1000], CONFIG)
     S.write_index(tmp_path, CONFIG, entries)
     opened = []
-    real = S._open_h5
-    monkeypatch.setattr(S, "_open_h5", lambda path: opened.append(Path(path).name) or real(path))
+    real = shard_reader.open_shard_file
+    monkeypatch.setattr(shard_reader, "open_shard_file",
+                        lambda path: opened.append(Path(path).name) or real(path))
     ss = open_shards(tmp_path)
     ids, train = ss.ids, ss.split("train")
     assert len(ids) == 4000 and len(train) == 1000 and opened == []
@@ -247,7 +257,7 @@ def test_write_refusals(tmp_path, records):
 
 
 def test_pickle_and_many_handles(tmp_path, records, monkeypatch):
-    monkeypatch.setattr(S, "MAX_OPEN_FILES", 2)
+    monkeypatch.setattr(shard_reader, "MAX_OPEN_FILES", 2)
     for i, r in enumerate(records):
         S.write_shard(tmp_path / f"shard-{i:05d}.h5", [r], CONFIG)
     ss = open_shards(tmp_path)

@@ -1,7 +1,7 @@
 """Readers and writers for the files the toolkit meets. Imports nothing else of ours.
 
 Every reader raises :class:`InputError` with a message that names the file and the problem,
-so a batch run can record it and keep going.
+so a batch run can record it and keep going. Every writer goes through :func:`atomic_output`.
 """
 import os
 import tempfile
@@ -22,19 +22,27 @@ __all__ = ["InputError", "atomic_output"]
 
 
 @contextmanager
-def atomic_output(path, *, suffix: str = ".tmp", fsync: bool = False):
+def atomic_output(path, *, suffix: str = ".tmp", fsync: bool = False, temporary=None):
     """Write a file so that no reader ever sees it half-written.
 
     Yields a temporary path beside ``path`` (same folder, so the rename is atomic); when the
     block ends without an exception the file gets the usual permissions (umask, not
     mkstemp's 0600) and is renamed to ``path``, otherwise it is removed. ``suffix``: the
     temporary name's ending, for writers that pick the format from it (".gif");
-    ``fsync``: flush it to disk before the rename (survives a power loss, not just a kill).
+    ``fsync``: flush the file to disk before the rename and the folder after it (survives a
+    power loss, not just a kill). ``temporary``: a fixed temporary path instead of a fresh
+    name, for a folder whose owner must recognise a killed writer's leftover (the shards'
+    ``NAME.partial``); a leftover there is removed first, and the block creates the file
+    (h5py wants to create it itself).
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=suffix)
-    os.close(fd)
+    if temporary is None:
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=suffix)
+        os.close(fd)
+    else:
+        tmp = Path(temporary)
+        tmp.unlink(missing_ok=True)
     try:
         yield Path(tmp)
         umask = os.umask(0)
@@ -48,3 +56,19 @@ def atomic_output(path, *, suffix: str = ".tmp", fsync: bool = False):
         with suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
+    if fsync:
+        _fsync_dir(path.parent)
+
+
+def _fsync_dir(path: Path) -> None:
+    """Flush a folder's entries (a rename in it) to disk; silently skipped where unsupported."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)

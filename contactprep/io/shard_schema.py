@@ -1,0 +1,285 @@
+"""What a shard folder and a shard file hold: names, layout, the record and its validation.
+
+A shard folder holds ``shard-NNNNN.h5`` files (``shard-pKofN-NNNNN.h5`` for ``--part K/N``),
+``index.json`` (id -> shard, plus what ``split()`` and the trainer need without opening a
+shard, see ``io.shard_index``) and ``report.jsonl`` (written by ``contactprep.label``).
+
+Shard layout (schema ``contactprep-shards`` version 1)::
+
+    /                          file attributes
+        schema               "contactprep-shards"
+        schema_version       1
+        contactprep_version  e.g. "0.1.0"
+        foot_joints          ["LMrot", "RMrot", "LF", "RF"]   (column order of the 4 channels)
+        foot_mmm_indices     [14, 19, 15, 20]                  (those joints in mmm_joints)
+        config               JSON string: the labelling configuration (preset, every
+                             threshold, heel source, timeline rule)
+        n_records            number of id groups in the file
+    /<id>/                     one group per KIT-ML id, e.g. "/00017"
+        mmm_joints    (T, 21, 3) float32  KIT-ML joints as read: MMM millimetres, y up, 100 Hz
+        contacts      (T, 4) uint8        0/1 per foot channel, on the KIT-ML frame timeline
+        foot_heights  (T, 4) float32      metres above the detected floor, same timeline
+        texts         (n,) UTF-8 strings  the descriptions
+        attributes    amass_path, amass_fps, amass_frames, n_frames (= T), floor_height,
+                      discard, split ('train'|'val'|'test'|'-'), gtest, status
+                      ('matched'|'matched_resampled'), plus any extra str/int/float/bool
+
+The foot attributes (``foot_joints``, ``foot_mmm_indices`` and, below, ``foot_smpl_indices``)
+are the :class:`FootTables` the writer is given: ``contactprep label`` passes
+``contactprep.skeletons``' tables, their one home (io imports nothing of ours); a file written
+without them lacks those attributes.
+
+The three arrays are chunked along time and compressed with HDF5's standard shuffle + deflate
+filters (``io.shard_codec`` produces the chunks), so any HDF5 reader (h5py, h5dump, MATLAB)
+reads them. Files are deterministic: no timestamps, records in id order, so the same inputs
+give identical bytes. Every file is written under ``NAME.partial`` and renamed when complete;
+``index.json`` is replaced atomically and records each shard's size and SHA-256, so a
+truncated or altered shard is reported (InputError naming the file) instead of being read.
+
+Schema version 2 is version 1 plus HumanML3D records (written by ``label`` from a
+``match --dataset humanml3d`` table; a file holding only KIT-ML records stays version 1, byte
+for byte). Such a record's group is named after HumanML3D's motion (``/000000``, its mirror
+``/M000000``) and holds, instead of ``mmm_joints``::
+
+        joints        (T, 22, 3) float32  SMPL body joints as HumanML3D's joints/<name>.npy
+                                          holds them: metres, y up, x negated, 20 fps
+        attributes    dataset ("humanml3d"), mirrored, source_path, start_frame, end_frame,
+                      trim_frames, step, fps (20), body_model, plus the version-1 ones
+
+``contacts`` and ``foot_heights`` are on that 20 fps timeline (FOOT_JOINTS order; in a
+mirror, left and right exchanged); ``texts`` is empty. The file attributes add
+``datasets`` (["humanml3d"]) and ``foot_smpl_indices`` [7, 8, 10, 11].
+"""
+from __future__ import annotations
+
+import json
+import re
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import NamedTuple
+
+import h5py
+import numpy as np
+
+from contactprep.io import InputError
+
+SCHEMA = "contactprep-shards"
+SCHEMA_VERSION = 1             # KIT-ML records only (and the index.json format)
+HUMANML3D_SCHEMA_VERSION = 2   # files holding HumanML3D records
+SCHEMA_VERSIONS = (SCHEMA_VERSION, HUMANML3D_SCHEMA_VERSION)
+INDEX_SCHEMA = "contactprep-shards-index"
+INDEX_NAME = "index.json"
+INDEX_LOCK_NAME = "index.lock"
+PARTIAL_SUFFIX = ".partial"
+# shard-00012.h5 or shard-p2of8-00012.h5 (K of N is part of the name so job arrays never collide)
+SHARD_RE = re.compile(r"^shard-(?:p(?P<k>[1-9]\d*)of(?P<n>[1-9]\d*)-)?(?P<num>\d{5,})\.h5$")
+
+# Array shapes of the layout above (the file format's, checked on write and on scan).
+N_MMM = 21
+N_FEET = 4
+N_SMPL_BODY = 22
+HUMANML3D = "humanml3d"
+HUMANML3D_ATTRS = ("dataset", "mirrored", "source_path", "start_frame", "end_frame",
+                   "trim_frames", "step", "fps", "body_model")
+
+REQUIRED_ATTRS = ("amass_path", "amass_fps", "amass_frames", "n_frames", "floor_height",
+                  "discard", "split", "gtest", "status")
+# Per-id facts copied into index.json so split()/info() need no shard opened.
+INDEX_FIELDS = ("split", "gtest", "n_frames", "discard", "status")
+SPLIT_NAMES = ("train", "val", "test", "gtest")
+
+
+def package_version() -> str:
+    """The installed contactprep's version, stored in every file ("unknown" from a source tree)."""
+    try:
+        from importlib.metadata import version
+        return version("contactprep")
+    except Exception:  # not installed (running from a source tree)
+        return "unknown"
+
+
+# ------------------------------------------------------------------------------- names
+
+class ShardName(NamedTuple):
+    """A parsed shard file name: ``shard-NNNNN.h5`` or ``shard-pKofN-NNNNN.h5`` (+ .partial)."""
+
+    part: tuple[int, int] | None  # (K, N) of a --part K/N file, None for a whole-run one
+    number: int
+    partial: bool                 # NAME.partial: a file its writer has not finished
+
+
+def parse_shard_name(name: str) -> ShardName | None:
+    """The parts of a shard (or its ``.partial``) file name; None for any other name."""
+    partial = name.endswith(PARTIAL_SUFFIX)
+    m = SHARD_RE.match(name.removesuffix(PARTIAL_SUFFIX))
+    if m is None:
+        return None
+    part = None if m.group("k") is None else (int(m.group("k")), int(m.group("n")))
+    return ShardName(part, int(m.group("num")), partial)
+
+
+def shard_files(shard_dir) -> list[Path]:
+    """Complete shard files of a folder (names matching SHARD_RE), sorted by name."""
+    d = Path(shard_dir)
+    return sorted(p for p in d.iterdir() if SHARD_RE.match(p.name) and p.is_file())
+
+
+# ----------------------------------------------------------------------------- records
+
+@dataclass(frozen=True)
+class FootTables:
+    """The foot channels' file attributes: ``joints`` names the 4 columns of ``contacts`` and
+    ``foot_heights``; ``mmm_indices`` / ``smpl_indices`` are those joints in ``mmm_joints`` /
+    in a HumanML3D record's ``joints``. The caller owns them (``contactprep.skeletons``)."""
+
+    joints: Sequence[str]
+    mmm_indices: Sequence[int]
+    smpl_indices: Sequence[int]
+
+
+@dataclass(eq=False)
+class ShardRecord:
+    """One labelled motion.
+
+    ``mmm_joints`` (T, 21, 3) float32 MMM mm y up at 100 Hz; ``contacts`` (T, 4) uint8 and
+    ``foot_heights`` (T, 4) float32 metres, columns FOOT_JOINTS; ``texts`` list[str];
+    ``attrs`` dict with at least REQUIRED_ATTRS (plain Python str/int/float/bool values).
+    A HumanML3D record (``attrs["dataset"] == "humanml3d"``) has ``mmm_joints`` None and
+    ``joints`` (T, 22, 3) float32 instead (see the module doc).
+    """
+
+    id: str
+    mmm_joints: np.ndarray | None
+    contacts: np.ndarray
+    foot_heights: np.ndarray
+    texts: list[str]
+    attrs: dict = field(default_factory=dict)
+    joints: np.ndarray | None = None
+
+    @property
+    def n_frames(self) -> int:
+        return int((self.mmm_joints if self.mmm_joints is not None else self.joints).shape[0])
+
+    @property
+    def dataset(self) -> str:
+        return self.attrs.get("dataset", "kitml")
+
+
+def required_attrs(attrs: Mapping) -> tuple[str, ...]:
+    """The attributes a record (group) with these attrs must have: HumanML3D ones need more."""
+    return REQUIRED_ATTRS + (HUMANML3D_ATTRS if attrs.get("dataset") == HUMANML3D else ())
+
+
+def check_record(rec) -> ShardRecord:
+    """Validate a record-like object (attributes of ShardRecord) and return a ShardRecord with
+    canonical dtypes. Raises ValueError naming the id and the problem."""
+    rid = getattr(rec, "id", None)
+    if not isinstance(rid, str) or not rid or "/" in rid or rid.startswith("."):
+        raise ValueError(f"record id {rid!r} must be a non-empty string without '/'")
+    humanml3d = dict(rec.attrs).get("dataset") == HUMANML3D
+    name, width = ("joints", N_SMPL_BODY) if humanml3d else ("mmm_joints", N_MMM)
+    joints = getattr(rec, name, None)
+    if joints is None:
+        raise ValueError(f"{rid}: a {'HumanML3D' if humanml3d else 'KIT-ML'} record needs {name}")
+    joints = np.ascontiguousarray(joints, dtype=np.float32)
+    contacts = np.asarray(rec.contacts)
+    heights = np.ascontiguousarray(rec.foot_heights, dtype=np.float32)
+    if joints.ndim != 3 or joints.shape[1:] != (width, 3) or joints.shape[0] < 1:
+        raise ValueError(f"{rid}: {name} must be (T, {width}, 3) with T >= 1, got {joints.shape}")
+    t = joints.shape[0]
+    if contacts.shape != (t, N_FEET) or heights.shape != (t, N_FEET):
+        raise ValueError(f"{rid}: contacts {contacts.shape} and foot_heights {heights.shape} "
+                         f"must both be ({t}, 4) like {name}")
+    if contacts.dtype != bool and contacts.size and not ((contacts == 0) | (contacts == 1)).all():
+        raise ValueError(f"{rid}: contacts must be 0/1")
+    contacts = np.ascontiguousarray(contacts, dtype=np.uint8)
+    texts = list(rec.texts)
+    if not all(isinstance(s, str) for s in texts):
+        raise ValueError(f"{rid}: texts must be strings")
+    attrs = dict(rec.attrs)
+    missing = [k for k in required_attrs(attrs) if k not in attrs]
+    if missing:
+        raise ValueError(f"{rid}: attrs lack {missing}")
+    for k, v in attrs.items():
+        attrs[k] = plain_value(v, f"{rid}: attr {k!r}")
+    if attrs["n_frames"] != t:
+        raise ValueError(f"{rid}: attrs n_frames={attrs['n_frames']} but the arrays have {t} frames")
+    if humanml3d:
+        return ShardRecord(rid, None, contacts, heights, texts, attrs, joints=joints)
+    return ShardRecord(rid, joints, contacts, heights, texts, attrs)
+
+
+def plain_value(v, what):
+    """A JSON/HDF5-friendly scalar: bool, int, float or str (numpy scalars converted)."""
+    if isinstance(v, (bool, np.bool_)):
+        return bool(v)
+    if isinstance(v, (int, np.integer)):
+        return int(v)
+    if isinstance(v, (float, np.floating)):
+        return float(v)
+    if isinstance(v, bytes):
+        return v.decode("utf-8")
+    if isinstance(v, str):
+        return v
+    raise ValueError(f"{what} is {type(v).__name__}; only str, int, float and bool are stored")
+
+
+def config_json(config: Mapping) -> str:
+    """The labelling configuration as stored (file attribute; parsed back into index.json)."""
+    try:
+        return json.dumps(dict(config), sort_keys=True, ensure_ascii=False, allow_nan=False)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"config must be a JSON-serialisable dict ({err})") from err
+
+
+# ----------------------------------------------------------------------- opening a file
+
+def open_shard_file(path: Path) -> h5py.File:
+    """Open a shard read-only and check its schema header; InputError naming the file."""
+    try:
+        f = h5py.File(path, "r")
+    except FileNotFoundError as err:
+        raise InputError(path, "shard file is missing (listed in index.json)") from err
+    except OSError as err:
+        raise InputError(path, f"cannot open HDF5 shard: truncated or corrupt ({err}); rerun "
+                               f"`contactprep label` on its folder to rebuild it") from err
+    try:
+        schema = f.attrs.get("schema")
+        version = f.attrs.get("schema_version")
+        if isinstance(schema, bytes):
+            schema = schema.decode()
+        if schema != SCHEMA:
+            raise InputError(path, f"not a {SCHEMA} file (schema attribute {schema!r})")
+        if version is None or int(version) not in SCHEMA_VERSIONS:
+            raise InputError(path, f"shard schema version {version!r}; this contactprep reads "
+                                   f"versions {', '.join(map(str, SCHEMA_VERSIONS))}")
+    except InputError:
+        f.close()
+        raise
+    except Exception as err:  # attribute heap unreadable
+        f.close()
+        raise InputError(path, f"corrupt shard header ({err})") from err
+    return f
+
+
+def read_attrs(h5attrs) -> dict:
+    """HDF5 attributes as plain Python values (the inverse of what the writer stores)."""
+    out = {}
+    for k, v in h5attrs.items():
+        if isinstance(v, np.ndarray) and v.shape == ():
+            v = v[()]
+        if isinstance(v, np.generic):
+            v = v.item()
+        if isinstance(v, bytes):
+            v = v.decode("utf-8")
+        out[k] = v
+    return out
+
+
+__all__ = ["SCHEMA", "SCHEMA_VERSION", "HUMANML3D_SCHEMA_VERSION", "SCHEMA_VERSIONS",
+           "INDEX_SCHEMA", "INDEX_NAME", "INDEX_LOCK_NAME", "PARTIAL_SUFFIX", "SHARD_RE",
+           "N_MMM", "N_FEET", "N_SMPL_BODY", "HUMANML3D", "HUMANML3D_ATTRS", "REQUIRED_ATTRS",
+           "INDEX_FIELDS", "SPLIT_NAMES", "ShardName", "parse_shard_name", "shard_files",
+           "FootTables", "ShardRecord", "required_attrs", "check_record", "plain_value",
+           "config_json", "package_version", "open_shard_file", "read_attrs"]
