@@ -184,36 +184,12 @@ def _reconcile(out: Path, config: dict, log) -> tuple[dict, list]:
 
     A shard whose size and SHA-256 match its index entry is trusted; any other (killed between
     rename and index update, or damaged) is fully read; damaged ones are deleted so their ids
-    are relabelled. Returns ({shard name: entry}, [removed names]); refuses (LabelError) shards
-    labelled with another configuration.
+    are relabelled (``shards.reconcile``). Returns ({shard name: entry}, [removed names]);
+    refuses (LabelError) shards labelled with another configuration.
     """
-    try:
-        index = shards.read_index(out, missing_ok=True)
-    except InputError as err:
-        log(f"warning: {err}; rebuilding it from the shards")
-        index = shards.empty_index()
-    good, removed, foreign = {}, [], []
-    for path in shards.shard_files(out):
-        entry = index["shards"].get(path.name)
-        try:
-            size, digest = shards.file_digest(path)
-            if entry and entry.get("size") == size and entry.get("sha256") == digest:
-                info = dict(entry, records={i: index["records"][i] for i, s in
-                                            index["index"].items() if s == path.name},
-                            config=index.get("config"))
-            elif entry:  # indexed with another size/digest: altered or damaged since written
-                raise InputError(path, "size or SHA-256 differs from index.json: altered or damaged")
-            else:  # complete but never indexed (killed between its rename and the index update)
-                info = shards.scan_shard(path)
-        except InputError as err:
-            log(f"warning: {err}: removing it, its motions will be relabelled")
-            path.unlink(missing_ok=True)
-            removed.append(path.name)
-            continue
-        if info.get("config") != config:
-            foreign.append((path.name, info.get("config") or {}))
-            continue
-        good[path.name] = info
+    found, removed = shards.reconcile(out, log)
+    good = {name: e for name, e in found.items() if e.get("config") == config}
+    foreign = [(name, e.get("config") or {}) for name, e in found.items() if name not in good]
     if foreign:
         name, cfg = foreign[0]
         diff = "; ".join(shards.config_differences(cfg, config))

@@ -302,3 +302,59 @@ def test_file_lock(tmp_path):
     path.write_text(json.dumps({"pid": 999999, "host": "h", "started": "s", "command": "c"}))
     with S.FileLock(path):
         assert S.read_lock_holder(path)["pid"] == os.getpid()
+
+
+def test_shard_names():
+    assert S.parse_shard_name("shard-00012.h5") == (None, 12, False)
+    assert S.parse_shard_name("shard-p2of8-00003.h5.partial") == ((2, 8), 3, True)
+    for other in ("shard-12.h5", "shard-p0of2-00000.h5", "index.json", ".shard-00000.h5.x.tmp"):
+        assert S.parse_shard_name(other) is None
+
+
+def test_index_object_round_trip(tmp_path, records):
+    a = S.write_shard_file(tmp_path / "shard-00000.h5", records[:3], CONFIG)
+    b = S.write_shard_file(tmp_path / "shard-00001.h5", records[2:5], CONFIG)  # 00002 twice
+    index = S.ShardIndex.from_entries(CONFIG, {"shard-00001.h5": b, "shard-00000.h5": a})
+    assert index.shard_of["00002"] == "shard-00000.h5"  # the first name keeps a shared id
+    index.save(tmp_path)
+    loaded = S.ShardIndex.load(tmp_path)
+    assert loaded == index and loaded.to_json() == json.loads((tmp_path / "index.json").read_text())
+    assert loaded.entry("shard-00001.h5")["records"].keys() == {"00003", "00004"}
+    assert S.ShardIndex.scan(tmp_path).to_json() == loaded.to_json()
+    loaded.check_files(tmp_path)
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporaries left
+
+
+def test_reconcile_trusts_scans_and_removes(tmp_path, records):
+    S.write_shard(tmp_path / "shard-00000.h5", records[:2], CONFIG)
+    S.write_shard(tmp_path / "shard-00001.h5", records[2:4], CONFIG)
+    # never indexed (a writer killed between the rename and the index update)
+    S.write_shard(tmp_path / "shard-00002.h5", records[4:5], CONFIG, update_index=False)
+    damaged = tmp_path / "shard-00001.h5"
+    raw = bytearray(damaged.read_bytes())
+    raw[-100] ^= 0xFF
+    damaged.write_bytes(bytes(raw))
+    lines = []
+    found, removed = S.reconcile(tmp_path, lines.append)
+    assert sorted(found) == ["shard-00000.h5", "shard-00002.h5"] and removed == ["shard-00001.h5"]
+    assert not damaged.exists() and len(lines) == 1 and "SHA-256 differs" in lines[0]
+    assert all(e["config"] == CONFIG for e in found.values())
+    assert found["shard-00002.h5"]["records"].keys() == {"00004"}
+    # an unreadable index is rebuilt from the shards (every one read in full)
+    (tmp_path / "index.json").write_text("{broken")
+    found, removed = S.reconcile(tmp_path, lines.append)
+    assert sorted(found) == ["shard-00000.h5", "shard-00002.h5"] and removed == []
+    assert "rebuilding it from the shards" in lines[-1]
+
+
+def test_a_failed_write_leaves_no_file(tmp_path, records, monkeypatch):
+    S.write_shard(tmp_path / "shard-00000.h5", records[:1], CONFIG)
+    before = sorted(p.name for p in tmp_path.iterdir())
+    (tmp_path / "shard-00001.h5.partial").write_bytes(b"left by a killed writer")
+
+    def boom(f, rec):
+        raise RuntimeError("disk full")
+    monkeypatch.setattr(S, "_write_group", boom)
+    with pytest.raises(RuntimeError, match="disk full"):
+        S.write_shard(tmp_path / "shard-00001.h5", records[1:2], CONFIG)
+    assert sorted(p.name for p in tmp_path.iterdir()) == before

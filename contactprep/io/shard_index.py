@@ -13,7 +13,7 @@ and records each shard's size and SHA-256 so a truncated or altered file is noti
 :class:`ShardIndex` is that object in memory, and owns reconciling it with the folder's
 files: building it from shard entries (:meth:`ShardIndex.from_entries`) or from the files
 alone (:meth:`ShardIndex.scan`), checking the files it lists (:meth:`ShardIndex.check_files`)
-and repairing a folder a killed run left (:func:`reconcile`). A *shard entry* is what the
+and repairing a folder a killed run left (:func:`reconcile`, which ``label`` runs first). A *shard entry* is what the
 writer returns for one file: ``{"size", "sha256", "n_records", "n_frames", "records": {id:
 {...}}}``, plus ``"config"`` where it comes from a scan. Updates are read-modify-write under
 ``index.lock`` (:func:`update_index_entries`), so parts writing into one folder never lose
@@ -181,9 +181,47 @@ class ShardIndex:
                                        f"{entry.get('size')}: truncated or modified; rerun "
                                        f"`contactprep label` on this folder to rebuild it")
 
+    def verified_entry(self, path: Path) -> dict:
+        """The shard entry of a shard file, ``config`` included: this index's when the file's
+        size and SHA-256 are the recorded ones, read in full (``scan_shard``) when it is not
+        listed; InputError when it is listed with other bytes (altered or damaged since)."""
+        entry = self.shards.get(path.name)
+        size, digest = file_digest(path)
+        if entry and entry.get("size") == size and entry.get("sha256") == digest:
+            return dict(self.entry(path.name), config=self.config)
+        if entry:
+            raise InputError(path, "size or SHA-256 differs from index.json: altered or damaged")
+        return scan_shard(path)
+
     def datasets(self) -> set[str]:
         """The datasets of its records ("kitml" where a record names none)."""
         return {r.get("dataset", "kitml") for r in self.records.values()}
+
+
+def reconcile(shard_dir, log) -> tuple[dict, list]:
+    """Check every complete-looking shard of a folder against its index.json.
+
+    A shard whose size and SHA-256 match its entry is trusted; one never indexed (its writer
+    was killed between the rename and the index update) is read in full; a damaged one, or
+    one altered since it was indexed, is deleted, so a rerun relabels its ids. An unreadable
+    index.json is rebuilt from the shards. ``log`` gets a warning line per repair. Returns
+    ({name: shard entry with its "config"}, [names removed]); the caller checks the configs
+    and writes the index (``write_index``).
+    """
+    try:
+        index = ShardIndex.load(shard_dir, missing_ok=True)
+    except InputError as err:
+        log(f"warning: {err}; rebuilding it from the shards")
+        index = ShardIndex()
+    found, removed = {}, []
+    for path in shard_files(shard_dir):
+        try:
+            found[path.name] = index.verified_entry(path)
+        except InputError as err:
+            log(f"warning: {err}: removing it, its motions will be relabelled")
+            path.unlink(missing_ok=True)
+            removed.append(path.name)
+    return found, removed
 
 
 def empty_index(config=None) -> dict:
@@ -269,6 +307,6 @@ def _update_index(shard_dir: Path, config: Mapping, shards: Mapping, remove) -> 
     return write_index(shard_dir, config, merged)
 
 
-__all__ = ["ShardIndex", "file_digest", "index_facts", "scan_shard", "empty_index",
+__all__ = ["ShardIndex", "file_digest", "index_facts", "scan_shard", "reconcile", "empty_index",
            "read_index", "write_index", "config_differences", "check_config",
            "update_index_entries"]

@@ -29,7 +29,7 @@ from contactprep.io.shard_codec import (CHUNK_FRAMES, GZIP_LEVEL, HDF5_FILTERS, 
                                         encode_record)
 from contactprep.io.shard_index import (ShardIndex, check_config, config_differences,
                                         empty_index, file_digest, index_facts, read_index,
-                                        scan_shard, update_index_entries, write_index)
+                                        reconcile, scan_shard, update_index_entries, write_index)
 from contactprep.io.shard_reader import ShardSet, open_shards
 from contactprep.io.shard_schema import (HUMANML3D_SCHEMA_VERSION, INDEX_LOCK_NAME, INDEX_NAME,
                                          PARTIAL_SUFFIX, REQUIRED_ATTRS, SCHEMA, SCHEMA_VERSION,
@@ -162,7 +162,7 @@ def write_shard(path, records: Iterable, config: Mapping, *, update_index: bool 
 __all__ = ["ShardRecord", "ShardSet", "ShardIndex", "ShardName", "EncodedRecord", "FootTables",
            "open_shards", "write_shard", "write_shard_file", "encode_record", "check_record",
            "read_index", "write_index", "empty_index", "update_index_entries",
-           "config_differences", "scan_shard", "shard_files", "parse_shard_name", "file_digest",
+           "config_differences", "scan_shard", "reconcile", "shard_files", "parse_shard_name", "file_digest",
            "InputError", "FileLock", "LockHeld", "lock_is_held", "read_lock_holder", "SCHEMA",
            "SCHEMA_VERSION", "REQUIRED_ATTRS", "INDEX_NAME", "INDEX_LOCK_NAME",
            "PARTIAL_SUFFIX", "SHARD_RE", "CHUNK_FRAMES", "GZIP_LEVEL"]
