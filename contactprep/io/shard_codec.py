@@ -5,8 +5,10 @@ Compression is the costly part of writing a shard, so ``label``'s workers do it
 file (``write_direct_chunk``). The chunks are exactly what HDF5's standard shuffle + deflate
 filters decode (each chunk padded to full size, byte-shuffled, zlib-compressed), and the
 datasets are declared with those filters (:data:`HDF5_FILTERS`), so any HDF5 reader reads
-them. Floats are deflated byte plane by byte plane (:func:`deflate_planes`); what that buys
-against the plain filters is measured by ``benchmarks/shard_codec.py`` (BENCHMARKS.md).
+them. Floats are deflated byte plane by byte plane (:func:`deflate_planes`): cheaper to
+write than plain zlib, but on the synthetic benchmark that gain is lost in ``label``'s noise
+and the files are 1.55x gzip-1's (``benchmarks/shard_codec.py``, BENCHMARKS.md, which
+recommends plain zlib level 1 here; that changes the bytes of every shard).
 Deterministic: the bytes depend on the data only.
 """
 from __future__ import annotations
