@@ -88,3 +88,14 @@ def test_scale_quick():
         assert sum(int(x) for x in parts.split(" + ")) == int(whole) > 0
     assert float(out.strip().splitlines()[-1].split("=")[1]) > 0  # label_frames_per_s_2w
     assert "train step: seconds = " in out
+
+
+def test_shard_codec_quick():
+    """Our coder's rewrite equals label's bytes, and worker-side zlib level 1 chunks are what
+    HDF5's gzip 1 + shuffle filters make (the same size)."""
+    out = run_script("shard_codec.py", "--quick", timeout=600)
+    assert "our rewrite equals label's bytes: True" in out
+    rows = dict(re.findall(r"^\| ([\w+@]+) \| ([0-9.]+) \|", out, re.M))
+    assert set(rows) == {"ours", "zlib1+shuffle@workers", "gzip1+shuffle", "lzf+shuffle"}
+    assert rows["zlib1+shuffle@workers"] == rows["gzip1+shuffle"]
+    assert re.search(r"^codec_label_gain_pct=-?[0-9.]+$", out.strip().splitlines()[-1])
