@@ -358,3 +358,18 @@ def test_a_failed_write_leaves_no_file(tmp_path, records, monkeypatch):
     with pytest.raises(RuntimeError, match="disk full"):
         S.write_shard(tmp_path / "shard-00001.h5", records[1:2], CONFIG)
     assert sorted(p.name for p in tmp_path.iterdir()) == before
+
+
+def test_float_planes_are_coded_only_below_6_4_bits():
+    """A byte plane of entropy 6.0 bits is Huffman-coded (0.75 byte per byte), one of 7.0 bits
+    is stored (a byte per byte, plus block headers): the coder's threshold, 6.4 bits, lies
+    between. Either way the stream is standard zlib and decodes to the input."""
+    from contactprep.io import shard_codec
+
+    n = 1 << 14
+    for modulus, coded in ((64, True), (128, False)):
+        plane = (np.arange(n) % modulus).astype(np.uint8)
+        assert shard_codec.plane_bits(plane) == pytest.approx(np.log2(modulus))
+        out = shard_codec.deflate_planes(plane.tobytes(), 1)
+        assert zlib.decompress(out) == plane.tobytes()
+        assert (len(out) < 0.8 * n) if coded else (n < len(out) < n + 64)
