@@ -22,7 +22,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -35,7 +34,7 @@ import torch.distributed as dist
 from contactprep.data import (BucketBatchSampler, Collate, MotionData, MotionDataset,
                               channel_mean_bce, feature_stats, load_motions, to_device)
 from contactprep.features import features_to_joints
-from contactprep.io import InputError
+from contactprep.io import InputError, atomic_output
 from contactprep.model.checkpoint import (CHECKPOINT_FORMAT, Checkpoint, atomic_torch_save,
                                           load_checkpoint, read_training_state, save_checkpoint)
 from contactprep.model.contact_loss import (DEFAULT_CONTACT_LOSS, ContactLoss, contact_loss_preset,
@@ -135,9 +134,8 @@ class MetricsLog:
             # Resuming: drop lines an interrupted run logged after its checkpoint.
             lines = [ln for ln in self.path.read_text().splitlines()
                      if ln.strip() and json.loads(ln).get("step", 0) <= keep_until_step]
-            tmp = self.path.with_name(".metrics.jsonl.tmp")
-            tmp.write_text("".join(ln + "\n" for ln in lines))
-            os.replace(tmp, self.path)
+            with atomic_output(self.path) as tmp:
+                tmp.write_text("".join(ln + "\n" for ln in lines))
         elif keep_until_step is None and self.path.exists():
             self.path.unlink()
         self.tb_problem = "pip install tensorboard"
