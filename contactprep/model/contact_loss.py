@@ -55,16 +55,19 @@ Why the default is built this way:
    1.39; 0.03: 0.27 / 1.14 / 1.85; 0.1: 0.13 / 1.23 / 1.93. Universe seed 7 (3 seeds,
    medians): 0.01: 0.48 / 1.16 / 1.69, and HuMoR's own loss 0.84 / 0.97 / 0.94. CWV falls
    only as fast as the body changes, so the weight sits between those two: 0.005. On a
-   universe not used for tuning (seed 23, 3 seeds) it gave 0.67 / 0.87 / 1.44, and with the
-   trainer's own lr 1e-4 / batch 32 (150 motions, 200 epochs, one seed) 0.69 / 1.07 / 1.39. bce_weight 0.1 gave a contact F1 of 0.85-0.87 on val
-   (Adam scales the steps of the head's own parameters, so a small weight still trains it,
+   universe not used for tuning (seed 23, 3 seeds, scored under TEMOS's protocol) it gave
+   0.67 / 0.88 / 1.25, the generated root covering 0.78x the references' distance (plain:
+   1.04x), and with the trainer's own lr 1e-4 / batch 32 (150 motions, 200 epochs, one seed,
+   scored before that protocol was the default) CWV 0.69 at APE 1.07. bce_weight 0.1 gave a
+   contact F1 of 0.85-0.87 on val (Adam scales the steps of the head's own parameters, so a small weight still trains it,
    and the BCE does not compete with the reconstruction for the shared decoder).
    On synthetic data, keeping the velocity gradient off the trajectory features (so it can
    only move a foot against the body) removed most of the effect: CWV 0.91x at
    velocity_weight 1 (APE 1.21x). The synthetic gaits start at a random phase that no text
    names, so a generated walk cannot plant its feet in the reference's stance frames, and
    CWV (generated speed weighted by the reference's labels) falls mainly with how far and
-   how fast the generated feet move.
+   how fast the generated feet move: the references' own joints score CWV 0.179 m/s with
+   their labels at a random phase on universe 23, plain TEMOS 0.183.
 """
 from __future__ import annotations
 
