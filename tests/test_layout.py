@@ -72,3 +72,16 @@ def test_the_package_stands_alone():
             for p, _ in _modules() for i, line in enumerate(p.read_text(encoding="utf-8").splitlines(), 1)
             if pattern.search(line)]
     assert not hits, "\n".join(hits)
+
+
+def test_every_package_is_installed():
+    """pyproject.toml lists its packages by hand: a new sub-package missing there would work
+    in the editable install the README uses and be absent from a wheel."""
+    try:
+        import tomllib
+    except ImportError:  # Python 3.10: pytest itself depends on tomli there
+        import tomli as tomllib
+    conf = tomllib.loads((PACKAGE.parent / "pyproject.toml").read_text(encoding="utf-8"))
+    listed = set(conf["tool"]["setuptools"]["packages"]) - {"contactprep.data_manifest"}
+    found = {".".join(p.parent.relative_to(PACKAGE.parent).parts) for p in PACKAGE.rglob("__init__.py")}
+    assert listed == found
