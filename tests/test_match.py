@@ -188,6 +188,20 @@ def test_default_ids_are_the_kitml_folder(universe):
     assert _by_id(recs)["00004"]["status"] == "length_mismatch"
 
 
+@pytest.mark.parametrize("extra,tolerance,status", [
+    (0, 0, "matched"), (1, 0, "length_mismatch"), (1, 1, "matched_resampled"),
+    (1, 3, "matched_resampled"), (3, 3, "matched_resampled"), (4, 3, "length_mismatch")])
+def test_length_rule_at_its_edges(tmp_path, extra, tolerance, status):
+    """Equal counts match; any difference, even one frame, is resampled within the tolerance
+    (inclusive) and a mismatch beyond it."""
+    kitml.write_motion(tmp_path / "kitml", "00004", np.zeros((T + extra, 21, 3)), ["near"])
+    _seq(tmp_path / "amass/KIT/4/near_poses.npz", T)
+    (rec,) = match.match_all(tmp_path / "kitml", tmp_path / "amass", ids=["00004"], progress=False,
+                             manifest=write_manifest(tmp_path / "manifest.tsv"),
+                             length_tolerance=tolerance)
+    assert rec["status"] == status
+
+
 def test_header_only_mode_misses_nan_poses(universe):
     kdir, adir, manifest = universe
     (rec,) = match.match_all(kdir, adir, manifest=manifest, ids=["00008"], progress=False,
