@@ -172,3 +172,16 @@ def test_load_model_pickle_and_errors(tmp_path, models):
     (tmp_path / "broken.npz").write_bytes(b"PK\x03\x04 not really")
     with pytest.raises(InputError, match="broken.npz"):
         body.load_model(tmp_path / "broken.npz")
+
+
+def test_smpl_to_mmm_is_a_rotation_then_the_scale():
+    """AMASS world (metres, z up) -> MMM units (y up): a proper rotation (a mirror would swap
+    left and right of the facing direction), -90 degrees about x, times 480 / 0.75; and its
+    inverse."""
+    from contactprep.skeletons import MMM_UNITS_PER_METRE, mmm_mm_to_smpl, smpl_to_mmm_mm
+
+    m = smpl_to_mmm_mm(np.eye(3)) / MMM_UNITS_PER_METRE   # rows: images of x, y, z
+    np.testing.assert_array_equal(m, [[1, 0, 0], [0, 0, -1], [0, 1, 0]])
+    assert np.linalg.det(m) == 1.0 and MMM_UNITS_PER_METRE == 640.0
+    v = np.random.default_rng(0).normal(size=(5, 3))
+    np.testing.assert_allclose(mmm_mm_to_smpl(smpl_to_mmm_mm(v)), v, atol=1e-12)
