@@ -167,11 +167,10 @@ def test_load_model_pickle_and_errors(tmp_path, models):
     wrong = dict(arrays)
     wrong["posedirs"] = wrong["posedirs"][:, :, :207]   # a plain SMPL posedirs
     np.savez(tmp_path / "wrong.npz", **wrong)
-    with pytest.raises(InputError, match="posedirs has shape"):
-        body.load_model(tmp_path / "wrong.npz")
     (tmp_path / "broken.npz").write_bytes(b"PK\x03\x04 not really")
-    with pytest.raises(InputError, match="broken.npz"):
-        body.load_model(tmp_path / "broken.npz")
+    for name, message in (("wrong.npz", "posedirs has shape"), ("broken.npz", "broken.npz")):
+        with pytest.raises(InputError, match=message):
+            body.load_model(tmp_path / name)
 
 
 def test_smpl_to_mmm_is_a_rotation_then_the_scale():
