@@ -125,13 +125,6 @@ def load_eval_set(records: Mapping, split: str = "gtest", max_frames: int | None
 
 # --------------------------------------------------------------------------- sampling a split
 
-def check_checkpoint(ckpt: Mapping, path) -> None:
-    """InputError naming both layouts when the checkpoint's features are not ours (the
-    check load_checkpoint makes)."""
-    from .model.checkpoint import check_feature_layout
-    check_feature_layout(ckpt, path)
-
-
 def sample_joints(model, texts, lengths, *, fact=1.0, mean=False, generator=None, noise=None):
     """One call of the model: -> (joints (B, T, 21, 3) float64 mm y up, contact
     probabilities (B, T, 4) or None). Uses ``model.sample``; ``noise`` (B, D) is passed on
@@ -508,7 +501,7 @@ __all__ = [
     "aggregate_stats", "foot_speeds", "contact_weighted_velocity",
     "contact_weighted_velocity_per_sequence", "cwv_report_units", "protocol_results",
     "score_samples", "load_eval_set", "record_has_labels", "sample_split", "evaluate_model",
-    "evaluate_checkpoint", "evaluate_motions", "split_keyids", "check_checkpoint",
+    "evaluate_checkpoint", "evaluate_motions", "split_keyids",
     "sample_joints", "sample_noise", "markdown_tables", "write_results", "read_results",
     "compare_tables",
 ]
