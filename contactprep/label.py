@@ -8,8 +8,9 @@ Batch behaviour (``label_all``):
 
 - a bad file (corrupt npz, NaN poses, stale match table, ...) is recorded as an error in
   ``report.jsonl`` and the batch goes on; records with another match status are "skipped";
-- workers compute (``multiprocessing`` spawn context), the parent writes shards in id order, so
-  the output does not depend on ``workers``;
+- the records to label are cut into shards of ``shard_size`` motions in id order; a worker
+  (``multiprocessing`` spawn context) labels one shard's motions and writes its file, the parent
+  indexes the files in order, so the output does not depend on ``workers``;
 - rerun-safe: ids already in complete shards are skipped, everything else (including earlier
   errors) is redone; a shard left half-written by a killed run (``*.partial``) is removed, a
   complete-looking but damaged one is detected (size/SHA-256/HDF5 check), removed and rebuilt;
@@ -36,7 +37,7 @@ from contactprep.label_motion import (HUMANML3D_BODY_MODEL, HUMANML3D_TIMELINE_R
                                       Settings, forget_models, label_config,
                                       label_humanml3d_record, label_record, output_ids,
                                       timeline_indices)
-from contactprep.label_pool import results_inline, results_pool
+from contactprep.label_pool import parent_alive, results_inline, results_pool
 from contactprep.match import read_matches, record_dataset
 from contactprep.skeletons import FOOT_JOINTS, FOOT_MMM_INDICES, FOOT_SMPL_INDICES
 
@@ -287,42 +288,23 @@ def _sort_out(mine: list, done: dict, good: dict, summary: LabelSummary) -> tupl
     return lines, todo
 
 
-@dataclass
-class _ShardWriter:
-    """Labelled records, buffered and written ``shard_size`` at a time as numbered shards,
-    each indexed as soon as it is complete; a written id's report line gets its shard."""
+@dataclass(frozen=True)
+class _ShardJob:
+    """One shard's worth of match records, labelled and written by one worker: which
+    motions share a shard depends on the table alone, never on ``workers``."""
 
-    out: Path
+    name: str       # shard file name, e.g. shard-00003.h5
+    out: str
     config: dict
-    prefix: str
-    next_num: int
-    shard_size: int
-    lines: dict
-    summary: LabelSummary
-    buffer: list = field(default_factory=list)
+    matches: list
 
-    def add(self, encoded: list) -> None:
-        self.buffer.extend(encoded)
-        if len(self.buffer) >= self.shard_size:
-            self.flush()
-
-    def flush(self) -> None:
-        if not self.buffer:
-            return
-        name = f"{self.prefix}{self.next_num:05d}.h5"
-        entry = shards.write_shard_file(self.out / name, self.buffer, self.config, feet=SHARD_FEET)
-        shards.update_index_entries(self.out, self.config, {name: entry})
-        for rec in self.buffer:
-            if rec.id in self.lines:  # a mirror shares its motion's report line
-                self.lines[rec.id]["shard"] = name
-        self.summary.shards_written.append(name)
-        self.next_num += 1
-        self.buffer.clear()
+    def died(self) -> tuple:
+        return "error", f"{self.name}: a worker process died while labelling its motions"
 
 
 def _task(match: dict, settings: Settings):
-    """One motion, in a worker: ("ok", [EncodedRecord, ...], AMASS frames) or ("error",
-    message); a bad file or an unexpected failure never stops the batch."""
+    """One motion: ("ok", [EncodedRecord, ...], AMASS frames) or ("error", message); a bad
+    file or an unexpected failure never stops the batch."""
     try:
         if match.get("dataset") == "humanml3d":
             recs, na = label_humanml3d_record(match, settings)
@@ -338,27 +320,73 @@ def _task(match: dict, settings: Settings):
         return "error", f"{match.get('amass_path')}: unexpected {type(err).__name__}: {err}"
 
 
-def _collect(results, writer: _ShardWriter, log, bar) -> None:
-    """The workers' results in id order: records into shards, errors into the report."""
-    lines, summary = writer.lines, writer.summary
-    for m, res in results:
-        rid = m["id"]
+def _write_job(job: _ShardJob, results) -> tuple:
+    """Write the shard of ``job`` from its motions' ``_task`` results (in match order).
+    Returns ("shard", index entry or None when no motion succeeded, outcomes): an outcome is
+    ``_task``'s result with the records replaced by their frame counts, so that only a few
+    numbers travel back to the parent."""
+    encoded, outcomes = [], []
+    for res in results:
         if res[0] == "ok":
-            encs, na = res[1], res[2]
-            summary.labelled.append(rid)
-            summary.amass_frames += na
-            summary.kitml_frames += sum(e.n_frames for e in encs)
-            lines[rid] = {"id": rid, "status": "labelled", "match_status": m["status"],
-                          "shard": None, "amass_path": m.get("amass_path"),
-                          "n_frames": encs[0].n_frames}
-            writer.add(encs)
-        else:
-            summary.errors[rid] = res[1]
-            lines[rid] = {"id": rid, "status": "error", "match_status": m["status"],
-                          "amass_path": m.get("amass_path"), "error": res[1]}
-            log(f"error {rid}: {res[1]}")
-        bar.update(1)
-    writer.flush()
+            encoded += res[1]
+            res = ("ok", [e.n_frames for e in res[1]], res[2])
+        outcomes.append(res)
+    entry = None
+    if encoded and not parent_alive():
+        # An orphan must not put a file beside a rerun's (the watchdog thread of label_pool
+        # ends it within 0.1 s anyway).
+        os._exit(1)
+    if encoded:
+        entry = shards.write_shard_file(Path(job.out) / job.name, encoded, job.config,
+                                        feet=SHARD_FEET)
+    return "shard", entry, outcomes
+
+
+def _label_shard(job: _ShardJob, settings: Settings) -> tuple:
+    """A worker's task: label a shard's motions and write the shard file itself (the
+    records never cross to the parent, which only indexes the file)."""
+    return _write_job(job, (_task(m, settings) for m in job.matches))
+
+
+def _jobs(todo: list, out: Path, config: dict, prefix: str, next_num: int, shard_size: int,
+          dataset: str) -> list:
+    """The records to label cut into shards of ``shard_size`` motions (HumanML3D: of
+    ``shard_size`` records, a motion and its mirror being two), numbered from ``next_num``."""
+    per = max(1, shard_size // (2 if dataset == "humanml3d" else 1))
+    return [_ShardJob(f"{prefix}{next_num + k:05d}.h5", str(out), config, todo[i:i + per])
+            for k, i in enumerate(range(0, len(todo), per))]
+
+
+def _collect(results, settings: Settings, workers: int, lines: dict, summary: LabelSummary,
+             log, bar) -> None:
+    """The shards in job order: index each written file, report each motion. A shard whose
+    worker died is labelled again motion by motion, so that only the motion that kills a
+    worker on its own is lost (as an error)."""
+    for job, res in results:
+        if res[0] == "error":
+            again = (results_inline(job.matches, settings, _task) if workers == 1 else
+                     results_pool(job.matches, settings, workers, _task))
+            res = _write_job(job, (r for _, r in again))
+        entry, outcomes = res[1], res[2]
+        if entry is not None:
+            shards.update_index_entries(Path(job.out), job.config, {job.name: entry})
+            summary.shards_written.append(job.name)
+        for m, o in zip(job.matches, outcomes):
+            rid = m["id"]
+            if o[0] == "ok":
+                frames, na = o[1], o[2]
+                summary.labelled.append(rid)
+                summary.amass_frames += na
+                summary.kitml_frames += sum(frames)
+                lines[rid] = {"id": rid, "status": "labelled", "match_status": m["status"],
+                              "shard": job.name, "amass_path": m.get("amass_path"),
+                              "n_frames": frames[0]}
+            else:
+                summary.errors[rid] = o[1]
+                lines[rid] = {"id": rid, "status": "error", "match_status": m["status"],
+                              "amass_path": m.get("amass_path"), "error": o[1]}
+                log(f"error {rid}: {o[1]}")
+        bar.update(len(job.matches))
 
 
 def label_all(matches, kitml_dir, amass_dir, body_models_dir, out_dir, *, workers: int = 1,
@@ -410,16 +438,17 @@ def label_all(matches, kitml_dir, amass_dir, body_models_dir, out_dir, *, worker
         info(f"label: {len(mine)} id(s){'' if part[1] == 1 else f' in part {part[0]}/{part[1]}'}: "
              f"{len(todo)} to label, {len(summary.already)} already in shards, "
              f"{len(summary.skipped)} skipped (match status)")
-        writer = _ShardWriter(out, config, prefix, next_num, shard_size, lines, summary)
+        jobs = _jobs(todo, out, config, prefix, next_num, shard_size, dataset)
         bar = tqdm(total=len(todo), desc="label", unit="motion",
                    disable=not progress or quiet or not sys.stderr.isatty())
-        if workers == 1 or len(todo) <= 1:
+        if workers == 1 or len(jobs) <= 1:
             forget_models()  # a notebook may have fixed a model file since the last run
-            results = results_inline(todo, settings, _task)
+            results = results_inline(jobs, settings, _label_shard)
         else:
-            results = results_pool(todo, settings, workers, _task)
+            results = results_pool(jobs, settings, workers, _label_shard,
+                                   died=_ShardJob.died)
         try:
-            _collect(results, writer, log, bar)
+            _collect(results, settings, workers, lines, summary, log, bar)
         finally:
             bar.close()
             if hasattr(results, "close"):

@@ -1,9 +1,11 @@
 """label's worker processes: ``task(match, settings)`` over the match records, in order.
 
 ``results_inline`` runs the task in this process (one worker), ``results_pool`` in a pool
-of spawned processes that survives a worker's death. Both yield ``(match, result)`` in task
-order, so the parent writes the same shards whatever the number of workers. The settings
-travel once to each worker; a task is a module-level function (workers import it by name).
+of spawned processes that survives a worker's death. Both yield ``(task, result)`` in task
+order, so the parent indexes the same shards whatever the number of workers. ``label``'s
+tasks are whole shards (a worker writes the file) or, after a worker died, single motions.
+The settings travel once to each worker; a task is a module-level function (workers import
+it by name).
 """
 from __future__ import annotations
 
@@ -14,20 +16,21 @@ from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 
 _SETTINGS = None  # this worker's settings, from _init_worker
+_PARENT = None    # the pid of this worker's parent, from _init_worker
 
 
 def _exit_with_parent(parent: int) -> None:
     # A SIGKILLed parent cannot stop its workers, and a spawned worker never sees EOF on its
     # task queue (it holds a copy of the writing end): leave as soon as the parent is gone.
     while True:
-        time.sleep(0.5)
+        time.sleep(0.1)
         if os.getppid() != parent:
             os._exit(1)
 
 
 def _init_worker(settings, parent: int | None = None, threads: int = 1) -> None:
-    global _SETTINGS
-    _SETTINGS = settings
+    global _SETTINGS, _PARENT
+    _SETTINGS, _PARENT = settings, parent
     if parent is not None:  # the parent's pid, passed by it: it may be dead already
         if os.getppid() != parent:
             os._exit(1)
@@ -35,6 +38,11 @@ def _init_worker(settings, parent: int | None = None, threads: int = 1) -> None:
         threading.Thread(target=_exit_with_parent, args=(parent,), daemon=True).start()
     if "torch" in sys.modules:  # thread pools of several workers would fight for the cores
         sys.modules["torch"].set_num_threads(threads)
+
+
+def parent_alive() -> bool:
+    """False in a worker whose parent is gone (True outside a pool)."""
+    return _PARENT is None or os.getppid() == _PARENT
 
 
 def _run(task, match: dict):
@@ -47,19 +55,25 @@ def results_inline(tasks, settings, task):
         yield m, task(m, settings)
 
 
-# Tasks in flight per worker. Writing a 64-motion shard takes the parent ~0.1 s, while a
-# worker labels a typical motion in ~10 ms: with only 3 queued each, workers sat idle during
-# every shard write. A result is ~200 kB per 1000 frames, so 8 per worker stays small.
+# Tasks in flight per worker: enough that a worker never waits for the parent. A shard task's
+# result is a few numbers; a single motion's (the retries after a crash) ~200 kB per 1000
+# frames, so 8 per worker stays small either way.
 WINDOW_PER_WORKER = 8
 
 
-def results_pool(tasks, settings, workers: int, task):
+def _died(m) -> tuple:
+    return "error", (f"{m.get('amass_path')}: the worker process died while labelling it "
+                     f"(killed or out of memory)")
+
+
+def results_pool(tasks, settings, workers: int, task, *, died=_died):
     """Yield (match, task(match, settings)) in task order from a pool of spawned workers.
 
     At most ``WINDOW_PER_WORKER * workers`` tasks are in flight (bounded memory; enough that
     the workers keep busy while the parent writes a shard). If a worker dies (killed,
     out of memory) the pool is rebuilt and the tasks that were in flight are rerun one at a
-    time, so only the one that kills a worker on its own is reported as an error.
+    time, so only the one that kills a worker on its own is reported as an error, as
+    ``died(task)``.
     """
     import multiprocessing as mp
 
@@ -82,8 +96,7 @@ def results_pool(tasks, settings, workers: int, task):
                 except BrokenProcessPool:
                     pool.shutdown(cancel_futures=True)
                     pool = new_pool()
-                    yield m, ("error", f"{m.get('amass_path')}: the worker process died while "
-                                       f"labelling it (killed or out of memory)")
+                    yield m, died(m)
                 continue
             inflight = []
             try:
@@ -103,4 +116,4 @@ def results_pool(tasks, settings, workers: int, task):
         pool.shutdown(cancel_futures=True)
 
 
-__all__ = ["results_inline", "results_pool", "WINDOW_PER_WORKER"]
+__all__ = ["results_inline", "results_pool", "parent_alive", "WINDOW_PER_WORKER"]

@@ -280,6 +280,15 @@ def test_report_lists_every_id(universe, reference):
     ss = open_shards(out)
     for i in ss.ids:
         assert rep[i]["shard"] == ss.info(i)["shard"]
+    # Shards cut the matched ids (skipped ones left out) into runs of --shard-size (2) in id
+    # order; a failed motion leaves a gap in its shard, so shard 2 holds ids[5] alone, and
+    # ids[7], ids[8] (both failed) make no shard-00003.h5.
+    matched = [i for n, i in enumerate(ids) if n != 6]
+    assert matched[4:8] == [ids[4], ids[5], ids[7], ids[8]]
+    assert {i: rep[i]["shard"] for i in ss.ids} == {
+        i: f"shard-{matched.index(i) // 2:05d}.h5" for i in ss.ids}
+    assert sorted(p.name for p in out.glob("shard-*.h5")) == [
+        f"shard-{k:05d}.h5" for k in sorted({matched.index(i) // 2 for i in ss.ids})]
 
 
 def test_workers_and_reruns_give_identical_output(universe, reference, tmp_path):
