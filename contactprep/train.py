@@ -19,6 +19,7 @@ batch of ``batch_size * N`` samples across ranks (``batch_size`` is per process)
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
@@ -39,7 +40,8 @@ from contactprep.model.checkpoint import (CHECKPOINT_FORMAT, Checkpoint, atomic_
                                           load_checkpoint, read_training_state, save_checkpoint)
 from contactprep.model.contact_loss import (DEFAULT_CONTACT_LOSS, ContactLoss, contact_loss_preset,
                                             reference_foot_speed)
-from contactprep.model.temos import CONTACT_TERMS, LOSS_TERMS, TemosConfig, build_model, temos_losses
+from contactprep.model.temos import (CONTACT_TERMS, LOSS_TERMS, TemosConfig, build_model, temos_losses,
+                                     weighted_total)
 from contactprep.model.text import DEFAULT_TEXT_ENCODER, FrozenTextEncoder
 from contactprep.runtime import (autocast, gather_rng_states, resolve_device, rng_state,
                                  seed_everything, set_rng_state, setup_distributed)
@@ -177,19 +179,83 @@ def _reporter(out_dir: Path, enabled: bool, quiet: bool) -> Callable[[str], None
 # --------------------------------------------------------------------------------------
 # One step, one validation
 # --------------------------------------------------------------------------------------
-def train_step(model, batch, optimizer, *, contact_loss, device, bf16=None) -> dict:
+# CPU training cuts a batch into micro-batches of at most this many decoder tokens (batch x
+# frames x 2 branches), e.g. 32 x 200 frames into 4 of 8: the same gradient for a quarter of
+# the activations kept for backward, and faster on these CPUs (their working set fits the
+# caches better; BENCHMARKS.md). At or below it a batch goes whole.
+MICRO_BATCH_TOKENS = 4096
+# How each loss term is averaged over the batch, i.e. what a micro-batch's share of it is.
+_TERM_SHARE = {"recon_text": "frames", "recon_motion": "frames", "bce_text": "frames",
+               "bce_motion": "frames", "vel_text": "speed_frames", "vel_motion": "speed_frames",
+               "kl_text": "samples", "kl_motion": "samples", "kl_text_motion": "samples",
+               "kl_motion_text": "samples", "latent": "samples"}
+
+
+def micro_batches(batch: dict, max_tokens: int | None) -> list:
+    """Cut ``batch`` (data.collate's dict) into k near-equal micro-batches of at most
+    ``max_tokens`` decoder tokens each (k = 1: the batch itself), each trimmed to its own
+    longest motion. Returns [(micro-batch, shares)]: a micro-batch's share of each kind of
+    denominator the loss terms are averaged over (real frames; frames with a central
+    difference, for the speed terms; samples), so that the shares of every kind sum to 1."""
+    mask = batch["mask"]
+    B, T = mask.shape
+    k = 1 if max_tokens is None else min(B, max(1, math.ceil(2 * B * T / max_tokens)))
+    if k == 1:
+        return [(batch, None)]
+    counts = {"frames": mask.sum(), "speed_frames": mask[:, 2:].sum(), "samples": B}
+    out, a = [], 0
+    for i in range(k):
+        b = a + B // k + (i < B % k)
+        t = int(batch["lengths"][a:b].max())
+        part = {}
+        for key, v in batch.items():
+            if torch.is_tensor(v) and v.ndim and v.shape[0] == B:
+                v = v[a:b]
+                if key in ("feats", "contacts", "mask"):
+                    v = v[:, :t]
+            elif isinstance(v, list) and len(v) == B:
+                v = v[a:b]
+            part[key] = v
+        m = part["mask"]
+        shares = {"frames": m.sum() / counts["frames"].clamp_min(1),
+                  "speed_frames": m[:, 2:].sum() / counts["speed_frames"].clamp_min(1),
+                  "samples": (b - a) / B}
+        out.append((part, shares))
+        a = b
+    return out
+
+
+def train_step(model, batch, optimizer, *, contact_loss, device, bf16=None,
+               micro_tokens="auto") -> dict:
     """Forward, every loss term, backward, AdamW step. ``batch`` already on ``device``;
-    ``bf16``: see ``runtime.autocast``. Returns the loss terms as a dict of 0-d tensors
-    (detached)."""
+    ``bf16``: see ``runtime.autocast``; ``micro_tokens``: the micro-batch budget (``"auto"``:
+    ``MICRO_BATCH_TOKENS`` on the CPU in the fast mode, else None, one pass). Micro-batches
+    accumulate the gradient of the whole batch's loss: each term is scaled by the
+    micro-batch's share of its denominator (``micro_batches``). Returns the loss terms of the
+    whole batch as a dict of 0-d tensors (detached)."""
     core = model.module if hasattr(model, "module") else model
-    with autocast(device, bf16):
-        out = model(batch)
-        losses = temos_losses(out, batch, contact_loss=contact_loss,
-                              feature_mean=core.feature_mean, feature_std=core.feature_std)
+    if micro_tokens == "auto":
+        micro_tokens = (MICRO_BATCH_TOKENS if torch.device(device).type == "cpu"
+                        and not core.cfg.reference else None)
+    parts = micro_batches(batch, micro_tokens)
     optimizer.zero_grad(set_to_none=True)
-    losses["total"].backward()
+    logged = {}
+    for i, (part, shares) in enumerate(parts):
+        # DDP: gradients are averaged across processes once, with the last micro-batch.
+        sync = i == len(parts) - 1 or not hasattr(model, "no_sync")
+        with (contextlib.nullcontext() if sync else model.no_sync()):
+            with autocast(device, bf16):
+                out = model(part)
+                losses = temos_losses(out, part, contact_loss=contact_loss,
+                                      feature_mean=core.feature_mean, feature_std=core.feature_std)
+            if shares is not None:
+                losses = {k: v * shares[_TERM_SHARE[k]] for k, v in losses.items() if k != "total"}
+                losses["total"] = weighted_total(losses, contact_loss)
+            losses["total"].backward()
+        for k, v in losses.items():
+            logged[k] = logged[k] + v.detach() if k in logged else v.detach()
     optimizer.step()
-    return {k: v.detach() for k, v in losses.items()}
+    return logged
 
 
 def ape_root_m(core, out, batch) -> torch.Tensor:

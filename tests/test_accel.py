@@ -62,3 +62,37 @@ def test_a_step_creates_no_tensor_on_the_default_device():
     with torch.device("meta"), torch.no_grad():
         feats, logits = model.sample(["a", "b"], [9, 5])
     assert feats.device == CPU and logits.device == CPU and feats.shape == (2, 9, 64)
+
+
+def _step_grads(micro_tokens):
+    torch.manual_seed(0)
+    model = M.build_model(M.TemosConfig(**SMALL, dropout=0.0))
+    opt = torch.optim.SGD(model.parameters(), lr=0.0)  # the step leaves the weights, keeps .grad
+    losses = T.train_step(model, make_batch(), opt, contact_loss=LOSS, device=CPU,
+                          micro_tokens=micro_tokens)
+    return losses, {n: p.grad for n, p in model.named_parameters()}
+
+
+def test_micro_batches_give_the_whole_batch_loss_and_gradient(monkeypatch):
+    """A batch of 5 motions of 17, 3, 10, 12 and 5 frames (170 decoder tokens) in one pass, in
+    3 micro-batches (budget 60 tokens: 17+3, 10+12, 5 frames, each trimmed to its longest)
+    and one motion at a time: the same loss terms and gradients up to float32 summation
+    order. The latent draw is made deterministic (mu + 0.3 logvar) so that the passes see
+    the same latents; dropout is 0."""
+    monkeypatch.setattr(M.Temos, "_draw", staticmethod(
+        lambda mu, logvar, generator=None, fact=1.0, eps=None: mu + 0.3 * logvar))
+    parts = T.micro_batches(make_batch(), 60)
+    assert [p["mask"].shape for p, _ in parts] == [(2, 17), (2, 12), (1, 5)]
+    assert sum(s["frames"] for _, s in parts) == pytest.approx(1.0)
+    assert [s["samples"] for _, s in parts] == [0.4, 0.4, 0.2]
+    whole, g_whole = _step_grads(None)
+    assert set(whole) == set(M.LOSS_TERMS) | set(M.CONTACT_TERMS)
+    for budget in (60, 1):
+        split, g_split = _step_grads(budget)
+        for k in whole:
+            torch.testing.assert_close(split[k], whole[k], rtol=2e-6, atol=1e-9, msg=k)
+        for n in g_whole:
+            if g_whole[n] is None:
+                assert g_split[n] is None, n
+            else:
+                torch.testing.assert_close(g_split[n], g_whole[n], rtol=1e-5, atol=1e-8, msg=n)

@@ -608,9 +608,6 @@ def temos_losses(out, batch, *, contact_loss: ContactLoss | None, feature_mean, 
     L["kl_text_motion"] = kl_normal(o["mu_text"], o["logvar_text"], o["mu_motion"], o["logvar_motion"]).mean()
     L["kl_motion_text"] = kl_normal(o["mu_motion"], o["logvar_motion"], o["mu_text"], o["logvar_text"]).mean()
     L["latent"] = F.smooth_l1_loss(o["z_text"], o["z_motion"])
-    total = (L["recon_text"] + L["recon_motion"]
-             + KL_WEIGHT * (L["kl_text"] + L["kl_motion"] + L["kl_text_motion"] + L["kl_motion_text"])
-             + LATENT_WEIGHT * L["latent"])
     if o["contacts_text"] is not None:
         labels = batch["contacts"].float()
         if contact_loss is None:
@@ -619,10 +616,21 @@ def temos_losses(out, batch, *, contact_loss: ContactLoss | None, feature_mean, 
             bce, vel = contact_terms(o[f"feats_{branch}"], o[f"contacts_{branch}"], labels, mask,
                                      feature_mean, feature_std, contact_loss)
             L[f"bce_{branch}"], L[f"vel_{branch}"] = bce, vel
+    L["total"] = weighted_total(L, contact_loss)
+    return L
+
+
+def weighted_total(L: dict, contact_loss: ContactLoss | None):
+    """The loss the optimiser sees, from the terms of :func:`temos_losses` (``total``
+    ignored): linear in every term, so terms scaled by a micro-batch's share of their
+    denominator sum, over the micro-batches, to the whole batch's total."""
+    total = (L["recon_text"] + L["recon_motion"]
+             + KL_WEIGHT * (L["kl_text"] + L["kl_motion"] + L["kl_text_motion"] + L["kl_motion_text"])
+             + LATENT_WEIGHT * L["latent"])
+    if "bce_text" in L:
         total = (total + contact_loss.bce_weight * (L["bce_text"] + L["bce_motion"])
                  + contact_loss.velocity_weight * (L["vel_text"] + L["vel_motion"]))
-    L["total"] = total
-    return L
+    return total
 
 
 def build_model(cfg: TemosConfig | dict) -> Temos:
@@ -630,6 +638,6 @@ def build_model(cfg: TemosConfig | dict) -> Temos:
     return Temos(cfg if isinstance(cfg, TemosConfig) else TemosConfig.from_dict(cfg))
 
 
-__all__ = ["TemosConfig", "Temos", "build_model", "temos_losses", "kl_normal", "decoded_foot_speeds",
+__all__ = ["TemosConfig", "Temos", "build_model", "temos_losses", "weighted_total", "kl_normal", "decoded_foot_speeds",
            "contact_terms", "sinusoidal_table", "LOSS_TERMS", "CONTACT_TERMS", "KL_WEIGHT",
            "LATENT_WEIGHT"]
