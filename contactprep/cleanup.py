@@ -35,7 +35,8 @@ the legs:
 4. **Foot.** Heel and toe of one foot are placed together as a rigid body with the raw
    frame's own foot geometry, put where it best meets both targets, a held joint
    (weight 1) outweighing a fading one without bound so it is met exactly; where both are
-   held the foot takes its pins' spacing, so both are exact. Where one is held the foot
+   held the foot takes its pins' spacing, so both are exact (the ankle keeping its raw
+   distances from heel and toe). Where one is held the foot
    turns to point from one target to the other, unless that leaves the raw direction by
    more than 60 degrees (a fading target leaning towards another stance's pin); where both
    only fade it is moved without turning (they can point anywhere). The ankle follows by
@@ -54,9 +55,10 @@ the legs:
    gets the leg fully extended (or folded) towards it, and the whole foot is shifted with
    the ankle, so the foot's bones keep their lengths.
 
-Every bone keeps its raw length on every frame, except heel-toe and ankle-toe on frames where
-heel and toe are both held: the foot then takes its pins' spacing (the raw median over the
-stance). Where nothing is held and the pelvis is not lowered,
+Every bone keeps its raw length on every frame, except heel-toe on frames where heel and toe
+are both held: the foot then takes its pins' spacing (the raw median over the stance), and
+the ankle sits at its raw distances from both on that new side. Where nothing is held and
+the pelvis is not lowered,
 every joint is copied, bit for bit.
 
 Units are whatever the joints are in (the toolkit's generated motions: MMM millimetres, y
@@ -303,13 +305,18 @@ def foot_pins(heel, toe, heel_segments, toe_segments, reach=None) -> tuple[list,
     """
     heel_pins = [np.median(heel[a:b], axis=0) for a, b in heel_segments]
     toe_pins = [np.median(toe[a:b], axis=0) for a, b in toe_segments]
-    links = []
+    links, paired = [], set()
     for i, (ha, hb) in enumerate(heel_segments):
         for k, (ta, tb) in enumerate(toe_segments):
             lo, hi = max(ha, ta), min(hb, tb)
             if lo >= hi:
                 continue
             links.append((i, k))
+            if ("h", i) in paired or ("t", k) in paired:
+                # A segment sharing frames with two of the other joint's (a toe held while
+                # the heel lifts and lands again): a rigid foot meets only its first pair.
+                continue
+            paired |= {("h", i), ("t", k)}
             span = toe[lo:hi] - heel[lo:hi]
             v = np.median(span, axis=0)
             # A per-coordinate median of a turning vector is short: keep the median length.

@@ -43,6 +43,11 @@ def _rotate_between(u0, u1, v):
     return out
 
 
+# Where heel and toe are both held, the foot takes the pins' spacing only within this
+# fraction of the raw frame's heel-toe distance.
+MAX_FOOT_STRETCH = 0.1
+
+
 def place_foot(ankle, heel, toe, heel_target, toe_target, heel_weight, toe_weight,
                both_held=None, turn=None):
     """Move a foot rigidly towards its heel and toe targets, frame by frame.
@@ -50,7 +55,8 @@ def place_foot(ankle, heel, toe, heel_target, toe_target, heel_weight, toe_weigh
     ``ankle``, ``heel``, ``toe``, ``heel_target``, ``toe_target``: (N, 3); ``heel_weight``,
     ``toe_weight``: (N,) >= 0, not both 0 on a frame. Returns ``(ankle, heel, toe)`` (N, 3).
     ``both_held`` (N,) in [0, 1] or None: how far the heel-toe distance moves from the raw
-    frame's towards the targets' (1: the targets' spacing, so both are met exactly).
+    frame's towards the targets' (1: the targets' spacing, so both are met exactly), on
+    frames where the two differ by at most ``MAX_FOOT_STRETCH`` of the raw distance.
     ``turn`` (N,) in [0, 1] or None (1): how far the foot turns from the raw heel->toe
     direction towards the targets' (0: it is only moved, not turned).
 
@@ -59,17 +65,25 @@ def place_foot(ankle, heel, toe, heel_target, toe_target, heel_weight, toe_weigh
     ``w_h |heel - heel_target|^2 + w_t |toe - toe_target|^2`` for a segment of length L (a
     joint of weight 0 only gives the direction; when the targets are L apart both are met).
     The ankle keeps its place relative to the foot under the smallest rotation turning the
-    raw heel->toe direction into the new one, so all three foot bones keep their lengths.
+    raw heel->toe direction into the new one, so all three foot bones keep their lengths;
+    where ``both_held`` changes the heel-toe distance, the ankle is then put back at its raw
+    distances from heel and toe (``two_bone_ik`` on the foot's triangle), so only heel-toe
+    changes.
     """
     wh = np.asarray(heel_weight, dtype=np.float64)[:, None]
     wt = np.asarray(toe_weight, dtype=np.float64)[:, None]
     span = toe - heel
-    length = np.linalg.norm(span, axis=-1, keepdims=True)
+    raw_length = length = np.linalg.norm(span, axis=-1, keepdims=True)
     if both_held is not None:
         # Heel and toe both held: the foot takes the targets' own spacing (the pins' raw
         # foot length), not this frame's, so both are met.
         s = np.asarray(both_held, dtype=np.float64)[:, None]
-        length = length + s * (np.linalg.norm(toe_target - heel_target, axis=-1, keepdims=True) - length)
+        spacing = np.linalg.norm(toe_target - heel_target, axis=-1, keepdims=True)
+        # Pins no foot of this length could meet (two stances' pins, a prediction that holds
+        # a gliding foot): keep the raw length and only fit it between them.
+        s = s * (np.abs(spacing - length) <= MAX_FOOT_STRETCH * length)
+        both_held = s[:, 0]
+        length = length + s * (spacing - length)
     u1 = _unit(toe_target - heel_target, _unit(span, np.broadcast_to(_UP, span.shape)))
     u0 = _unit(span, u1)  # a heel on its toe has no direction: then no rotation
     if turn is not None:
@@ -82,6 +96,13 @@ def place_foot(ankle, heel, toe, heel_target, toe_target, heel_weight, toe_weigh
     new_heel = centre - (wt / total) * length * u1
     new_toe = centre + (wh / total) * length * u1
     new_ankle = new_heel + _rotate_between(u0, u1, ankle - heel)
+    if both_held is not None:
+        # Where the foot took another length, the ankle goes back to its raw distances from
+        # heel and toe both (the triangle on the new heel-toe side, bent as the raw one is).
+        f = np.flatnonzero(np.asarray(both_held, dtype=np.float64) > 0)
+        if len(f):
+            rigid_toe = new_heel[f] + raw_length[f] * u1[f]
+            new_ankle[f] = two_bone_ik(new_heel[f], new_ankle[f], rigid_toe, new_toe[f])[0]
     return new_ankle, new_heel, new_toe
 
 

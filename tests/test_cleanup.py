@@ -175,10 +175,12 @@ def test_bone_lengths_kept_on_every_frame():
     rng = np.random.default_rng(3)
     j[:, LEFT_LEG] += rng.normal(0, 4.0, size=(len(j), 4, 3))  # per-frame lengths vary
     res = cleanup.clean_feet_details(j, p, blend_frames=3)
-    foot = [MMM_BONES.index(b) for b in ((14, 15), (13, 15))]   # heel-toe, ankle-toe
+    foot = [MMM_BONES.index((14, 15))]   # heel-toe
     held = (res.weights[:, 0] >= 1) & (res.weights[:, 2] >= 1)
     got, want = bone_lengths(res.joints), bone_lengths(j)
-    # Heel and toe both held: the foot takes its pins' spacing, so its bones change a little.
+    # Heel and toe both held: the foot takes its pins' spacing, so heel-toe changes a
+    # little; ankle-heel and ankle-toe keep their lengths (the ankle is re-placed).
+    assert held.sum() > 5 and np.abs(got[held][:, foot] / want[held][:, foot] - 1).max() > 1e-3
     np.testing.assert_allclose(got[~held], want[~held], rtol=1e-9)
     others = [i for i in range(len(MMM_BONES)) if i not in foot]
     np.testing.assert_allclose(got[:, others], want[:, others], rtol=1e-9)
@@ -375,3 +377,24 @@ def test_default_blend_follows_fps_and_contact_weighted_speed():
     after = cleanup.contact_weighted_speed(cleanup.clean_feet(j, p), p)
     assert after[[0, 2]].max() < 0.2 * before[[0, 2]].min()
     assert after[[1, 3]].tolist() == before[[1, 3]].tolist() == [0.0, 0.0]
+
+
+def test_a_toe_held_across_two_heel_stances_keeps_every_bone():
+    # The generated foot glides 60 mm/frame for 40 frames while the head keeps the toe in
+    # contact throughout and the heel twice (frames 2-8 and 30-36): the two heel pins lie
+    # ~1.7 m apart, so no rigid foot meets the one toe pin and both. The toe pairs with the
+    # first heel stance only; where the second's pins are farther apart than a foot
+    # (MAX_FOOT_STRETCH), the foot keeps its raw length and is only fitted between them.
+    j, p = sliding_motion(T=40, body_step=60.0, slide=0.0, seg=(0, 40))
+    p[:, 0] = 0.1
+    p[2:9, 0] = p[30:37, 0] = 0.9
+    res = cleanup.clean_feet_details(j, p, blend_frames=2)
+    assert res.segments[0] == ((2, 9), (30, 37)) and res.segments[2] == ((0, 40),)
+    got, want = bone_lengths(res.joints), bone_lengths(j)
+    heel_toe = MMM_BONES.index((14, 15))
+    others = [i for i in range(len(MMM_BONES)) if i != heel_toe]
+    np.testing.assert_allclose(got[:, others], want[:, others], rtol=1e-9)
+    ratio = got[:, heel_toe] / want[:, heel_toe]
+    assert np.abs(ratio - 1).max() <= 0.1 + 1e-9
+    # the second stance's frames keep the raw length exactly (its pins are a stride apart)
+    np.testing.assert_allclose(ratio[31:36], 1.0, rtol=1e-9)

@@ -36,7 +36,9 @@ give the same outputs with dropout off):
   2 branches x 32 x 96 frames in the decoder) recomputes just enough of its first layers in
   backward (``torch.utils.checkpoint``, dropout masks replayed) to keep the others within
   the budget: peak memory stays nearly flat for long batches (2.7 instead of 4.0 GB at
-  32 x 200 frames) for ~25% more time on those batches only. None disables it.
+  32 x 200 frames) for ~25% more time on those batches only. None disables it. The
+  trainer's CPU steps rarely reach it: they cut a batch into micro-batches of at most
+  ``train.MICRO_BATCH_TOKENS`` (4096) decoder tokens, which keeps less and runs faster.
 - reference (the TEMOS way, for the benchmark and the parity test): stock
   ``nn.TransformerEncoderLayer`` / ``nn.TransformerDecoderLayer`` in TEMOS's sequence-first
   layout, per-step tokenisation and language-model forward, two decoder calls.
