@@ -243,6 +243,23 @@ def _memory_lean(x, weight) -> bool:
             and (x.requires_grad or weight.requires_grad))
 
 
+def drop_mask(shape, p, device) -> torch.Tensor:
+    """(shape) bool, each True (dropped) with probability p: one float32 uniform per element
+    compared with p. The same Bernoulli(p) as ``Tensor.bernoulli_``, in half its time on
+    these CPUs (BENCHMARKS.md: bernoulli_ was 22 % of a CPU step)."""
+    return torch.rand(shape, device=device) < p
+
+
+class Dropout(nn.Dropout):
+    """nn.Dropout (same math, no parameters) whose CPU training mask comes from
+    :func:`drop_mask`; on other devices PyTorch's own (fused) dropout runs."""
+
+    def forward(self, x):
+        if not self.training or self.p == 0 or x.device.type != "cpu":
+            return super().forward(x)
+        return x * ~drop_mask(x.shape, self.p, x.device) * (1.0 / (1.0 - self.p))
+
+
 def feed_forward(layer, x):
     """linear2(dropout(act(linear1(x)))) of an Encoder/DecoderLayer: (..., D) -> (..., D)."""
     p = layer.dropout.p if layer.training else 0.0
@@ -250,8 +267,7 @@ def feed_forward(layer, x):
         return layer.linear2(layer.dropout(_activation(layer.activation)(layer.linear1(x))))
     drop = None
     if p > 0:
-        drop = torch.empty(x.shape[:-1] + (layer.linear1.out_features,), dtype=torch.bool,
-                           device=x.device).bernoulli_(p)
+        drop = drop_mask(x.shape[:-1] + (layer.linear1.out_features,), p, x.device)
     return _FeedForward.apply(x, layer.linear1.weight, layer.linear1.bias, layer.linear2.weight,
                               layer.linear2.bias, drop, p, layer.activation)
 
@@ -284,7 +300,7 @@ class SelfAttention(nn.Module):
         if p > 0 and _memory_lean(x, w):
             bias = None if attn_mask is None else torch.zeros(
                 attn_mask.shape, dtype=q.dtype, device=q.device).masked_fill_(~attn_mask, float("-inf"))
-            drop = torch.empty(B, h, q.shape[2], S, dtype=torch.bool, device=x.device).bernoulli_(p)
+            drop = drop_mask((B, h, q.shape[2], S), p, x.device)
             out = _DropoutAttention.apply(q, k, v, bias, drop, p)
         else:
             out = F.scaled_dot_product_attention(q, k, v, attn_mask=attn_mask, dropout_p=p)
@@ -306,8 +322,7 @@ class SingleKeyCrossAttention(SelfAttention):
         if not (self.training and self.dropout > 0):
             return self.out_proj(v)[:, None, :]
         # Per (query, head) the single attention weight 1 is dropped or scaled by 1/(1-p).
-        keep = torch.empty(B, T, h, device=x.device, dtype=x.dtype).bernoulli_(1 - self.dropout)
-        keep = keep / (1 - self.dropout)
+        keep = (~drop_mask((B, T, h), self.dropout, x.device)).to(x.dtype) / (1 - self.dropout)
         w_o = self.out_proj.weight.unflatten(1, (h, D // h))  # (D, h, D/h)
         per_head = torch.einsum("bhe,dhe->bhd", v.unflatten(-1, (h, D // h)), w_o)  # (B, h, D)
         return torch.bmm(keep, per_head) + self.out_proj.bias
@@ -325,7 +340,7 @@ class EncoderLayer(nn.Module):
         self.self_attn = SelfAttention(dim, heads, dropout)
         self.linear1, self.linear2 = nn.Linear(dim, ff), nn.Linear(ff, dim)
         self.norm1, self.norm2 = nn.LayerNorm(dim), nn.LayerNorm(dim)
-        self.dropout, self.dropout1, self.dropout2 = (nn.Dropout(dropout) for _ in range(3))
+        self.dropout, self.dropout1, self.dropout2 = (Dropout(dropout) for _ in range(3))
         self.activation = activation
 
     def forward(self, x, attn_mask=None, n_query=None):
@@ -344,7 +359,7 @@ class DecoderLayer(nn.Module):
         self.multihead_attn = SingleKeyCrossAttention(dim, heads, dropout)
         self.linear1, self.linear2 = nn.Linear(dim, ff), nn.Linear(ff, dim)
         self.norm1, self.norm2, self.norm3 = nn.LayerNorm(dim), nn.LayerNorm(dim), nn.LayerNorm(dim)
-        self.dropout, self.dropout1, self.dropout2, self.dropout3 = (nn.Dropout(dropout) for _ in range(4))
+        self.dropout, self.dropout1, self.dropout2, self.dropout3 = (Dropout(dropout) for _ in range(4))
         self.activation = activation
 
     def forward(self, x, memory, attn_mask=None):
