@@ -16,7 +16,10 @@ runs side by side, and is measured:
 - contact head, generation: for "A person walks forward" and "A person is running" (5
   samples of 62 frames each), the mean foot speed (m/s) on frames and channels with
   predicted contact (>= 0.5) divided by the mean on the others (``speed_ratio``; lower =
-  the model plants the feet it says are planted),
+  the model plants the feet it says are planted); and the foot clean-up of each sample with
+  its own contacts, as ``generate --clean-feet`` does: the worst sample's contact-weighted
+  foot speed cleaned / raw (``clean``) and largest change of a bone's median length
+  (``clean_bone``),
 - ``travel``: the mean ground distance the generated root covers on the test split (first to
   last frame, 3 samples per text) over the references' own.
 
@@ -96,21 +99,33 @@ def contact_f1(model, items, mean, std) -> float:
     return 2 * tp / max(2 * tp + fp + fn, 1)
 
 
-def generated_speed_ratio(model, seed: int) -> float:
-    """Mean foot speed on predicted-contact frames / on predicted-free frames, generated."""
+def generated_contact_figures(model, seed: int) -> dict:
+    """On generated motions (``TEXTS``, 5 samples of 62 frames each): ``speed_ratio``, the mean
+    foot speed on predicted-contact frames (>= 0.5) over the mean on the others; and what
+    ``cleanup.clean_feet`` does to each sample with its own predicted contacts: ``clean``, the
+    largest (worst sample's) contact-weighted foot speed cleaned / raw, ``clean_bone``, the
+    largest change of any bone's median length (as ``contactprep generate --clean-feet``)."""
     import numpy as np
 
+    from contactprep.cleanup import clean_feet, contact_weighted_speed
     from contactprep.evaluate import foot_speeds
     from contactprep.generate import generate_motions
+    from contactprep.skeletons import MMM_BONES
 
-    speeds, probs = [], []
+    def bones(j):
+        return np.array([np.median(np.linalg.norm(j[:, a] - j[:, b], axis=-1)) for a, b in MMM_BONES])
+
+    speeds, probs, clean, bone = [], [], [], []
     for r in generate_motions(model, list(TEXTS), samples=5, frames=62, seed=seed, progress=False):
-        speeds.append(foot_speeds(r["joints"][None], [len(r["joints"])])[0])
-        probs.append(r["contact_prob"])
+        raw, p = np.asarray(r["joints"], dtype=np.float64), np.asarray(r["contact_prob"])
+        speeds.append(foot_speeds(raw[None], [len(raw)])[0])
+        probs.append(p)
+        cleaned = clean_feet(raw, p)
+        clean.append(contact_weighted_speed(cleaned, p).sum() / max(contact_weighted_speed(raw, p).sum(), 1e-12))
+        bone.append(np.abs(bones(cleaned) / bones(raw) - 1).max())
     s, on = np.concatenate(speeds), np.concatenate(probs) >= 0.5
-    if not on.any() or on.all():
-        return float("nan")
-    return float(s[on].mean() / s[~on].mean())
+    ratio = float("nan") if not on.any() or on.all() else float(s[on].mean() / s[~on].mean())
+    return {"speed_ratio": ratio, "clean": float(max(clean)), "clean_bone": float(max(bone))}
 
 
 def reference_cwv_floor(shards: str, draws: int = 20, seed: int = 0) -> tuple[float, float]:
@@ -181,12 +196,12 @@ def one_run(shards: str, out: str, spec: str, seed: int, epochs: int, model_cfg:
         row[f"cwv_{p}"] = statistics.fmean(ev[p]["CWV"])
         row[f"ape_{p}"] = ev[p]["APE_root"]
         row[f"ave_{p}"] = ev[p]["AVE_root"]
-    row["f1"] = row["speed_ratio"] = float("nan")
+    row["f1"] = row["speed_ratio"] = row["clean"] = row["clean_bone"] = float("nan")
     if loss is not None:
         model, ckpt = train.load_checkpoint(res["last"])
         val = load_motions(shards).splits["val"]
         row["f1"] = contact_f1(model, val, ckpt["feature_mean"], ckpt["feature_std"])
-        row["speed_ratio"] = generated_speed_ratio(model, seed)
+        row.update(generated_contact_figures(model, seed))
     return row
 
 
@@ -232,7 +247,8 @@ def main(argv=None) -> int:
                 r = rows[k]
                 print(f"  {k[0]} seed {k[1]}: cwv_ii {r['cwv_ii']:.4f} ape_ii {r['ape_ii']:.4f} "
                       f"ave_ii {r['ave_ii']:.4f} travel {r['travel']:.3f} f1 {r['f1']:.3f} speed_ratio "
-                      f"{r['speed_ratio']:.3f} ({r['train_s']:.0f} s)", flush=True)
+                      f"{r['speed_ratio']:.3f} clean {r['clean']:.3f} bone {r['clean_bone']:.2%} "
+                      f"({r['train_s']:.0f} s)", flush=True)
 
     def med(c, key):
         return statistics.median(rows[(c, s)][key] for s in seeds)
@@ -245,7 +261,7 @@ def main(argv=None) -> int:
           f"seeds {a.seeds}; medians over seeds "
           f"(CWV m/s, APE/AVE root m; protocols i / ii / iii)")
     cols = ["cwv_i", "cwv_ii", "cwv_iii", "ape_i", "ape_ii", "ape_iii", "ave_i", "ave_ii",
-            "ave_iii", "travel", "f1", "speed_ratio"]
+            "ave_iii", "travel", "f1", "speed_ratio", "clean", "clean_bone"]
     print("| config | " + " | ".join(cols) + " | cwv_ii range | ape_ii range |")
     print("|---" * (len(cols) + 3) + "|")
     for c in configs:

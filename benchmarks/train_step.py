@@ -17,13 +17,15 @@ text model and data included) is its own.
 The machine's cores are shared with other work, so (a) and (b) run in LOCK-STEP: one step
 of (a), one step of (b), and so on, each process waiting for its turn; a load change hits
 both alike. Per step we time the wait for the batch (DataLoader: sampler + collate + cached
-text lookup) and the step itself (forward, every loss term, backward, AdamW). Reported:
-median step time over the measured steps after warm-up, samples/s = 32 / median (and by
+text lookup) and the step itself (forward, every loss term, backward, AdamW). After the
+warm-up steps both start a fresh epoch and step through all of it (32 batches of the 1024
+motions: every bucket length once for (a)). Reported:
+median step time over the measured steps, samples/s = 32 / median (and by
 mean), their ratio by mean (total samples over total time, what a user sees) and by
 median, peak memory and the share of the step spent waiting for data. Last line:
 ``train_step_s_bs32=<mean seconds per step of (a)>``.
 
-    python benchmarks/train_step.py            # full: 2 warm-up + 12 measured steps each
+    python benchmarks/train_step.py            # full: 2 warm-up steps + one epoch each (~7 min)
     python benchmarks/train_step.py --quick    # 1 + 3 steps, a smoke run
 """
 from __future__ import annotations
@@ -101,6 +103,12 @@ def child(mode):
     for line in sys.stdin:
         if line.strip() == "done":
             break
+        if line.strip() == "epoch":  # start a fresh epoch; answer its number of batches
+            epoch += 1
+            sampler.set_epoch(epoch)
+            it = iter(loader)
+            print(json.dumps({"batches": len(loader)}), flush=True)
+            continue
         t_start = time.perf_counter()
         try:
             batch = next(it)
@@ -157,20 +165,29 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="1 warm-up + 3 measured steps")
     ap.add_argument("--warmup", type=int, default=None)
-    ap.add_argument("--steps", type=int, default=None)
+    ap.add_argument("--steps", type=int, default=None,
+                    help="measured steps (default: one whole epoch, 32 batches)")
     ap.add_argument("--child", choices=["fast", "reference"], help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.child:
         child(args.child)
         return
     warmup = args.warmup if args.warmup is not None else (1 if args.quick else 2)
-    steps = args.steps if args.steps is not None else (3 if args.quick else 12)
     env = dict(os.environ, OMP_NUM_THREADS="2", MKL_NUM_THREADS="2")
     load_before = os.getloadavg()[0]
     a_proc = Child("fast", env)  # set up one after the other, then step in lock-step
     b_proc = Child("reference", env)
     rows = {"fast": [], "reference": []}
-    for _ in range(warmup + steps):
+    for _ in range(warmup):
+        for p in (a_proc, b_proc):
+            rows[p.mode].append(p.ask("step"))
+    # Measured: one whole fresh epoch by default (every bucket length once), so the mean is
+    # the epoch's throughput, not a dozen draws of it.
+    epoch_batches = a_proc.ask("epoch")["batches"]
+    if b_proc.ask("epoch")["batches"] != epoch_batches:
+        sys.exit("the two modes' epochs differ in their number of batches")
+    steps = args.steps if args.steps is not None else (3 if args.quick else epoch_batches)
+    for _ in range(steps):
         for p in (a_proc, b_proc):
             rows[p.mode].append(p.ask("step"))
     a = {**summarise(rows["fast"], warmup), **a_proc.info, **a_proc.finish()}

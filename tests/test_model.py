@@ -345,3 +345,21 @@ def test_recomputing_layers_changes_nothing_but_memory():
     assert torch.equal(f0, f1) and torch.equal(r0, r1)
     for name in g0:
         assert torch.allclose(g0[name], g1[name], atol=1e-7, rtol=1e-5), name
+
+
+def test_cpu_dropout_drops_at_rate_p_and_scales_the_rest():
+    """temos.Dropout (the fast layers' CPU dropout): each element dropped with probability p
+    (within 5 standard errors over 10^6 draws), the rest multiplied by exactly 1 / (1 - p);
+    identity in eval mode; the same draws for the same seed."""
+    d = M.Dropout(0.1).train()
+    x = torch.full((1000, 1000), 3.0)
+    torch.manual_seed(7)
+    y = d(x)
+    dropped = (y == 0).double().mean().item()
+    assert abs(dropped - 0.1) < 5 * (0.1 * 0.9 / x.numel()) ** 0.5
+    assert torch.equal(y[y != 0], torch.full_like(y[y != 0], 3.0) * (1.0 / 0.9))
+    torch.manual_seed(7)
+    assert torch.equal(d(x), y)
+    assert torch.equal(d.eval()(x), x)
+    m = M.drop_mask((400, 500), 0.3, torch.device("cpu"))
+    assert m.dtype == torch.bool and abs(m.double().mean().item() - 0.3) < 5 * (0.21 / m.numel()) ** 0.5

@@ -34,7 +34,8 @@ def _part(ctx, param, value):
 @click.option("--heel", default="ankle", type=click.Choice(["ankle", "vertex"]),
               help="Heel channels from the SMPL ankle joints (HuMoR) or the heel vertices.")
 @click.option("--shard-size", default=64, type=click.IntRange(min=1),
-              help="Motions per shard file.")
+              help="Motions per shard file: each shard takes the next N motions to label, in id "
+                   "order (fewer where one failed).")
 @click.option("--part", default="1/1", callback=_part, metavar="K/N",
               help="Label only part K of N (job arrays; every part may share one --out).")
 @click.option("--overwrite", is_flag=True,
