@@ -456,6 +456,32 @@ def test_a_dying_worker_costs_only_its_motion():
             assert res == ("ok", m["id"])
 
 
+def test_a_shard_whose_worker_died_is_labelled_again_motion_by_motion(universe, reference,
+                                                                     tmp_path):
+    """When a shard's worker dies, label relabels its motions one by one (here in process)
+    and writes the shard itself: the same file as an uninterrupted run's, every id
+    reported."""
+    ref_out, _ = reference
+    r = universe["root"]
+    records = [m for m in match.read_matches(r / "matches.jsonl") if m["status"] in label.MATCHED]
+    config = json.loads(json.dumps(label.label_config(HUMOR)))
+    jobs = label._jobs(records[:2], tmp_path, config, "shard-", 0, 2, "kitml")
+    settings = label.Settings(str(r / "kitml"), str((r / "amass").resolve()),
+                              str(r / "body_models"), HUMOR)
+    lines, summary = {}, label.LabelSummary(str(tmp_path))
+
+    class Bar:
+        def update(self, n):
+            self.n = n
+
+    label._collect([(jobs[0], jobs[0].died())], settings, 1, lines, summary, lambda m: None, Bar())
+    assert summary.shards_written == ["shard-00000.h5"] and not summary.errors
+    assert summary.labelled == [m["id"] for m in records[:2]]
+    assert shard_bytes(tmp_path) == {"shard-00000.h5": shard_bytes(ref_out)["shard-00000.h5"]}
+    assert {rid: ln["shard"] for rid, ln in lines.items()} == {
+        m["id"]: "shard-00000.h5" for m in records[:2]}
+
+
 def test_damaged_shard_is_rebuilt(universe, reference, tmp_path):
     ref_out, _ = reference
     run_label(universe, tmp_path)
