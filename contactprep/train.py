@@ -180,9 +180,9 @@ def _reporter(out_dir: Path, enabled: bool, quiet: bool) -> Callable[[str], None
 # One step, one validation
 # --------------------------------------------------------------------------------------
 # CPU training cuts a batch into micro-batches of at most this many decoder tokens (batch x
-# frames x 2 branches), e.g. 32 x 200 frames into 4 of 8: the same gradient for a quarter of
-# the activations kept for backward, and faster on these CPUs (their working set fits the
-# caches better; BENCHMARKS.md). At or below it a batch goes whole.
+# frames x 2 branches), e.g. 32 x 200 frames into 4 of 8: the same gradient with a quarter of
+# the activations kept for backward, so no layer needs recomputing, and no slower per frame
+# (measured: BENCHMARKS.md, round 4). At or below it a batch goes whole.
 MICRO_BATCH_TOKENS = 4096
 # How each loss term is averaged over the batch, i.e. what a micro-batch's share of it is.
 _TERM_SHARE = {"recon_text": "frames", "recon_motion": "frames", "bce_text": "frames",
