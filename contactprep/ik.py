@@ -74,6 +74,7 @@ def place_foot(ankle, heel, toe, heel_target, toe_target, heel_weight, toe_weigh
     wt = np.asarray(toe_weight, dtype=np.float64)[:, None]
     span = toe - heel
     raw_length = length = np.linalg.norm(span, axis=-1, keepdims=True)
+    stretched = np.zeros(len(span), dtype=bool)  # frames whose foot takes another length
     if both_held is not None:
         # Heel and toe both held: the foot takes the targets' own spacing (the pins' raw
         # foot length), not this frame's, so both are met.
@@ -82,7 +83,7 @@ def place_foot(ankle, heel, toe, heel_target, toe_target, heel_weight, toe_weigh
         # Pins no foot of this length could meet (two stances' pins, a prediction that holds
         # a gliding foot): keep the raw length and only fit it between them.
         s = s * (np.abs(spacing - length) <= MAX_FOOT_STRETCH * length)
-        both_held = s[:, 0]
+        stretched = s[:, 0] > 0
         length = length + s * (spacing - length)
     u1 = _unit(toe_target - heel_target, _unit(span, np.broadcast_to(_UP, span.shape)))
     u0 = _unit(span, u1)  # a heel on its toe has no direction: then no rotation
@@ -96,13 +97,12 @@ def place_foot(ankle, heel, toe, heel_target, toe_target, heel_weight, toe_weigh
     new_heel = centre - (wt / total) * length * u1
     new_toe = centre + (wh / total) * length * u1
     new_ankle = new_heel + _rotate_between(u0, u1, ankle - heel)
-    if both_held is not None:
+    if stretched.any():
         # Where the foot took another length, the ankle goes back to its raw distances from
         # heel and toe both (the triangle on the new heel-toe side, bent as the raw one is).
-        f = np.flatnonzero(np.asarray(both_held, dtype=np.float64) > 0)
-        if len(f):
-            rigid_toe = new_heel[f] + raw_length[f] * u1[f]
-            new_ankle[f] = two_bone_ik(new_heel[f], new_ankle[f], rigid_toe, new_toe[f])[0]
+        f = stretched
+        rigid_toe = new_heel[f] + raw_length[f] * u1[f]
+        new_ankle[f] = two_bone_ik(new_heel[f], new_ankle[f], rigid_toe, new_toe[f])[0]
     return new_ankle, new_heel, new_toe
 
 

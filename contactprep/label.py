@@ -331,14 +331,13 @@ def _write_job(job: _ShardJob, results) -> tuple:
             encoded += res[1]
             res = ("ok", [e.n_frames for e in res[1]], res[2])
         outcomes.append(res)
-    entry = None
-    if encoded and not parent_alive():
+    if not encoded:
+        return "shard", None, outcomes
+    if not parent_alive():
         # An orphan must not put a file beside a rerun's (the watchdog thread of label_pool
         # ends it within 0.1 s anyway).
         os._exit(1)
-    if encoded:
-        entry = shards.write_shard_file(Path(job.out) / job.name, encoded, job.config,
-                                        feet=SHARD_FEET)
+    entry = shards.write_shard_file(Path(job.out) / job.name, encoded, job.config, feet=SHARD_FEET)
     return "shard", entry, outcomes
 
 

@@ -70,7 +70,7 @@ def results_pool(tasks, settings, workers: int, task, *, died=_died):
     """Yield (match, task(match, settings)) in task order from a pool of spawned workers.
 
     At most ``WINDOW_PER_WORKER * workers`` tasks are in flight (bounded memory; enough that
-    the workers keep busy while the parent writes a shard). If a worker dies (killed,
+    no worker waits for the parent to collect a result). If a worker dies (killed,
     out of memory) the pool is rebuilt and the tasks that were in flight are rerun one at a
     time, so only the one that kills a worker on its own is reported as an error, as
     ``died(task)``.
