@@ -107,13 +107,11 @@ def generated_contact_figures(model, seed: int) -> dict:
     largest change of any bone's median length (as ``contactprep generate --clean-feet``)."""
     import numpy as np
 
+    from clean_feet import median_bones  # benchmarks/clean_feet.py, beside this script
+
     from contactprep.cleanup import clean_feet, contact_weighted_speed
     from contactprep.evaluate import foot_speeds
     from contactprep.generate import generate_motions
-    from contactprep.skeletons import MMM_BONES
-
-    def bones(j):
-        return np.array([np.median(np.linalg.norm(j[:, a] - j[:, b], axis=-1)) for a, b in MMM_BONES])
 
     speeds, probs, clean, bone = [], [], [], []
     for r in generate_motions(model, list(TEXTS), samples=5, frames=62, seed=seed, progress=False):
@@ -122,7 +120,7 @@ def generated_contact_figures(model, seed: int) -> dict:
         probs.append(p)
         cleaned = clean_feet(raw, p)
         clean.append(contact_weighted_speed(cleaned, p).sum() / max(contact_weighted_speed(raw, p).sum(), 1e-12))
-        bone.append(np.abs(bones(cleaned) / bones(raw) - 1).max())
+        bone.append(np.abs(median_bones(cleaned) / median_bones(raw) - 1).max())
     s, on = np.concatenate(speeds), np.concatenate(probs) >= 0.5
     ratio = float("nan") if not on.any() or on.all() else float(s[on].mean() / s[~on].mean())
     return {"speed_ratio": ratio, "clean": float(max(clean)), "clean_bone": float(max(bone))}
