@@ -55,6 +55,14 @@ the legs:
    gets the leg fully extended (or folded) towards it, and the whole foot is shifted with
    the ankle, so the foot's bones keep their lengths.
 
+7. **The least sliding.** Steps 1-6 run twice, with the soft rules of steps 1 and 3 and
+   without them, and the motion keeps the try whose contact-weighted foot speed
+   (:func:`contact_weighted_speed`, with its own probabilities) is lower; if both exceed the
+   raw motion's, the raw motion comes back unchanged. The soft rules help where the
+   prediction dips inside a stance the leg can hold (walking); where a blurred prediction
+   bridges strides the leg cannot hold (a generated run whose p never leaves 0.2-0.5), the
+   foot would be dragged after an unreachable pin and slide more than it did.
+
 Every bone keeps its raw length on every frame, except heel-toe on frames where heel and toe
 are both held: the foot then takes its pins' spacing (the raw median over the stance), and
 the ankle sits at its raw distances from both on that new side. Where nothing is held and
@@ -108,7 +116,9 @@ class FootCleanup:
     it and the foot stops short of its pin. ``segments``: per channel, a tuple of
     ``(start, stop)`` frame ranges (stop exclusive). ``blend_frames``: the fade length used.
     ``pelvis_drop`` (T,) >= 0: how far the root and everything above the legs came straight
-    down on each frame (joint units).
+    down on each frame (joint units). ``soft``: the try kept used the soft rules (step 7 of
+    the module docstring); ``kept_raw``: no try slid less than the raw motion, which came
+    back unchanged (no segments, weights 0).
     """
 
     joints: np.ndarray
@@ -118,6 +128,8 @@ class FootCleanup:
     segments: tuple
     blend_frames: int
     pelvis_drop: np.ndarray
+    soft: bool = True
+    kept_raw: bool = False
 
 
 def contact_segments(prob, threshold=CONTACT_THRESHOLD, bridge=None) -> tuple:
@@ -474,8 +486,26 @@ def clean_feet_details(joints_mm, contact_prob, *, threshold=CONTACT_THRESHOLD,
         raise ValueError(f"margin must be a whole number >= 0, got {margin}")
     if max_drop is not None and not max_drop >= 0:
         raise ValueError(f"max_drop must be >= 0 or None, got {max_drop}")
-    margin = int(margin)
     raw = j.astype(np.float64)
+    args = (raw, p, j.dtype, threshold, blend, max_drop, int(margin))
+    tries = [_clean(*args, soft_threshold)]
+    if soft_threshold is not None:
+        tries.append(_clean(*args, None))
+    # Step 7: the least sliding of the tries, or the raw motion when every try slides more.
+    sliding = [float(contact_weighted_speed(t.joints, p, fps).sum()) for t in tries]
+    best = tries[int(np.argmin(sliding))]
+    if min(sliding) > float(contact_weighted_speed(raw, p, fps).sum()):
+        T = len(raw)
+        return FootCleanup(joints=j.copy() if j.dtype.kind == "f" else raw, weights=np.zeros((T, 4)),
+                           targets=raw[:, list(FOOT_MMM_INDICES)].copy(),
+                           unreachable=np.zeros((T, 2), dtype=bool), segments=((),) * 4,
+                           blend_frames=blend, pelvis_drop=np.zeros(T), soft=soft_threshold is not None,
+                           kept_raw=True)
+    return best
+
+
+def _clean(raw, p, dtype, threshold, blend, max_drop, margin, soft_threshold) -> FootCleanup:
+    """Steps 1-6 of the module docstring with one ``soft_threshold`` (None: no soft rules)."""
     segments = tuple(contact_segments(p[:, c], threshold, soft_threshold) for c in range(4))
     soft = [_shoulders(p[:, c], segments[c], threshold, soft_threshold) for c in range(4)]
     hips, reach = _leg_reach(raw)
@@ -503,9 +533,10 @@ def clean_feet_details(joints_mm, contact_prob, *, threshold=CONTACT_THRESHOLD,
     out[:, upper] -= drop[:, None, None] * _UP
     unreachable = _solve_legs(raw, out, feet, drop)
     # float32 -> float64 -> float32 is exact, so untouched joints come back bit for bit.
-    cleaned = out.astype(j.dtype, copy=False)
+    cleaned = out.astype(dtype, copy=False)
     return FootCleanup(joints=cleaned, weights=weights, targets=targets, unreachable=unreachable,
-                       segments=segments, blend_frames=blend, pelvis_drop=drop)
+                       segments=segments, blend_frames=blend, pelvis_drop=drop,
+                       soft=soft_threshold is not None, kept_raw=False)
 
 
 def clean_feet(joints_mm, contact_prob, *, threshold=CONTACT_THRESHOLD, blend_frames=None,
@@ -532,9 +563,11 @@ def clean_feet(joints_mm, contact_prob, *, threshold=CONTACT_THRESHOLD, blend_fr
     Returns (T, 21, 3), same dtype as ``joints_mm`` (float input; integers come back
     float64). Each foot is held at one rigid placement per stance (see the module
     docstring), the pelvis lowered where the legs could not reach, and the knee and ankle
-    re-solved by two-bone IK with the frame's own bone lengths. With every probability
-    below ``soft_threshold`` (below ``threshold`` when it is None) the result equals the
-    input. Raises ValueError for wrong shapes or non-finite values.
+    re-solved by two-bone IK with the frame's own bone lengths; of the tries with and
+    without the soft rules, the one with the lower contact-weighted foot speed is kept, and
+    the input itself if both slide more. With every probability below ``soft_threshold``
+    (below ``threshold`` when it is None) the result equals the input. Raises ValueError
+    for wrong shapes or non-finite values.
     """
     return clean_feet_details(joints_mm, contact_prob, threshold=threshold, blend_frames=blend_frames,
                               fps=fps, soft_threshold=soft_threshold, max_drop=max_drop,

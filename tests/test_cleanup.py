@@ -398,3 +398,53 @@ def test_a_toe_held_across_two_heel_stances_keeps_every_bone():
     assert np.abs(ratio - 1).max() <= 0.1 + 1e-9
     # the second stance's frames keep the raw length exactly (its pins are a stride apart)
     np.testing.assert_allclose(ratio[31:36], 1.0, rtol=1e-9)
+
+
+# ----------------------------------------------------------------- the least sliding of the tries
+
+def fast_body_two_stances(step=120.0, T=40):
+    """The body (and both feet with it) moves ``step`` mm per frame along +z; the left heel
+    and toe are predicted in contact on frames 10-11 and 28-29, with p = 0.3 between (a
+    blurred prediction): the soft rules bridge the two into one stance of 20 frames that the
+    leg cannot hold while the hip travels 2.4 m."""
+    j = np.repeat(bent_pose()[None], T, axis=0)
+    j[:, :, 2] += step * np.arange(T, dtype=np.float64)[:, None]
+    p = np.full((T, 4), 0.1)
+    p[10:12, [0, 2]] = p[28:30, [0, 2]] = 0.9
+    p[12:28, [0, 2]] = 0.3
+    return j, p
+
+
+def test_soft_rules_that_slide_more_are_dropped_for_the_motion():
+    j, p = fast_body_two_stances()
+    args = (j, p, j.dtype, 0.5, 3, cleanup.MAX_DROP, 1)
+    soft, hard = cleanup._clean(*args, 0.2), cleanup._clean(*args, None)
+    slide = lambda x: cleanup.contact_weighted_speed(x, p).sum()  # noqa: E731
+    assert soft.segments[0] == ((10, 30),) and hard.segments[0] == ((10, 12), (28, 30))
+    assert slide(hard.joints) < slide(soft.joints)
+    res = cleanup.clean_feet_details(j, p)
+    assert not res.soft and not res.kept_raw and res.segments == hard.segments
+    assert np.array_equal(res.joints, hard.joints)
+    assert np.array_equal(cleanup.clean_feet(j, p), cleanup.clean_feet(j, p, soft_threshold=None))
+    # At a walking pace the bridged stance is held and slides less: the soft rules stay.
+    j, p = fast_body_two_stances(step=8.0)
+    res = cleanup.clean_feet_details(j, p)
+    assert res.soft and res.segments[0] == ((10, 30),)
+    assert slide(res.joints) < slide(cleanup.clean_feet(j, p, soft_threshold=None))
+
+
+def test_a_motion_every_try_would_slide_more_comes_back_unchanged(monkeypatch):
+    j, p = sliding_motion()
+    j32 = j.astype(np.float32)
+    real = cleanup._clean
+
+    def shaky(raw, p, *args):  # a clean-up that adds 5 mm of jitter to every joint
+        res = real(raw, p, *args)
+        jitter = 5.0 * np.where(np.arange(len(raw)) % 2, 1.0, -1.0)[:, None, None]
+        return cleanup.FootCleanup(**{**res.__dict__, "joints": (raw + jitter).astype(res.joints.dtype)})
+
+    monkeypatch.setattr(cleanup, "_clean", shaky)
+    res = cleanup.clean_feet_details(j32, p)
+    assert res.kept_raw and res.segments == ((),) * 4 and not res.weights.any()
+    assert res.joints.dtype == np.float32 and np.array_equal(res.joints, j32)
+    assert res.joints is not j32
