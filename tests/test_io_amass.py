@@ -352,3 +352,21 @@ def test_write_sequence_keeps_nans_for_fault_files(tmp_path):
     path = amass.write_sequence(tmp_path / "n_poses.npz", a["poses"], a["trans"], a["betas"],
                                 b"male", 100)
     _raises(path, amass.read_sequence, "NaN")
+
+
+@pytest.mark.parametrize("arr", [
+    np.zeros((156, 3)), np.zeros(5), np.array(3.0), np.zeros((2, 3, 4), dtype=np.float32),
+    np.asfortranarray(np.zeros((3, 4))), np.array("male"), np.array(b"female"), np.zeros((0, 3)),
+    np.zeros((7,), dtype=np.int64), np.array([True]), np.zeros((2, 2), dtype=">f8"),
+    np.zeros((3,), dtype=[("a", "<f4")]), np.zeros((2,), dtype="<U1000")],
+    ids=lambda a: f"{a.dtype}{a.shape}")
+def test_npy_header_fast_path_reads_what_numpy_reads(arr):
+    """The regex parser of np.save's headers gives numpy's (shape, fortran, dtype) and leaves
+    the stream at the same place; headers it does not know go to numpy's own parser."""
+    buf = io.BytesIO()
+    np.save(buf, arr)
+    ours, theirs = io.BytesIO(buf.getvalue()), io.BytesIO(buf.getvalue())
+    np.lib.format.read_magic(ours)
+    np.lib.format.read_magic(theirs)
+    assert amass._header_1_0(ours) == np.lib.format.read_array_header_1_0(theirs)
+    assert ours.tell() == theirs.tell()

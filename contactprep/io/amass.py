@@ -16,6 +16,7 @@ from __future__ import annotations
 import io
 import math
 import os
+import re
 import struct
 import zipfile
 import zlib
@@ -107,12 +108,36 @@ def _keys(zf: zipfile.ZipFile) -> set[str]:
     return {n[:-4] for n in zf.namelist() if n.endswith(".npy")}
 
 
+# The header np.save writes (format 1.0, keys in this order, simple dtypes): parsed with one
+# regular expression instead of numpy's ast.literal_eval, 0.07 of its time per member. Any
+# other header (other spacing, a structured dtype, ...) goes to numpy's own parser.
+_NPY_HEADER = re.compile(rb"\{'descr': '([<>|=][biufcSU]\d{1,3})', 'fortran_order': (True|False), "
+                         rb"'shape': \((|\d+,|\d+(?:, \d+)+)\), \} *\n")
+_DTYPES: dict = {}
+
+
+def _header_1_0(fh):
+    """(shape, fortran, dtype) of a format 1.0 header, the stream just after the magic."""
+    size = fh.read(2)
+    if len(size) == 2:
+        header = fh.read(struct.unpack("<H", size)[0])
+        m = _NPY_HEADER.fullmatch(header)
+        if m is not None:
+            descr, fortran, dims = m.groups()
+            dtype = _DTYPES.get(descr)
+            if dtype is None:
+                dtype = _DTYPES.setdefault(descr, np.dtype(descr.decode("ascii")))
+            return tuple(int(d) for d in dims.split(b",") if d.strip()), fortran == b"True", dtype
+        size += header
+    return np.lib.format.read_array_header_1_0(io.BytesIO(size))
+
+
 def _header(fh, path: Path, key: str, zinfo: zipfile.ZipInfo) -> _Member:
     """Parse a member's .npy header from an open stream; refuse impossible declarations."""
     try:
         version = np.lib.format.read_magic(fh)
         if version == (1, 0):
-            shape, fortran, dtype = np.lib.format.read_array_header_1_0(fh)
+            shape, fortran, dtype = _header_1_0(fh)
         elif version == (2, 0):
             shape, fortran, dtype = np.lib.format.read_array_header_2_0(fh)
         else:
