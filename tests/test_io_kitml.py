@@ -234,7 +234,7 @@ def test_write_motion_replaces_existing(tmp_path):
     assert len(os.listdir(tmp_path)) == 3
 
 
-# --- the pyarrow fast path equals the numpy path ------------------------------------------
+# --- the fast paths equal the numpy path ------------------------------------------
 
 def _cell_text(rng, x):
     """One number in a format real exporters write (the value is only approximately x)."""
@@ -270,21 +270,32 @@ def _random_fke(rng):
     return text.encode("utf-8"), rows
 
 
-def test_pyarrow_path_is_bit_equal_to_the_numpy_path(tmp_path, monkeypatch):
-    """read_fke's pyarrow parser (``_read_fke_arrow``) against numpy's ``loadtxt`` path on
-    60 random files: integers, fixed decimals, exponents (e/E), negative zero, 25 digits,
-    explicit signs, tiny values; with or without a header, LF or CRLF, with or without a
-    final line break. The fast path must take every one of these files (not fall back) and
-    give the same float32 bits as the numpy path (negative zeros included)."""
+@pytest.fixture(params=["compiled", "pyarrow"])
+def fast_parser(request, monkeypatch):
+    """read_fke's fast path with the compiled parser (built at install) or pyarrow's only."""
+    if request.param == "compiled":
+        assert kitml._fke is not None, "contactprep.io._fke was not built (setup.py needs a C compiler)"
+    else:
+        monkeypatch.setattr(kitml, "_fke", None)
+    return request.param
+
+
+def test_fast_paths_are_bit_equal_to_the_numpy_path(tmp_path, monkeypatch, fast_parser):
+    """read_fke's fast path (``_read_fke_fast``: the compiled parser, or pyarrow's) against
+    numpy's ``loadtxt`` path on 60 random files: integers, fixed decimals, exponents (e/E),
+    negative zero, 25 digits, explicit signs, tiny values; with or without a header, LF or
+    CRLF, with or without a final line break. The fast path must take every one of these
+    files (not fall back) and give the same float32 bits as the numpy path (negative zeros
+    included)."""
     rng = np.random.default_rng(13)
     path = tmp_path / "r_fke.csv"
     for trial in range(60):
         data, rows = _random_fke(rng)
         path.write_bytes(data)
-        fast = kitml._read_fke_arrow(path)
+        fast = kitml._read_fke_fast(path)
         assert fast is not None, (trial, data[:300])
         with monkeypatch.context() as m:
-            m.setattr(kitml, "_read_fke_arrow", lambda p: None)
+            m.setattr(kitml, "_read_fke_fast", lambda p: None)
             slow = kitml.read_fke(path)
         assert fast.shape == slow.shape == (rows, 21, 3) and fast.dtype == slow.dtype
         np.testing.assert_array_equal(fast.view(np.uint32), slow.view(np.uint32),
@@ -293,7 +304,46 @@ def test_pyarrow_path_is_bit_equal_to_the_numpy_path(tmp_path, monkeypatch):
         assert kitml.count_fke_frames(path) == rows
 
 
-def test_both_paths_round_through_float64_like_loadtxt(tmp_path, monkeypatch):
+def _parse(text: bytes, ncols=kitml.N_COLUMNS, rows=None):
+    rows = text.count(b"\n") + 1 if rows is None else rows
+    out = np.full((rows, ncols - 1), np.nan, dtype=np.float32)
+    return kitml._fke.parse_into(text, out, ncols), out
+
+
+def test_compiled_parser_takes_plain_rows_and_refuses_everything_else():
+    """The compiled parser reads LF rows of plain decimals (every one of _cell_text's
+    formats but the explicit '+') to numpy's float64-then-float32 bits, and answers -1,
+    leaving the file to pyarrow and numpy, for anything else."""
+    assert kitml._fke is not None, "contactprep.io._fke was not built (setup.py needs a C compiler)"
+    rng = np.random.default_rng(5)
+    cells = [_cell_text(rng, v) for v in rng.normal(0, 800, 63 * 40) * 10.0 ** rng.integers(-3, 4, 63 * 40)]
+    cells = [c.lstrip("+") for c in cells]
+    lines = [",".join([str(i)] + cells[63 * i:63 * (i + 1)]) for i in range(40)]
+    text = "\n".join(lines).encode()
+    n, out = _parse(text)
+    want = np.array([[float(c) for c in ln.split(",")[1:]] for ln in lines]).astype(np.float32)
+    assert n == 40 and np.array_equal(out.view(np.uint32), want.view(np.uint32))
+    n, out = _parse(text + b"\n")          # a final line break: the same 40 rows
+    assert n == 40 and np.array_equal(out[:40].view(np.uint32), want.view(np.uint32))
+    good = "0," + ",".join(["1.5"] * 63)
+    assert _parse(f"{good}\n{good}".encode())[0] == 2
+    for odd in ["+1.5", " 1.5", "1.5 ", "1.", ".5", "nan", "inf", "1e39", "-1e39", "1e", "1.5e+",
+                "0x10", "1,5", "", "1.5,"]:
+        row = "0," + ",".join(["1.5"] * 62 + [odd])
+        assert _parse(f"{good}\n{row}".encode())[0] == -1, odd
+    for text in [f"{good}\r\n{good}", f"{good}\n\n{good}", f"{good}\n{good}\n\n",
+                 "x," + good[2:] + "\n" + good]:
+        assert _parse(text.encode())[0] == -1, text[:20]
+    assert _parse(f"{good}\n{good}".encode(), rows=1)[0] == -1      # more rows than room
+    assert _parse(f"{good}\n{good}".encode(), ncols=63)[0] == -1    # 64 fields, 63 asked
+    # values a float64 parse sends to zero or to float32's subnormals, as numpy casts them
+    tiny = "0," + ",".join(["1e-50", "-1e-50", "1.4e-45", "3e-39"] + ["0"] * 59)
+    n, out = _parse(f"{tiny}\n{good}".encode())
+    want = np.array([1e-50, -1e-50, 1.4e-45, 3e-39]).astype(np.float32)
+    assert n == 2 and np.array_equal(out[0, :4].view(np.uint32), want.view(np.uint32))
+
+
+def test_both_paths_round_through_float64_like_loadtxt(tmp_path, monkeypatch, fast_parser):
     """Cells just above a float32 rounding midpoint, closer to it than half a float64 ulp:
     parsed to float64 they land on the midpoint, which rounds to even in float32 (what the
     numpy path, loadtxt + astype, gives); parsed straight to float32 they would round up.
@@ -311,9 +361,9 @@ def test_both_paths_round_through_float64_like_loadtxt(tmp_path, monkeypatch):
     path = tmp_path / "m_fke.csv"
     path.write_text(kitml.FKE_HEADER + "\n" + "\n".join(f"{i}," + ",".join(row) for i in range(2))
                     + "\n", encoding="utf-8")
-    fast = kitml._read_fke_arrow(path)
+    fast = kitml._read_fke_fast(path)
     assert fast is not None
-    monkeypatch.setattr(kitml, "_read_fke_arrow", lambda p: None)
+    monkeypatch.setattr(kitml, "_read_fke_fast", lambda p: None)
     slow = kitml.read_fke(path)
     want = np.array([float(c) for c in row], dtype=np.float64).astype(np.float32)
     np.testing.assert_array_equal(slow.reshape(2, 63)[0].view(np.uint32), want.view(np.uint32))

@@ -72,6 +72,10 @@ def _read_text(path: Path) -> str:
         raise InputError(path, f"cannot read ({err.strerror or err})") from err
 
 
+try:  # compiled at install when a C compiler is there (setup.py); pyarrow's parser otherwise
+    from contactprep.io import _fke
+except ImportError:
+    _fke = None
 _ARROW = None  # (pyarrow, pyarrow.csv, options...), built on first use (a dependency)
 # Line breaks of str.splitlines other than "\n" and "\r" (which pyarrow also breaks on).
 _ODD_BREAKS = "\x0b\x0c\x1c\x1d\x1e\x85\u2028\u2029"
@@ -95,14 +99,15 @@ def _arrow():
     return _ARROW
 
 
-def _read_fke_arrow(path: Path):
-    """``read_fke``'s fast path: pyarrow's CSV parser (strict, single-threaded, ~1.4x numpy's
-    ``loadtxt`` on these files). Float64 parsing is correctly rounded in both, so the float32
-    result is bit-equal. Returns None whenever the file is not plainly valid (any parse error,
-    odd line breaks, too few rows, NaN/Inf/float32 overflow): the numpy path then
-    decides and words the InputError exactly as before.
+def _read_fke_fast(path: Path):
+    """``read_fke``'s fast paths: the compiled parser of plain decimal rows (``_fke.c``, built
+    at install; ~8x pyarrow's speed), else pyarrow's CSV parser (strict, single-threaded,
+    ~1.4x numpy's ``loadtxt`` on these files). All round as a correctly rounded float64 parse
+    cast to float32, so the result is bit-equal whichever reads it. Returns None whenever the
+    file is not plainly valid (any parse error, odd line breaks, too few rows,
+    NaN/Inf/float32 overflow): the numpy path then decides and words the InputError exactly
+    as before.
     """
-    pa, pacsv, read_opts, parse_opts, convert_opts = _arrow()
     try:
         data = path.read_bytes()
     except OSError:
@@ -116,7 +121,14 @@ def _read_fke_arrow(path: Path):
     if not first.strip() or "\r" in first[:-1] or any(c in first for c in _ODD_BREAKS):
         return None
     header = not _is_number(first.split(",")[0].strip() or "x")
-    body = pa.py_buffer(data)[end + 1:] if header else pa.py_buffer(data)
+    start = end + 1 if header else 0
+    if _fke is not None:
+        out = np.empty((data.count(b"\n", start) + 1, N_COLUMNS - 1), dtype=np.float32)
+        n = _fke.parse_into(memoryview(data)[start:], out, N_COLUMNS)
+        if n >= 2:
+            return out[:n].reshape(n, N_JOINTS, 3)
+    pa, pacsv, read_opts, parse_opts, convert_opts = _arrow()
+    body = pa.py_buffer(data)[start:]
     try:
         table = pacsv.read_csv(pa.BufferReader(body), read_options=read_opts,
                                parse_options=parse_opts, convert_options=convert_opts)
@@ -141,7 +153,7 @@ def _read_fke_arrow(path: Path):
 def read_fke(path) -> np.ndarray:
     """Read an ``_fke.csv``. Returns (T, 21, 3) float32, MMM millimetres, y up, T >= 2."""
     path = Path(path)
-    fast = _read_fke_arrow(path)
+    fast = _read_fke_fast(path)
     if fast is not None:
         return fast
     lines = [ln for ln in _read_text(path).splitlines() if ln.strip()]
