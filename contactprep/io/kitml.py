@@ -101,8 +101,8 @@ def _arrow():
 
 def _read_fke_fast(path: Path):
     """``read_fke``'s fast paths: the compiled parser of plain decimal rows (``_fke.c``, built
-    at install; ~8x pyarrow's speed), else pyarrow's CSV parser (strict, single-threaded,
-    ~1.4x numpy's ``loadtxt`` on these files). All round as a correctly rounded float64 parse
+    at install; a file read in ~1/4 of the pyarrow path's time), else pyarrow's CSV parser
+    (strict, single-threaded, ~1.4x numpy's ``loadtxt`` on these files). All round as a correctly rounded float64 parse
     cast to float32, so the result is bit-equal whichever reads it. Returns None whenever the
     file is not plainly valid (any parse error, odd line breaks, too few rows,
     NaN/Inf/float32 overflow): the numpy path then decides and words the InputError exactly
@@ -123,10 +123,12 @@ def _read_fke_fast(path: Path):
     header = not _is_number(first.split(",")[0].strip() or "x")
     start = end + 1 if header else 0
     if _fke is not None:
-        out = np.empty((data.count(b"\n", start) + 1, N_COLUMNS - 1), dtype=np.float32)
+        # Room for as many rows as the bytes could hold (a row is at least 64 one-character
+        # cells, 63 commas and a line break): cheaper than counting the line breaks.
+        out = np.empty(((len(data) - start) // (2 * N_COLUMNS - 1) + 1, N_COLUMNS - 1), dtype=np.float32)
         n = _fke.parse_into(memoryview(data)[start:], out, N_COLUMNS)
         if n >= 2:
-            return out[:n].reshape(n, N_JOINTS, 3)
+            return out[:n].reshape(n, N_JOINTS, 3).copy()
     pa, pacsv, read_opts, parse_opts, convert_opts = _arrow()
     body = pa.py_buffer(data)[start:]
     try:
