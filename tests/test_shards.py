@@ -136,6 +136,21 @@ def test_direct_chunks_equal_hdf5_filters(tmp_path, records):
                     assert ours == theirs
 
 
+def test_cached_creation_lists_write_what_create_dataset_writes(tmp_path, records, monkeypatch):
+    """Datasets made with a reused creation property list (``_chunked_dataset``) give the
+    file h5py's ``create_dataset`` gives, byte for byte."""
+    S.write_shard(tmp_path / "a" / "shard-00000.h5", records, CONFIG)
+
+    def stock(g, name, shape, dtype, chunk):
+        return g.create_dataset(name, shape=shape, dtype=dtype, chunks=chunk, **S.HDF5_FILTERS,
+                                track_times=False).id
+
+    monkeypatch.setattr(S, "_chunked_dataset", stock)
+    S.write_shard(tmp_path / "b" / "shard-00000.h5", records, CONFIG)
+    a, b = (tmp_path / d / "shard-00000.h5" for d in "ab")
+    assert a.read_bytes() == b.read_bytes()
+
+
 def test_deterministic_bytes(tmp_path, records):
     a, b = tmp_path / "a", tmp_path / "b"
     S.write_shard(a / "shard-00000.h5", records, CONFIG)

@@ -95,11 +95,10 @@ def _write_group(f: h5py.File, rec: EncodedRecord) -> None:
     """One record's group: its pre-compressed chunks copied in, its texts and attributes."""
     g = f.create_group(rec.id)
     for name, enc in rec.arrays.items():
-        d = g.create_dataset(name, shape=enc.shape, dtype=np.dtype(enc.dtype), chunks=enc.chunk,
-                             **HDF5_FILTERS, track_times=False)
+        d = _chunked_dataset(g, name, tuple(enc.shape), np.dtype(enc.dtype), tuple(enc.chunk))
         zeros = (0,) * (len(enc.shape) - 1)
         for start, data in enc.chunks:
-            d.id.write_direct_chunk((start,) + zeros, data, filter_mask=0)
+            d.write_direct_chunk((start,) + zeros, data, filter_mask=0)
     g.create_dataset("texts", data=np.array(rec.texts, dtype=object).reshape(len(rec.texts)),
                      dtype=_STR, track_times=False)
     for k in sorted(rec.attrs):
@@ -112,6 +111,29 @@ def _write_group(f: h5py.File, rec: EncodedRecord) -> None:
             _write_attr(g, k, np.float64(v))
         else:
             _write_attr(g, k, np.array(v, dtype=_STR))
+
+
+_DCPL: dict = {}  # (chunk shape, dtype) -> (dataset creation property list, HDF5 type)
+
+
+def _chunked_dataset(g: h5py.Group, name: str, shape: tuple, dtype: np.dtype, chunk: tuple):
+    """The low-level id of a new dataset, as ``g.create_dataset(name, shape, dtype,
+    chunks=chunk, **HDF5_FILTERS, track_times=False)`` makes it (the same HDF5 calls, the
+    same file bytes), its property list built once per chunk shape and dtype instead of per
+    dataset (h5py's per-call work was ~0.2 ms a dataset, four per record)."""
+    key = (chunk, dtype.str)
+    made = _DCPL.get(key)
+    if made is None:
+        from h5py._hl.filters import fill_dcpl  # what create_dataset calls
+
+        dcpl = fill_dcpl(h5py.h5p.create(h5py.h5p.DATASET_CREATE), shape, dtype, chunk,
+                         HDF5_FILTERS["compression"], HDF5_FILTERS["compression_opts"],
+                         HDF5_FILTERS["shuffle"], None, None, None, None)
+        dcpl.set_obj_track_times(False)
+        dcpl.set_attr_creation_order(0)  # h5py's default track_order=False
+        made = _DCPL[key] = (dcpl, h5py.h5t.py_create(dtype, logical=True))
+    dcpl, tid = made
+    return h5py.h5d.create(g.id, name.encode("utf-8"), tid, h5py.h5s.create_simple(shape), dcpl=dcpl)
 
 
 _ATTR_TYPES: dict = {}  # numpy dtype -> (logical HDF5 type, in-memory HDF5 type)
