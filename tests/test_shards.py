@@ -388,3 +388,25 @@ def test_float_planes_are_coded_only_below_6_4_bits():
         out = shard_codec.deflate_planes(plane.tobytes(), 1)
         assert zlib.decompress(out) == plane.tobytes()
         assert (len(out) < 0.8 * n) if coded else (n < len(out) < n + 64)
+
+
+def test_index_text_is_json_dumps_byte_for_byte(tmp_path, records):
+    """index.json's writer reuses each entry's text while the entry is unchanged: the text
+    is json.dumps(indent=1, sort_keys=True) exactly, before and after an entry changes."""
+    from contactprep.io.shard_index import index_text
+
+    def want(o):
+        return json.dumps(o, ensure_ascii=False, sort_keys=True, indent=1) + "\n"
+
+    S.write_shard(tmp_path / "shard-00000.h5", records, CONFIG)
+    index = json.loads((tmp_path / "index.json").read_text(encoding="utf-8"))
+    assert (tmp_path / "index.json").read_text(encoding="utf-8") == want(index)
+    assert index_text(index) == want(index) and index_text(index) == want(index)
+    rid = sorted(index["records"])[0]
+    index["records"][rid]["n_frames"] += 1                    # a changed entry is rendered again
+    index["shards"]["shard-00000.h5"]["size"] += 1
+    index["index"]["caf\u00e9"] = "shard-00001.h5"              # a new, non-ASCII id
+    assert index_text(index) == want(index)
+    for o in ({}, {"index": {}, "records": {}, "shards": {}, "config": None},
+              {"records": {"x": {"a": [1, 2.5, "\u00fc"], "b": {}}}, "shards": {"s": {}}}):
+        assert index_text(o) == want(o), o

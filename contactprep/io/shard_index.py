@@ -37,6 +37,38 @@ from contactprep.io.shard_schema import (HUMANML3D, INDEX_FIELDS, INDEX_LOCK_NAM
 ENTRY_KEYS = ("size", "sha256", "n_records", "n_frames")  # a shard's line in "shards"
 
 
+_SECTIONS = ("index", "records", "shards")  # the objects with an entry per id or shard
+_RENDERED: dict = {}  # (section, key) -> (value, its text at depth 2), reused while unchanged
+
+
+def _pretty(value, depth: int) -> str:
+    """``json.dumps(value, indent=1, ...)`` as it appears ``depth`` levels down."""
+    text = json.dumps(value, ensure_ascii=False, sort_keys=True, indent=1)
+    return text.replace("\n", "\n" + " " * depth) if depth else text
+
+
+def index_text(obj: Mapping) -> str:
+    """``json.dumps(obj, ensure_ascii=False, sort_keys=True, indent=1) + "\n"``, byte for
+    byte, with each id's and shard's entry rendered once and reused while it is unchanged:
+    ``label`` rewrites the index after every shard, and rendering all of it each time made
+    a run's index writing grow with the square of its shards."""
+    parts = []
+    for key in sorted(obj):
+        value = obj[key]
+        if key not in _SECTIONS or not isinstance(value, Mapping) or not value:
+            parts.append(f" {json.dumps(key, ensure_ascii=False)}: {_pretty(value, 1)}")
+            continue
+        lines = []
+        for k in sorted(value):
+            v = value[k]
+            hit = _RENDERED.get((key, k))
+            if hit is None or hit[0] != v:
+                hit = _RENDERED[(key, k)] = (v, f"  {json.dumps(k, ensure_ascii=False)}: {_pretty(v, 2)}")
+            lines.append(hit[1])
+        parts.append(f" {json.dumps(key, ensure_ascii=False)}: {{\n" + ",\n".join(lines) + "\n }")
+    return "{\n" + ",\n".join(parts) + "\n}\n" if parts else "{}\n"
+
+
 def file_digest(path: Path) -> tuple[int, str]:
     """(size in bytes, SHA-256 hex) of a file, read in 1 MiB blocks."""
     h = hashlib.sha256()
@@ -155,13 +187,19 @@ class ShardIndex:
         """Replace ``index.json`` atomically (flushed to disk: a rerun trusts it)."""
         with atomic_output(Path(shard_dir) / INDEX_NAME, fsync=True) as tmp, \
                 open(tmp, "w", encoding="utf-8", newline="\n") as fh:
-            json.dump(self.to_json(), fh, ensure_ascii=False, sort_keys=True, indent=1)
-            fh.write("\n")
+            fh.write(index_text(self.to_json()))
 
     def entry(self, name: str) -> dict:
         """The shard entry of one listed shard, its records' facts included."""
         return dict(self.shards[name], records={i: self.records[i] for i, s in
                                                 self.shard_of.items() if s == name})
+
+    def entries(self) -> dict:
+        """Every listed shard's entry (name -> :meth:`entry`), in one pass over the ids."""
+        records = {name: {} for name in self.shards}
+        for i, name in self.shard_of.items():
+            records[name][i] = self.records[i]
+        return {name: dict(self.shards[name], records=records[name]) for name in self.shards}
 
     def check_files(self, shard_dir) -> None:
         """Every listed shard exists with the recorded size (cheap: no file is read);
@@ -301,7 +339,7 @@ def _update_index(shard_dir: Path, config: Mapping, shards: Mapping, remove) -> 
     except InputError:
         index = ShardIndex()  # a corrupt index is rebuilt from its entries' shards by label
     check_config(index, config, shard_dir)
-    merged = {name: index.entry(name) for name in index.shards
+    merged = {name: e for name, e in index.entries().items()
               if name not in remove and name not in shards}
     merged.update(shards)
     return write_index(shard_dir, config, merged)
