@@ -489,8 +489,8 @@ def clean_feet_details(joints_mm, contact_prob, *, threshold=CONTACT_THRESHOLD,
     raw = j.astype(np.float64)
     args = (raw, p, j.dtype, threshold, blend, max_drop, int(margin))
     tries = [_clean(*args, soft_threshold)]
-    if soft_threshold is not None:
-        tries.append(_clean(*args, None))
+    if soft_threshold is not None and ((p >= soft_threshold) & (p < threshold)).any():
+        tries.append(_clean(*args, None))  # (with no p in [soft, threshold) both are one)
     # Step 7: the least sliding of the tries, or the raw motion when every try slides more.
     sliding = [float(contact_weighted_speed(t.joints, p, fps).sum()) for t in tries]
     best = tries[int(np.argmin(sliding))]
