@@ -64,7 +64,7 @@ def main(argv=None) -> int:
     n = len(eval_set["ids"])
     print(f"{n} {a.split} motions x {a.samples} samples; scoring: temos {seconds['temos']:.2f} s, "
           f"contactprep {seconds['contactprep']:.2f} s")
-    print(f"| row | metric | temos | contactprep | contactprep / temos - 1 |\n|---|---|---:|---:|---:|")
+    print("| row | metric | temos | contactprep | contactprep / temos - 1 |\n|---|---|---:|---:|---:|")
     gaps = []
     for row in ("i", "ii", "iii"):
         for k in E.METRIC_KEYS:

@@ -202,7 +202,7 @@ def test_checkpoint_stores_the_loss_and_old_ones_load_or_are_refused(text_dir, t
     ck = torch.load(tmp_path / "r" / "last.pt", weights_only=True)
     assert ck["config"]["contact_weight"] == 2.0
     assert ck["config"]["contact_loss"] == CL.contact_loss_preset("humor", scale=2.0).to_dict()
-    d = run(records, tmp_path / "d", text_dir, max_steps=2)
+    run(records, tmp_path / "d", text_dir, max_steps=2)
     ref = torch.load(tmp_path / "d" / "last.pt", weights_only=True)["config"]["contact_loss"]
     assert ref["name"] == "normalised" and ref["reference_speed"] > 0
     assert "contact loss 'normalised'" in (tmp_path / "d" / "train.log").read_text()
