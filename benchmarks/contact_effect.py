@@ -16,7 +16,9 @@ runs side by side, and is measured:
 - contact head, generation: for "A person walks forward" and "A person is running" (5
   samples of 62 frames each), the mean foot speed (m/s) on frames and channels with
   predicted contact (>= 0.5) divided by the mean on the others (``speed_ratio``; lower =
-  the model plants the feet it says are planted); and the foot clean-up of each sample with
+  the model plants the feet it says are planted; pooled over both texts, so for a model
+  whose motions are still constant in time it compares slow walks with fast runs); and the
+  foot clean-up of each sample with
   its own contacts, as ``generate --clean-feet`` does: the worst sample's contact-weighted
   foot speed cleaned / raw (``clean``) and largest change of a bone's median length
   (``clean_bone``),
