@@ -407,6 +407,8 @@ def test_index_text_is_json_dumps_byte_for_byte(tmp_path, records):
     index["shards"]["shard-00000.h5"]["size"] += 1
     index["index"]["caf\u00e9"] = "shard-00001.h5"              # a new, non-ASCII id
     assert index_text(index) == want(index)
+    index["records"][rid]["n_frames"] += 1                    # the same object, changed in place
+    assert index_text(index) == want(index)
     for o in ({}, {"index": {}, "records": {}, "shards": {}, "config": None},
               {"records": {"x": {"a": [1, 2.5, "\u00fc"], "b": {}}}, "shards": {"s": {}}}):
         assert index_text(o) == want(o), o

@@ -21,6 +21,7 @@ each other's entries.
 """
 from __future__ import annotations
 
+import copy
 import hashlib
 import json
 from collections.abc import Mapping
@@ -63,7 +64,9 @@ def index_text(obj: Mapping) -> str:
             v = value[k]
             hit = _RENDERED.get((key, k))
             if hit is None or hit[0] != v:
-                hit = _RENDERED[(key, k)] = (v, f"  {json.dumps(k, ensure_ascii=False)}: {_pretty(v, 2)}")
+                # A copy: the caller's entry may be changed in place before the next call.
+                hit = _RENDERED[(key, k)] = (copy.deepcopy(v),
+                                             f"  {json.dumps(k, ensure_ascii=False)}: {_pretty(v, 2)}")
             lines.append(hit[1])
         parts.append(f" {json.dumps(key, ensure_ascii=False)}: {{\n" + ",\n".join(lines) + "\n }")
     return "{\n" + ",\n".join(parts) + "\n}\n" if parts else "{}\n"
