@@ -93,27 +93,21 @@ def predicted(contacts, rng):
     return 1.0 / (1.0 + np.exp(-logit))
 
 
-def median_bones(j):
-    from contactprep.skeletons import MMM_BONES
-
-    return np.array([np.median(np.linalg.norm(j[:, a] - j[:, b], axis=-1)) for a, b in MMM_BONES])
-
-
 def measure(truth, raw, probs):
-    from contactprep.cleanup import clean_feet_details, contact_weighted_speed
+    from contactprep.cleanup import clean_feet_details, cleanup_effect, contact_weighted_speed
 
     t0 = time.perf_counter()
     res = clean_feet_details(raw, probs, fps=FPS)
     dt = time.perf_counter() - t0
     clean = res.joints
+    effect = cleanup_effect(raw, clean, probs, FPS)
     cws_raw = contact_weighted_speed(raw, probs, FPS).sum()
-    cws_clean = contact_weighted_speed(clean, probs, FPS).sum()
     ape_raw = np.linalg.norm(raw - truth, axis=-1).mean()
     ape_clean = np.linalg.norm(clean - truth, axis=-1).mean()
     return {
-        "cws": cws_clean / cws_raw,
+        "cws": effect["slide_ratio"],
         "cws_truth": contact_weighted_speed(truth, probs, FPS).sum() / cws_raw,
-        "bone": np.abs(median_bones(clean) / median_bones(raw) - 1).max(),
+        "bone": effect["bone_change"],
         "ape_raw": ape_raw, "ape_clean": ape_clean, "ape_change": ape_clean / ape_raw - 1,
         "moved": np.linalg.norm(clean - raw, axis=-1).mean(),
         "root": np.abs(clean[:, 0] - raw[:, 0]).max(), "seconds": dt,
@@ -125,7 +119,7 @@ def generated(folder):
     """cws, bone, moved and pelvis drop of every motion in a ``generate --clean-feet`` folder."""
     from pathlib import Path
 
-    from contactprep.cleanup import clean_feet_details, contact_weighted_speed
+    from contactprep.cleanup import clean_feet_details, cleanup_effect
 
     rows = []
     for f in sorted(Path(folder).glob("*.raw_joints.npy")):
@@ -133,8 +127,8 @@ def generated(folder):
         probs = np.load(str(f).replace(".raw_joints.npy", ".contacts.npy"))
         res = clean_feet_details(raw, probs, fps=FPS)
         clean = res.joints
-        ratio = contact_weighted_speed(clean, probs, FPS).sum() / contact_weighted_speed(raw, probs, FPS).sum()
-        bone = np.abs(median_bones(clean) / median_bones(raw) - 1).max()
+        effect = cleanup_effect(raw, clean, probs, FPS)
+        ratio, bone = effect["slide_ratio"], effect["bone_change"]
         moved = np.linalg.norm(clean - raw, axis=-1).mean()
         rows.append((f.name[:-len(".raw_joints.npy")], ratio, bone, moved, res.pelvis_drop.max()))
         print(f"{rows[-1][0]:<40} cws {ratio:6.3f}  bone {bone:6.2%}  moved {moved:6.1f} mm  "
@@ -180,3 +174,4 @@ def main(argv=None):
 
 if __name__ == "__main__":
     main()
+

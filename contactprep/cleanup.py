@@ -64,7 +64,7 @@ the legs:
    foot would be dragged after an unreachable pin and slide more than it did.
 
 Every bone keeps its raw length on every frame, except heel-toe on frames where heel and toe
-are both held: the foot then takes its pins' spacing (the raw median over the stance), and
+are both held: the foot then takes its pins' spacing (the raw heel-toe distance's median over the motion), and
 the ankle sits at its raw distances from both on that new side. Where nothing is held and
 the pelvis is not lowered,
 every joint is copied, bit for bit.
@@ -79,7 +79,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .ik import _EPS, _UP, _unit, place_foot, two_bone_ik
-from .skeletons import FOOT_JOINTS, FOOT_MMM_INDICES, MODEL_FPS, N_MMM
+from .skeletons import FOOT_JOINTS, FOOT_MMM_INDICES, MMM_BONES, MODEL_FPS, N_MMM
 
 CONTACT_THRESHOLD = 0.5
 # Fade length when blend_frames is not given: about a quarter second, 3 frames at 12.5 fps,
@@ -306,8 +306,8 @@ def foot_pins(heel, toe, heel_segments, toe_segments, reach=None) -> tuple[list,
     flat), the two medians come from different frames and need not be a foot's length
     apart, so both joints could not be met at once; the pair is then replaced by the
     nearest pair (least squares) whose offset toe - heel is the raw foot's own over the
-    shared frames (its per-coordinate median there, scaled to the median heel-toe
-    distance), and both are met exactly.
+    shared frames (its per-coordinate median there, scaled to the heel-toe distance's median
+    over all frames), and both are met exactly.
 
     ``reach``: None, or ``(heel_centres (T, 3), toe_centres (T, 3), radii (T,))``: on frame
     t the heel (toe) can only be within ``radii[t]`` of ``heel_centres[t]``
@@ -318,6 +318,7 @@ def foot_pins(heel, toe, heel_segments, toe_segments, reach=None) -> tuple[list,
     heel_pins = [np.median(heel[a:b], axis=0) for a, b in heel_segments]
     toe_pins = [np.median(toe[a:b], axis=0) for a, b in toe_segments]
     links, paired = [], set()
+    foot_length = np.median(np.linalg.norm(toe - heel, axis=-1))
     for i, (ha, hb) in enumerate(heel_segments):
         for k, (ta, tb) in enumerate(toe_segments):
             lo, hi = max(ha, ta), min(hb, tb)
@@ -329,10 +330,12 @@ def foot_pins(heel, toe, heel_segments, toe_segments, reach=None) -> tuple[list,
                 # the heel lifts and lands again): a rigid foot meets only its first pair.
                 continue
             paired |= {("h", i), ("t", k)}
-            span = toe[lo:hi] - heel[lo:hi]
-            v = np.median(span, axis=0)
-            # A per-coordinate median of a turning vector is short: keep the median length.
-            v *= np.median(np.linalg.norm(span, axis=-1)) / max(np.linalg.norm(v), _EPS)
+            v = np.median(toe[lo:hi] - heel[lo:hi], axis=0)
+            # The foot's length: the median over the whole motion, not over the shared
+            # frames (a generated foot's heel-toe distance varies by +-10 %, and a stance's
+            # own median would move the bone's median by up to 2 %); also, a per-coordinate
+            # median of a turning vector is short.
+            v *= foot_length / max(np.linalg.norm(v), _EPS)
             mid = 0.5 * (heel_pins[i] + toe_pins[k])
             heel_pins[i], toe_pins[k] = mid - 0.5 * v, mid + 0.5 * v
     if reach is None:
@@ -597,7 +600,25 @@ def contact_weighted_speed(joints_mm, contact_prob, fps=MODEL_FPS) -> np.ndarray
     return (p * speed).mean(axis=0)
 
 
-__all__ = ["clean_feet", "clean_feet_details", "FootCleanup", "contact_segments",
+def median_bone_lengths(joints_mm) -> np.ndarray:
+    """Median length over frames of each MMM bone (MMM_BONES order): (T, 21, 3) -> (20,)."""
+    j = np.asarray(joints_mm, dtype=np.float64)
+    return np.array([np.median(np.linalg.norm(j[:, a] - j[:, b], axis=-1)) for a, b in MMM_BONES])
+
+
+def cleanup_effect(raw_mm, cleaned_mm, contact_prob, fps=MODEL_FPS) -> dict:
+    """What a clean-up did to one motion: ``slide_ratio``, its contact-weighted foot speed
+    (:func:`contact_weighted_speed`, summed over the 4 channels) cleaned / raw (0 = every
+    foot still where the head says contact; nan where the raw motion has none to weigh), and
+    ``bone_change``, the largest relative change of a bone's median length."""
+    before = float(contact_weighted_speed(raw_mm, contact_prob, fps).sum())
+    after = float(contact_weighted_speed(cleaned_mm, contact_prob, fps).sum())
+    bones = median_bone_lengths(cleaned_mm) / median_bone_lengths(raw_mm) - 1
+    return {"slide_ratio": after / before if before > 0 else float("nan"),
+            "bone_change": float(np.abs(bones).max())}
+
+
+__all__ = ["clean_feet", "cleanup_effect", "median_bone_lengths", "clean_feet_details", "FootCleanup", "contact_segments",
            "hold_corrections", "reachable_pin", "foot_pins", "drop_to_reach", "smooth_above",
            "place_foot", "two_bone_ik", "foot_speeds", "contact_weighted_speed", "LEGS",
            "CONTACT_THRESHOLD", "DEFAULT_BLEND_SECONDS", "SOFT_THRESHOLD", "MAX_DROP",

@@ -8,7 +8,7 @@
 is found: on PATH or from ``pip install contactprep[mp4]``) or ``.gif`` (Pillow) with the
 feet coloured by predicted contact and the floor drawn; with ``clean_feet`` also
 ``NNN_sK.raw_joints.npy``, the motion before clean-up; ``index.json`` lists what was
-written. A seed makes a run repeatable (same seed, texts, lengths, samples and batch size ->
+written (with ``clean_feet``: what the clean-up did to each motion, ``cleanup_effect``). A seed makes a run repeatable (same seed, texts, lengths, samples and batch size ->
 the same motions).
 """
 from __future__ import annotations
@@ -22,6 +22,7 @@ import numpy as np
 import torch
 
 from . import features as feat
+from . import cleanup
 from .cleanup import CONTACT_THRESHOLD
 from .io import InputError, atomic_output
 from .io.kitml import KITML_FPS
@@ -55,7 +56,8 @@ def generate_motions(model, texts, *, samples=3, frames=62, fact=1.0, mean=False
     ``joints`` (frames, 21, 3) float32 mm y up, ``contact_prob`` (frames, 4) float32 or None.
     With ``clean_feet`` the joints are cleaned with their own predicted contacts
     (``cleanup.clean_feet``) and the motion as drawn is kept as ``raw_joints``; the draws
-    themselves do not change (same seed, same raw motions).
+    themselves do not change (same seed, same raw motions), and ``clean_feet`` holds
+    ``cleanup.cleanup_effect``: contact-weighted foot speed cleaned / raw, largest bone change.
     """
     from .evaluate import clean_with_contacts
 
@@ -91,6 +93,8 @@ def generate_motions(model, texts, *, samples=3, frames=62, fact=1.0, mean=False
             if clean_feet:
                 item["raw_joints"] = item["joints"]
                 item["joints"] = clean_with_contacts(item["joints"], item["contact_prob"])
+                item["clean_feet"] = cleanup.cleanup_effect(item["raw_joints"], item["joints"],
+                                                            item["contact_prob"])
             out.append(item)
     return out
 
@@ -233,6 +237,8 @@ def write_generations(results: list[dict], out_dir, *, animation=True, fps=MODEL
         if r.get("raw_joints") is not None:  # --clean-feet: the motion before clean-up
             entry["raw_joints"] = f"{stem}.raw_joints.npy"
             _atomic_save_npy(out / entry["raw_joints"], np.asarray(r["raw_joints"], dtype=np.float32))
+        if r.get("clean_feet") is not None:  # what the clean-up did (nan -> null: no contact)
+            entry["clean_feet"] = {k: (None if v != v else round(v, 6)) for k, v in r["clean_feet"].items()}
         if r.get("contact_prob") is not None:
             entry["contacts"] = f"{stem}.contacts.npy"
             _atomic_save_npy(out / entry["contacts"], np.asarray(r["contact_prob"], dtype=np.float32))

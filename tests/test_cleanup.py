@@ -178,9 +178,11 @@ def test_bone_lengths_kept_on_every_frame():
     foot = [MMM_BONES.index((14, 15))]   # heel-toe
     held = (res.weights[:, 0] >= 1) & (res.weights[:, 2] >= 1)
     got, want = bone_lengths(res.joints), bone_lengths(j)
-    # Heel and toe both held: the foot takes its pins' spacing, so heel-toe changes a
-    # little; ankle-heel and ankle-toe keep their lengths (the ankle is re-placed).
+    # Heel and toe both held: the foot takes the whole motion's median heel-toe length, so
+    # heel-toe changes a little on those frames; ankle-heel and ankle-toe keep their lengths
+    # (the ankle is re-placed).
     assert held.sum() > 5 and np.abs(got[held][:, foot] / want[held][:, foot] - 1).max() > 1e-3
+    np.testing.assert_allclose(got[held][:, foot], np.median(want[:, foot]), rtol=1e-9)
     np.testing.assert_allclose(got[~held], want[~held], rtol=1e-9)
     others = [i for i in range(len(MMM_BONES)) if i not in foot]
     np.testing.assert_allclose(got[:, others], want[:, others], rtol=1e-9)
@@ -448,3 +450,20 @@ def test_a_motion_every_try_would_slide_more_comes_back_unchanged(monkeypatch):
     assert res.kept_raw and res.segments == ((),) * 4 and not res.weights.any()
     assert res.joints.dtype == np.float32 and np.array_equal(res.joints, j32)
     assert res.joints is not j32
+
+
+def test_cleanup_effect_scales_with_the_slide_and_sees_bone_changes():
+    """cleanup_effect: the body sliding 0.25x as fast -> slide_ratio 0.25, bones unchanged;
+    every joint 1.1x farther from the origin -> speeds and bones 1.1x; no contact -> nan."""
+    j, p = sliding_motion()
+    body = np.repeat(bent_pose()[None], len(j), axis=0)
+    t = np.arange(len(j), dtype=np.float64)[:, None]
+    raw, slow = body.copy(), body.copy()
+    raw[..., 0] += 12.0 * t
+    slow[..., 0] += 3.0 * t
+    eff = cleanup.cleanup_effect(raw, slow, p)
+    assert eff["slide_ratio"] == pytest.approx(0.25, abs=1e-12) and eff["bone_change"] == pytest.approx(0, abs=1e-12)
+    eff = cleanup.cleanup_effect(j, 1.1 * j, p)
+    assert eff["slide_ratio"] == pytest.approx(1.1, abs=1e-12) and eff["bone_change"] == pytest.approx(0.1, abs=1e-12)
+    np.testing.assert_allclose(cleanup.median_bone_lengths(j), np.median(bone_lengths(j), axis=0), rtol=0, atol=0)
+    assert np.isnan(cleanup.cleanup_effect(j, j, np.zeros_like(p))["slide_ratio"])

@@ -213,6 +213,15 @@ def test_generate_cli_end_to_end(tmp_path):
     for ma, mc in zip(index["motions"], index_c["motions"]):
         np.testing.assert_array_equal(np.load(tmp_path / "a" / ma["joints"]),
                                       np.load(tmp_path / "c" / mc["raw_joints"]))
+        assert set(mc["clean_feet"]) == {"slide_ratio", "bone_change"}
+    # each line says what the clean-up did to that motion, as index.json records it
+    lines = [ln for ln in r4.output.splitlines() if ln.startswith("[")]
+    assert len(lines) == len(index_c["motions"])
+    for ln, mc in zip(lines, index_c["motions"]):
+        c = mc["clean_feet"]
+        slide = "no contact to clean" if c["slide_ratio"] is None else \
+            f"foot sliding {c['slide_ratio']:.2f}x the raw motion's"
+        assert ln.endswith(f"(clean-up: {slide}, bones within {c['bone_change']:.1%})"), ln
     r3 = CliRunner().invoke(main, args[:1] + args[4:6])  # no TEXT at all
     assert r3.exit_code != 0 and "at least one TEXT" in r3.output
 
@@ -221,7 +230,7 @@ def test_clean_feet_keeps_the_draws_and_cleans_with_their_contacts(tmp_path):
     """clean_feet: "joints" is cleanup.clean_feet(raw, contacts) exactly, "raw_joints" is the
     motion drawn without the flag (same seed), written as NAME.raw_joints.npy beside
     NAME.joints.npy; a model without a contact head is refused with the reason."""
-    from contactprep.cleanup import clean_feet
+    from contactprep.cleanup import clean_feet, cleanup_effect
 
     kw = dict(samples=2, frames=12, seed=4, progress=False)
     plain = G.generate_motions(WalkModel(), ["a person walks"], **kw)
@@ -230,10 +239,12 @@ def test_clean_feet_keeps_the_draws_and_cleans_with_their_contacts(tmp_path):
         np.testing.assert_array_equal(b["raw_joints"], a["joints"])
         np.testing.assert_array_equal(b["contact_prob"], a["contact_prob"])
         np.testing.assert_array_equal(b["joints"], clean_feet(a["joints"], a["contact_prob"]))
+        assert b["clean_feet"] == cleanup_effect(b["raw_joints"], b["joints"], b["contact_prob"])
     index = G.write_generations(clean, tmp_path, animation=False, progress=False)
     m = index["motions"][1]
     np.testing.assert_array_equal(np.load(tmp_path / m["raw_joints"]), clean[1]["raw_joints"])
     np.testing.assert_array_equal(np.load(tmp_path / m["joints"]), clean[1]["joints"])
     assert m["joints"].endswith(".joints.npy") and m["raw_joints"].endswith(".raw_joints.npy")
+    assert m["clean_feet"] == {k: round(v, 6) for k, v in clean[1]["clean_feet"].items()}
     with pytest.raises(ValueError, match="no contact head"):
         G.generate_motions(WalkModel(contacts=False), ["a person walks"], clean_feet=True, **kw)

@@ -28,7 +28,9 @@ from contactprep.io import InputError
 @click.option("--clean-feet", is_flag=True,
               help="Pin each foot where the model predicts contact and re-solve the legs with "
                    "two-bone IK (bone lengths kept): NAME.joints.npy is the cleaned motion, "
-                   "NAME.raw_joints.npy the motion as drawn.")
+                   "NAME.raw_joints.npy the motion as drawn; each motion's line says how "
+                   "much its feet still slide (contact-weighted foot speed, cleaned / raw) and "
+                   "the largest change of a bone's median length.")
 @click.option("--split", type=click.Choice(["gtest", "test", "val"]), default=None,
               help="Instead of TEXTS: one TEMOS-format sample folder for every motion of this "
                    "split of --shards (<id>.npy or <id>_<k>.npy at 100 Hz, as TEMOS's sample.py "
@@ -85,5 +87,11 @@ def command(texts, checkpoint, texts_file, samples, fact, frames, seconds, out_d
         raise click.ClickException(str(err)) from err
     for m in index["motions"]:
         files = ", ".join(m[k] for k in ("joints", "raw_joints", "contacts", "animation") if k in m)
-        click.echo(f"[{m['text_index']}.{m['sample']}] {m['text']!r}: {m['frames']} frames -> {files}")
+        cleaned = ""
+        if "clean_feet" in m:
+            c = m["clean_feet"]
+            slide = "no contact to clean" if c["slide_ratio"] is None else \
+                f"foot sliding {c['slide_ratio']:.2f}x the raw motion's"
+            cleaned = f" (clean-up: {slide}, bones within {c['bone_change']:.1%})"
+        click.echo(f"[{m['text_index']}.{m['sample']}] {m['text']!r}: {m['frames']} frames -> {files}{cleaned}")
     click.echo(f"wrote {len(index['motions'])} motions to {out_dir} (index.json)")
