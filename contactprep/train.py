@@ -331,8 +331,9 @@ def resolve_contact_loss(contact_loss, scale, train_items, resumed=None) -> Cont
 def describe_contact_loss(loss: ContactLoss) -> str:
     unit = (f"foot speed / {loss.reference_speed:.3f} m/s (the training set's RMS foot speed)"
             if loss.unit == "reference" else f"foot speed in {loss.unit}")
+    body = "" if loss.trajectory_gradient else " (no gradient on the trajectory: feet, not body)"
     return (f"contact loss {loss.name!r}: {loss.bce_weight:g} x BCE + {loss.velocity_weight:g} x "
-            f"sum_j p_j ({unit})^{loss.power}")
+            f"sum_j p_j ({unit})^{loss.power}{body}")
 
 
 # --------------------------------------------------------------------------------------

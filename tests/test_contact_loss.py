@@ -230,3 +230,42 @@ def test_train_help_names_the_presets():
     out = CliRunner().invoke(command, ["--help"], terminal_width=200).output
     assert "--contact-loss [humor|normalised|report]" in out and "[default: normalised]" in out
     assert "Multiplies both weights of --contact-loss; 0 trains plain TEMOS" in out
+
+
+def test_trajectory_gradient_off_leaves_the_body_alone():
+    """trajectory_gradient=False: the same velocity term (value unchanged), but no gradient
+    reaches the trajectory features (heading and ground velocity, the last 3), so it can
+    only move the foot against the body; True: it reaches them too (it could slow the body)."""
+    import dataclasses
+
+    f, _, _ = sliding_body()
+    T_ = f.shape[1]
+    mean, std = torch.zeros(64), torch.ones(64)  # gradients on the features themselves
+    mask = torch.ones(1, T_, dtype=torch.bool)
+    logits = torch.tensor([20.0, -20.0, -20.0, -20.0]).expand(1, T_, 4)
+    base = CL.contact_loss_preset("normalised", reference_speed=1.0)
+    values, grads = {}, {}
+    for on in (True, False):
+        x = f.clone().requires_grad_(True)
+        _, vel = CL.contact_terms(x, logits, torch.ones(1, T_, 4), mask, mean, std,
+                                  dataclasses.replace(base, trajectory_gradient=on))
+        vel.backward()
+        values[on], grads[on] = vel.detach(), x.grad[0]
+    assert values[False] == values[True] and values[True] > 0
+    traj = slice(feat.VEL_ANGLE, feat.N_FEATURES)
+    assert (grads[False][:, traj] == 0).all() and grads[True][:, traj].abs().max() > 1e-3
+    local = slice(0, feat.VEL_ANGLE)  # root height and local joints: the same gradient
+    torch.testing.assert_close(grads[False][:, local], grads[True][:, local], rtol=0, atol=0)
+    assert grads[False][:, local].abs().max() > 1e-4  # and it does move the foot
+    assert dataclasses.replace(base, trajectory_gradient=False).to_dict()["trajectory_gradient"] is False
+
+
+def test_describe_names_a_loss_that_leaves_the_body_alone():
+    import dataclasses
+
+    loss = CL.contact_loss_preset("normalised", reference_speed=1.25)
+    text = T.describe_contact_loss(loss)
+    assert text == ("contact loss 'normalised': 0.1 x BCE + 0.005 x sum_j p_j (foot speed / "
+                    "1.250 m/s (the training set's RMS foot speed))^2")
+    off = T.describe_contact_loss(dataclasses.replace(loss, trajectory_gradient=False))
+    assert off == text + " (no gradient on the trajectory: feet, not body)"

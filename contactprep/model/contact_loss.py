@@ -61,13 +61,25 @@ Why the default is built this way:
    scored before that protocol was the default) CWV 0.69 at APE 1.07. bce_weight 0.1 gave a
    contact F1 of 0.85-0.87 on val (Adam scales the steps of the head's own parameters, so a small weight still trains it,
    and the BCE does not compete with the reconstruction for the shared decoder).
-   On synthetic data, keeping the velocity gradient off the trajectory features (so it can
-   only move a foot against the body) removed most of the effect: CWV 0.91x at
-   velocity_weight 1 (APE 1.21x). The synthetic gaits start at a random phase that no text
-   names, so a generated walk cannot plant its feet in the reference's stance frames, and
-   CWV (generated speed weighted by the reference's labels) falls mainly with how far and
-   how fast the generated feet move: the references' own joints score CWV 0.179 m/s with
-   their labels at a random phase on universe 23, plain TEMOS 0.183.
+   On the synthetic universe of 2026-12-21 (walks and runs start in step; seed 23, 3 seeds,
+   TEMOS's protocol): 0.67 / 0.83 / 1.06, travel 0.80 against plain's 1.15.
+5. What CWV sees. It weighs the generated feet by the *reference's* labels, so it falls
+   where generated feet are slow in the reference's stance frames. The synthetic gaits start
+   in step, but speed and cadence vary and the text seldom names them, so a generated walk
+   keeps the reference's timing only in part (the references' joints score CWV 0.023 m/s
+   with their own labels, 0.174 with their labels at a random phase; plain TEMOS 0.189 at
+   60 epochs, 0.147 at 400); CWV then falls mostly with how far and how fast the generated
+   feet move. On models that step
+   (400 epochs at lr 1e-3, 2 seeds, benchmarks/contact_effect.py --epochs 400), the
+   default gives CWV 0.82x, APE root 0.87x, AVE root 1.09x of plain, travel 0.84x.
+   ``trajectory_gradient=False`` keeps the velocity term's gradient off the trajectory
+   features (root heading and ground velocity), so the term can move a foot against the
+   body but not slow the body: at velocity_weight 0.005 CWV 0.96x (travel 0.95x), at 0.02
+   CWV 0.90x, APE root 0.94x, AVE root 1.05x (travel 0.96x), its generated feet as still
+   on predicted contact as the default's (contact / free speed 0.21-0.23 against
+   0.21-0.25). It plants the feet the head marks without slowing the body, and CWV hardly
+   sees it, because those are the generated stances, not the reference's. It is not the
+   default, whose CWV cut is what the benchmark's mark asks for.
 """
 from __future__ import annotations
 
@@ -77,7 +89,7 @@ from dataclasses import asdict, dataclass, replace
 import torch
 import torch.nn.functional as F
 
-from contactprep.features import features_to_joints
+from contactprep.features import VEL_ANGLE, features_to_joints
 from contactprep.skeletons import FOOT_MMM_INDICES, MM_PER_METRE, MODEL_FPS
 
 # Speed units of the velocity term -> factor from millimetres per model frame.
@@ -107,6 +119,9 @@ class ContactLoss:
     unit: str = "m/s"
     reference_speed: float | None = None  # m/s, for unit "reference"
     weighting: str = "predicted"
+    # False: the velocity term's gradient skips the trajectory features (root heading and
+    # ground velocity), so it can move a foot against the body but not slow the body.
+    trajectory_gradient: bool = True
 
     def __post_init__(self):
         if self.unit not in SPEED_UNITS:
@@ -180,7 +195,10 @@ def contact_terms(feats, logits, target, mask, mean, std, loss: ContactLoss):
     bce = _masked_mean(F.binary_cross_entropy_with_logits(logits, target, reduction="none"), mask)
     if feats.shape[1] < 3:
         return bce, feats.new_zeros(())
-    speed = decoded_foot_speeds(feats * std + mean) * loss.speed_factor()
+    denorm = feats * std + mean
+    if not loss.trajectory_gradient:
+        denorm = torch.cat([denorm[..., :VEL_ANGLE], denorm[..., VEL_ANGLE:].detach()], dim=-1)
+    speed = decoded_foot_speeds(denorm) * loss.speed_factor()
     if loss.weighting == "labels":
         w = target[:, 1:-1]
     else:
