@@ -26,10 +26,11 @@ runs side by side, and is measured:
   last frame, 3 samples per text) over the references' own.
 
 Once per universe, before any training: the CWV of the test references' own joints with
-their own labels, and with their labels at a random phase (``reference_cwv_floor``). The
-synthetic gaits start at a phase no text names, so a generator that moves exactly like the
-data still scores the second: below it, CWV falls only as the generated body covers less
-ground (``travel``), which AVE root sees.
+their own labels, and with their labels at a random phase (``reference_cwv_floor``): what
+a generator scores that moves like the data but ignores when the text's feet are planted.
+The synthetic walks and runs start in step (``contactprep.synth.gaits``), so a model can
+do better than that second figure by stepping in time; a model that does not step can only
+go below it by covering less ground (``travel``), which AVE root sees.
 
 Configurations: ``plain`` (``--contact-weight 0``) or a preset name of ``contactprep train
 --contact-loss``, optionally with overrides, e.g. ``normalised:velocity_weight=3,power=1``
@@ -109,9 +110,7 @@ def generated_contact_figures(model, seed: int) -> dict:
     largest change of any bone's median length (as ``contactprep generate --clean-feet``)."""
     import numpy as np
 
-    from clean_feet import median_bones  # benchmarks/clean_feet.py, beside this script
-
-    from contactprep.cleanup import clean_feet, contact_weighted_speed
+    from contactprep.cleanup import clean_feet, cleanup_effect
     from contactprep.evaluate import foot_speeds
     from contactprep.generate import generate_motions
 
@@ -120,9 +119,9 @@ def generated_contact_figures(model, seed: int) -> dict:
         raw, p = np.asarray(r["joints"], dtype=np.float64), np.asarray(r["contact_prob"])
         speeds.append(foot_speeds(raw[None], [len(raw)])[0])
         probs.append(p)
-        cleaned = clean_feet(raw, p)
-        clean.append(contact_weighted_speed(cleaned, p).sum() / max(contact_weighted_speed(raw, p).sum(), 1e-12))
-        bone.append(np.abs(median_bones(cleaned) / median_bones(raw) - 1).max())
+        effect = cleanup_effect(raw, clean_feet(raw, p), p)
+        clean.append(effect["slide_ratio"])
+        bone.append(effect["bone_change"])
     s, on = np.concatenate(speeds), np.concatenate(probs) >= 0.5
     ratio = float("nan") if not on.any() or on.all() else float(s[on].mean() / s[~on].mean())
     return {"speed_ratio": ratio, "clean": float(max(clean)), "clean_bone": float(max(bone))}
@@ -132,8 +131,7 @@ def reference_cwv_floor(shards: str, draws: int = 20, seed: int = 0) -> tuple[fl
     """CWV (m/s, mean of the 4 channels) of the test references' own joints: with their own
     labels, and with their labels at a random phase (circularly shifted by a random number of
     frames, ``draws`` times each). The second is what a generator that walks exactly like
-    the data, but in a phase no text names, scores: the floor CWV can reach without moving
-    less."""
+    the data, but out of step with it, scores."""
     import numpy as np
 
     from contactprep.data import open_records

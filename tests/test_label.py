@@ -190,8 +190,8 @@ SCORED_MOTIONS = 12
 # last-bit difference of another numpy build flipping a frame at a threshold, while a
 # one-frame shift moves every channel by >= 1.4e-3 and a heel/toe threshold step by >= 1e-3
 # (both asserted or tried), so a wrong pipeline cannot stay inside it.
-LABEL_F1 = {"humor": [0.9837, 0.9814, 0.9756, 0.9727],
-            "metric": [0.9822, 0.9797, 0.9777, 0.9745]}
+LABEL_F1 = {"humor": [0.9828, 0.9799, 0.9746, 0.9727],
+            "metric": [0.9818, 0.9785, 0.9777, 0.9761]}
 F1_MARGIN = 5e-4
 
 

@@ -10,10 +10,12 @@ compared on a common time grid.
 
 Kinds (``KINDS``), with their randomised parameters:
 
-- ``walk``: cyclic gait, 0.95-1.45 m/s, cycle 1.0-1.2 s, 60-64% stance, heel strike
-  (6-10 degrees), push-off to 22-32 degrees, straight or gently curving path;
+- ``walk``: cyclic gait, 0.95-1.45 m/s, cycle 1.2-1.0 s (quicker strides at higher speed,
+  +-2 %), 60-64% stance, heel strike (6-10 degrees), push-off to 22-32 degrees, straight or
+  gently curving path;
 - ``walk_backwards``: a slower walk (0.65x) played backwards in time (toe-first landings);
-- ``run``: 2.6-3.6 m/s, 36-40% stance with flight phases, forefoot strike, high swing;
+- ``run``: 2.6-3.6 m/s, cycle 0.78-0.66 s (as the walk's), 36-40% stance with flight
+  phases, forefoot strike, high swing;
 - ``jump``: crouch, two-footed push-off, ballistic flight, toe-first landing, in place or
   0.3-0.7 m forward;
 - ``stand``: feet planted throughout; sway, breathing, and either still, looking around or
@@ -22,6 +24,13 @@ Kinds (``KINDS``), with their randomised parameters:
   the turning side;
 - ``kick``: a forward kick (leg raised 45-80 degrees) while the other foot stays planted;
 - ``crouch``: squat, or "sit on an invisible chair", and stand up, once or twice, feet planted.
+
+Walks and runs start in step: the first left heel strike falls 5-15 % of a cycle into the
+motion (a spread of about one frame at 12.5 fps; walking backwards: the reverse of the last
+one), as in recordings that start with the first step, so a motion's text says when its
+feet are planted (speed and cadence still vary). At a random phase the contacts of a text
+would be unpredictable, and a generator's foot-sliding score (CWV, weighted by the
+reference's labels) would measure the phase more than the sliding.
 
 Every planner draws its parameters from ``rng`` in a fixed order; changing that order changes
 every synthetic universe.
@@ -142,12 +151,14 @@ class _Gait:
 def _gait_params(rng, seconds, run, slow) -> _Gait:
     """Draw a gait's parameters (in this order)."""
     if run:
-        v, tc, duty = rng.uniform(2.6, 3.6), rng.uniform(0.66, 0.78), rng.uniform(0.36, 0.40)
+        v, jitter, duty = rng.uniform(2.6, 3.6), rng.uniform(-1, 1), rng.uniform(0.36, 0.40)
+        tc = (0.78 - 0.12 * (v - 2.6)) * (1 + 0.02 * jitter)
         strike = Strike(rng.uniform(0.025, 0.035), -np.radians(rng.uniform(8, 14)), True)
         push = PushOff(rng.uniform(0.07, 0.09), -np.radians(rng.uniform(28, 38)))
         lift, width = rng.uniform(0.15, 0.22), rng.uniform(0.6, 0.8)
     else:
-        v, tc, duty = rng.uniform(0.95, 1.45), rng.uniform(1.0, 1.2), rng.uniform(0.60, 0.64)
+        v, jitter, duty = rng.uniform(0.95, 1.45), rng.uniform(-1, 1), rng.uniform(0.60, 0.64)
+        tc = (1.2 - 0.4 * (v - 0.95)) * (1 + 0.02 * jitter)
         strike = Strike(rng.uniform(0.06, 0.09), np.radians(rng.uniform(6, 10)), False)
         push = PushOff(rng.uniform(0.13, 0.18), -np.radians(rng.uniform(22, 32)))
         lift, width = rng.uniform(0.05, 0.09), rng.uniform(0.9, 1.15)
@@ -159,7 +170,10 @@ def _gait_params(rng, seconds, run, slow) -> _Gait:
         # where float32 coordinates would lose millimetres.
         omega = 0.08 if omega >= 0 else -0.08
     phi0, start = rng.uniform(-np.pi, np.pi), rng.uniform(-1.5, 1.5, size=2)
-    phase0 = rng.uniform(0.0, tc)
+    # In step from the start: the first left heel strike 5-15 % of a cycle into the motion
+    # (walking backwards: the last one, in forward time, that far before its end).
+    lead = rng.uniform(0.05, 0.15) * tc
+    phase0 = (seconds - lead) % tc if slow else lead
     toe_out = np.radians(rng.uniform(2, 8))
     sway, bob = rng.uniform(0.01, 0.025) * (0.5 if run else 1.0), rng.uniform(0.005, 0.015)
     lean = np.radians(rng.uniform(8, 13) if run else rng.uniform(1, 5))
