@@ -77,9 +77,11 @@ Why the default is built this way:
    body but not slow the body: at velocity_weight 0.005 CWV 0.96x (travel 0.95x), at 0.02
    CWV 0.90x, APE root 0.94x, AVE root 1.05x (travel 0.96x), its generated feet as still
    on predicted contact as the default's (contact / free speed 0.21-0.23 against
-   0.21-0.25). It plants the feet the head marks without slowing the body, and CWV hardly
-   sees it, because those are the generated stances, not the reference's. It is not the
-   default, whose CWV cut is what the benchmark's mark asks for.
+   0.21-0.25); 0.1 and 0.3 reach CWV 0.83x / 0.80x at travel 0.98x / 0.95x but AVE root
+   1.18x / 1.47x. It plants the feet the head marks without slowing the body, and CWV
+   hardly sees it (every variant stops near 0.12 m/s), because those are the generated
+   stances, not the reference's. It is not the default, whose CWV cut is what the
+   benchmark's mark asks for.
 """
 from __future__ import annotations
 
