@@ -64,24 +64,16 @@ PROTOCOLS = ("i", "ii", "iii")
 
 
 def parse_config(spec: str):
-    """'plain' -> None; 'name' or 'name:field=value,...' -> a ContactLoss."""
-    from dataclasses import fields
-
-    from contactprep.model.contact_loss import ContactLoss, contact_loss_preset
+    """'plain' -> None; anything else as ``contactprep train --contact-loss`` takes it
+    ('name' or 'name:field=value,...') -> a ContactLoss."""
+    from contactprep.model.contact_loss import contact_loss_from_spec
 
     if spec == "plain":
         return None
-    name, _, rest = spec.partition(":")
-    kinds = {f.name: f.type for f in fields(ContactLoss)}
-    overrides = {}
-    for item in filter(None, rest.split(",")):
-        key, _, value = item.partition("=")
-        if key not in kinds or key == "name":
-            raise SystemExit(f"{spec}: {key!r} is not a ContactLoss field")
-        kind = str(kinds[key])
-        overrides[key] = (value if "str" in kind else value == "1" if "bool" in kind
-                          else int(value) if "int" in kind else float(value))
-    return contact_loss_preset(name, **overrides)
+    try:
+        return contact_loss_from_spec(spec)
+    except ValueError as err:
+        raise SystemExit(str(err)) from None
 
 
 def contact_f1(model, items, mean, std) -> float:

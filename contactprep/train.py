@@ -38,7 +38,7 @@ from contactprep.features import features_to_joints
 from contactprep.io import InputError, atomic_output
 from contactprep.model.checkpoint import (CHECKPOINT_FORMAT, Checkpoint, atomic_torch_save,
                                           load_checkpoint, read_training_state, save_checkpoint)
-from contactprep.model.contact_loss import (DEFAULT_CONTACT_LOSS, ContactLoss, contact_loss_preset,
+from contactprep.model.contact_loss import (DEFAULT_CONTACT_LOSS, ContactLoss, contact_loss_from_spec,
                                             reference_foot_speed)
 from contactprep.model.temos import (CONTACT_TERMS, LOSS_TERMS, TemosConfig, build_model, temos_losses,
                                      weighted_total)
@@ -67,7 +67,8 @@ class TrainConfig:
     last.pt needs ``resume=True`` (continue it) or another folder. ``epochs`` /
     ``max_steps``: stop at whichever comes first (both counted from the run's start, across
     resumes). ``batch_size`` is per process. ``contact_loss``: a preset name of
-    contact_loss.CONTACT_LOSS_PRESETS or a ContactLoss; ``contact_weight`` multiplies its
+    contact_loss.CONTACT_LOSS_PRESETS, with overrides if any (``contact_loss_from_spec``:
+    ``"normalised:velocity_weight=0.02"``), or a ContactLoss; ``contact_weight`` multiplies its
     weights (0: plain TEMOS, 64 outputs, no contact head). ``text_encoder``: hub id, local
     folder, or a loaded model.text.FrozenTextEncoder; ``cache_dir`` keeps its encodings on
     disk. ``model_config``: overrides of TemosConfig fields (latent_dim, ff_size,
@@ -307,15 +308,15 @@ def validate(model, loader, *, contact_loss, device, seed=0, world=1) -> dict:
 # The contact loss of a run
 # --------------------------------------------------------------------------------------
 def resolve_contact_loss(contact_loss, scale, train_items, resumed=None) -> ContactLoss | None:
-    """The run's ContactLoss: a preset name or a ContactLoss, its weights multiplied by
-    ``scale`` (``--contact-weight``); None (plain TEMOS, no contact head) when that leaves no
-    weight. A loss in the "reference" unit gets its reference speed from ``train_items``
+    """The run's ContactLoss: a preset spec (``contact_loss_from_spec``) or a ContactLoss,
+    its weights multiplied by ``scale`` (``--contact-weight``); None (plain TEMOS, no contact
+    head) when that leaves no weight. A loss in the "reference" unit gets its reference speed from ``train_items``
     (contact_loss.reference_foot_speed), or, when resuming, from the checkpoint's loss
     (``resumed``, its config dict) so the run goes on with the same number."""
     if scale < 0:
         raise ValueError(f"contact_weight must be >= 0, got {scale!r}")
     if isinstance(contact_loss, str):
-        loss = contact_loss_preset(contact_loss, scale=scale)
+        loss = contact_loss_from_spec(contact_loss, scale=scale)
     elif isinstance(contact_loss, ContactLoss):
         loss = contact_loss.scaled(scale)
     else:

@@ -189,6 +189,35 @@ def test_resolve_contact_loss():
     # Resuming keeps the checkpoint's reference speed.
     kept = T.resolve_contact_loss("normalised", 1.0, items, {"reference_speed": 0.7})
     assert kept.reference_speed == 0.7
+    # A spec: the preset with fields changed, then scaled; the reference speed still measured.
+    spec = T.resolve_contact_loss("normalised:velocity_weight=0.02,trajectory_gradient=0", 2.0, items)
+    assert (spec.bce_weight, spec.velocity_weight, spec.trajectory_gradient) == (0.2, 0.04, False)
+    assert spec.reference_speed == pytest.approx(0.5, rel=1e-4) and spec.power == 2
+
+
+@pytest.mark.parametrize("spec, message", [
+    ("nope", "unknown contact loss 'nope'"),
+    ("normalised:foo=1", "'foo=1' is not field=value"),
+    ("normalised:velocity_weight", "'velocity_weight' is not field=value"),
+    ("normalised:reference_speed=1", "'reference_speed=1' is not field=value"),
+    ("normalised:power=x", "'x' is not a value for power"),
+    ("normalised:trajectory_gradient=maybe", "'maybe' is not a value for trajectory_gradient"),
+    ("normalised:power=3", "power must be 1 or 2"),
+    ("normalised:bce_weight=-1", "weights must be >= 0"),
+    ("humor:unit=furlongs", "unit 'furlongs' is not one of"),
+])
+def test_contact_loss_spec_errors_name_the_problem(spec, message):
+    with pytest.raises(ValueError, match=message):
+        CL.contact_loss_from_spec(spec)
+
+
+def test_contact_loss_spec_values():
+    f = CL.contact_loss_from_spec
+    assert f("report") == CL.CONTACT_LOSS_PRESETS["report"]
+    assert f("humor", scale=2.0) == CL.contact_loss_preset("humor", scale=2.0)
+    got = f("humor:power=1,unit=mm/frame,weighting=labels, trajectory_gradient = false")
+    assert (got.power, got.unit, got.weighting, got.trajectory_gradient) == (1, "mm/frame", "labels", False)
+    assert f("normalised:trajectory_gradient=TRUE").trajectory_gradient is True
 
 
 @pytest.fixture(scope="module")
@@ -206,6 +235,10 @@ def test_checkpoint_stores_the_loss_and_old_ones_load_or_are_refused(text_dir, t
     ref = torch.load(tmp_path / "d" / "last.pt", weights_only=True)["config"]["contact_loss"]
     assert ref["name"] == "normalised" and ref["reference_speed"] > 0
     assert "contact loss 'normalised'" in (tmp_path / "d" / "train.log").read_text()
+    run(records, tmp_path / "o", text_dir, max_steps=2, contact_loss="normalised:trajectory_gradient=0")
+    stored = torch.load(tmp_path / "o" / "last.pt", weights_only=True)["config"]["contact_loss"]
+    assert stored["trajectory_gradient"] is False and stored["velocity_weight"] == ref["velocity_weight"]
+    assert "feet, not body" in (tmp_path / "o" / "train.log").read_text()
     # A checkpoint of the previous format (contact_weight 1e-6, contact_velocity_unit, no
     # contact_loss) still loads for evaluation and generation ...
     old = dict(ck)
@@ -228,8 +261,12 @@ def test_train_help_names_the_presets():
     from contactprep.cli.train import command
 
     out = CliRunner().invoke(command, ["--help"], terminal_width=200).output
-    assert "--contact-loss [humor|normalised|report]" in out and "[default: normalised]" in out
+    assert "--contact-loss [humor|normalised|report][:FIELD=VALUE,...]" in out
+    assert "[default: normalised]" in out
     assert "Multiplies both weights of --contact-loss; 0 trains plain TEMOS" in out
+    bad = CliRunner().invoke(command, ["--shards", ".", "--out", "x", "--contact-loss", "normalised:foo=1"])
+    assert bad.exit_code == 2 and "Invalid value for '--contact-loss'" in bad.output
+    assert "'foo=1' is not field=value" in bad.output
 
 
 def test_trajectory_gradient_off_leaves_the_body_alone():

@@ -12,7 +12,8 @@ import click
 
 from contactprep.cli._options import device_option
 from contactprep.io import InputError
-from contactprep.model.contact_loss import CONTACT_LOSS_PRESETS, DEFAULT_CONTACT_LOSS
+from contactprep.model.contact_loss import (CONTACT_LOSS_PRESETS, DEFAULT_CONTACT_LOSS,
+                                            contact_loss_from_spec)
 from contactprep.model.text import DEFAULT_TEXT_ENCODER
 
 
@@ -21,6 +22,15 @@ def _open_source(path):
     from contactprep.io.shards import open_shards
 
     return open_shards(path)
+
+
+def _check_contact_loss(ctx, param, value):
+    """Refuse a wrong --contact-loss before any data is read."""
+    try:
+        contact_loss_from_spec(value)
+    except ValueError as err:
+        raise click.BadParameter(str(err)) from None
+    return value
 
 
 @click.command("train", context_settings={"show_default": True})
@@ -33,13 +43,15 @@ def _open_source(path):
               help="Stop after this many optimiser steps in total (default: no limit).")
 @click.option("--batch-size", default=32, type=click.IntRange(min=1), help="Batch size per process.")
 @click.option("--lr", default=1e-4, type=float, help="AdamW learning rate.")
-@click.option("--contact-loss", default=DEFAULT_CONTACT_LOSS,
-              type=click.Choice(sorted(CONTACT_LOSS_PRESETS)),
+@click.option("--contact-loss", default=DEFAULT_CONTACT_LOSS, callback=_check_contact_loss,
+              metavar="[" + "|".join(sorted(CONTACT_LOSS_PRESETS)) + "][:FIELD=VALUE,...]",
               help="The contact loss. normalised: BCE + contact-weighted squared foot speed in "
                    "units of the training set's RMS foot speed (unit-free weights, calibrated "
                    "on synthetic data: README); report: the report's literal 1e-6 x (BCE + "
                    "c|v|, v in mm per frame), which leaves the motion as plain TEMOS learns "
-                   "it; humor: HuMoR's 0.01 x BCE + 0.01 x c|v|^2 (v in m/s).")
+                   "it; humor: HuMoR's 0.01 x BCE + 0.01 x c|v|^2 (v in m/s). FIELD=VALUE "
+                   "changes one of the preset's fields, e.g. normalised:velocity_weight=0.02,"
+                   "trajectory_gradient=0 (the velocity term then moves feet, not the body).")
 @click.option("--contact-weight", default=1.0, type=click.FloatRange(min=0),
               help="Multiplies both weights of --contact-loss; 0 trains plain TEMOS (64 "
                    "outputs, no contact head).")

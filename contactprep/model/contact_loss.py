@@ -86,7 +86,7 @@ Why the default is built this way:
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, fields, replace
 
 import torch
 import torch.nn.functional as F
@@ -173,6 +173,37 @@ def contact_loss_preset(name: str = DEFAULT_CONTACT_LOSS, *, scale: float = 1.0,
     if loss.unit == "reference":
         loss = replace(loss, reference_speed=reference_speed)
     return loss
+
+
+def contact_loss_from_spec(spec: str, *, scale: float = 1.0) -> ContactLoss:
+    """A preset by name, with fields overridden: ``"normalised"``,
+    ``"normalised:velocity_weight=0.02,trajectory_gradient=0"`` (what ``contactprep train
+    --contact-loss`` takes). Values: numbers for the weights, 1 / 2 for ``power``, a name
+    for ``unit`` and ``weighting``, 0 / 1 / true / false for ``trajectory_gradient``; the
+    reference speed is always measured. ValueError names what is wrong."""
+    name, _, rest = str(spec).partition(":")
+    overrides = {}
+    settable = {f.name for f in fields(ContactLoss)} - {"name", "reference_speed"}
+    for item in rest.split(",") if rest else ():
+        key, eq, value = (x.strip() for x in item.partition("="))
+        if key not in settable or not eq:
+            raise ValueError(f"contact loss {spec!r}: {item!r} is not field=value with a field "
+                             f"of {sorted(settable)}")
+        try:
+            if key == "trajectory_gradient":
+                flag = {"1": True, "true": True, "0": False, "false": False}.get(value.lower())
+                if flag is None:
+                    raise ValueError(value)
+                overrides[key] = flag
+            elif key == "power":
+                overrides[key] = int(value)
+            elif key in ("unit", "weighting"):
+                overrides[key] = value
+            else:
+                overrides[key] = float(value)
+        except ValueError:
+            raise ValueError(f"contact loss {spec!r}: {value!r} is not a value for {key}") from None
+    return contact_loss_preset(name, scale=scale, **overrides)
 
 
 def decoded_foot_speeds(feats_denorm: torch.Tensor) -> torch.Tensor:
