@@ -983,45 +983,29 @@ def test_training_killed_resumes_from_last_complete_checkpoint(clean, train_ref,
     """SIGKILL `contactprep train` at seeded moments, and once while it writes a checkpoint:
     every last.pt seen while it ran, and the one left behind, loads with weights_only=True;
     --resume continues from it and ends with exactly the weights and loss history of an
-    uninterrupted run."""
+    uninterrupted run. A run that ends before its kill (the poller fell behind on a loaded
+    machine) is tried again, up to 3 times, aiming at the first epoch."""
     import torch
 
     rnd = random.Random(11)
     ref_w = _load_weights_only(train_ref["run"] / "last.pt")
     ref_hist = _history(train_ref["run"])
     for trial in range(3):
-        run = tmp_path / f"kill{trial}"
         entry = ["-m", "contactprep"] if trial < 2 else ["-c", KILLED_IN_SAVE]
-        proc = subprocess.Popen([sys.executable, *entry, *_train_args(clean["ref"], run)],
-                                env=ENV1, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                                start_new_session=True)
-        last = run / "last.pt"
         # Kill once the checkpoint of a random epoch is out, a random fraction of an epoch later.
         target, frac = rnd.randint(1, TRAIN_EPOCHS - 3), rnd.random()
-        seen, times, epochs, kill_at, t0 = None, [], [], None, time.monotonic()
         with reliability.fault("SIGKILL train" if trial < 2 else "SIGKILL train in torch.save"):
-            while proc.poll() is None and time.monotonic() - t0 < 120:
-                try:
-                    st = last.stat()
-                except FileNotFoundError:
-                    st = None
-                if st is not None and (st.st_ino, st.st_mtime_ns) != seen:
-                    seen = (st.st_ino, st.st_mtime_ns)   # a new checkpoint: it must load
-                    ckpt = _load_weights_only(last)
-                    assert ckpt["format"] == "contactprep-temos-v1"
-                    times.append(time.monotonic())
-                    epochs.append(ckpt["epoch"])
-                    if epochs[-1] >= target and kill_at is None and trial < 2:
-                        per_epoch = ((times[-1] - times[0]) / (epochs[-1] - epochs[0])
-                                     if epochs[-1] > epochs[0] else 0.05)
-                        kill_at = times[-1] + frac * per_epoch
-                if kill_at is not None and time.monotonic() >= kill_at:
-                    os.killpg(proc.pid, signal.SIGKILL)
+            for attempt in range(3):
+                run = tmp_path / f"kill{trial}-{attempt}"
+                rc, stderr, loads = _train_and_kill(entry, clean["ref"], run,
+                                                    target if trial < 2 else None, frac)
+                if rc == -signal.SIGKILL or trial == 2:
                     break
-                time.sleep(0.002)
-            loads = len(times)
-            rc = proc.wait(timeout=30)
-            assert rc == -signal.SIGKILL, f"run finished before the kill: {proc.stderr.read()}"
+                # The run ended before the kill: on a loaded machine this poller, which loads
+                # every checkpoint, can fall epochs behind. Again, aiming at the first epoch.
+                target = 1
+            assert rc == -signal.SIGKILL, f"run finished before the kill: {stderr}"
+            last = run / "last.pt"
             ckpt = _load_weights_only(last)          # the one left behind loads too
             assert 0 < ckpt["step"] < TRAIN_EPOCHS * 2 and ckpt["batch_in_epoch"] == 0
             if trial == 2:
@@ -1033,8 +1017,41 @@ def test_training_killed_resumes_from_last_complete_checkpoint(clean, train_ref,
             assert all(torch.equal(w["model"][k], ref_w["model"][k]) for k in ref_w["model"])
             assert _history(run) == ref_hist
         print(f"\ntrain kill {trial}: step {ckpt['step']} of {TRAIN_EPOCHS * 2}, {loads} "
-              f"checkpoints loaded while running, left behind: {left}, after resume: "
-              f"{sorted(p.name for p in run.iterdir())}")
+              f"checkpoints loaded while running (attempt {attempt + 1}), left behind: {left}, "
+              f"after resume: {sorted(p.name for p in run.iterdir())}")
+
+
+def _train_and_kill(entry, shards, run, target, frac):
+    """Run ``python ENTRY train ...`` into ``run``, loading every last.pt it writes (each must
+    load with weights_only=True); with ``target``, SIGKILL it ``frac`` of an epoch after the
+    checkpoint of epoch >= target is seen (None: it kills itself). -> (returncode, stderr,
+    checkpoints loaded)."""
+    proc = subprocess.Popen([sys.executable, *entry, *_train_args(shards, run)],
+                            env=ENV1, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            start_new_session=True)
+    last = run / "last.pt"
+    seen, times, epochs, kill_at, t0 = None, [], [], None, time.monotonic()
+    while proc.poll() is None and time.monotonic() - t0 < 120:
+        try:
+            st = last.stat()
+        except FileNotFoundError:
+            st = None
+        if st is not None and (st.st_ino, st.st_mtime_ns) != seen:
+            seen = (st.st_ino, st.st_mtime_ns)   # a new checkpoint: it must load
+            ckpt = _load_weights_only(last)
+            assert ckpt["format"] == "contactprep-temos-v1"
+            times.append(time.monotonic())
+            epochs.append(ckpt["epoch"])
+            if target is not None and epochs[-1] >= target and kill_at is None:
+                per_epoch = ((times[-1] - times[0]) / (epochs[-1] - epochs[0])
+                             if epochs[-1] > epochs[0] else 0.05)
+                kill_at = times[-1] + frac * per_epoch
+        if kill_at is not None and time.monotonic() >= kill_at:
+            os.killpg(proc.pid, signal.SIGKILL)
+            break
+        time.sleep(0.002)
+    rc = proc.wait(timeout=30)
+    return rc, proc.stderr.read(), len(times)
 
 
 # ====================================================================== 3. determinism
