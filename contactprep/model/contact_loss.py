@@ -79,7 +79,7 @@ Why the default is built this way:
    on predicted contact as the default's (contact / free speed 0.21-0.23 against
    0.21-0.25); 0.1 and 0.3 reach CWV 0.83x / 0.80x at travel 0.98x / 0.95x but AVE root
    1.18x / 1.47x. It plants the feet the head marks without slowing the body, and CWV
-   hardly sees it (every variant stops near 0.12 m/s), because those are the generated
+   hardly sees it (no variant goes below 0.118 m/s), because those are the generated
    stances, not the reference's. It is not the default, whose CWV cut is what the
    benchmark's mark asks for.
 """
