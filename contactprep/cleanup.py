@@ -64,10 +64,9 @@ the legs:
    foot would be dragged after an unreachable pin and slide more than it did.
 
 Every bone keeps its raw length on every frame, except heel-toe on frames where heel and toe
-are both held: the foot then takes its pins' spacing (the raw heel-toe distance's median over the motion), and
-the ankle sits at its raw distances from both on that new side. Where nothing is held and
-the pelvis is not lowered,
-every joint is copied, bit for bit.
+are both held: the foot then takes its pins' spacing (the raw heel-toe distance's median
+over the motion), and the ankle sits at its raw distances from both on that new side. Where
+nothing is held and the pelvis is not lowered, every joint is copied, bit for bit.
 
 Units are whatever the joints are in (the toolkit's generated motions: MMM millimetres, y
 up, floor at y = 0, 12.5 fps); y must be up. Pure numpy; imports only ``skeletons`` and the leg geometry of ``ik``.
@@ -618,8 +617,8 @@ def cleanup_effect(raw_mm, cleaned_mm, contact_prob, fps=MODEL_FPS) -> dict:
             "bone_change": float(np.abs(bones).max())}
 
 
-__all__ = ["clean_feet", "cleanup_effect", "median_bone_lengths", "clean_feet_details", "FootCleanup", "contact_segments",
-           "hold_corrections", "reachable_pin", "foot_pins", "drop_to_reach", "smooth_above",
+__all__ = ["clean_feet", "cleanup_effect", "median_bone_lengths", "clean_feet_details",
+           "FootCleanup", "contact_segments", "hold_corrections", "reachable_pin", "foot_pins", "drop_to_reach", "smooth_above",
            "place_foot", "two_bone_ik", "foot_speeds", "contact_weighted_speed", "LEGS",
            "CONTACT_THRESHOLD", "DEFAULT_BLEND_SECONDS", "SOFT_THRESHOLD", "MAX_DROP",
            "HOLD_MARGIN"]

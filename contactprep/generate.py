@@ -8,8 +8,9 @@
 is found: on PATH or from ``pip install contactprep[mp4]``) or ``.gif`` (Pillow) with the
 feet coloured by predicted contact and the floor drawn; with ``clean_feet`` also
 ``NNN_sK.raw_joints.npy``, the motion before clean-up; ``index.json`` lists what was
-written (with ``clean_feet``: what the clean-up did to each motion, ``cleanup_effect``). A seed makes a run repeatable (same seed, texts, lengths, samples and batch size ->
-the same motions).
+written (with ``clean_feet``: what the clean-up did to each motion, ``cleanup_effect``). A
+seed makes a run repeatable (same seed, texts, lengths, samples and batch size -> the same
+motions).
 """
 from __future__ import annotations
 
