@@ -1,4 +1,5 @@
 """HDF5 shards: round trip, schema, determinism, index speed, damage detection, locks."""
+import dataclasses
 import json
 import os
 import pickle
@@ -136,19 +137,41 @@ def test_direct_chunks_equal_hdf5_filters(tmp_path, records):
                     assert ours == theirs
 
 
-def test_cached_creation_lists_write_what_create_dataset_writes(tmp_path, records, monkeypatch):
-    """Datasets made with a reused creation property list (``_chunked_dataset``) give the
-    file h5py's ``create_dataset`` gives, byte for byte."""
-    S.write_shard(tmp_path / "a" / "shard-00000.h5", records, CONFIG)
+def test_low_level_writes_give_what_h5py_high_level_calls_give(tmp_path, records, monkeypatch):
+    """The writer's low-level HDF5 calls (datasets from a reused creation property list,
+    the texts dataset, the attributes) give the file h5py's ``create_dataset`` and
+    ``attrs.create`` give, byte for byte, for every attribute kind (bool, int, float, str,
+    and numpy scalars, which take their Python kind)."""
+    recs = [dataclasses.replace(r, attrs=dict(r.attrs, extra_np=np.float32(0.5),
+                                              extra_flag=np.bool_(True), extra_n=np.int16(3)))
+            for r in records]
+    S.write_shard(tmp_path / "a" / "shard-00000.h5", recs, CONFIG)
 
-    def stock(g, name, shape, dtype, chunk):
+    def stock_dataset(g, name, shape, dtype, chunk):
         return g.create_dataset(name, shape=shape, dtype=dtype, chunks=chunk, **S.HDF5_FILTERS,
                                 track_times=False).id
 
-    monkeypatch.setattr(S, "_chunked_dataset", stock)
-    S.write_shard(tmp_path / "b" / "shard-00000.h5", records, CONFIG)
+    def stock_texts(g, texts):
+        g.create_dataset("texts", data=np.array(texts, dtype=object).reshape(len(texts)),
+                         dtype=S._STR, track_times=False)
+
+    def stock_attr(g, name, v):
+        kind = (np.bool_ if isinstance(v, (bool, np.bool_)) else
+                np.int64 if isinstance(v, (int, np.integer)) else
+                np.float64 if isinstance(v, (float, np.floating)) else None)
+        g.attrs[name] = np.array(v, dtype=S._STR) if kind is None else kind(v)
+
+    monkeypatch.setattr(S, "_chunked_dataset", stock_dataset)
+    monkeypatch.setattr(S, "_texts_dataset", stock_texts)
+    monkeypatch.setattr(S, "_write_attr", stock_attr)
+    S.write_shard(tmp_path / "b" / "shard-00000.h5", recs, CONFIG)
     a, b = (tmp_path / d / "shard-00000.h5" for d in "ab")
     assert a.read_bytes() == b.read_bytes()
+    with h5py.File(a, "r") as f:
+        g = f[recs[0].id]
+        assert [t.decode() for t in g["texts"][()]] == list(recs[0].texts)
+        assert g.attrs["extra_np"] == 0.5 and g.attrs["extra_np"].dtype == np.float64
+        assert g.attrs["extra_flag"].dtype == np.bool_ and g.attrs["extra_n"].dtype == np.int64
 
 
 def test_deterministic_bytes(tmp_path, records):

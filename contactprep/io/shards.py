@@ -99,18 +99,9 @@ def _write_group(f: h5py.File, rec: EncodedRecord) -> None:
         zeros = (0,) * (len(enc.shape) - 1)
         for start, data in enc.chunks:
             d.write_direct_chunk((start,) + zeros, data, filter_mask=0)
-    g.create_dataset("texts", data=np.array(rec.texts, dtype=object).reshape(len(rec.texts)),
-                     dtype=_STR, track_times=False)
+    _texts_dataset(g, rec.texts)
     for k in sorted(rec.attrs):
-        v = rec.attrs[k]
-        if isinstance(v, bool):
-            _write_attr(g, k, np.bool_(v))
-        elif isinstance(v, int):
-            _write_attr(g, k, np.int64(v))
-        elif isinstance(v, float):
-            _write_attr(g, k, np.float64(v))
-        else:
-            _write_attr(g, k, np.array(v, dtype=_STR))
+        _write_attr(g, k, rec.attrs[k])
 
 
 _DCPL: dict = {}  # (chunk shape, dtype) -> (dataset creation property list, HDF5 type)
@@ -136,21 +127,48 @@ def _chunked_dataset(g: h5py.Group, name: str, shape: tuple, dtype: np.dtype, ch
     return h5py.h5d.create(g.id, name.encode("utf-8"), tid, h5py.h5s.create_simple(shape), dcpl=dcpl)
 
 
-_ATTR_TYPES: dict = {}  # numpy dtype -> (logical HDF5 type, in-memory HDF5 type)
+def _texts_dataset(g: h5py.Group, texts: list) -> None:
+    """The ``texts`` dataset, as ``g.create_dataset("texts", data=texts, dtype=_STR,
+    track_times=False)`` makes it (the same HDF5 calls and file bytes) without h5py's
+    ~0.2 ms of per-call Python work."""
+    made = _DCPL.get("texts")
+    if made is None:
+        from h5py._hl.filters import fill_dcpl
+
+        dcpl = fill_dcpl(h5py.h5p.create(h5py.h5p.DATASET_CREATE), (1,), _STR, None, None,
+                         None, None, None, None, None, None)
+        dcpl.set_obj_track_times(False)
+        dcpl.set_attr_creation_order(0)
+        made = _DCPL["texts"] = (dcpl, h5py.h5t.py_create(_STR, logical=True))
+    dcpl, tid = made
+    data = np.array(texts, dtype=_STR).reshape(len(texts))
+    d = h5py.h5d.create(g.id, b"texts", tid, h5py.h5s.create_simple(data.shape), dcpl=dcpl)
+    d.write(h5py.h5s.ALL, h5py.h5s.ALL, data)
 
 
-def _write_attr(g: h5py.Group, name: str, value: np.ndarray) -> None:
-    """A scalar attribute of a new group: the very HDF5 calls ``g.attrs.create`` makes (same
-    file bytes), minus its per-call Python work (type building, existence check), which was
-    ~0.1 ms an attribute: most of the parent's writing time."""
-    dt = value.dtype
-    key = (dt.str, repr(dt.metadata))  # vlen str and plain object differ only in metadata
-    types = _ATTR_TYPES.get(key)
-    if types is None:
-        types = _ATTR_TYPES[key] = (h5py.h5t.py_create(dt, logical=True), h5py.h5t.py_create(dt))
-    attr = h5py.h5a.create(g.id, name.encode("utf-8"), types[0], h5py.h5s.create_simple(()))
+# Attribute value kinds -> (numpy type, logical HDF5 type, in-memory HDF5 type).
+_ATTR_KINDS = {kind: (np_type, h5py.h5t.py_create(np.dtype(dt), logical=True),
+                      h5py.h5t.py_create(np.dtype(dt)))
+               for kind, np_type, dt in ((bool, np.bool_, np.bool_), (int, np.int64, np.int64),
+                                         (float, np.float64, np.float64))}
+_ATTR_KINDS[str] = (None, h5py.h5t.py_create(_STR, logical=True), h5py.h5t.py_create(_STR))
+_SCALAR = h5py.h5s.create(h5py.h5s.SCALAR)
+
+
+def _write_attr(g: h5py.Group, name: str, value) -> None:
+    """A scalar attribute of a new group (bool, int and float as numpy's bool_, int64 and
+    float64, anything else as a UTF-8 string): the very HDF5 calls ``g.attrs.create`` makes
+    (same file bytes), minus its per-call Python work (type building, existence check),
+    which was ~0.1 ms an attribute: most of the parent's writing time."""
+    kind = _ATTR_KINDS.get(type(value))
+    if kind is None:  # a subclass (numpy scalars): the first kind it is an instance of
+        kind = next((_ATTR_KINDS[t] for t in (bool, int, float) if isinstance(value, t)),
+                    _ATTR_KINDS[str])
+    np_type, ftype, mtype = kind
+    arr = np.array(value, dtype=_STR) if np_type is None else np.array(value, dtype=np_type)
+    attr = h5py.h5a.create(g.id, name.encode("utf-8"), ftype, _SCALAR)
     try:
-        attr.write(np.asarray(value), mtype=types[1])
+        attr.write(arr, mtype=mtype)
     finally:
         attr.close()
 
