@@ -363,3 +363,11 @@ def test_cpu_dropout_drops_at_rate_p_and_scales_the_rest():
     assert torch.equal(d.eval()(x), x)
     m = M.drop_mask((400, 500), 0.3, torch.device("cpu"))
     assert m.dtype == torch.bool and abs(m.double().mean().item() - 0.3) < 5 * (0.21 / m.numel()) ** 0.5
+    # A p between two 2^-16 steps is kept, not rounded to either neighbour: over 400 masks
+    # of 1e6 the mean rate sits within 4 standard errors (2.8e-6) of p, and each neighbour
+    # is 7.6e-6 away.
+    p = 2.5 / 65536
+    rates = torch.tensor([M.drop_mask((1_000_000,), p, torch.device("cpu")).double().mean().item()
+                          for _ in range(400)], dtype=torch.float64)
+    se = (0.5 / 65536 + (p / 1_000_000) ** 0.5) / 400 ** 0.5  # threshold draw + Bernoulli
+    assert abs(rates.mean().item() - p) < 4 * se < 0.5 * (0.5 / 65536)

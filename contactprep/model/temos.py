@@ -244,10 +244,24 @@ def _memory_lean(x, weight) -> bool:
 
 
 def drop_mask(shape, p, device) -> torch.Tensor:
-    """(shape) bool, each True (dropped) with probability p: one float32 uniform per element
-    compared with p. The same Bernoulli(p) as ``Tensor.bernoulli_``, in half its time on
-    these CPUs (BENCHMARKS.md: bernoulli_ was 22 % of a CPU step)."""
-    return torch.rand(shape, device=device) < p
+    """(shape) bool, each True (dropped) with probability p.
+
+    Built from 16-bit random lanes: one 64-bit draw gives four elements, each dropped when
+    its lane falls below a threshold t / 2^16. To make the probability p itself, not p
+    rounded to 2^-16, t is floor(p 2^16) + 1 with probability frac(p 2^16) (one draw per
+    mask) and floor(p 2^16) otherwise: each element's drop probability is exactly p, and the
+    elements of one mask are independent given that draw (the shared draw moves the rate of
+    the whole mask by at most 2^-16). On these CPUs that is ~3x faster than
+    ``torch.rand(shape) < p`` and ~6x ``Tensor.bernoulli_`` (BENCHMARKS.md: the masks'
+    random numbers were 14 % of a CPU training step)."""
+    n = math.prod(shape)
+    if p >= 1:
+        return torch.ones(shape, dtype=torch.bool, device=device)
+    whole = math.floor(p * 65536)
+    # The one draw comes from the CPU generator on any device (no device sync; meta has none).
+    t = whole + int(torch.rand((), device="cpu") < p * 65536 - whole)
+    lanes = torch.empty((n + 3) // 4, dtype=torch.int64, device=device).random_(-2 ** 63, None)
+    return (lanes.view(torch.int16)[:n] < t - 32768).view(shape)
 
 
 class Dropout(nn.Dropout):
