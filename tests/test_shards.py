@@ -435,3 +435,10 @@ def test_index_text_is_json_dumps_byte_for_byte(tmp_path, records):
     for o in ({}, {"index": {}, "records": {}, "shards": {}, "config": None},
               {"records": {"x": {"a": [1, 2.5, "\u00fc"], "b": {}}}, "shards": {"s": {}}}):
         assert index_text(o) == want(o), o
+    # The reuse cache holds the last index rendered, not every entry ever seen.
+    from contactprep.io import shard_index
+    index_text(index)
+    assert set(shard_index._RENDERED) == {(sec, k) for sec in ("index", "records", "shards")
+                                          for k in index[sec]}
+    index_text({"records": {"only": {"n": 1}}})
+    assert set(shard_index._RENDERED) == {("records", "only")}

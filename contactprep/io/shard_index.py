@@ -52,8 +52,10 @@ def index_text(obj: Mapping) -> str:
     """``json.dumps(obj, ensure_ascii=False, sort_keys=True, indent=1) + "\n"``, byte for
     byte, with each id's and shard's entry rendered once and reused while it is unchanged:
     ``label`` rewrites the index after every shard, and rendering all of it each time made
-    a run's index writing grow with the square of its shards."""
-    parts = []
+    a run's index writing grow with the square of its shards. The cache keeps the entries of
+    the last index rendered only, so a long-lived process that writes many folders holds one
+    index's worth."""
+    parts, used = [], {}
     for key in sorted(obj):
         value = obj[key]
         if key not in _SECTIONS or not isinstance(value, Mapping) or not value:
@@ -65,10 +67,12 @@ def index_text(obj: Mapping) -> str:
             hit = _RENDERED.get((key, k))
             if hit is None or hit[0] != v:
                 # A copy: the caller's entry may be changed in place before the next call.
-                hit = _RENDERED[(key, k)] = (copy.deepcopy(v),
-                                             f"  {json.dumps(k, ensure_ascii=False)}: {_pretty(v, 2)}")
+                hit = (copy.deepcopy(v), f"  {json.dumps(k, ensure_ascii=False)}: {_pretty(v, 2)}")
+            used[(key, k)] = hit
             lines.append(hit[1])
         parts.append(f" {json.dumps(key, ensure_ascii=False)}: {{\n" + ",\n".join(lines) + "\n }")
+    _RENDERED.clear()
+    _RENDERED.update(used)
     return "{\n" + ",\n".join(parts) + "\n}\n" if parts else "{}\n"
 
 
