@@ -81,7 +81,10 @@ Why the default is built this way:
    1.18x / 1.47x. It plants the feet the head marks without slowing the body, and CWV
    hardly sees it (no variant goes below 0.118 m/s), because those are the generated
    stances, not the reference's. It is not the default, whose CWV cut is what the
-   benchmark's mark asks for.
+   benchmark's mark asks for. Weighting the speeds by the labels (``weighting="labels"``,
+   the very weights CWV uses) buys no more on models that step: 0.91x at the default's
+   weight, 0.77x at 0.02 with the body covering 0.74x the ground (the default there: 0.90x
+   at 0.83x; the code's universe 23, 400 epochs, 2 seeds).
 """
 from __future__ import annotations
 
