@@ -29,7 +29,6 @@ import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from tqdm import tqdm
 
 from contactprep.contacts import HUMOR, ContactConfig
 from contactprep.io import InputError, atomic_output, shards
@@ -438,6 +437,8 @@ def label_all(matches, kitml_dir, amass_dir, body_models_dir, out_dir, *, worker
              f"{len(todo)} to label, {len(summary.already)} already in shards, "
              f"{len(summary.skipped)} skipped (match status)")
         jobs = _jobs(todo, out, config, prefix, next_num, shard_size, dataset)
+        from tqdm import tqdm  # here, not at the top: spawned workers import this module
+
         bar = tqdm(total=len(todo), desc="label", unit="motion",
                    disable=not progress or quiet or not sys.stderr.isatty())
         if workers == 1 or len(jobs) <= 1:

@@ -29,7 +29,6 @@ import os
 import sys
 from pathlib import Path, PurePosixPath
 
-from tqdm import tqdm
 
 from contactprep import humanml3d
 from contactprep.io import InputError, amass, atomic_output, kitml
@@ -246,6 +245,8 @@ def match_all(kitml_dir, amass_dir, manifest=None, ids=None, length_tolerance: i
         except ManifestError as err:
             raise InputError(err.path, err.problem) from err
     ids = kitml.list_ids(kitml_dir) if ids is None else sorted(dict.fromkeys(ids))
+    from tqdm import tqdm  # here, not at the top: label's spawned workers import this module
+
     bar = tqdm(ids, desc="match", unit="id", disable=not progress or not sys.stderr.isatty())
     return [match_one(kitml_dir, root, i, manifest.get(i), length_tolerance, check_values)
             for i in bar]
@@ -371,6 +372,8 @@ def match_humanml3d(amass_dir, index=None, progress: bool = True, *,
     else:
         rows = list(index)
     rows = sorted(rows, key=lambda r: r.new_name)
+    from tqdm import tqdm
+
     bar = tqdm(rows, desc="match", unit="motion", disable=not progress or not sys.stderr.isatty())
     return [match_humanml3d_one(root, r, check_values) for r in bar]
 
