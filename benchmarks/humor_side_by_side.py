@@ -87,6 +87,15 @@ def main() -> None:
             sys.exit(f"HuMoR's script needs {pkg}: pip install {pkg}")
 
     work = a.work or Path(tempfile.mkdtemp(prefix="humor_sbs_"))
+    try:
+        side_by_side(a, work)
+    finally:
+        if not a.work:
+            shutil.rmtree(work, ignore_errors=True)
+
+
+def side_by_side(a, work: Path) -> None:
+    """Make (or reuse) the universe in ``work``, alternate the two commands, print."""
     u = work / "u"
     cli = [sys.executable, "-m", "contactprep"]
     if not (u / "matches.jsonl").is_file():
@@ -109,19 +118,23 @@ def main() -> None:
         shutil.rmtree(out, ignore_errors=True)
         t = _wall(cli + ["label", "--matches", str(u / "matches.jsonl"), "--kitml", str(u / "kitml"),
                          "--amass", str(u / "amass"), "--body-models", str(u / "body_models"),
-                         "--out", str(out), "--workers", str(a.workers), "--quiet"])
+                         "--out", str(out), "--workers", str(a.workers), "--quiet"],
+                  stdout=subprocess.DEVNULL)
         return ours_frames / t
 
     def humor() -> float:
         out = work / "humor_out"
         shutil.rmtree(out, ignore_errors=True)
         out.mkdir()
-        t = _wall([sys.executable, "-c", _RUNNER, str(a.humor.resolve()), str(sub.resolve()),
-                   str((u / "body_models" / "smplh").resolve()), str(out.resolve()), *datasets],
-                  stdout=subprocess.DEVNULL)
+        try:
+            t = _wall([sys.executable, "-c", _RUNNER, str(a.humor.resolve()), str(sub.resolve()),
+                       str((u / "body_models" / "smplh").resolve()), str(out.resolve()), *datasets],
+                      stdout=subprocess.DEVNULL)
+        except subprocess.CalledProcessError as err:
+            sys.exit(f"HuMoR's script failed (exit status {err.returncode}; its error is above)")
         written = len(list(out.rglob("*.npz")))
-        if written != a.humor_motions:
-            sys.exit(f"HuMoR's script wrote {written} of {a.humor_motions} sequences")
+        if written != a.humor_motions:  # it drops sequences under 1 s or on terrain (it read them)
+            print(f"(HuMoR's script kept {written} of the {a.humor_motions} sequences it read)")
         return humor_frames / t
 
     ours_rates, humor_rates = [ours()], []
@@ -133,9 +146,7 @@ def main() -> None:
     print(f"ours (--workers {a.workers}): {', '.join(f'{r:,.0f}' for r in ours_rates)} frames/s, "
           f"median {mo:,.0f}; HuMoR's script: {', '.join(f'{r:,.0f}' for r in humor_rates)}, "
           f"median {mh:,.0f}")
-    if not a.work:
-        shutil.rmtree(work, ignore_errors=True)
-    print(f"humor_ratio={mo / mh:.1f}")
+    print(f"humor_ratio={mo / mh:.4g}")
 
 
 if __name__ == "__main__":

@@ -99,3 +99,40 @@ def test_shard_codec_quick():
     assert set(rows) == {"ours", "zlib1+shuffle@workers", "gzip1+shuffle", "lzf+shuffle"}
     assert rows["zlib1+shuffle@workers"] == rows["gzip1+shuffle"]
     assert re.search(r"^codec_label_gain_pct=-?[0-9.]+$", out.strip().splitlines()[-1])
+
+
+def test_humor_side_by_side_quick(tmp_path):
+    """The harness around HuMoR's script, with a stand-in for the script (tests may not
+    depend on a HuMoR checkout): it is called with HuMoR's arguments, from HuMoR's layout,
+    once per round, on the sampled sequences only, and the ratio is the medians'."""
+    fake = tmp_path / "humor" / "humor" / "scripts" / "process_amass_data.py"
+    fake.parent.mkdir(parents=True)
+    fake.write_text(
+        "import argparse, glob, os, sys\n"
+        "import viz.utils  # the harness's stub: HuMoR's script imports it at the top\n"
+        "ap = argparse.ArgumentParser()\n"
+        "for a in ('--amass-root', '--out', '--smplh-root'): ap.add_argument(a)\n"
+        "ap.add_argument('--datasets', nargs='+')\n"
+        "c = ap.parse_args()\n"
+        "assert os.path.isdir(os.path.join(c.smplh_root, 'male'))\n"
+        "for d in c.datasets:\n"
+        "    for f in glob.glob(os.path.join(c.amass_root, d, '*', '*_poses.npz')):\n"
+        "        o = os.path.join(c.out, d, *f.split(os.sep)[-2:])\n"
+        "        os.makedirs(os.path.dirname(o), exist_ok=True)\n"
+        "        open(o[:-4] + '_1_frames_30_fps.npz', 'wb').close()\n"
+        "with open(os.path.join(c.out, '..', 'calls.txt'), 'a') as fh:\n"
+        "    fh.write(' '.join(sorted(c.datasets)) + '\\n')\n")
+    out = run_script("humor_side_by_side.py", "--humor", str(tmp_path / "humor"), "--quick",
+                     "--work", str(tmp_path / "w"))
+    m = re.search(r"^\S+, \d+ CPUs, load [0-9.]+; ours: 300 motions, (\d+) AMASS frames; "
+                  r"HuMoR: 60 of them, (\d+) frames$", out, re.M)
+    assert m and 0 < int(m.group(2)) < int(m.group(1)), out
+    assert len(list((tmp_path / "w" / "humor_out").rglob("*.npz"))) == 60
+    assert (tmp_path / "w" / "calls.txt").read_text().count("\n") == 1  # --quick: 1 round
+    rates = re.search(r"^ours \(--workers 2\): ([0-9,]+), ([0-9,]+) frames/s, median ([0-9,]+); "
+                      r"HuMoR's script: ([0-9,]+), median ([0-9,]+)$", out, re.M)
+    assert rates, out
+    ours_a, ours_b, ours_med, humor, humor_med = (int(g.replace(",", "")) for g in rates.groups())
+    assert abs(ours_med - (ours_a + ours_b) / 2) <= 1  # the median of two, as printed
+    ratio = float(re.search(r"^humor_ratio=([0-9.]+)$", out.strip().splitlines()[-1]).group(1))
+    assert ratio == pytest.approx(ours_med / humor_med, rel=0.01)
