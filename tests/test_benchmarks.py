@@ -14,8 +14,8 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def run_script(name, *args, timeout=300):
-    env = dict(os.environ, OMP_NUM_THREADS="1")
+def run_script(name, *args, timeout=300, env=None):
+    env = dict(os.environ, OMP_NUM_THREADS="1", **(env or {}))
     res = subprocess.run([sys.executable, str(ROOT / "benchmarks" / name), *args], cwd=ROOT,
                          env=env, capture_output=True, text=True, timeout=timeout)
     assert res.returncode == 0, res.stdout + res.stderr
@@ -122,8 +122,15 @@ def test_humor_side_by_side_quick(tmp_path):
         "        open(o[:-4] + '_1_frames_30_fps.npz', 'wb').close()\n"
         "with open(os.path.join(c.out, '..', 'calls.txt'), 'a') as fh:\n"
         "    fh.write(' '.join(sorted(c.datasets)) + '\\n')\n")
+    # HuMoR's own script needs scikit-learn and opencv, which the harness checks for first;
+    # the stand-in needs neither, so empty modules of those names satisfy the check.
+    stubs = tmp_path / "stubs"
+    (stubs / "sklearn").mkdir(parents=True)
+    (stubs / "sklearn" / "__init__.py").write_text("")
+    (stubs / "cv2.py").write_text("")
+    path = os.pathsep.join([str(stubs)] + [p for p in [os.environ.get("PYTHONPATH")] if p])
     out = run_script("humor_side_by_side.py", "--humor", str(tmp_path / "humor"), "--quick",
-                     "--work", str(tmp_path / "w"))
+                     "--work", str(tmp_path / "w"), env={"PYTHONPATH": path})
     m = re.search(r"^\S+, \d+ CPUs, load [0-9.]+; ours: 300 motions, (\d+) AMASS frames; "
                   r"HuMoR: 60 of them, (\d+) frames$", out, re.M)
     assert m and 0 < int(m.group(2)) < int(m.group(1)), out
