@@ -54,14 +54,14 @@ def _wall(cmd, **kw) -> float:
     return time.perf_counter() - t
 
 
-def _subset(universe: Path, matches: list, n: int, seed: int, root: Path) -> tuple[Path, int]:
-    """An AMASS root of symlinks to ``n`` random sequences of the universe; their frames."""
+def _subset(universe: Path, matches: list, n: int, seed: int, root: Path) -> int:
+    """Fill ``root`` with symlinks to ``n`` random sequences of the universe; their frames."""
     pick = random.Random(seed).sample(matches, min(n, len(matches)))
     for m in pick:
         dst = root / m["amass_path"]
         dst.parent.mkdir(parents=True, exist_ok=True)
         os.symlink(universe / "amass" / m["amass_path"], dst)
-    return root, sum(m["amass_frames"] for m in pick)
+    return sum(m["amass_frames"] for m in pick)
 
 
 def main() -> None:
@@ -107,7 +107,7 @@ def side_by_side(a, work: Path) -> None:
     ours_frames = sum(m["amass_frames"] for m in matches)
     sub = work / "humor_amass"
     shutil.rmtree(sub, ignore_errors=True)
-    sub, humor_frames = _subset(u, matches, a.humor_motions, a.seed, sub)
+    humor_frames = _subset(u, matches, a.humor_motions, a.seed, sub)
     datasets = sorted(p.name for p in sub.iterdir())
     print(f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, load "
           f"{os.getloadavg()[0]:.2f}; ours: {len(matches)} motions, {ours_frames} AMASS frames; "

@@ -29,7 +29,6 @@ import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-
 from contactprep.contacts import HUMOR, ContactConfig
 from contactprep.io import InputError, atomic_output, shards
 from contactprep.label_motion import (HUMANML3D_BODY_MODEL, HUMANML3D_TIMELINE_RULE, TIMELINE_RULE,

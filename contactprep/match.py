@@ -29,7 +29,6 @@ import os
 import sys
 from pathlib import Path, PurePosixPath
 
-
 from contactprep import humanml3d
 from contactprep.io import InputError, amass, atomic_output, kitml
 from contactprep.manifest import Entry, ManifestError, load_manifest

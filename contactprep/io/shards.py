@@ -104,7 +104,7 @@ def _write_group(f: h5py.File, rec: EncodedRecord) -> None:
         _write_attr(g, k, rec.attrs[k])
 
 
-_DCPL: dict = {}  # (chunk shape, dtype) -> (dataset creation property list, HDF5 type)
+_DCPL: dict = {}  # (chunk shape, dtype), or "texts" -> (creation property list, HDF5 type)
 
 
 def _chunked_dataset(g: h5py.Group, name: str, shape: tuple, dtype: np.dtype, chunk: tuple):

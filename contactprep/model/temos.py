@@ -254,9 +254,9 @@ def drop_mask(shape, p, device) -> torch.Tensor:
     the whole mask by at most 2^-16). On these CPUs that is ~3x faster than
     ``torch.rand(shape) < p`` and ~6x ``Tensor.bernoulli_`` (BENCHMARKS.md: the masks'
     random numbers were 14 % of a CPU training step)."""
-    n = math.prod(shape)
     if p >= 1:
         return torch.ones(shape, dtype=torch.bool, device=device)
+    n = math.prod(shape)
     whole = math.floor(p * 65536)
     # The one draw comes from the CPU generator on any device (no device sync; meta has none).
     t = whole + int(torch.rand((), device="cpu") < p * 65536 - whole)
