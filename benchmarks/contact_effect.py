@@ -23,7 +23,18 @@ runs side by side, and is measured:
   foot speed cleaned / raw (``clean``) and largest change of a bone's median length
   (``clean_bone``),
 - ``travel``: the mean ground distance the generated root covers on the test split (first to
-  last frame, 3 samples per text) over the references' own.
+  last frame, 3 samples per text) over the references' own; ``travel_loco`` the same over
+  the walks, backward walks and runs only (the universe's ``truth/expected.json`` kinds),
+  and ``drift`` the mean ground distance (m) the generated root covers on the other kinds
+  (stand, crouch, turn, kick, jump: feet planted most of the time), whose references move
+  a few centimetres. ``travel`` mixes the two: a loss that stops standing bodies gliding
+  lowers it without slowing any walk;
+- CWV by kind: ``cwv_loco`` and ``cwv_inplace``, protocol (ii)'s CWV averaged over the test
+  motions of each group (the same samples). On locomotion at an unknown phase CWV tracks the
+  distance the feet cover, so a cut there that comes with a lower ``travel_loco`` is the
+  body slowing down; on the in-place kinds it is sliding (or a gliding body) removed;
+- after the clean-up: ``cwv_clean`` and ``ape_clean``, protocol (ii)'s CWV and APE root of
+  the same samples cleaned with their own contacts (``contactprep evaluate --clean-feet``).
 
 Once per universe, before any training: the CWV of the test references' own joints with
 their own labels, and with their labels at a random phase (``reference_cwv_floor``): what
@@ -61,6 +72,14 @@ MODEL = {"latent_dim": 64, "ff_size": 128, "num_layers": 2, "num_heads": 4}
 LR, BATCH = 1e-3, 16
 TEXTS = ("A person walks forward", "A person is running")
 PROTOCOLS = ("i", "ii", "iii")
+LOCOMOTION = ("walk", "walk_backwards", "run")  # synth kinds whose body travels
+
+
+def universe_kinds(shards: str) -> dict:
+    """id -> synth kind, from the universe ``make_shards`` wrote beside the shards."""
+    import json
+
+    return json.loads((Path(shards).parent / "u" / "truth" / "expected.json").read_text())["kinds"]
 
 
 def parse_config(spec: str):
@@ -141,29 +160,66 @@ def reference_cwv_floor(shards: str, draws: int = 20, seed: int = 0) -> tuple[fl
     return float(np.mean(own)), float(np.mean(shifted))
 
 
-def travel_ratio(checkpoint: str, shards: str, seed: int, samples: int = 3) -> float:
-    """Mean ground distance the generated root covers on the test split (first to last model
-    frame, ``samples`` per text) over the references'."""
+def travel_figures(checkpoint: str, shards: str, seed: int, kinds: dict, samples: int = 3) -> dict:
+    """Ground distance the generated root covers on the test split (first to last model
+    frame, ``samples`` per text): ``travel`` (all motions) and ``travel_loco`` (LOCOMOTION
+    kinds) as ratios of the mean to the references' mean, ``drift`` the mean over the other
+    kinds in metres."""
     import numpy as np
 
     from contactprep import evaluate
 
     model, _, es, _ = evaluate.load_split_model(checkpoint, shards, split="test")
     drawn = evaluate.sample_split(model, es, split="test", samples=samples, seed=seed, progress=False)
-    gen, ref = [], []
+    dist = {True: ([], []), False: ([], [])}  # locomotion? -> (generated, reference) in mm
     for kid, j in zip(es["ids"], es["joints"]):
         r = np.asarray(j)[::8][:, 0]
+        gen, ref = dist[kinds.get(kid) in LOCOMOTION]
         for g in drawn["samples"][kid]:
             g = np.asarray(g)[::8][:, 0]
             n = min(len(g), len(r))
             gen.append(np.linalg.norm(g[n - 1, [0, 2]] - g[0, [0, 2]]))
             ref.append(np.linalg.norm(r[n - 1, [0, 2]] - r[0, [0, 2]]))
-    return float(np.mean(gen) / np.mean(ref))
+    every_gen, every_ref = dist[True][0] + dist[False][0], dist[True][1] + dist[False][1]
+    loco = (float(np.mean(dist[True][0]) / np.mean(dist[True][1])) if dist[True][0]
+            else float("nan"))
+    drift = float(np.mean(dist[False][0])) / 1000 if dist[False][0] else float("nan")
+    return {"travel": float(np.mean(every_gen) / np.mean(every_ref)), "travel_loco": loco,
+            "drift": drift}
+
+
+def cwv_by_kind(checkpoint: str, shards: str, seed: int, kinds: dict, samples: int = 10) -> dict:
+    """Protocol (ii)'s CWV (mean of the 4 columns, m/s) over the labelled test motions of the
+    LOCOMOTION kinds (``cwv_loco``) and of the others (``cwv_inplace``): per motion the mean
+    over its ``samples`` samples (those ``evaluate`` scores: same seed), then the mean."""
+    import numpy as np
+
+    from contactprep import evaluate
+    from contactprep.io.kitml import KITML_FPS
+    from contactprep.metrics import contact_weighted_velocity_per_sequence
+
+    model, _, es, _ = evaluate.load_split_model(checkpoint, shards, split="test", labelled_only=True)
+    drawn = evaluate.sample_split(model, es, split="test", samples=samples, seed=seed, progress=False)
+    step = es["steps"][0]
+    groups = {True: [], False: []}
+    for kid, c in zip(es["ids"], es["contacts"]):
+        c12 = np.asarray(c)[::step]
+        per = []
+        for g in drawn["samples"][kid]:
+            g12 = np.asarray(g)[::step]
+            n = min(len(g12), len(c12))
+            if n >= 2:
+                per.append(contact_weighted_velocity_per_sequence(
+                    g12[None, :n], c12[None, :n], [n], KITML_FPS / step)[0].mean())
+        if per:
+            groups[kinds.get(kid) in LOCOMOTION].append(float(np.mean(per)))
+    mean = lambda v: float(np.mean(v)) if v else float("nan")  # noqa: E731
+    return {"cwv_loco": mean(groups[True]), "cwv_inplace": mean(groups[False])}
 
 
 def one_run(shards: str, out: str, spec: str, seed: int, epochs: int, model_cfg: dict, lr: float,
-            batch_size: int) -> dict:
-    """Train and measure one (configuration, seed)."""
+            batch_size: int, kinds: dict) -> dict:
+    """Train and measure one (configuration, seed); ``kinds`` id -> synth kind."""
     os.environ["OMP_NUM_THREADS"] = "1"
     import torch
 
@@ -181,13 +237,19 @@ def one_run(shards: str, out: str, spec: str, seed: int, epochs: int, model_cfg:
     seconds = time.perf_counter() - t0
     ev = evaluate.evaluate_checkpoint(res["last"], shards, split="test", samples=10, seed=seed,
                                       progress=False)
-    row = {"train_s": seconds, "travel": travel_ratio(res["last"], shards, seed)}
+    row = {"train_s": seconds, **travel_figures(res["last"], shards, seed, kinds),
+           **cwv_by_kind(res["last"], shards, seed, kinds)}
     for p in PROTOCOLS:
         row[f"cwv_{p}"] = statistics.fmean(ev[p]["CWV"])
         row[f"ape_{p}"] = ev[p]["APE_root"]
         row[f"ave_{p}"] = ev[p]["AVE_root"]
     row["f1"] = row["speed_ratio"] = row["clean"] = row["clean_bone"] = float("nan")
+    row["cwv_clean"] = row["ape_clean"] = float("nan")
     if loss is not None:
+        cleaned = evaluate.evaluate_checkpoint(res["last"], shards, split="test", samples=10,
+                                               seed=seed, progress=False, clean_feet=True)
+        row["cwv_clean"] = statistics.fmean(cleaned["ii"]["CWV"])
+        row["ape_clean"] = cleaned["ii"]["APE_root"]
         model, ckpt = train.load_checkpoint(res["last"])
         val = load_motions(shards).splits["val"]
         row["f1"] = contact_f1(model, val, ckpt["feature_mean"], ckpt["feature_std"])
@@ -226,8 +288,9 @@ def main(argv=None) -> int:
         own, floor = reference_cwv_floor(str(shards))
         print(f"CWV of the test references (m/s, at 12.5 fps): {own:.4f} with their own labels, "
               f"{floor:.4f} with their labels at a random phase", flush=True)
+        kinds = universe_kinds(str(shards))
         jobs = {(c, s): (str(shards), str(root / f"run_{i}_{s}"), c, s, a.epochs, model_cfg, a.lr,
-                             a.batch_size)
+                             a.batch_size, kinds)
                 for i, c in enumerate(configs) for s in seeds}
         with ProcessPoolExecutor(a.workers, mp_context=get_context("spawn")) as pool:
             futures = {k: pool.submit(one_run, *args) for k, args in jobs.items()}
@@ -236,9 +299,12 @@ def main(argv=None) -> int:
                 rows[k] = f.result()
                 r = rows[k]
                 print(f"  {k[0]} seed {k[1]}: cwv_ii {r['cwv_ii']:.4f} ape_ii {r['ape_ii']:.4f} "
-                      f"ave_ii {r['ave_ii']:.4f} travel {r['travel']:.3f} f1 {r['f1']:.3f} speed_ratio "
-                      f"{r['speed_ratio']:.3f} clean {r['clean']:.3f} bone {r['clean_bone']:.2%} "
-                      f"({r['train_s']:.0f} s)", flush=True)
+                      f"ave_ii {r['ave_ii']:.4f} travel {r['travel']:.3f} (loco {r['travel_loco']:.3f}, "
+                      f"drift {r['drift']:.3f} m) cwv loco / in place {r['cwv_loco']:.4f} / "
+                      f"{r['cwv_inplace']:.4f} f1 {r['f1']:.3f} speed_ratio {r['speed_ratio']:.3f} "
+                      f"clean {r['clean']:.3f} bone {r['clean_bone']:.2%} cleaned: cwv_ii "
+                      f"{r['cwv_clean']:.4f} ape_ii {r['ape_clean']:.4f} ({r['train_s']:.0f} s)",
+                      flush=True)
 
     def med(c, key):
         return statistics.median(rows[(c, s)][key] for s in seeds)
@@ -251,18 +317,22 @@ def main(argv=None) -> int:
           f"seeds {a.seeds}; medians over seeds "
           f"(CWV m/s, APE/AVE root m; protocols i / ii / iii)")
     cols = ["cwv_i", "cwv_ii", "cwv_iii", "ape_i", "ape_ii", "ape_iii", "ave_i", "ave_ii",
-            "ave_iii", "travel", "f1", "speed_ratio", "clean", "clean_bone"]
+            "ave_iii", "travel", "travel_loco", "drift", "cwv_loco", "cwv_inplace", "f1",
+            "speed_ratio", "clean", "clean_bone", "cwv_clean", "ape_clean"]
     print("| config | " + " | ".join(cols) + " | cwv_ii range | ape_ii range |")
     print("|---" * (len(cols) + 3) + "|")
     for c in configs:
         cells = [f"{med(c, k):.3f}" for k in cols]
         print(f"| {c} | " + " | ".join(cells) + f" | {spread(c, 'cwv_ii')} | {spread(c, 'ape_ii')} |")
     if "plain" in configs:
-        print("\nratios to plain (medians, protocol ii): CWV / APE root / AVE root")
+        print("\nratios to plain (medians, protocol ii): CWV / APE root / AVE root / CWV "
+              "locomotion / CWV in place / travel locomotion; cleaned CWV / APE root")
         for c in configs:
             if c != "plain":
-                print(f"  {c}: " + " / ".join(f"{med(c, k) / med('plain', k):.2f}"
-                                              for k in ("cwv_ii", "ape_ii", "ave_ii")))
+                keys = ("cwv_ii", "ape_ii", "ave_ii", "cwv_loco", "cwv_inplace", "travel_loco")
+                print(f"  {c}: " + " / ".join(f"{med(c, k) / med('plain', k):.2f}" for k in keys)
+                      + f"; {med(c, 'cwv_clean') / med('plain', 'cwv_ii'):.2f} / "
+                        f"{med(c, 'ape_clean') / med('plain', 'ape_ii'):.2f}")
     print(f"wall time {time.perf_counter() - t_all:.0f} s")
     if "plain" in configs and a.default in configs:
         print(f"cwv_ratio={med(a.default, 'cwv_ii') / med('plain', 'cwv_ii'):.4f}")

@@ -73,6 +73,13 @@ def test_contact_effect_quick():
     assert plain["f1"] == "nan" and 0 <= float(default["f1"]) <= 1  # no head on plain TEMOS
     for p in ("i", "ii", "iii"):
         assert float(plain[f"cwv_{p}"]) > 0 and float(default[f"ape_{p}"]) > 0
+    for row in (plain, default):
+        # CWV (ii) is the mean over the test motions, so it lies between its two kind groups'.
+        lo, hi = sorted((float(row["cwv_loco"]), float(row["cwv_inplace"])))
+        assert lo - 1e-3 <= float(row["cwv_ii"]) <= hi + 1e-3 and lo > 0
+        assert float(row["travel_loco"]) > 0 and float(row["drift"]) >= 0
+    assert plain["cwv_clean"] == "nan"  # nothing to clean with
+    assert float(default["cwv_clean"]) > 0 and float(default["ape_clean"]) > 0
     ratio = float(re.search(r"^cwv_ratio=([0-9.]+)$", out.strip().splitlines()[-1]).group(1))
     assert ratio == pytest.approx(float(default["cwv_ii"]) / float(plain["cwv_ii"]), rel=0.02)
 

@@ -62,7 +62,10 @@ Why the default is built this way:
    contact F1 of 0.85-0.87 on val (Adam scales the steps of the head's own parameters, so a small weight still trains it,
    and the BCE does not compete with the reconstruction for the shared decoder).
    On the synthetic universe of 2026-12-21 (walks and runs start in step; seed 23, 3 seeds,
-   TEMOS's protocol): 0.67 / 0.83 / 1.06, travel 0.80 against plain's 1.15.
+   TEMOS's protocol): 0.67 / 0.83 / 1.06, travel 0.80 against plain's 1.15; rerun
+   2026-12-22 (the dropout masks of that day draw other numbers): 0.62 / 0.81 / 1.07, the
+   in-place kinds' CWV 0.44x (their gliding cut from 0.56 to 0.24 m) and the walks' and
+   runs' 0.78x at travel 0.79x.
 5. What CWV sees. It weighs the generated feet by the *reference's* labels, so it falls
    where generated feet are slow in the reference's stance frames. The synthetic gaits start
    in step, but speed and cadence vary and the text seldom names them, so a generated walk
@@ -84,7 +87,11 @@ Why the default is built this way:
    benchmark's mark asks for. Weighting the speeds by the labels (``weighting="labels"``,
    the very weights CWV uses) buys no more on models that step: 0.91x at the default's
    weight, 0.77x at 0.02 with the body covering 0.74x the ground (the default there: 0.90x
-   at 0.83x; the code's universe 23, 400 epochs, 2 seeds).
+   at 0.83x; the code's universe 23, 400 epochs, 2 seeds). Power 1 without the trajectory's
+   gradient (1000 epochs at lr 1e-3, 2 seeds): velocity_weight 0.1 CWV 0.79x at travel
+   0.99x, 0.3 CWV 0.70x, APE root 1.10x, AVE root 1.14x on universe 31; 0.2 on the fresh
+   universe 41 CWV 0.78x with the walks slowed to 0.83x (through the shared layers): not
+   the default either (BENCHMARKS.md, Round 8).
 """
 from __future__ import annotations
 
