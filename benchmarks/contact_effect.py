@@ -190,31 +190,22 @@ def travel_figures(checkpoint: str, shards: str, seed: int, kinds: dict, samples
 
 def cwv_by_kind(checkpoint: str, shards: str, seed: int, kinds: dict, samples: int = 10) -> dict:
     """Protocol (ii)'s CWV (mean of the 4 columns, m/s) over the labelled test motions of the
-    LOCOMOTION kinds (``cwv_loco``) and of the others (``cwv_inplace``): per motion the mean
-    over its ``samples`` samples (those ``evaluate`` scores: same seed), then the mean."""
-    import numpy as np
-
+    LOCOMOTION kinds (``cwv_loco``) and of the others (``cwv_inplace``): each group scored by
+    ``metrics.score_samples``, as ``evaluate`` scores the whole split, on the same samples
+    (same seed)."""
     from contactprep import evaluate
-    from contactprep.io.kitml import KITML_FPS
-    from contactprep.metrics import contact_weighted_velocity_per_sequence
+    from contactprep.metrics import score_samples
 
     model, _, es, _ = evaluate.load_split_model(checkpoint, shards, split="test", labelled_only=True)
     drawn = evaluate.sample_split(model, es, split="test", samples=samples, seed=seed, progress=False)
-    step = es["steps"][0]
-    groups = {True: [], False: []}
-    for kid, c in zip(es["ids"], es["contacts"]):
-        c12 = np.asarray(c)[::step]
-        per = []
-        for g in drawn["samples"][kid]:
-            g12 = np.asarray(g)[::step]
-            n = min(len(g12), len(c12))
-            if n >= 2:
-                per.append(contact_weighted_velocity_per_sequence(
-                    g12[None, :n], c12[None, :n], [n], KITML_FPS / step)[0].mean())
-        if per:
-            groups[kinds.get(kid) in LOCOMOTION].append(float(np.mean(per)))
-    mean = lambda v: float(np.mean(v)) if v else float("nan")  # noqa: E731
-    return {"cwv_loco": mean(groups[True]), "cwv_inplace": mean(groups[False])}
+    refs, labels = dict(zip(es["ids"], es["joints"])), dict(zip(es["ids"], es["contacts"]))
+    out = {}
+    for key, loco in (("cwv_loco", True), ("cwv_inplace", False)):
+        ids = [k for k in es["ids"] if (kinds.get(k) in LOCOMOTION) == loco]
+        res = score_samples({k: drawn["samples"][k] for k in ids}, refs, labels,
+                            step=es["steps"][0]) if ids else None
+        out[key] = statistics.fmean(res["ii"]["CWV"]) if res and res["ii"]["CWV"] else float("nan")
+    return out
 
 
 def one_run(shards: str, out: str, spec: str, seed: int, epochs: int, model_cfg: dict, lr: float,
