@@ -10,7 +10,7 @@ bundled manifest), matches it, then measures:
 1. end to end: ``label.label_all`` (read npz, FK, contacts, read KIT-ML, write shards) with
    ``--workers`` workers, and with 1 (in process), in AMASS frames per second of wall time;
 2. per stage in one process: npz read, fast FK (``body.joints_from_poses``), contacts
-   (``detect_contacts``), KIT-ML CSV read, shard compression and writing;
+   (``detect_contacts``), KIT-ML CSV read, the record check, shard writing (compression included);
 3. the straightforward path on a subset: smplx's full forward pass with all 6890 vertices
    (``body.joints_smplx``, as HuMoR's script does) + the same contact detection;
 4. peak memory (``ru_maxrss`` of a fresh subprocess) labelling one long sequence.
@@ -118,9 +118,9 @@ def stages(root: Path, out: Path) -> dict:
     recs = [r for r in match.read_matches(root / "matches.jsonl")]
     models = {g: body.load_model(body.find_model_file(root / "body_models", g))
               for g in ("male", "female")}
-    t = dict.fromkeys(("read_npz", "fk", "contacts", "read_kitml", "encode", "write"), 0.0)
+    t = dict.fromkeys(("read_npz", "fk", "contacts", "read_kitml", "check", "write"), 0.0)
     frames = 0
-    encoded = []
+    checked = []
     for r in recs:
         seq, dt = timed(amass.read_sequence, root / "amass" / r["amass_path"])
         t["read_npz"] += dt
@@ -138,15 +138,15 @@ def stages(root: Path, out: Path) -> dict:
                                       amass_frames=seq.n_frames, n_frames=m.n_frames,
                                       floor_height=c.floor_height, discard=c.discard,
                                       split="-", gtest=False, status="matched"))
-        e, dt = timed(shards.encode_record, rec)
-        t["encode"] += dt
-        encoded.append(e)
+        e, dt = timed(shards.check_record, rec)
+        t["check"] += dt
+        checked.append(e)
         frames += seq.n_frames
     shutil.rmtree(out, ignore_errors=True)
     out.mkdir(parents=True)
     t0 = time.perf_counter()
-    for i in range(0, len(encoded), 64):
-        shards.write_shard_file(out / f"shard-{i // 64:05d}.h5", encoded[i:i + 64], {"x": 1})
+    for i in range(0, len(checked), 64):
+        shards.write_shard_file(out / f"shard-{i // 64:05d}.h5", checked[i:i + 64], {"x": 1})
     t["write"] = time.perf_counter() - t0
     res = {"frames": frames, "seconds": t,
            "frames_per_s": {k: frames / v for k, v in t.items()}}

@@ -7,11 +7,11 @@ Builds a synthetic universe (``synth`` -> ``match`` -> ``label``, ``--motions``,
 and reads its shards' records back. The coders compared:
 
 - ``ours``: ``io.shard_codec``, byte-shuffled chunks whose float byte planes are run-length +
-  Huffman coded or stored, made in ``label``'s workers and copied into the file;
-- ``zlib1+shuffle@workers``: the same worker-side chunks, but every plane deflated as one
+  Huffman coded or stored, made by the writer and copied into the file;
+- ``zlib1+shuffle@workers``: the same writer-made chunks, but every plane deflated as one
   standard zlib level-1 stream (what the file declares: the bytes HDF5's gzip 1 + shuffle
   filters make), i.e. our coder without ``deflate_planes``;
-- h5py's filters in the writing process (what a plain ``create_dataset(data=...)`` writer
+- h5py's filters (what a plain ``create_dataset(data=...)`` writer
   does): gzip levels 1/4/6 with and without byte shuffle, lzf with and without, and none.
 
 Measured, on the same records, shards and 2048-frame chunks:
@@ -61,10 +61,6 @@ CODERS = ["ours", WORKER_ZLIB, *FILTERS]
 CODER_ENV = "SHARD_CODEC_BENCH_CODER"  # set: label's spawned workers patch themselves too
 
 
-class _Checked(shards.ShardRecord):
-    """A record ``check_record`` has passed: what the writer gets instead of chunks."""
-
-
 def use_coder(name: str) -> None:
     """Make ``shards`` write with coder ``name`` from now on (in this process)."""
     if name == "ours":
@@ -72,24 +68,16 @@ def use_coder(name: str) -> None:
     if name == WORKER_ZLIB:  # each shuffled chunk as one standard zlib level-1 stream
         shard_codec.deflate_planes = lambda raw, size: zlib.compress(raw, 1)
         return
-    filters, write_meta = FILTERS[name], shards._write_group
+    filters, write_column = FILTERS[name], shards._write_column
 
-    def encode(rec):
-        if isinstance(rec, _Checked):
-            return rec
-        r = shards.check_record(rec)
-        return _Checked(r.id, r.mmm_joints, r.contacts, r.foot_heights, r.texts, r.attrs, r.joints)
+    def write_with_filters(f, column, data):
+        if column in ("mmm_joints", "joints", "contacts", "foot_heights"):
+            chunks = (min(len(data), shard_codec.CHUNK_FRAMES),) + data.shape[1:]
+            f.create_dataset(column, data=data, chunks=chunks, track_times=False, **filters)
+        else:  # the record table: as the writer stores it
+            write_column(f, column, data)
 
-    def write_group(f, rec):
-        write_meta(f, shard_codec.EncodedRecord(rec.id, {}, rec.texts, rec.attrs))  # texts, attrs
-        g = f[rec.id]
-        for name in ("mmm_joints" if rec.mmm_joints is not None else "joints", "contacts",
-                     "foot_heights"):
-            arr = getattr(rec, name)
-            chunks = (min(len(arr), shard_codec.CHUNK_FRAMES),) + arr.shape[1:]
-            g.create_dataset(name, data=arr, chunks=chunks, track_times=False, **filters)
-
-    shards.encode_record, shards._write_group = encode, write_group
+    shards._write_column = write_with_filters
 
 
 if os.environ.get(CODER_ENV):  # a label run's process, or one of its spawned workers

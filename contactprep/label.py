@@ -301,7 +301,7 @@ class _ShardJob:
 
 
 def _task(match: dict, settings: Settings):
-    """One motion: ("ok", [EncodedRecord, ...], AMASS frames) or ("error", message); a bad
+    """One motion: ("ok", [checked ShardRecord, ...], AMASS frames) or ("error", message); a bad
     file or an unexpected failure never stops the batch."""
     try:
         if match.get("dataset") == "humanml3d":
@@ -309,7 +309,7 @@ def _task(match: dict, settings: Settings):
         else:
             rec, na = label_record(match, settings)
             recs = [rec]
-        return "ok", [shards.encode_record(r) for r in recs], na
+        return "ok", [shards.check_record(r) for r in recs], na
     except (InputError, ValueError) as err:
         return "error", str(err)
     except MemoryError:
@@ -323,19 +323,19 @@ def _write_job(job: _ShardJob, results) -> tuple:
     Returns ("shard", index entry or None when no motion succeeded, outcomes): an outcome is
     ``_task``'s result with the records replaced by their frame counts, so that only a few
     numbers travel back to the parent."""
-    encoded, outcomes = [], []
+    records, outcomes = [], []
     for res in results:
         if res[0] == "ok":
-            encoded += res[1]
+            records += res[1]
             res = ("ok", [e.n_frames for e in res[1]], res[2])
         outcomes.append(res)
-    if not encoded:
+    if not records:
         return "shard", None, outcomes
     if not parent_alive():
         # An orphan must not put a file beside a rerun's (the watchdog thread of label_pool
         # ends it within 0.1 s anyway).
         os._exit(1)
-    entry = shards.write_shard_file(Path(job.out) / job.name, encoded, job.config, feet=SHARD_FEET)
+    entry = shards.write_shard_file(Path(job.out) / job.name, records, job.config, feet=SHARD_FEET)
     return "shard", entry, outcomes
 
 

@@ -232,7 +232,8 @@ def test_label_contacts_native_rate_mapped(universe, labelled):
     assert seen == {0, 1}
     import h5py
     with h5py.File(shards.shard_files(labelled)[0]) as f:
-        assert int(f.attrs["schema_version"]) == 2 and list(f.attrs["datasets"]) == ["humanml3d"]
+        assert int(f.attrs["schema_version"]) == 3 and list(f.attrs["datasets"]) == ["humanml3d"]
+        assert "joints" in f and "mmm_joints" not in f
         assert json.loads(f.attrs["config"])["dataset"] == "humanml3d"
 
 

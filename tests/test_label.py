@@ -325,12 +325,12 @@ DRIVER = textwrap.dedent("""
         count[0] += 1
         if count[0] == n:
             os.kill(os.getpid(), signal.SIGKILL)
-    if mode == "mid_shard":          # after the n-th motion group written into a .partial
-        orig = S._write_group
-        def patched(f, rec):
-            orig(f, rec)
+    if mode == "mid_shard":          # after the n-th dataset written into a .partial
+        orig = S._write_column
+        def patched(f, name, data):
+            orig(f, name, data)
             die()
-        S._write_group = patched
+        S._write_column = patched
     elif mode == "before_index":     # shard renamed complete, index.json not yet updated
         orig = S.update_index_entries
         def patched(*a, **k):
@@ -341,7 +341,8 @@ DRIVER = textwrap.dedent("""
 """)
 
 
-@pytest.mark.parametrize("mode,n", [("mid_shard", 3), ("before_index", 2)])
+# mid_shard: a shard has 7 datasets, so the 10th is the third of shard 1
+@pytest.mark.parametrize("mode,n", [("mid_shard", 10), ("before_index", 2)])
 def test_kill_and_rerun(universe, reference, tmp_path, mode, n):
     ref_out, _ = reference
     out = tmp_path / "out"

@@ -26,7 +26,6 @@ import re
 import shutil
 import signal
 import socket
-import struct
 import subprocess
 import sys
 import tempfile
@@ -798,9 +797,11 @@ def test_damaged_shard_detected_and_rebuilt(clean, tmp_path, damage, reliability
         victim.write_bytes(bytes(data))
     else:                                     # the stored floor height of one of its motions
         rid = next(r for r in clean["ids"] if S.open_shards(out).info(r)["shard"] == victim.name)
-        at = data.find(struct.pack("<d", ref["records"][rid][2]["floor_height"]))
+        # stored as the text of the record's JSON attributes (a digit flipped stays a digit)
+        text = f'"floor_height": {json.dumps(ref["records"][rid][2]["floor_height"])}'.encode()
+        at = data.find(text)
         assert at > 0
-        data[at + 7] ^= 0x01
+        data[at + len(text) - 1] ^= 0x01
         victim.write_bytes(bytes(data))
     with reliability.fault(f"damaged shard ({damage})"):
         if damage != "attribute-bitflip":

@@ -1,5 +1,4 @@
 """HDF5 shards: round trip, schema, determinism, index speed, damage detection, locks."""
-import dataclasses
 import json
 import os
 import pickle
@@ -88,20 +87,29 @@ def test_file_schema(tmp_path, records):
     S.write_shard(tmp_path / "shard-00000.h5", records, CONFIG, feet=FEET)
     with h5py.File(tmp_path / "shard-00000.h5", "r") as f:
         assert f.attrs["schema"] == "contactprep-shards"
-        assert int(f.attrs["schema_version"]) == 1
+        assert int(f.attrs["schema_version"]) == 3
         assert list(f.attrs["foot_joints"]) == list(skeletons.FOOT_JOINTS)
         assert list(f.attrs["foot_mmm_indices"]) == list(skeletons.FOOT_MMM_INDICES)
         assert json.loads(f.attrs["config"]) == CONFIG
         assert isinstance(f.attrs["contactprep_version"], str)
         assert int(f.attrs["n_records"]) == len(records)
-        assert sorted(f) == [r.id for r in records]
-        g = f["00005"]
-        assert sorted(g) == ["contacts", "foot_heights", "mmm_joints", "texts"]
-        for name in ("mmm_joints", "contacts", "foot_heights"):
-            assert g[name].chunks is not None and g[name].chunks[0] == 2048
-            assert g[name].compression == "gzip" and g[name].shuffle
-        assert g["texts"].dtype.kind == "O"
-        assert set(S.REQUIRED_ATTRS) <= set(g.attrs)
+        assert sorted(f) == ["attrs", "contacts", "foot_heights", "ids", "mmm_joints",
+                             "offsets", "texts"]
+        assert f["ids"].asstr()[()].tolist() == [r.id for r in records]
+        lengths = [r.n_frames for r in records]
+        assert f["offsets"][()].tolist() == np.concatenate([[0], np.cumsum(lengths)]).tolist()
+        assert f["offsets"].dtype == np.int64
+        frames = sum(lengths)
+        for name, shape in (("mmm_joints", (frames, 21, 3)), ("contacts", (frames, 4)),
+                            ("foot_heights", (frames, 4))):
+            d = f[name]
+            assert d.shape == shape and d.chunks[0] == 2048
+            assert d.compression == "gzip" and d.shuffle
+        for i, r in enumerate(records):
+            assert json.loads(f["texts"].asstr()[i]) == r.texts
+            attrs = json.loads(f["attrs"].asstr()[i])
+            assert set(S.REQUIRED_ATTRS) <= set(attrs) and attrs["n_frames"] == lengths[i]
+            assert attrs["extra_int"] == i and attrs["extra_flag"] is True
     # the file format's array shapes are the skeletons' (io may not import skeletons)
     from contactprep.io import shard_schema
     assert (shard_schema.N_MMM, shard_schema.N_SMPL_BODY, shard_schema.N_FEET) == (
@@ -112,21 +120,34 @@ def test_file_schema(tmp_path, records):
         assert not {"foot_joints", "foot_mmm_indices", "foot_smpl_indices"} & set(f.attrs)
 
 
+def test_the_schema_docstrings_h5py_reader(tmp_path, records):
+    """The few h5py lines of ``io.shard_schema``'s docstring read a record as the library does."""
+    S.write_shard(tmp_path / "shard-00000.h5", records, CONFIG)
+    r = records[4]  # 2049 frames, starting inside the first chunk and ending in the third
+    with h5py.File(tmp_path / "shard-00000.h5") as f:
+        i = list(f["ids"].asstr()[()]).index(r.id)
+        a, b = f["offsets"][i:i + 2]
+        joints, texts = f["mmm_joints"][a:b], json.loads(f["texts"].asstr()[i])
+    assert a == 1 + 5 + 2047 + 2048 and b - a == 2049
+    np.testing.assert_array_equal(joints, r.mmm_joints)
+    assert texts == r.texts
+
+
 def test_direct_chunks_equal_hdf5_filters(tmp_path, records):
-    """Worker-side compression stores what HDF5's own shuffle+deflate pipeline stores."""
-    r = records[5]  # 4100 frames: 3 chunks, the last padded
-    S.write_shard(tmp_path / "shard-00000.h5", [r], CONFIG)
+    """The writer's own compression stores what HDF5's shuffle+deflate pipeline stores."""
+    S.write_shard(tmp_path / "shard-00000.h5", records[:6], CONFIG)  # 10250 frames: 6 chunks
     ref = tmp_path / "ref.h5"
     with h5py.File(ref, "w") as f:
         for name in ("mmm_joints", "contacts"):
-            data = getattr(r, name)
+            data = np.concatenate([getattr(r, name) for r in records[:6]])
             f.create_dataset(name, data=data, chunks=(2048,) + data.shape[1:],
                              compression="gzip", compression_opts=S.GZIP_LEVEL, shuffle=True)
     with h5py.File(tmp_path / "shard-00000.h5", "r") as a, h5py.File(ref, "r") as b:
         for name, nd in (("mmm_joints", 3), ("contacts", 2)):
-            da, db = a[f"{r.id}/{name}"], b[name]
+            da, db = a[name], b[name]
             assert da.id.get_create_plist().get_nfilters() == 2  # shuffle, deflate: standard
-            for t in (0, 2048, 4096):
+            assert da.id.get_num_chunks() == db.id.get_num_chunks() == 6
+            for t in range(0, 10250, 2048):
                 off = (t,) + (0,) * (nd - 1)
                 mask_a, ours = da.id.read_direct_chunk(off)
                 mask_b, theirs = db.id.read_direct_chunk(off)
@@ -137,41 +158,43 @@ def test_direct_chunks_equal_hdf5_filters(tmp_path, records):
                     assert ours == theirs
 
 
-def test_low_level_writes_give_what_h5py_high_level_calls_give(tmp_path, records, monkeypatch):
-    """The writer's low-level HDF5 calls (datasets from a reused creation property list,
-    the texts dataset, the attributes) give the file h5py's ``create_dataset`` and
-    ``attrs.create`` give, byte for byte, for every attribute kind (bool, int, float, str,
-    and numpy scalars, which take their Python kind)."""
-    recs = [dataclasses.replace(r, attrs=dict(r.attrs, extra_np=np.float32(0.5),
-                                              extra_flag=np.bool_(True), extra_n=np.int16(3)))
-            for r in records]
-    S.write_shard(tmp_path / "a" / "shard-00000.h5", recs, CONFIG)
+def write_grouped_v1(path, records, config):
+    """A shard as contactprep wrote it before version 3 (one group per record), with h5py's
+    own calls, from the version-1 layout: the reader must still read these folders."""
+    with h5py.File(path, "w") as f:
+        f.attrs["schema"] = "contactprep-shards"
+        f.attrs["schema_version"] = np.int64(1)
+        f.attrs["contactprep_version"] = "0.1.0"
+        f.attrs.create("config", json.dumps(config, sort_keys=True), dtype=S._STR)
+        f.attrs["n_records"] = np.int64(len(records))
+        for r in records:
+            g = f.create_group(r.id)
+            for name in ("mmm_joints", "contacts", "foot_heights"):
+                data = getattr(r, name)
+                g.create_dataset(name, data=data, chunks=(min(len(data), 2048),) + data.shape[1:],
+                                 **S.HDF5_FILTERS)
+            g.create_dataset("texts", data=np.array(r.texts, dtype=object).reshape(len(r.texts)),
+                             dtype=S._STR)
+            for k, v in S.check_record(r).attrs.items():
+                g.attrs[k] = np.array(v, dtype=S._STR) if isinstance(v, str) else v
 
-    def stock_dataset(g, name, shape, dtype, chunk):
-        return g.create_dataset(name, shape=shape, dtype=dtype, chunks=chunk, **S.HDF5_FILTERS,
-                                track_times=False).id
 
-    def stock_texts(g, texts):
-        g.create_dataset("texts", data=np.array(texts, dtype=object).reshape(len(texts)),
-                         dtype=S._STR, track_times=False)
-
-    def stock_attr(g, name, v):
-        kind = (np.bool_ if isinstance(v, (bool, np.bool_)) else
-                np.int64 if isinstance(v, (int, np.integer)) else
-                np.float64 if isinstance(v, (float, np.floating)) else None)
-        g.attrs[name] = np.array(v, dtype=S._STR) if kind is None else kind(v)
-
-    monkeypatch.setattr(S, "_chunked_dataset", stock_dataset)
-    monkeypatch.setattr(S, "_texts_dataset", stock_texts)
-    monkeypatch.setattr(S, "_write_attr", stock_attr)
-    S.write_shard(tmp_path / "b" / "shard-00000.h5", recs, CONFIG)
-    a, b = (tmp_path / d / "shard-00000.h5" for d in "ab")
-    assert a.read_bytes() == b.read_bytes()
-    with h5py.File(a, "r") as f:
-        g = f[recs[0].id]
-        assert [t.decode() for t in g["texts"][()]] == list(recs[0].texts)
-        assert g.attrs["extra_np"] == 0.5 and g.attrs["extra_np"].dtype == np.float64
-        assert g.attrs["extra_flag"].dtype == np.bool_ and g.attrs["extra_n"].dtype == np.int64
+def test_version_1_folders_are_still_read(tmp_path, records):
+    """A folder of grouped (version 1) shards opens, scans and reads record by record as
+    before, beside a version-3 shard written into it later."""
+    write_grouped_v1(tmp_path / "shard-00000.h5", records[:5], CONFIG)
+    entry = S.scan_shard(tmp_path / "shard-00000.h5")
+    assert sorted(entry["records"]) == [r.id for r in records[:5]]
+    assert entry["n_frames"] == sum(r.n_frames for r in records[:5])
+    S.write_index(tmp_path, CONFIG, {"shard-00000.h5": entry})
+    S.write_shard(tmp_path / "shard-00001.h5", records[5:], CONFIG)
+    for ss in (open_shards(tmp_path), S.ShardSet(tmp_path, S.ShardIndex.scan(tmp_path))):
+        assert ss.ids == [r.id for r in records]
+        for r in records:
+            got = ss[r.id]
+            for name in ("mmm_joints", "contacts", "foot_heights"):
+                np.testing.assert_array_equal(getattr(got, name), getattr(r, name))
+            assert got.texts == r.texts and got.attrs == S.check_record(r).attrs
 
 
 def test_deterministic_bytes(tmp_path, records):
@@ -224,7 +247,8 @@ def test_truncated_and_corrupt_shards(tmp_path, records):
     (tmp_path / "index.json").write_bytes(idx)
     # same size, bytes altered inside a compressed chunk: reading it fails with InputError
     with h5py.File(tmp_path / "shard-00000.h5", "r") as f:
-        offset = f["00002/mmm_joints"].id.get_chunk_info(0).byte_offset
+        # the second chunk (frames 2048-4095): the end of record 00002 and most of 00003
+        offset = f["mmm_joints"].id.get_chunk_info(1).byte_offset
     p.write_bytes(data)
     q = tmp_path / "shard-00000.h5"
     raw = bytearray(q.read_bytes())
@@ -390,9 +414,9 @@ def test_a_failed_write_leaves_no_file(tmp_path, records, monkeypatch):
     before = sorted(p.name for p in tmp_path.iterdir())
     (tmp_path / "shard-00001.h5.partial").write_bytes(b"left by a killed writer")
 
-    def boom(f, rec):
+    def boom(f, name, data):
         raise RuntimeError("disk full")
-    monkeypatch.setattr(S, "_write_group", boom)
+    monkeypatch.setattr(S, "_write_column", boom)
     with pytest.raises(RuntimeError, match="disk full"):
         S.write_shard(tmp_path / "shard-00001.h5", records[1:2], CONFIG)
     assert sorted(p.name for p in tmp_path.iterdir()) == before

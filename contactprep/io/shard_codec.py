@@ -1,11 +1,10 @@
-"""Compressing a record's arrays into the HDF5 chunks a shard stores (shuffle + deflate).
+"""Compressing a shard's arrays into the HDF5 chunks it stores (shuffle + deflate).
 
-Compression is the costly part of writing a shard, so ``label``'s workers do it
-(:func:`encode_record`) and the one writing process only copies the finished chunks into the
-file (``write_direct_chunk``). The chunks are exactly what HDF5's standard shuffle + deflate
-filters decode (each chunk padded to full size, byte-shuffled, zlib-compressed), and the
-datasets are declared with those filters (:data:`HDF5_FILTERS`), so any HDF5 reader reads
-them. Floats are deflated byte plane by byte plane (:func:`deflate_planes`): cheaper to
+The writer compresses each (F, ...) array itself (:func:`encode_array`) and copies the
+finished chunks into the file (``write_direct_chunk``). The chunks are exactly what HDF5's
+standard shuffle + deflate filters decode (each chunk padded to full size, byte-shuffled,
+zlib-compressed), and the datasets are declared with those filters (:data:`HDF5_FILTERS`),
+so any HDF5 reader reads them. Floats are deflated byte plane by byte plane (:func:`deflate_planes`): cheaper to
 write than plain zlib, but on the synthetic benchmark that gain is lost in ``label``'s noise
 and the files are 1.55x gzip-1's (``benchmarks/shard_codec.py``, BENCHMARKS.md, which
 recommends plain zlib level 1 here; that changes the bytes of every shard).
@@ -18,7 +17,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from contactprep.io.shard_schema import check_record
 
 CHUNK_FRAMES = 2048      # frames per chunk: 2048 x 252 B = 516 kB for mmm_joints
 GZIP_LEVEL = 1           # deflate level (floats: plane by plane, see deflate_planes)
@@ -37,25 +35,6 @@ class EncodedArray:
     dtype: str
     chunk: tuple
     chunks: list
-
-
-@dataclass
-class EncodedRecord:
-    """A record with its arrays already shuffled and compressed into HDF5 chunks.
-
-    ``arrays``: dataset name -> EncodedArray (``mmm_joints`` or ``joints``, ``contacts``,
-    ``foot_heights``); ``texts`` and ``attrs`` as checked by ``check_record``. The shard
-    writer accepts these and plain records alike.
-    """
-
-    id: str
-    arrays: dict
-    texts: list
-    attrs: dict
-
-    @property
-    def n_frames(self) -> int:
-        return int(self.attrs["n_frames"])
 
 
 def encode_array(arr: np.ndarray) -> EncodedArray:
@@ -116,16 +95,5 @@ def deflate_planes(raw: bytes, size: int) -> bytes:
     return b"".join(parts)
 
 
-def encode_record(rec) -> EncodedRecord:
-    """Validate (``check_record``) and compress one record. Deterministic bytes."""
-    if isinstance(rec, EncodedRecord):
-        return rec
-    r = check_record(rec)
-    joints = ("mmm_joints", r.mmm_joints) if r.mmm_joints is not None else ("joints", r.joints)
-    arrays = {joints[0]: encode_array(joints[1]), "contacts": encode_array(r.contacts),
-              "foot_heights": encode_array(r.foot_heights)}
-    return EncodedRecord(r.id, arrays, r.texts, r.attrs)
-
-
 __all__ = ["CHUNK_FRAMES", "GZIP_LEVEL", "HDF5_FILTERS", "PLANE_MAX_BITS", "EncodedArray",
-           "EncodedRecord", "encode_array", "plane_bits", "deflate_planes", "encode_record"]
+           "encode_array", "plane_bits", "deflate_planes"]

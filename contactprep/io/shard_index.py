@@ -30,10 +30,10 @@ from pathlib import Path
 
 from contactprep.io import InputError, atomic_output
 from contactprep.io.locks import FileLock
-from contactprep.io.shard_schema import (HUMANML3D, INDEX_FIELDS, INDEX_LOCK_NAME, INDEX_NAME,
-                                         INDEX_SCHEMA, N_FEET, N_MMM, N_SMPL_BODY, SCHEMA_VERSION,
-                                         SHARD_RE, config_json, open_shard_file, package_version,
-                                         read_attrs, required_attrs, shard_files)
+from contactprep.io.shard_schema import (HUMANML3D, Columns, INDEX_FIELDS, INDEX_LOCK_NAME, INDEX_NAME,
+                                         INDEX_SCHEMA, INDEX_SCHEMA_VERSION, N_FEET, N_MMM, N_SMPL_BODY,
+                                         SHARD_RE, config_json, is_columnar, open_shard_file,
+                                         package_version, read_attrs, required_attrs, shard_files)
 
 ENTRY_KEYS = ("size", "sha256", "n_records", "n_frames")  # a shard's line in "shards"
 
@@ -99,7 +99,7 @@ def index_facts(attrs: Mapping) -> dict:
 
 
 def scan_shard(path) -> dict:
-    """Open one shard, check it thoroughly (schema, every group's attrs and datasets, every
+    """Open one shard, check it thoroughly (schema, every record's attrs and arrays, every
     chunk decompressed) and return its shard entry, with its ``config``. InputError if
     anything is wrong."""
     path = Path(path)
@@ -109,21 +109,17 @@ def scan_shard(path) -> dict:
         config = json.loads(f.attrs["config"])
         n = int(f.attrs["n_records"])
         records, frames = {}, 0
-        for rid in f:
-            g = f[rid]
-            attrs = read_attrs(g.attrs)
+        for rid, attrs, arrays in (_columnar_records(f) if is_columnar(f) else _grouped_records(f)):
             missing = [k for k in required_attrs(attrs) if k not in attrs]
             if missing:
-                raise InputError(path, f"group {rid!r} lacks attributes {missing}")
+                raise InputError(path, f"record {rid!r} lacks attributes {missing}")
             t = attrs["n_frames"]
             joints = (("joints", (t, N_SMPL_BODY, 3)) if attrs.get("dataset") == HUMANML3D
                       else ("mmm_joints", (t, N_MMM, 3)))
             for name, shape in (joints, ("contacts", (t, N_FEET)), ("foot_heights", (t, N_FEET))):
-                d = g[name]
-                if d.shape != shape:
-                    raise InputError(path, f"{rid}/{name} has shape {d.shape}, expected {shape}")
-                d[()]  # decompress every chunk: zlib's checksum catches altered bytes
-            g["texts"][()]
+                got = arrays(name)
+                if got != shape:
+                    raise InputError(path, f"{rid}/{name} has shape {got}, expected {shape}")
             records[rid] = index_facts(attrs)
             frames += t
         if len(records) != n:
@@ -136,6 +132,34 @@ def scan_shard(path) -> dict:
         f.close()
     return {"size": size, "sha256": digest, "n_records": n, "n_frames": frames,
             "records": records, "config": config}
+
+
+def _grouped_records(f):
+    """(id, attrs, shape of a named array) per record of a version-1/2 file, each record's
+    datasets decompressed (zlib's checksum catches altered bytes)."""
+    for rid in f:
+        g = f[rid]
+        g["texts"][()]
+
+        def shape(name, g=g):
+            g[name][()]
+            return g[name].shape
+        yield rid, read_attrs(g.attrs), shape
+
+
+def _columnar_records(f):
+    """The same for a version-3 file: its record table checked (``Columns``), every array
+    decompressed once, each record's shape its slice's."""
+    cols = Columns(f)
+    for name in (cols.joints, "contacts", "foot_heights"):
+        f[name][()]
+    dims = {name: f[name].shape[1:] for name in ("mmm_joints", "joints", "contacts",
+                                                  "foot_heights") if name in f}
+    for rid, i in cols.row.items():
+        t = int(cols.offsets[i + 1] - cols.offsets[i])
+        attrs = json.loads(cols.attrs[i])
+        json.loads(cols.texts[i])
+        yield rid, attrs, (lambda name, t=t: (t,) + dims[name] if name in dims else None)
 
 
 @dataclass
@@ -186,7 +210,7 @@ class ShardIndex:
                    obj.get("contactprep_version", "unknown"))
 
     def to_json(self) -> dict:
-        return {"schema": INDEX_SCHEMA, "schema_version": SCHEMA_VERSION,
+        return {"schema": INDEX_SCHEMA, "schema_version": INDEX_SCHEMA_VERSION,
                 "contactprep_version": self.contactprep_version, "config": self.config,
                 "shards": self.shards, "index": self.shard_of, "records": self.records}
 
@@ -294,9 +318,9 @@ def read_index(shard_dir, *, missing_ok: bool = False) -> dict:
                                f"folder to rebuild it") from err
     if not isinstance(index, dict) or index.get("schema") != INDEX_SCHEMA:
         raise InputError(path, f"not a {INDEX_SCHEMA} file")
-    if index.get("schema_version") != SCHEMA_VERSION:
+    if index.get("schema_version") != INDEX_SCHEMA_VERSION:
         raise InputError(path, f"index schema version {index.get('schema_version')!r}; this "
-                               f"contactprep reads version {SCHEMA_VERSION}")
+                               f"contactprep reads version {INDEX_SCHEMA_VERSION}")
     for key in ("shards", "index", "records"):
         if not isinstance(index.get(key), dict):
             raise InputError(path, f"malformed index: {key!r} is not an object")

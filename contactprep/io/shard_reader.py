@@ -2,7 +2,8 @@
 
 Only ``index.json`` is read at open (plus a size check of each shard file, so a truncated
 one is reported at once); a shard is opened the first time one of its ids is read and its
-handle cached. Every problem is an InputError naming the file and what to do about it.
+handle cached, with its record table (version 3: ids, offsets, texts, attrs; a record is
+then a slice of each array). Versions 1 and 2 (a group per record) are read too. Every problem is an InputError naming the file and what to do about it.
 """
 from __future__ import annotations
 
@@ -15,15 +16,18 @@ import h5py
 
 from contactprep.io import InputError
 from contactprep.io.shard_index import ShardIndex
-from contactprep.io.shard_schema import (INDEX_NAME, SPLIT_NAMES, ShardRecord, open_shard_file,
-                                         read_attrs)
+from contactprep.io.shard_schema import (INDEX_NAME, SPLIT_NAMES, Columns, ShardRecord,
+                                         is_columnar, open_shard_file, read_attrs)
 
 MAX_OPEN_FILES = 32      # cached read handles of a ShardSet
 
 
-def read_record(f: h5py.File, rid: str) -> ShardRecord:
-    """One id's group of an open shard as a ShardRecord (KeyError when it is not there)."""
-    g = f[rid]
+def read_record(f: h5py.File, rid: str, columns: Columns | None = None) -> ShardRecord:
+    """One id's record of an open shard as a ShardRecord (KeyError when it is not there).
+    ``columns``: the file's record table when already read (version 3; read here if None)."""
+    if is_columnar(f):
+        return (columns or Columns(f)).record(f, rid)
+    g = f[rid]  # versions 1 and 2: a group per record
     texts = [t.decode("utf-8") if isinstance(t, bytes) else t for t in g["texts"][()]]
     if "joints" in g:  # a HumanML3D record (schema version 2)
         return ShardRecord(rid, None, g["contacts"][()], g["foot_heights"][()], texts,
@@ -55,9 +59,9 @@ class ShardSet(Mapping):
         if name is None:
             raise KeyError(rid)
         path = self.dir / name
-        f = self._handle(name)
+        f, columns = self._handle(name)
         try:
-            return read_record(f, rid)
+            return read_record(f, rid, columns)
         except KeyError as err:
             raise InputError(path, f"id {rid} is listed in index.json but not in the shard") from err
         except (OSError, RuntimeError, ValueError) as err:
@@ -91,23 +95,31 @@ class ShardSet(Mapping):
     def n_frames(self) -> int:
         return int(sum(s["n_frames"] for s in self.index.shards.values()))
 
-    def _handle(self, name: str) -> h5py.File:
+    def _handle(self, name: str) -> tuple[h5py.File, Columns | None]:
+        """The open file and, for version 3, its record table (both cached)."""
         if os.getpid() != self._pid:  # forked: HDF5 handles must not cross processes
             self._handles = OrderedDict()
             self._pid = os.getpid()
-        f = self._handles.get(name)
-        if f is not None:
+        hit = self._handles.get(name)
+        if hit is not None:
             self._handles.move_to_end(name)
-            return f
-        f = open_shard_file(self.dir / name)
-        self._handles[name] = f
+            return hit
+        path = self.dir / name
+        f = open_shard_file(path)
+        try:
+            columns = Columns(f) if is_columnar(f) else None
+        except (KeyError, OSError, RuntimeError, ValueError) as err:
+            f.close()
+            raise InputError(path, f"corrupt shard: {err}; rerun `contactprep label` on its "
+                                   f"folder to rebuild it") from err
+        self._handles[name] = hit = (f, columns)
         while len(self._handles) > MAX_OPEN_FILES:
-            _, old = self._handles.popitem(last=False)
+            _, (old, _) = self._handles.popitem(last=False)
             old.close()
-        return f
+        return hit
 
     def close(self) -> None:
-        for f in self._handles.values():
+        for f, _ in self._handles.values():
             try:
                 f.close()
             except Exception:

@@ -4,51 +4,70 @@ A shard folder holds ``shard-NNNNN.h5`` files (``shard-pKofN-NNNNN.h5`` for ``--
 ``index.json`` (id -> shard, plus what ``split()`` and the trainer need without opening a
 shard, see ``io.shard_index``) and ``report.jsonl`` (written by ``contactprep.label``).
 
-Shard layout (schema ``contactprep-shards`` version 1)::
+Shard layout (schema ``contactprep-shards`` version 3, what ``label`` writes): the records
+of a file side by side, each array of all of them concatenated along time::
 
-    /                          file attributes
+    /                file attributes
         schema               "contactprep-shards"
-        schema_version       1
+        schema_version       3
         contactprep_version  e.g. "0.1.0"
         foot_joints          ["LMrot", "RMrot", "LF", "RF"]   (column order of the 4 channels)
         foot_mmm_indices     [14, 19, 15, 20]                  (those joints in mmm_joints)
         config               JSON string: the labelling configuration (preset, every
                              threshold, heel source, timeline rule)
-        n_records            number of id groups in the file
-    /<id>/                     one group per KIT-ML id, e.g. "/00017"
-        mmm_joints    (T, 21, 3) float32  KIT-ML joints as read: MMM millimetres, y up, 100 Hz
-        contacts      (T, 4) uint8        0/1 per foot channel, on the KIT-ML frame timeline
-        foot_heights  (T, 4) float32      metres above the detected floor, same timeline
-        texts         (n,) UTF-8 strings  the descriptions
-        attributes    amass_path, amass_fps, amass_frames, n_frames (= T), floor_height,
-                      discard, split ('train'|'val'|'test'|'-'), gtest, status
-                      ('matched'|'matched_resampled'), plus any extra str/int/float/bool
+        n_records            N, the number of records in the file
+    /ids           (N,) UTF-8 strings   the KIT-ML ids, sorted ("00017", ...)
+    /offsets       (N+1,) int64         record i holds frames offsets[i]:offsets[i+1] below
+    /mmm_joints    (F, 21, 3) float32   KIT-ML joints as read: MMM millimetres, y up, 100 Hz
+    /contacts      (F, 4) uint8         0/1 per foot channel, on the KIT-ML frame timeline
+    /foot_heights  (F, 4) float32       metres above the detected floor, same timeline
+    /texts         (N,) UTF-8 strings   each record's descriptions, a JSON list
+    /attrs         (N,) UTF-8 strings   each record's attributes, a JSON object: amass_path,
+                                        amass_fps, amass_frames, n_frames (= its T),
+                                        floor_height, discard, split
+                                        ('train'|'val'|'test'|'-'), gtest, status
+                                        ('matched'|'matched_resampled'), plus any extra
+                                        str/int/float/bool
+
+F is the sum of the records' frame counts, so ``mmm_joints[offsets[i]:offsets[i + 1]]`` is
+record ``ids[i]``'s motion. In numpy terms that is the whole reader; with h5py::
+
+    with h5py.File("shard-00000.h5") as f:
+        i = list(f["ids"].asstr()[()]).index("00017")
+        a, b = f["offsets"][i:i + 2]
+        joints, texts = f["mmm_joints"][a:b], json.loads(f["texts"].asstr()[i])
 
 The foot attributes (``foot_joints``, ``foot_mmm_indices`` and, below, ``foot_smpl_indices``)
 are the :class:`FootTables` the writer is given: ``contactprep label`` passes
 ``contactprep.skeletons``' tables, their one home (io imports nothing of ours); a file written
 without them lacks those attributes.
 
-The three arrays are chunked along time and compressed with HDF5's standard shuffle + deflate
-filters (``io.shard_codec`` produces the chunks), so any HDF5 reader (h5py, h5dump, MATLAB)
-reads them. Files are deterministic: no timestamps, records in id order, so the same inputs
-give identical bytes. Every file is written under ``NAME.partial`` and renamed when complete;
-``index.json`` is replaced atomically and records each shard's size and SHA-256, so a
-truncated or altered shard is reported (InputError naming the file) instead of being read.
+The three arrays are chunked along time (2048 frames) and compressed with HDF5's standard
+shuffle + deflate filters (``io.shard_codec`` produces the chunks), so any HDF5 reader (h5py,
+h5dump, MATLAB) reads them. Files are deterministic: no timestamps, records in id order, so
+the same inputs give identical bytes. Every file is written under ``NAME.partial`` and
+renamed when complete; ``index.json`` is replaced atomically and records each shard's size
+and SHA-256, so a truncated or altered shard is reported (InputError naming the file)
+instead of being read.
 
-Schema version 2 is version 1 plus HumanML3D records (written by ``label`` from a
-``match --dataset humanml3d`` table; a file holding only KIT-ML records stays version 1, byte
-for byte). Such a record's group is named after HumanML3D's motion (``/000000``, its mirror
-``/M000000``) and holds, instead of ``mmm_joints``::
+A file holds the records of one dataset. One of HumanML3D records (written by ``label``
+from a ``match --dataset humanml3d`` table; ids are HumanML3D's motions, ``000000`` and its
+mirror ``M000000``) holds, instead of ``mmm_joints``::
 
-        joints        (T, 22, 3) float32  SMPL body joints as HumanML3D's joints/<name>.npy
-                                          holds them: metres, y up, x negated, 20 fps
-        attributes    dataset ("humanml3d"), mirrored, source_path, start_frame, end_frame,
-                      trim_frames, step, fps (20), body_model, plus the version-1 ones
+    /joints        (F, 22, 3) float32   SMPL body joints as HumanML3D's joints/<name>.npy
+                                        holds them: metres, y up, x negated, 20 fps
 
-``contacts`` and ``foot_heights`` are on that 20 fps timeline (FOOT_JOINTS order; in a
-mirror, left and right exchanged); ``texts`` is empty. The file attributes add
-``datasets`` (["humanml3d"]) and ``foot_smpl_indices`` [7, 8, 10, 11].
+and its records' attributes add dataset ("humanml3d"), mirrored, source_path, start_frame,
+end_frame, trim_frames, step, fps (20) and body_model. ``contacts`` and ``foot_heights`` are
+on that 20 fps timeline (FOOT_JOINTS order; in a mirror, left and right exchanged);
+``texts`` are empty lists. The file attributes add ``datasets`` (["humanml3d"]) and
+``foot_smpl_indices`` [7, 8, 10, 11].
+
+Versions 1 and 2, which earlier contactprep versions wrote, are still read: one group
+per record (``/<id>/``) holding that record's ``mmm_joints`` (or ``joints``), ``contacts``,
+``foot_heights`` and ``texts`` datasets and its attributes as HDF5 attributes; version 2 is
+version 1 plus HumanML3D records. Reading one record cost the same there, but writing
+four datasets and eleven attributes per record was 60 % of a shard's writing time.
 """
 from __future__ import annotations
 
@@ -65,9 +84,10 @@ import numpy as np
 from contactprep.io import InputError
 
 SCHEMA = "contactprep-shards"
-SCHEMA_VERSION = 1             # KIT-ML records only (and the index.json format)
-HUMANML3D_SCHEMA_VERSION = 2   # files holding HumanML3D records
-SCHEMA_VERSIONS = (SCHEMA_VERSION, HUMANML3D_SCHEMA_VERSION)
+INDEX_SCHEMA_VERSION = 1       # the index.json format
+COLUMNAR_SCHEMA_VERSION = 3    # the layout above, what the writer writes
+GROUPED_SCHEMA_VERSIONS = (1, 2)  # one HDF5 group per record (2: with HumanML3D records)
+SCHEMA_VERSIONS = GROUPED_SCHEMA_VERSIONS + (COLUMNAR_SCHEMA_VERSION,)
 INDEX_SCHEMA = "contactprep-shards-index"
 INDEX_NAME = "index.json"
 INDEX_LOCK_NAME = "index.lock"
@@ -263,6 +283,43 @@ def open_shard_file(path: Path) -> h5py.File:
     return f
 
 
+def is_columnar(f: h5py.File) -> bool:
+    """Whether an open shard (header checked by ``open_shard_file``) has the version-3 layout."""
+    return int(f.attrs["schema_version"]) == COLUMNAR_SCHEMA_VERSION
+
+
+class Columns:
+    """The record table of an open version-3 shard, read once: ``row`` id -> position,
+    ``offsets`` (N+1,) frame offsets, ``texts`` / ``attrs`` each record's JSON text, and the
+    name of its joints dataset. ValueError when the table does not fit the file."""
+
+    def __init__(self, f: h5py.File):
+        ids = f["ids"].asstr()[()].tolist()
+        self.row = {rid: i for i, rid in enumerate(ids)}
+        self.offsets = f["offsets"][()]
+        self.joints = "joints" if "joints" in f else "mmm_joints"
+        self.texts = f["texts"].asstr()[()].tolist()
+        self.attrs = f["attrs"].asstr()[()].tolist()
+        n = len(ids)
+        frames = f[self.joints].shape[0]
+        if (len(self.row) != n or self.offsets.shape != (n + 1,) or len(self.texts) != n
+                or len(self.attrs) != n or self.offsets[0] != 0 or self.offsets[-1] != frames
+                or (np.diff(self.offsets) < 1).any()):
+            raise ValueError(f"its record table (ids, offsets, texts, attrs) does not fit its "
+                             f"{frames} frames")
+
+    def record(self, f: h5py.File, rid: str) -> ShardRecord:
+        """One record's arrays (a slice of each) and its texts and attributes."""
+        i = self.row[rid]
+        a, b = int(self.offsets[i]), int(self.offsets[i + 1])
+        joints = f[self.joints][a:b]
+        rest = (f["contacts"][a:b], f["foot_heights"][a:b], json.loads(self.texts[i]),
+                json.loads(self.attrs[i]))
+        if self.joints == "joints":
+            return ShardRecord(rid, None, *rest, joints=joints)
+        return ShardRecord(rid, joints, *rest)
+
+
 def read_attrs(h5attrs) -> dict:
     """HDF5 attributes as plain Python values (the inverse of what the writer stores)."""
     out = {}
@@ -277,7 +334,8 @@ def read_attrs(h5attrs) -> dict:
     return out
 
 
-__all__ = ["SCHEMA", "SCHEMA_VERSION", "HUMANML3D_SCHEMA_VERSION", "SCHEMA_VERSIONS",
+__all__ = ["SCHEMA", "INDEX_SCHEMA_VERSION", "COLUMNAR_SCHEMA_VERSION", "GROUPED_SCHEMA_VERSIONS",
+           "SCHEMA_VERSIONS", "is_columnar", "Columns",
            "INDEX_SCHEMA", "INDEX_NAME", "INDEX_LOCK_NAME", "PARTIAL_SUFFIX", "SHARD_RE",
            "N_MMM", "N_FEET", "N_SMPL_BODY", "HUMANML3D", "HUMANML3D_ATTRS", "REQUIRED_ATTRS",
            "INDEX_FIELDS", "SPLIT_NAMES", "ShardName", "parse_shard_name", "shard_files",
