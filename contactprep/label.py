@@ -9,8 +9,8 @@ Batch behaviour (``label_all``):
 - a bad file (corrupt npz, NaN poses, stale match table, ...) is recorded as an error in
   ``report.jsonl`` and the batch goes on; records with another match status are "skipped";
 - the records to label are cut into shards of ``shard_size`` motions in id order; a worker
-  (``multiprocessing`` spawn context) labels one shard's motions and writes its file, the parent
-  indexes the files in order, so the output does not depend on ``workers``;
+  (a forked process, ``label_pool.start_method``) labels one shard's motions and writes its
+  file, the parent indexes the files in order, so the output does not depend on ``workers``;
 - rerun-safe: ids already in complete shards are skipped, everything else (including earlier
   errors) is redone; a shard left half-written by a killed run (``*.partial``) is removed, a
   complete-looking but damaged one is detected (size/SHA-256/HDF5 check), removed and rebuilt;
@@ -21,6 +21,7 @@ Batch behaviour (``label_all``):
 """
 from __future__ import annotations
 
+import itertools
 import json
 import os
 import sys
@@ -345,13 +346,17 @@ def _label_shard(job: _ShardJob, settings: Settings) -> tuple:
     return _write_job(job, (_task(m, settings) for m in job.matches))
 
 
-def _jobs(todo: list, out: Path, config: dict, prefix: str, next_num: int, shard_size: int,
+def _jobs(todo: list, out: Path, config: dict, prefix: str, taken: set, shard_size: int,
           dataset: str) -> list:
     """The records to label cut into shards of ``shard_size`` motions (HumanML3D: of
-    ``shard_size`` records, a motion and its mirror being two), numbered from ``next_num``."""
+    ``shard_size`` records, a motion and its mirror being two), numbered with the numbers
+    not ``taken`` by complete shards, lowest first. A run killed with some shards complete
+    (a worker may finish shard 1 before shard 0) leaves the others' numbers free, so the
+    rerun gives them the very names and contents of an uninterrupted run."""
     per = max(1, shard_size // (2 if dataset == "humanml3d" else 1))
-    return [_ShardJob(f"{prefix}{next_num + k:05d}.h5", str(out), config, todo[i:i + per])
-            for k, i in enumerate(range(0, len(todo), per))]
+    free = (k for k in itertools.count() if k not in taken)
+    return [_ShardJob(f"{prefix}{next(free):05d}.h5", str(out), config, todo[i:i + per])
+            for i in range(0, len(todo), per)]
 
 
 def _collect(results, settings: Settings, workers: int, lines: dict, summary: LabelSummary,
@@ -427,18 +432,20 @@ def label_all(matches, kitml_dir, amass_dir, body_models_dir, out_dir, *, worker
             good, summary.shards_removed = _reconcile(out, config, log)
         done = {rid: name for name, e in good.items() for rid in e["records"]}
         prefix = part_prefix(part)
-        numbers = [shards.parse_shard_name(n).number for n in good if n.startswith(prefix)
-                   and (part[1] != 1 or shards.parse_shard_name(n).part is None)]
-        next_num = max(numbers, default=-1) + 1
+        taken = {shards.parse_shard_name(n).number for n in good if n.startswith(prefix)
+                 and (part[1] != 1 or shards.parse_shard_name(n).part is None)}
 
         lines, todo = _sort_out(mine, done, good, summary)
         info(f"label: {len(mine)} id(s){'' if part[1] == 1 else f' in part {part[0]}/{part[1]}'}: "
              f"{len(todo)} to label, {len(summary.already)} already in shards, "
              f"{len(summary.skipped)} skipped (match status)")
-        jobs = _jobs(todo, out, config, prefix, next_num, shard_size, dataset)
+        jobs = _jobs(todo, out, config, prefix, taken, shard_size, dataset)
         from tqdm import tqdm  # here, not at the top: spawned workers import this module
 
-        bar = tqdm(total=len(todo), desc="label", unit="motion",
+        class _Bar(tqdm):
+            monitor_interval = 0  # no monitor thread in a process the workers fork from
+
+        bar = _Bar(total=len(todo), desc="label", unit="motion",
                    disable=not progress or quiet or not sys.stderr.isatty())
         if workers == 1 or len(jobs) <= 1:
             forget_models()  # a notebook may have fixed a model file since the last run

@@ -86,7 +86,7 @@ def output_ids(match: dict) -> list[str]:
 
 @dataclass
 class Settings:
-    """What a worker needs (picklable: sent once to each spawned worker)."""
+    """What a worker needs (picklable: sent once to each worker when they are spawned)."""
 
     kitml_dir: str          # "" for HumanML3D tables
     amass_dir: str          # resolved

@@ -1,11 +1,12 @@
 """label's worker processes: ``task(match, settings)`` over the match records, in order.
 
 ``results_inline`` runs the task in this process (one worker), ``results_pool`` in a pool
-of spawned processes that survives a worker's death. Both yield ``(task, result)`` in task
-order, so the parent indexes the same shards whatever the number of workers. ``label``'s
+of forked (or spawned, ``start_method``) processes that survives a worker's death. Both
+yield ``(task, result)`` in task order, so the parent indexes the same shards whatever the
+number of workers. ``label``'s
 tasks are whole shards (a worker writes the file) or, after a worker died, single motions.
-The settings travel once to each worker; a task is a module-level function (workers import
-it by name).
+The settings travel once to each worker; a task is a module-level function (spawned workers
+import it by name).
 """
 from __future__ import annotations
 
@@ -66,8 +67,20 @@ def _died(m) -> tuple:
                      f"(killed or out of memory)")
 
 
+def start_method() -> str:
+    """How workers start: forked where the platform can (no interpreter start-up and imports:
+    ~0.35 s of a worker's CPU at each pool start), spawned where it cannot or where this
+    process has loaded torch, whose thread pools a forked child must not inherit."""
+    import multiprocessing as mp
+
+    if "fork" in mp.get_all_start_methods() and "torch" not in sys.modules:
+        return "fork"
+    return "spawn"
+
+
 def results_pool(tasks, settings, workers: int, task, *, died=_died):
-    """Yield (match, task(match, settings)) in task order from a pool of spawned workers.
+    """Yield (match, task(match, settings)) in task order from a pool of workers
+    (``start_method``).
 
     At most ``WINDOW_PER_WORKER * workers`` tasks are in flight (bounded memory; enough that
     no worker waits for the parent to collect a result). If a worker dies (killed,
@@ -77,7 +90,7 @@ def results_pool(tasks, settings, workers: int, task, *, died=_died):
     """
     import multiprocessing as mp
 
-    ctx = mp.get_context("spawn")
+    ctx = mp.get_context(start_method())
     pending = list(tasks)[::-1]   # stack: pop() gives the next task in order
     window = WINDOW_PER_WORKER * workers
     suspects: list = []           # tasks to rerun alone after a crash
@@ -116,4 +129,4 @@ def results_pool(tasks, settings, workers: int, task, *, died=_died):
         pool.shutdown(cancel_futures=True)
 
 
-__all__ = ["results_inline", "results_pool", "parent_alive", "WINDOW_PER_WORKER"]
+__all__ = ["results_inline", "results_pool", "parent_alive", "start_method", "WINDOW_PER_WORKER"]

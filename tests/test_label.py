@@ -4,6 +4,7 @@ import dataclasses
 import json
 import os
 import random
+import shutil
 import signal
 import subprocess
 import sys
@@ -385,6 +386,21 @@ def _alive(pid):
         return False
 
 
+def test_a_later_shard_done_first_keeps_its_name(universe, reference, tmp_path):
+    """A worker may finish shard 1 before another finishes shard 0, and a kill then leaves
+    shard 1 alone: the rerun labels shard 0's motions under shard 0's name (the lowest free
+    number, not the next after the highest), so the folder equals an uninterrupted run's."""
+    ref_out, _ = reference
+    out = tmp_path / "out"
+    shutil.copytree(ref_out, out)
+    (out / "shard-00000.h5").unlink()
+    (out / "shard-00002.h5").rename(out / "shard-00002.h5.partial")
+    s = run_label(universe, out)
+    assert s.shards_written == ["shard-00000.h5", "shard-00002.h5"]
+    assert shard_bytes(out) == shard_bytes(ref_out)
+    assert_same_data(out, ref_out)
+
+
 def test_random_kills(universe, reference, tmp_path):
     """SIGKILL at random moments (the whole process group, and the parent alone once its
     workers run: they must not linger), then rerun: the result equals an uninterrupted run.
@@ -403,17 +419,16 @@ def test_random_kills(universe, reference, tmp_path):
                                     stderr=subprocess.DEVNULL)
             workers = []
             deadline = time.monotonic() + 60
-            if trial < 2:  # labelling takes ~1 s here
+            if trial < 2:  # labelling takes ~0.15 s here (forked workers)
                 while (not (out / "label.lock").exists() and proc.poll() is None
                        and time.monotonic() < deadline):
                     time.sleep(0.002)
-                time.sleep(rnd.uniform(0.0, 0.5))
+                time.sleep(rnd.uniform(0.0, 0.1))
                 with contextlib.suppress(ProcessLookupError):
                     os.killpg(proc.pid, signal.SIGKILL)
             else:
                 while len(workers) < 2 and time.monotonic() < deadline and proc.poll() is None:
-                    workers = [c for c in _children(proc.pid)
-                               if b"spawn_main" in Path(f"/proc/{c}/cmdline").read_bytes()]
+                    workers = _children(proc.pid)  # forked workers: its only children
                     time.sleep(0.02)
                 proc.kill()
             rc = proc.wait(timeout=30)
@@ -466,7 +481,7 @@ def test_a_shard_whose_worker_died_is_labelled_again_motion_by_motion(universe, 
     r = universe["root"]
     records = [m for m in match.read_matches(r / "matches.jsonl") if m["status"] in label.MATCHED]
     config = json.loads(json.dumps(label.label_config(HUMOR)))
-    jobs = label._jobs(records[:2], tmp_path, config, "shard-", 0, 2, "kitml")
+    jobs = label._jobs(records[:2], tmp_path, config, "shard-", set(), 2, "kitml")
     settings = label.Settings(str(r / "kitml"), str((r / "amass").resolve()),
                               str(r / "body_models"), HUMOR)
     lines, summary = {}, label.LabelSummary(str(tmp_path))

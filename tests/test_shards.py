@@ -366,6 +366,36 @@ def test_file_lock(tmp_path):
         assert S.read_lock_holder(path)["pid"] == os.getpid()
 
 
+def test_a_forked_child_does_not_keep_its_parents_lock(tmp_path):
+    """``label`` forks its workers while it holds label.lock. A parent killed while its
+    child lives on must not leave the lock held through the child's copy of the descriptor
+    (the kernel's flock lives as long as any copy): the child closes its copies at fork."""
+    path = tmp_path / "x.lock"
+    script = textwrap.dedent(f"""
+        import os, time
+        from contactprep.io import shards as S
+        lock = S.FileLock({str(path)!r}).acquire()
+        child = os.fork()
+        if child == 0:
+            null = os.open(os.devnull, os.O_RDWR)
+            os.dup2(null, 1), os.dup2(null, 2)  # the test must not wait for our pipes
+            time.sleep(5)
+            os._exit(0)
+        print(child, flush=True)
+        os._exit(0)  # dies holding the lock
+    """)
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True,
+                         timeout=30)
+    assert out.returncode == 0, out.stderr
+    child = int(out.stdout)
+    try:
+        state = Path(f"/proc/{child}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        assert state != "Z"                      # the child is still alive ...
+        assert not S.lock_is_held(path)          # ... and the lock is free
+    finally:
+        os.kill(child, 9)
+
+
 def test_shard_names():
     assert S.parse_shard_name("shard-00012.h5") == (None, 12, False)
     assert S.parse_shard_name("shard-p2of8-00003.h5.partial") == ((2, 8), 3, True)
@@ -423,7 +453,7 @@ def test_a_failed_write_leaves_no_file(tmp_path, records, monkeypatch):
 
 
 def test_float_planes_are_coded_only_below_6_4_bits():
-    """A byte plane of entropy 6.0 bits is Huffman-coded (0.75 byte per byte), one of 7.0 bits
+    """A byte plane of entropy 6.0 bits is deflated (under 0.8 byte per byte), one of 7.0 bits
     is stored (a byte per byte, plus block headers): the coder's threshold, 6.4 bits, lies
     between. Either way the stream is standard zlib and decodes to the input."""
     from contactprep.io import shard_codec

@@ -91,8 +91,15 @@ class _Member:
     nbytes: int
 
 
-def _open_zip(path: Path) -> zipfile.ZipFile:
+_IN_MEMORY_BYTES = 1 << 26  # files up to 64 MB are read whole: one read, then memory access
+
+
+def _open_zip(path: Path, *, whole: bool = False) -> zipfile.ZipFile:
+    """The archive; ``whole``: read into memory first when it is small enough (one read
+    instead of a seek and read per member header and array)."""
     try:
+        if whole and path.stat().st_size <= _IN_MEMORY_BYTES:
+            return zipfile.ZipFile(io.BytesIO(path.read_bytes()))
         return zipfile.ZipFile(path)
     except FileNotFoundError as err:
         raise InputError(path, "file not found") from err
@@ -102,6 +109,17 @@ def _open_zip(path: Path) -> zipfile.ZipFile:
         raise InputError(path, f"not a valid .npz (zip) file, truncated or corrupt ({err})") from err
     except OSError as err:
         raise InputError(path, f"cannot read ({err.strerror or err})") from err
+
+
+def _archive_size(zf: zipfile.ZipFile) -> int | None:
+    """The archive's size in bytes (None when it is not a plain file or a memory buffer)."""
+    fp = zf.fp
+    if isinstance(fp, io.BytesIO):
+        return fp.getbuffer().nbytes
+    try:
+        return os.fstat(fp.fileno()).st_size
+    except (AttributeError, OSError, ValueError):
+        return None
 
 
 def _keys(zf: zipfile.ZipFile) -> set[str]:
@@ -159,9 +177,8 @@ def _header(fh, path: Path, key: str, zinfo: zipfile.ZipInfo) -> _Member:
 def _check_sizes(zf: zipfile.ZipFile, path: Path, key: str, zinfo: zipfile.ZipInfo) -> None:
     """Refuse a zip entry whose sizes cannot be true, before reading it: the sizes bound
     every later allocation, so a lying directory must not reach ``read``."""
-    try:
-        archive = os.fstat(zf.fp.fileno()).st_size
-    except (AttributeError, OSError, ValueError):
+    archive = _archive_size(zf)
+    if archive is None:
         return  # not a plain file: nothing to compare with
     if zinfo.header_offset + zinfo.compress_size > archive:
         raise InputError(path, f"{key!r}: the zip entry claims {zinfo.compress_size} bytes but the "
@@ -183,6 +200,11 @@ def _entry(zf: zipfile.ZipFile, path: Path, key: str) -> zipfile.ZipInfo:
 def _member_header(zf: zipfile.ZipFile, path: Path, key: str) -> _Member:
     try:
         zinfo = _entry(zf, path, key)
+        start = _stored_data_start(zf, zinfo)
+        if start is not None:  # an uncompressed member: its header straight from the archive
+            zf.fp.seek(start)
+            return _header(io.BytesIO(zf.fp.read(min(zinfo.file_size, _HEADER_PREFIX))), path,
+                           key, zinfo)
         with zf.open(zinfo) as fh:
             return _header(fh, path, key, zinfo)
     except InputError:
@@ -194,14 +216,10 @@ def _member_header(zf: zipfile.ZipFile, path: Path, key: str) -> _Member:
 _HEADER_PREFIX = 4096  # bytes read for a member's .npy header (numpy writes 128)
 
 
-def _read_stored(zf: zipfile.ZipFile, path: Path, key: str, zinfo: zipfile.ZipInfo):
-    """Fast path of ``_read_member`` for an uncompressed member (what np.savez writes):
-    read the array straight from the member's data offset into its final buffer (one copy
-    instead of zipfile's chunked reads, join and ``.copy()``), then check the zip CRC-32 over
-    the whole member as zipfile does. Returns None whenever anything is unusual (compressed
-    or encrypted member, short read, bad CRC, odd header), so that ``_read_member``'s zipfile
-    path reads it again and raises its precise InputError.
-    """
+def _stored_data_start(zf: zipfile.ZipFile, zinfo: zipfile.ZipInfo) -> int | None:
+    """Where an uncompressed, unencrypted member's bytes start in the archive, from its
+    local header (checked against the directory's name); None for any other member or any
+    oddity, so that the caller takes zipfile's own path and its precise errors."""
     if zinfo.compress_type != zipfile.ZIP_STORED or zinfo.flag_bits & 0x1:
         return None
     fp = zf.fp
@@ -217,7 +235,25 @@ def _read_stored(zf: zipfile.ZipFile, path: Path, key: str, zinfo: zipfile.ZipIn
         if fp.read(n_name) != zinfo.orig_filename.encode("utf-8" if zinfo.flag_bits & 0x800
                                                           else "cp437"):
             return None
-        fp.seek(n_extra, 1)
+    except _CORRUPT:
+        return None
+    return zinfo.header_offset + zipfile.sizeFileHeader + n_name + n_extra
+
+
+def _read_stored(zf: zipfile.ZipFile, path: Path, key: str, zinfo: zipfile.ZipInfo):
+    """Fast path of ``_read_member`` for an uncompressed member (what np.savez writes):
+    read the array straight from the member's data offset into its final buffer (one copy
+    instead of zipfile's chunked reads, join and ``.copy()``), then check the zip CRC-32 over
+    the whole member as zipfile does. Returns None whenever anything is unusual (compressed
+    or encrypted member, short read, bad CRC, odd header), so that ``_read_member``'s zipfile
+    path reads it again and raises its precise InputError.
+    """
+    start = _stored_data_start(zf, zinfo)
+    if start is None:
+        return None
+    fp = zf.fp
+    try:
+        fp.seek(start)
         size = zinfo.file_size
         prefix = fp.read(min(size, _HEADER_PREFIX))
         head = io.BytesIO(prefix)
@@ -396,7 +432,7 @@ def sequence_info(path, *, check_values: bool = False) -> AmassInfo:
 def read_sequence(path) -> AmassSequence:
     """Read and validate a whole sequence. ``poses`` (T, 156|165) float64, ``trans`` (T, 3)."""
     path = Path(path)
-    with _open_zip(path) as zf:
+    with _open_zip(path, whole=True) as zf:
         n, layout, fps, gender, betas, stored = _read_small_members(zf, path)
         poses = _read_member(zf, path, "poses").astype(np.float64, copy=False)
         trans = _read_member(zf, path, "trans").astype(np.float64, copy=False)

@@ -4,6 +4,10 @@
 holder dies, so a lock file a killed process left behind is simply taken over; the file
 records who holds it (pid, host, start, command) for the refusal message ``LockHeld`` gives.
 Used by the shard writer (``index.lock``) and by ``contactprep label`` (``label.lock``).
+
+A forked child (``label``'s workers) closes its copies of the locks held at the fork
+(``os.register_at_fork``): closing a copy leaves the parent's lock in place, and the child
+then cannot keep a lock alive after its parent died, nor release the parent's.
 """
 from __future__ import annotations
 
@@ -13,6 +17,7 @@ import json
 import os
 import socket
 import time
+import weakref
 from pathlib import Path
 
 
@@ -26,6 +31,25 @@ class LockHeld(RuntimeError):
                f"(started {self.holder.get('started', '?')}: {self.holder.get('command', '?')})"
                if self.holder else "another process")
         super().__init__(f"{self.path} is held by {who}")
+
+
+_HELD: weakref.WeakSet = weakref.WeakSet()  # the FileLocks this process holds
+
+
+def _forget_inherited() -> None:
+    """In a forked child: close the copies of the locks' descriptors, without unlocking."""
+    for lock in list(_HELD):
+        if lock._fd is not None:
+            try:
+                os.close(lock._fd)
+            except OSError:
+                pass
+            lock._fd = None
+    _HELD.clear()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_inherited)
 
 
 class FileLock:
@@ -71,6 +95,7 @@ class FileLock:
         os.ftruncate(fd, 0)
         os.pwrite(fd, (json.dumps(info) + "\n").encode(), 0)
         self._fd = fd
+        _HELD.add(self)
         return self
 
     def release(self) -> None:
@@ -88,6 +113,7 @@ class FileLock:
             fcntl.flock(self._fd, fcntl.LOCK_UN)
             os.close(self._fd)
             self._fd = None
+            _HELD.discard(self)
 
     @property
     def held(self) -> bool:

@@ -73,12 +73,14 @@ def deflate_planes(raw: bytes, size: int) -> bytes:
     After shuffling, a chunk is ``size`` planes (byte k of every value). The sign/exponent
     plane of coordinates is very repetitive; the low mantissa planes of real data are close
     to random, and entropy-coding them costs ~0.6 us per frame each for nothing. So each
-    plane is coded on its own: run-length + Huffman (``Z_RLE``, faster and smaller than
-    Huffman-only on these planes) when its estimated entropy is <= PLANE_MAX_BITS, stored
-    otherwise. The raw-deflate pieces are joined with sync flushes (byte-aligned, no
-    back-references between them) under one zlib header and Adler-32: a standard zlib
-    stream, so HDF5's deflate filter decodes it. Deterministic: the choice depends on the
-    data only.
+    plane is coded on its own: deflate level 1 when its estimated entropy is <=
+    PLANE_MAX_BITS, stored otherwise. (Level 1's LZ77 finds the exponent plane's period, a
+    frame's 63 coordinates: on the joints of a 1500-motion synth universe those planes come
+    out 4.1x smaller and 3x faster than with the run-length + Huffman coding ``Z_RLE`` used
+    before; foot heights 1.3x smaller at the same speed.) The raw-deflate pieces are joined
+    with sync flushes (byte-aligned, no back-references between them) under one zlib header
+    and Adler-32: a standard zlib stream, so HDF5's deflate filter decodes it.
+    Deterministic: the choice depends on the data only.
     """
     n = len(raw) // size
     planes = np.frombuffer(raw, dtype=np.uint8).reshape(size, n)
@@ -86,7 +88,7 @@ def deflate_planes(raw: bytes, size: int) -> bytes:
     parts = [_ZLIB_HEADER]
     for k in range(size):
         if plane_bits(planes[k]) <= PLANE_MAX_BITS:
-            z = zlib.compressobj(GZIP_LEVEL, zlib.DEFLATED, -15, 8, zlib.Z_RLE)
+            z = zlib.compressobj(GZIP_LEVEL, zlib.DEFLATED, -15, 8, zlib.Z_DEFAULT_STRATEGY)
         else:
             z = zlib.compressobj(0, zlib.DEFLATED, -15)
         parts.append(z.compress(view[k * n:(k + 1) * n]))
