@@ -282,9 +282,10 @@ def _pose_columns(n_dims: int) -> np.ndarray:
     return cols
 
 
-def _fk_plan(model: BodyModel, heels: bool) -> dict:
-    """Which joints the chain must visit, once per model (and heel flag)."""
-    key = ("plan", heels)
+def _fk_plan(model: BodyModel, heels: bool, only: tuple | None = None) -> dict:
+    """Which joints the chain must visit, once per model (and heel flag, and ``only``: the
+    body joints wanted, with their ancestors; None for all)."""
+    key = ("plan", heels, only)
     if key in model._cache:
         return model._cache[key]
     parents = model.parents
@@ -320,6 +321,11 @@ def _fk_plan(model: BodyModel, heels: bool) -> dict:
     base = with_ancestors({0} | {int(parents[j]) for j in body_child if j > 0})
     rot = sorted(base | with_ancestors({int(j) for j in skin_joints}))
     direct = {j: (j >= N_SMPL_BODY or int(parents[j]) in base) for j in nodes[1:]}
+    if only is not None:  # the same recipe on fewer joints: those joints are bit-identical
+        nodes = sorted(with_ancestors(set(only)) | {0})
+        has_child = {int(parents[j]) for j in nodes if j > 0}
+        rot = [j for j in rot if j in nodes]
+        direct = {j: direct[j] for j in nodes[1:]}
     local = sorted(has_child | set(rot) | {int(j) for j in blend_joints})  # local rotations
     plan = {
         "nodes": nodes, "rot": rot, "local": local, "direct": direct,
@@ -371,9 +377,15 @@ def _rodrigues(aa: np.ndarray) -> np.ndarray:
     return out
 
 
-def joints_from_poses(model: BodyModel, poses, trans, betas, *, chunk: int = 2048) -> np.ndarray:
+def joints_from_poses(model: BodyModel, poses, trans, betas, *, chunk: int = 2048,
+                      only=None) -> np.ndarray:
     """Fast forward kinematics: SMPL-H body joints ``(T, 22, 3)`` float32 in AMASS world
     coordinates (metres, z up), equal to smplx's ``model(...).joints[:, :22]`` to ~1e-6 m.
+
+    ``only``: the body joints the caller needs (e.g. ``contacts.CONTACT_JOINTS``, the pelvis
+    and the feet): only they and their ancestors are posed (for those, the legs: 9 of 22
+    joints, 7 rotations of 18, under half the time), bit-identical to the full result; the
+    rows of the joints not posed are NaN.
 
     ``poses`` ``(T, 156)`` (or 165 / 66, see the module doc), ``trans`` ``(T, 3)``, ``betas``
     ``(n,)``. The result is a transposed view of a component-major ``(22, 3, T)`` buffer (so
@@ -382,7 +394,10 @@ def joints_from_poses(model: BodyModel, poses, trans, betas, *, chunk: int = 204
     working memory is about 3 kB per frame of the chunk.
     :func:`joints_and_heels` adds the heel vertices.
     """
-    return _forward_kinematics(model, poses, trans, betas, False, chunk)[0]
+    only = None if only is None else tuple(sorted({int(j) for j in only}))
+    if only is not None and not all(0 <= j < N_SMPL_BODY for j in only):
+        raise ValueError(f"only must name body joints 0..{N_SMPL_BODY - 1}, got {only}")
+    return _forward_kinematics(model, poses, trans, betas, False, chunk, only)[0]
 
 
 def joints_and_heels(model: BodyModel, poses, trans, betas, *, chunk: int = 2048):
@@ -411,9 +426,10 @@ class _Chain:
     n_posed: int            # joints positioned: the 22 body joints, or all J for the heels
 
 
-def _chain(model: BodyModel, n_dims: int, b: np.ndarray, heels: bool) -> _Chain:
+def _chain(model: BodyModel, n_dims: int, b: np.ndarray, heels: bool,
+           only: tuple | None = None) -> _Chain:
     cols = _pose_columns(n_dims)
-    plan = _fk_plan(model, heels)
+    plan = _fk_plan(model, heels, only)
     parents = model.parents
     rest = model.rest_joints(b)
     offsets = rest.copy()
@@ -500,8 +516,10 @@ def _skin_heels(hs: _HeelSkin, ch: _Chain, pos, glob, rl) -> np.ndarray:
     return np.einsum("vijt,vjt->vit", m, v_posed) + tv
 
 
-def _forward_kinematics(model: BodyModel, poses, trans, betas, heels: bool, chunk: int):
-    """(joints (T, 22, 3), heel vertices (T, 2, 3) or None when not ``heels``), float32."""
+def _forward_kinematics(model: BodyModel, poses, trans, betas, heels: bool, chunk: int,
+                        only: tuple | None = None):
+    """(joints (T, 22, 3), heel vertices (T, 2, 3) or None when not ``heels``), float32;
+    ``only``: see ``joints_from_poses`` (not with ``heels``)."""
     poses = np.asarray(poses)
     trans = np.asarray(trans)
     if poses.ndim != 2:
@@ -512,11 +530,12 @@ def _forward_kinematics(model: BodyModel, poses, trans, betas, heels: bool, chun
     if chunk < 1:
         raise ValueError("chunk must be >= 1")
     b = _betas(betas, model.num_betas)
-    ch = _chain(model, poses.shape[1], b, heels)
+    ch = _chain(model, poses.shape[1], b, heels, only)
     hs = _heel_skin(model, ch, b) if heels else None
     # Outputs live component-major, (22, 3, T): every per-chunk operation is then a
     # contiguous loop over time, and the returned (T, 22, 3) arrays are transposed views.
-    buf = np.empty((N_SMPL_BODY, 3, n_frames), dtype=np.float32)
+    posed = ch.plan["nodes"] if only is not None else None
+    buf = (np.empty if posed is None else np.zeros)((N_SMPL_BODY, 3, n_frames), dtype=np.float32)
     heel_buf = np.empty((2, 3, n_frames), dtype=np.float32) if heels else None
     for a in range(0, n_frames, chunk):
         e = min(n_frames, a + chunk)
@@ -526,9 +545,15 @@ def _forward_kinematics(model: BodyModel, poses, trans, betas, heels: bool, chun
             np.add(_skin_heels(hs, ch, pos, glob, rl), tr, out=heel_buf[:, :, a:e])
             if ch.n_posed > N_SMPL_BODY:
                 buf[:, :, a:e] = pos[:N_SMPL_BODY]
-        buf[:, :, a:e] += tr
+        if posed is None:
+            buf[:, :, a:e] += tr
+        else:
+            for j in posed:
+                buf[j, :, a:e] += tr
     if not np.isfinite(buf).all():
         raise ValueError("forward kinematics gave NaN/Inf: poses, trans or betas are not finite")
+    if posed is not None:
+        buf[[j for j in range(N_SMPL_BODY) if j not in posed]] = np.nan
     return buf.transpose(2, 0, 1), (heel_buf.transpose(2, 0, 1) if heels else None)
 
 

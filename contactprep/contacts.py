@@ -43,6 +43,9 @@ import numpy as np
 from .skeletons import FOOT_JOINTS, FOOT_SMPL_INDICES, N_SMPL_BODY
 
 PELVIS = 0
+# The joints the detector reads (and checks): the pelvis and the four foot joints. A caller
+# may pose only these (``body.joints_from_poses(..., only=CONTACT_JOINTS)``).
+CONTACT_JOINTS = (PELVIS,) + tuple(FOOT_SMPL_INDICES)
 HEEL_SOURCES = ("ankle", "vertex")
 # How each preset measures foot speed (the "speed" and "speed_unit" settings).
 _SPEED = {"humor": ("forward", "m/frame"), "metric": ("central", "m/s")}
@@ -494,11 +497,13 @@ def _check_inputs(joints, fps, heel, heel_vertices):
     if j.dtype != np.float32:
         j = j.astype(np.float64)  # HuMoR's arithmetic is float32 for float32 input only
     # one reduction catches NaN/Inf cheaply (an overflowing sum of huge finite values falls
-    # through to the elementwise test, which also locates the bad frames)
+    # through to the elementwise test, which also locates the bad frames); only the joints
+    # read count (the others may be NaN: not posed)
+    used = j[:, list(CONTACT_JOINTS)]
     with np.errstate(over="ignore", invalid="ignore"):
-        total = np.add.reduce(j, axis=None)
-    if not np.isfinite(total) and not np.isfinite(j).all():
-        bad = np.flatnonzero(~np.isfinite(j).all(axis=(1, 2)))
+        total = np.add.reduce(used, axis=None)
+    if not np.isfinite(total) and not np.isfinite(used).all():
+        bad = np.flatnonzero(~np.isfinite(used).all(axis=(1, 2)))
         raise ValueError(f"joints contain NaN or Inf in {bad.size} frame(s), first at frame "
                          f"{int(bad[0])}")
 
@@ -532,7 +537,8 @@ def detect_contacts(joints, fps, config: ContactConfig | None = None, *, heel_ve
     """Foot contacts of one sequence.
 
     joints: (T, 22, 3) SMPL body joints, z up, metres, at the sequence's own frame rate
-        (float32 is computed in float32, as HuMoR does; anything else in float64).
+        (float32 is computed in float32, as HuMoR does; anything else in float64). Only
+        ``CONTACT_JOINTS`` (pelvis, ankles, feet) are read; the other rows may be NaN.
     fps: the sequence's frame rate (> 0).
     config: the detector's settings (default ``HUMOR``: HuMoR's rule exactly; ``METRIC``:
         frame-rate independent). Its heel source "ankle" is SMPL joints 7/8 (HuMoR's),
@@ -601,5 +607,5 @@ def agreement_across_rates(labels, seconds: float) -> tuple[float, float]:
     return min(p.mean() for p in pairs), min(p.all(axis=1).mean() for p in pairs)
 
 
-__all__ = ["Contacts", "ContactConfig", "HUMOR", "METRIC", "PRESETS", "detect_contacts",
-           "dbscan_1d", "agreement_across_rates"]
+__all__ = ["Contacts", "ContactConfig", "HUMOR", "METRIC", "PRESETS", "CONTACT_JOINTS",
+           "detect_contacts", "dbscan_1d", "agreement_across_rates"]

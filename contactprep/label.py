@@ -359,36 +359,58 @@ def _jobs(todo: list, out: Path, config: dict, prefix: str, taken: set, shard_si
             for i in range(0, len(todo), per)]
 
 
+INDEX_EVERY_S = 1.0  # index.json is rewritten at most once a second, and at the end
+
+
 def _collect(results, settings: Settings, workers: int, lines: dict, summary: LabelSummary,
              log, bar) -> None:
-    """The shards in job order: index each written file, report each motion. A shard whose
+    """The shards in job order: index the written files, report each motion. A shard whose
     worker died is labelled again motion by motion, so that only the motion that kills a
-    worker on its own is lost (as an error)."""
-    for job, res in results:
-        if res[0] == "error":
-            again = (results_inline(job.matches, settings, _task) if workers == 1 else
-                     results_pool(job.matches, settings, workers, _task))
-            res = _write_job(job, (r for _, r in again))
-        entry, outcomes = res[1], res[2]
-        if entry is not None:
-            shards.update_index_entries(Path(job.out), job.config, {job.name: entry})
-            summary.shards_written.append(job.name)
-        for m, o in zip(job.matches, outcomes):
-            rid = m["id"]
-            if o[0] == "ok":
-                frames, na = o[1], o[2]
-                summary.labelled.append(rid)
-                summary.amass_frames += na
-                summary.kitml_frames += sum(frames)
-                lines[rid] = {"id": rid, "status": "labelled", "match_status": m["status"],
-                              "shard": job.name, "amass_path": m.get("amass_path"),
-                              "n_frames": frames[0]}
-            else:
-                summary.errors[rid] = o[1]
-                lines[rid] = {"id": rid, "status": "error", "match_status": m["status"],
-                              "amass_path": m.get("amass_path"), "error": o[1]}
-                log(f"error {rid}: {o[1]}")
-        bar.update(len(job.matches))
+    worker on its own is lost (as an error).
+
+    The index takes the finished shards at most once every INDEX_EVERY_S (and at the end,
+    whatever stopped the loop): each update reads, merges and rewrites all of index.json
+    under its lock, which per shard took as much CPU as a worker's labelling of a tenth of
+    it. A complete shard a kill left out of the index is found and checked by the rerun."""
+    pending, last, out, config = {}, -INDEX_EVERY_S, None, None
+
+    def flush():
+        nonlocal pending, last
+        done, pending, last = pending, {}, time.monotonic()  # a failed update is not retried
+        if done:
+            shards.update_index_entries(out, config, done)
+
+    try:
+        for job, res in results:
+            if res[0] == "error":
+                again = (results_inline(job.matches, settings, _task) if workers == 1 else
+                         results_pool(job.matches, settings, workers, _task))
+                res = _write_job(job, (r for _, r in again))
+            entry, outcomes = res[1], res[2]
+            if entry is not None:
+                out, config = Path(job.out), job.config
+                pending[job.name] = entry
+                summary.shards_written.append(job.name)
+                if time.monotonic() - last >= INDEX_EVERY_S:
+                    flush()
+            for m, o in zip(job.matches, outcomes):
+                rid = m["id"]
+                if o[0] == "ok":
+                    frames, na = o[1], o[2]
+                    summary.labelled.append(rid)
+                    summary.amass_frames += na
+                    summary.kitml_frames += sum(frames)
+                    lines[rid] = {"id": rid, "status": "labelled", "match_status": m["status"],
+                                  "shard": job.name, "amass_path": m.get("amass_path"),
+                                  "n_frames": frames[0]}
+                else:
+                    summary.errors[rid] = o[1]
+                    lines[rid] = {"id": rid, "status": "error", "match_status": m["status"],
+                                  "amass_path": m.get("amass_path"), "error": o[1]}
+                    log(f"error {rid}: {o[1]}")
+            bar.update(len(job.matches))
+    finally:
+        flush()
 
 
 def label_all(matches, kitml_dir, amass_dir, body_models_dir, out_dir, *, workers: int = 1,

@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from contactprep import body, humanml3d
-from contactprep.contacts import HUMOR, ContactConfig, detect_contacts
+from contactprep.contacts import CONTACT_JOINTS, HUMOR, ContactConfig, detect_contacts
 from contactprep.io import InputError, amass, kitml, shards
 from contactprep.match import record_dataset, resolve_in_root
 from contactprep.skeletons import FOOT_JOINTS, FOOT_MMM_INDICES, FOOT_SMPL_INDICES
@@ -138,13 +138,14 @@ def _read_matched_sequence(match: dict, settings: Settings):
     return seq
 
 
-def _fk(seq, model, settings: Settings, betas):
+def _fk(seq, model, settings: Settings, betas, only=None):
     """Native-rate SMPL-H joints (T, 22, 3) z up of a whole sequence, and the heel vertices
-    (T, 2, 3) when ``settings.contact.heel == "vertex"`` (else None)."""
+    (T, 2, 3) when ``settings.contact.heel == "vertex"`` (else None). ``only``: see
+    ``body.joints_from_poses`` (the ankle-heel case only)."""
     try:
         if settings.contact.heel == "vertex":
             return body.joints_and_heels(model, seq.poses, seq.trans, betas)
-        return body.joints_from_poses(model, seq.poses, seq.trans, betas), None
+        return body.joints_from_poses(model, seq.poses, seq.trans, betas, only=only), None
     except ValueError as err:  # non-finite joints from extreme values, mismatched betas
         raise InputError(seq.path, f"forward kinematics failed ({err})") from err
 
@@ -175,7 +176,8 @@ def label_record(match: dict, settings: Settings) -> tuple[shards.ShardRecord, i
     seq = _read_matched_sequence(match, settings)
     na = seq.n_frames
     model = _model_for(settings.body_models_dir, seq.gender, settings.contact.heel == "vertex")
-    joints, heel_vertices = _fk(seq, model, settings, seq.betas)
+    # the contacts read the pelvis and the feet only: the arms and spine are not posed
+    joints, heel_vertices = _fk(seq, model, settings, seq.betas, only=CONTACT_JOINTS)
     fps, gender, seq_path = seq.fps, seq.gender, seq.path
     del seq  # (T, 156) float64 poses: 1.2 kB a frame, not needed any more
     c = _contacts(joints, heel_vertices, fps, seq_path, settings)

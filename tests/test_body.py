@@ -111,6 +111,30 @@ def test_layouts_and_chunking(models):
         body.joints_from_poses(model, bad, trans, betas)
 
 
+@pytest.mark.parametrize("only", [(0, 7, 8, 10, 11), (20,), (15, 10)])
+def test_only_some_joints_posed_are_bit_identical(models, only):
+    """``only=``: those joints and their ancestors posed, bit for bit the full result (two
+    chunks, so the chunking is covered too); every other row NaN. The contact detector's
+    joints are the legs' chains: 9 rows."""
+    model = body.load_model(body.find_model_file(models, "male"))
+    poses, trans, betas = random_motion(np.random.default_rng(8), 70)
+    full = body.joints_from_poses(model, poses, trans, betas, chunk=40)
+    part = body.joints_from_poses(model, poses, trans, betas, chunk=40, only=only)
+    posed = set(only)
+    for j in only:
+        while j > 0:
+            j = int(SMPLH_PARENTS[j])
+            posed.add(j)
+    posed = sorted(posed | {0})
+    assert np.array_equal(part[:, posed], full[:, posed])
+    assert np.isnan(np.delete(part, posed, axis=1)).all()
+    if only == (0, 7, 8, 10, 11):
+        from contactprep.contacts import CONTACT_JOINTS
+        assert CONTACT_JOINTS == only and posed == [0, 1, 2, 4, 5, 7, 8, 10, 11]
+    with pytest.raises(ValueError, match="only must name body joints"):
+        body.joints_from_poses(model, poses, trans, betas, only=(22,))
+
+
 def test_rest_pose_feet_on_the_ground(models):
     """AMASS's root rotation (+90 deg about x) and trans = (0, 0, J0_y - J0_z - sole): soles at z=0."""
     model = body.load_model(body.find_model_file(models, "neutral"))

@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from contactprep import body, synth
-from contactprep.contacts import (HUMOR, METRIC, METRIC_VERTEX_HEEL_HEIGHT, PRESETS, ContactConfig,
-                                  Contacts, _central_speed, _hysteresis, _run_filter,
+from contactprep.contacts import (CONTACT_JOINTS, HUMOR, METRIC, METRIC_VERTEX_HEEL_HEIGHT,
+                                  PRESETS, ContactConfig, Contacts, _central_speed, _hysteresis, _run_filter,
                                   agreement_across_rates, detect_contacts)
 from contactprep.skeletons import FOOT_JOINTS
 
@@ -278,10 +278,18 @@ def test_input_checks():
         with pytest.raises(ValueError, match=r"\(T, 22, 3\)"):
             detect_contacts(np.zeros(shape, np.float32), 30)
     for value in (np.nan, np.inf, -np.inf):
-        bad = joints.copy()
-        bad[7, 3, 2] = value
-        with pytest.raises(ValueError, match="NaN or Inf.*frame 7"):
-            detect_contacts(bad, 30)
+        for j in (0, 7, 11):  # the pelvis, an ankle, a foot: read
+            bad = joints.copy()
+            bad[7, j, 2] = value
+            with pytest.raises(ValueError, match="NaN or Inf.*frame 7"):
+                detect_contacts(bad, 30)
+    # the joints the detector does not read may be anything (body.joints_from_poses(...,
+    # only=CONTACT_JOINTS) leaves them NaN)
+    unread = joints.copy()
+    unread[:, [j for j in range(22) if j not in CONTACT_JOINTS]] = np.nan
+    a, b = detect_contacts(joints, 30), detect_contacts(unread, 30)
+    assert np.array_equal(a.contacts, b.contacts) and np.array_equal(a.foot_heights, b.foot_heights)
+    assert a.floor_height == b.floor_height
     for fps in (0, -30, np.nan, np.inf, "30", None, True, [30.0]):
         with pytest.raises(ValueError, match="fps"):
             detect_contacts(joints, fps)

@@ -51,7 +51,7 @@ def _pretty(value, depth: int) -> str:
 def index_text(obj: Mapping) -> str:
     """``json.dumps(obj, ensure_ascii=False, sort_keys=True, indent=1) + "\n"``, byte for
     byte, with each id's and shard's entry rendered once and reused while it is unchanged:
-    ``label`` rewrites the index after every shard, and rendering all of it each time made
+    ``label`` rewrites the index every second or so, and rendering all of it each time made
     a run's index writing grow with the square of its shards. The cache keeps the entries of
     the last index rendered only, so a long-lived process that writes many folders holds one
     index's worth."""
