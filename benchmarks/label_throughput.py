@@ -9,8 +9,9 @@ bundled manifest), matches it, then measures:
 
 1. end to end: ``label.label_all`` (read npz, FK, contacts, read KIT-ML, write shards) with
    ``--workers`` workers, and with 1 (in process), in AMASS frames per second of wall time;
-2. per stage in one process: npz read, fast FK (``body.joints_from_poses``), contacts
-   (``detect_contacts``), KIT-ML CSV read, the record check, shard writing (compression included);
+2. per stage in one process: npz read, fast FK (``body.joints_from_poses`` of the joints the
+   contacts read, as ``label`` poses them), contacts (``detect_contacts``), KIT-ML CSV read,
+   the record check, shard writing (compression included);
 3. the straightforward path on a subset: smplx's full forward pass with all 6890 vertices
    (``body.joints_smplx``, as HuMoR's script does) + the same contact detection;
 4. peak memory (``ru_maxrss`` of a fresh subprocess) labelling one long sequence.
@@ -35,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from contactprep import body, label, match, synth
-from contactprep.contacts import detect_contacts
+from contactprep.contacts import CONTACT_JOINTS, detect_contacts
 from contactprep.io import amass, kitml, shards
 from contactprep.manifest import load_manifest
 
@@ -76,8 +77,11 @@ def make_universe(root: Path, total_frames: int, seed: int = 0, lengths=None) ->
         poses, trans = gait(t, fps, rng)
         amass.write_sequence(root / "amass" / sub / e.amass_path, poses, trans,
                              rng.normal(size=16) * 0.5, ("male", "female")[len(ids) % 2], fps)
-        # KIT-ML joints: the content is irrelevant to the labeller's speed, the size is not
-        kitml.write_motion(root / "kitml", kid, (rng.normal(size=(t, 21, 3)) * 300).round(2),
+        # KIT-ML joints: smooth paths around a body's spread (as motion capture is), since
+        # the shard coder's speed and size depend on it (white noise gives deflate's LZ77 no
+        # repeats to find: 2.65 us a frame to code against 0.44 for smooth joints)
+        walk = np.cumsum(rng.normal(size=(t, 21, 3)) * 3.0, axis=0)
+        kitml.write_motion(root / "kitml", kid, (walk + rng.normal(size=(1, 21, 3)) * 500).round(2),
                            ["a person walks and stops."])
         ids.append(kid)
         done += t
@@ -125,7 +129,7 @@ def stages(root: Path, out: Path) -> dict:
         seq, dt = timed(amass.read_sequence, root / "amass" / r["amass_path"])
         t["read_npz"] += dt
         joints, dt = timed(body.joints_from_poses, models[seq.gender], seq.poses, seq.trans,
-                           seq.betas)
+                           seq.betas, only=CONTACT_JOINTS)  # what label poses
         t["fk"] += dt
         c, dt = timed(detect_contacts, joints, seq.fps)
         t["contacts"] += dt
@@ -171,7 +175,8 @@ def reference(root: Path, recs: list, models: dict, max_frames: int) -> dict:
         c_ref = detect_contacts(j_ref, seq.fps)
         t_ref += time.perf_counter() - t0
         t0 = time.perf_counter()
-        j = body.joints_from_poses(models[seq.gender], seq.poses, seq.trans, seq.betas)
+        j = body.joints_from_poses(models[seq.gender], seq.poses, seq.trans, seq.betas,
+                                   only=CONTACT_JOINTS)
         c = detect_contacts(j, seq.fps)
         t_fast += time.perf_counter() - t0
         agree = float((c.contacts == c_ref.contacts).mean())
@@ -211,7 +216,8 @@ def _fk_contacts_worker(args):
             models[seq.gender] = body.load_model(body.find_model_file(root / "body_models",
                                                                       seq.gender))
         t0 = time.perf_counter()
-        j = body.joints_from_poses(models[seq.gender], seq.poses, seq.trans, seq.betas)
+        j = body.joints_from_poses(models[seq.gender], seq.poses, seq.trans, seq.betas,
+                                   only=CONTACT_JOINTS)
         detect_contacts(j, seq.fps)
         secs += time.perf_counter() - t0
         frames += seq.n_frames
