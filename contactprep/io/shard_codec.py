@@ -4,11 +4,10 @@ The writer compresses each (F, ...) array itself (:func:`encode_array`) and copi
 finished chunks into the file (``write_direct_chunk``). The chunks are exactly what HDF5's
 standard shuffle + deflate filters decode (each chunk padded to full size, byte-shuffled,
 zlib-compressed), and the datasets are declared with those filters (:data:`HDF5_FILTERS`),
-so any HDF5 reader reads them. Floats are deflated byte plane by byte plane (:func:`deflate_planes`): cheaper to
-write than plain zlib, but on the synthetic benchmark that gain is lost in ``label``'s noise
-and the files are 1.55x gzip-1's (``benchmarks/shard_codec.py``, BENCHMARKS.md, which
-recommends plain zlib level 1 here; that changes the bytes of every shard).
-Deterministic: the bytes depend on the data only.
+so any HDF5 reader reads them. Floats are deflated byte plane by byte plane
+(:func:`deflate_planes`): on a 1500-motion synth universe the three arrays code in 0.5-0.6
+ms a motion to 130 MB, where plain zlib level 1 over whole chunks takes 2.0 ms to 84 MB
+(BENCHMARKS.md, Round 9). Deterministic: the bytes depend on the data only.
 """
 from __future__ import annotations
 

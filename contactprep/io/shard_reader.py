@@ -3,7 +3,8 @@
 Only ``index.json`` is read at open (plus a size check of each shard file, so a truncated
 one is reported at once); a shard is opened the first time one of its ids is read and its
 handle cached, with its record table (version 3: ids, offsets, texts, attrs; a record is
-then a slice of each array). Versions 1 and 2 (a group per record) are read too. Every problem is an InputError naming the file and what to do about it.
+then a slice of each array). Versions 1 and 2 (a group per record) are read too. Every
+problem is an InputError naming the file and what to do about it.
 """
 from __future__ import annotations
 
