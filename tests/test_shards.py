@@ -313,6 +313,14 @@ def test_write_refusals(tmp_path, records):
     for b in bad:
         with pytest.raises(ValueError):
             S.write_shard(tmp_path / "shard-00003.h5", [b], CONFIG)
+    # one file holds one dataset's records (its joints dataset is one or the other)
+    t = r.n_frames
+    h3d = S.ShardRecord("000007", None, r.contacts, r.foot_heights, [], dict(
+        r.attrs, dataset="humanml3d", mirrored=False, source_path="x.npz", start_frame=0,
+        end_frame=t, trim_frames=0, step=5, fps=20, body_model="smplh"),
+        joints=np.zeros((t, 22, 3), np.float32))
+    with pytest.raises(ValueError, match="one dataset, not of humanml3d and kitml"):
+        S.write_shard(tmp_path / "shard-00003.h5", [records[4], h3d], CONFIG)
     # refused writes leave nothing behind, and the index is unchanged
     assert [p.name for p in tmp_path.iterdir() if "shard" in p.name] == ["shard-00000.h5"]
     assert open_shards(tmp_path).ids == ["00000", "00001"]
