@@ -469,8 +469,10 @@ def label_all(matches, kitml_dir, amass_dir, body_models_dir, out_dir, *, worker
 
         bar = _Bar(total=len(todo), desc="label", unit="motion",
                    disable=not progress or quiet or not sys.stderr.isatty())
+        # A notebook may have fixed a model file since the last run (forked workers would
+        # inherit the cache too).
+        forget_models()
         if workers == 1 or len(jobs) <= 1:
-            forget_models()  # a notebook may have fixed a model file since the last run
             results = results_inline(jobs, settings, _label_shard)
         else:
             results = results_pool(jobs, settings, workers, _label_shard,
