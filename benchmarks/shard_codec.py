@@ -6,8 +6,8 @@
 Builds a synthetic universe (``synth`` -> ``match`` -> ``label``, ``--motions``, ``--seed``)
 and reads its shards' records back. The coders compared:
 
-- ``ours``: ``io.shard_codec``, byte-shuffled chunks whose float byte planes are run-length +
-  Huffman coded or stored, made by the writer and copied into the file;
+- ``ours``: ``io.shard_codec``, byte-shuffled chunks whose float byte planes are deflated
+  (level 1) or stored, made by the writer and copied into the file;
 - ``zlib1+shuffle@workers``: the same writer-made chunks, but every plane deflated as one
   standard zlib level-1 stream (what the file declares: the bytes HDF5's gzip 1 + shuffle
   filters make), i.e. our coder without ``deflate_planes``;

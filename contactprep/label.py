@@ -352,7 +352,8 @@ def _jobs(todo: list, out: Path, config: dict, prefix: str, taken: set, shard_si
     ``shard_size`` records, a motion and its mirror being two), numbered with the numbers
     not ``taken`` by complete shards, lowest first. A run killed with some shards complete
     (a worker may finish shard 1 before shard 0) leaves the others' numbers free, so the
-    rerun gives them the very names and contents of an uninterrupted run."""
+    rerun gives them the names and contents of an uninterrupted run, as long as no motion
+    of a complete shard failed (a failed motion is retried, and the cut shifts)."""
     per = max(1, shard_size // (2 if dataset == "humanml3d" else 1))
     free = (k for k in itertools.count() if k not in taken)
     return [_ShardJob(f"{prefix}{next(free):05d}.h5", str(out), config, todo[i:i + per])

@@ -57,8 +57,8 @@ def results_inline(tasks, settings, task):
 
 
 # Tasks in flight per worker: enough that a worker never waits for the parent. A shard task's
-# result is a few numbers; a single motion's (the retries after a crash) ~200 kB per 1000
-# frames, so 8 per worker stays small either way.
+# result is a few numbers; a single motion's (the retries after a crash: its checked record)
+# ~270 kB per 1000 frames, so 8 per worker stays small either way.
 WINDOW_PER_WORKER = 8
 
 
@@ -69,11 +69,14 @@ def _died(m) -> tuple:
 
 def start_method() -> str:
     """How workers start: forked where the platform can (no interpreter start-up and imports:
-    ~0.35 s of a worker's CPU at each pool start), spawned where it cannot or where this
-    process has loaded torch, whose thread pools a forked child must not inherit."""
+    ~0.35 s of a worker's CPU at each pool start), spawned where it cannot, where this
+    process has loaded torch (whose thread pools a forked child must not inherit) or runs
+    other threads (a notebook's, an app's: one may hold a lock at the fork)."""
     import multiprocessing as mp
+    import threading
 
-    if "fork" in mp.get_all_start_methods() and "torch" not in sys.modules:
+    if ("fork" in mp.get_all_start_methods() and "torch" not in sys.modules
+            and threading.active_count() == 1):
         return "fork"
     return "spawn"
 

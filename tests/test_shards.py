@@ -230,6 +230,41 @@ def test_index_of_4000_ids_opens_without_reading_shards(tmp_path, monkeypatch):
     assert opened == ["shard-00000.h5", "shard-00003.h5"]
 
 
+def test_a_column_of_the_wrong_length_is_refused(tmp_path, records):
+    """A version-3 file whose contacts (or foot heights) are shorter than its joints, or
+    missing, is refused by name (opening a record and scanning), never read as short data."""
+    for name in ("contacts", "foot_heights"):
+        for cut in (True, False):
+            d = tmp_path / f"{name}-{cut}"
+            S.write_shard(d / "shard-00000.h5", records[:3], CONFIG)
+            with h5py.File(d / "shard-00000.h5", "r+") as f:
+                data = f[name][()]
+                del f[name]
+                if cut:
+                    f.create_dataset(name, data=data[:-50])
+            (d / "index.json").unlink()  # the edit changed the file's bytes: scan it instead
+            with pytest.raises(InputError, match=rf"shard-00000\.h5.*{name}"):
+                S.scan_shard(d / "shard-00000.h5")
+            ss = S.ShardSet(d, S.ShardIndex.from_entries(CONFIG, {"shard-00000.h5": {
+                "size": 0, "sha256": "", "n_records": 3, "n_frames": 0,
+                "records": {r.id: {k: r.attrs[k] for k in ("split", "gtest", "n_frames",
+                                                            "discard", "status")}
+                            for r in records[:3]}}}))
+            with pytest.raises(InputError, match=rf"shard-00000\.h5.*{name}"):
+                ss[records[2].id]
+
+
+def test_non_finite_attributes_are_refused(tmp_path, records):
+    """Attributes are stored as JSON, which has no NaN or infinity: refused, naming the id."""
+    r = records[1]
+    bad = S.ShardRecord(r.id, r.mmm_joints, r.contacts, r.foot_heights, r.texts,
+                        dict(r.attrs, floor_height=float("nan"), extra=float("inf")))
+    with pytest.raises(ValueError,
+                       match=r"00001: attrs \['extra', 'floor_height'\] are not finite"):
+        S.write_shard(tmp_path / "shard-00000.h5", [bad], CONFIG)
+    assert not list(tmp_path.glob("shard-*"))
+
+
 def test_truncated_and_corrupt_shards(tmp_path, records):
     S.write_shard(tmp_path / "shard-00000.h5", records[:4], CONFIG)
     S.write_shard(tmp_path / "shard-00001.h5", records[4:], CONFIG)

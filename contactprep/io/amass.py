@@ -203,8 +203,11 @@ def _member_header(zf: zipfile.ZipFile, path: Path, key: str) -> _Member:
         start = _stored_data_start(zf, zinfo)
         if start is not None:  # an uncompressed member: its header straight from the archive
             zf.fp.seek(start)
-            return _header(io.BytesIO(zf.fp.read(min(zinfo.file_size, _HEADER_PREFIX))), path,
-                           key, zinfo)
+            try:
+                return _header(io.BytesIO(zf.fp.read(min(zinfo.file_size, _HEADER_PREFIX))),
+                               path, key, zinfo)
+            except InputError:
+                pass  # a header longer than the prefix, or a bad one: zipfile's path decides
         with zf.open(zinfo) as fh:
             return _header(fh, path, key, zinfo)
     except InputError:

@@ -42,9 +42,9 @@ are the :class:`FootTables` the writer is given: ``contactprep label`` passes
 ``contactprep.skeletons``' tables, their one home (io imports nothing of ours); a file written
 without them lacks those attributes.
 
-The three arrays are chunked along time (2048 frames) and compressed with HDF5's standard
-shuffle + deflate filters (``io.shard_codec`` produces the chunks), so any HDF5 reader (h5py,
-h5dump, MATLAB) reads them. Files are deterministic: no timestamps, records in id order, so
+The three arrays are chunked along time (2048 frames, or F if fewer) and compressed with
+HDF5's standard shuffle + deflate filters (``io.shard_codec`` produces the chunks), so any
+HDF5 reader (h5py, h5dump, MATLAB) reads them. Files are deterministic: no timestamps, records in id order, so
 the same inputs give identical bytes. Every file is written under ``NAME.partial`` and
 renamed when complete; ``index.json`` is replaced atomically and records each shard's size
 and SHA-256, so a truncated or altered shard is reported (InputError naming the file)
@@ -66,8 +66,8 @@ on that 20 fps timeline (FOOT_JOINTS order; in a mirror, left and right exchange
 Versions 1 and 2, which earlier contactprep versions wrote, are still read: one group
 per record (``/<id>/``) holding that record's ``mmm_joints`` (or ``joints``), ``contacts``,
 ``foot_heights`` and ``texts`` datasets and its attributes as HDF5 attributes; version 2 is
-version 1 plus HumanML3D records. Reading one record cost the same there, but writing
-four datasets and eleven attributes per record was 60 % of a shard's writing time.
+version 1 plus HumanML3D records. Writing four datasets and eleven attributes per
+record was most of a shard's writing time.
 """
 from __future__ import annotations
 
@@ -302,11 +302,12 @@ class Columns:
         self.attrs = f["attrs"].asstr()[()].tolist()
         n = len(ids)
         frames = f[self.joints].shape[0]
+        others = [f[name].shape[0] if name in f else None for name in ("contacts", "foot_heights")]
         if (len(self.row) != n or self.offsets.shape != (n + 1,) or len(self.texts) != n
                 or len(self.attrs) != n or self.offsets[0] != 0 or self.offsets[-1] != frames
-                or (np.diff(self.offsets) < 1).any()):
-            raise ValueError(f"its record table (ids, offsets, texts, attrs) does not fit its "
-                             f"{frames} frames")
+                or (np.diff(self.offsets) < 1).any() or others != [frames, frames]):
+            raise ValueError(f"its record table (ids, offsets, texts, attrs) or its contacts "
+                             f"and foot_heights do not fit its {frames} frames of {self.joints}")
 
     def record(self, f: h5py.File, rid: str) -> ShardRecord:
         """One record's arrays (a slice of each) and its texts and attributes."""

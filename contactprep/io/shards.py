@@ -18,6 +18,7 @@ itself); read with ``open_shards(dir)``.
 from __future__ import annotations
 
 import json
+import math
 from collections.abc import Iterable, Mapping
 from pathlib import Path
 
@@ -91,9 +92,21 @@ def shard_columns(recs: list) -> dict:
         "contacts": np.concatenate([r.contacts for r in recs]),
         "foot_heights": np.concatenate([r.foot_heights for r in recs]),
         "texts": [json.dumps(r.texts, ensure_ascii=False) for r in recs],
-        # sorted keys: the same attributes give the same bytes whatever order they came in
-        "attrs": [json.dumps(r.attrs, ensure_ascii=False, sort_keys=True) for r in recs],
+        "attrs": [_attrs_json(r) for r in recs],
     }
+
+
+def _attrs_json(rec) -> str:
+    """A record's attributes as standard JSON (sorted keys: the same attributes give the same
+    bytes whatever order they came in); ValueError naming the id for NaN or infinity, which
+    JSON cannot hold."""
+    try:
+        return json.dumps(rec.attrs, ensure_ascii=False, sort_keys=True, allow_nan=False)
+    except ValueError:
+        bad = sorted(k for k, v in rec.attrs.items()
+                     if isinstance(v, float) and not math.isfinite(v))
+        raise ValueError(f"{rec.id}: attrs {bad} are not finite numbers; a shard stores "
+                         f"attributes as JSON, which has no NaN or infinity") from None
 
 
 def _write_header(f: h5py.File, cfg: str, n_records: int, datasets: list,
