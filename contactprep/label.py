@@ -371,8 +371,9 @@ def _collect(results, settings: Settings, workers: int, lines: dict, summary: La
 
     The index takes the finished shards at most once every INDEX_EVERY_S (and at the end,
     whatever stopped the loop): each update reads, merges and rewrites all of index.json
-    under its lock, which per shard took as much CPU as a worker's labelling of a tenth of
-    it. A complete shard a kill left out of the index is found and checked by the rerun."""
+    under its lock: ~40 ms of the parent's CPU per shard (under a profiler, 1500 motions),
+    beside workers that take ~0.2 s a shard. A complete shard a kill left out of the index
+    is found and checked by the rerun."""
     pending, last, out, config = {}, -INDEX_EVERY_S, None, None
 
     def flush():

@@ -3,8 +3,8 @@
 ``results_inline`` runs the task in this process (one worker), ``results_pool`` in a pool
 of forked (or spawned, ``start_method``) processes that survives a worker's death. Both
 yield ``(task, result)`` in task order, so the parent indexes the same shards whatever the
-number of workers. ``label``'s
-tasks are whole shards (a worker writes the file) or, after a worker died, single motions.
+number of workers. ``label``'s tasks are whole shards (a worker writes the file) or, after a
+worker died, single motions.
 The settings travel once to each worker; a task is a module-level function (spawned workers
 import it by name).
 """

@@ -200,14 +200,12 @@ def _entry(zf: zipfile.ZipFile, path: Path, key: str) -> zipfile.ZipInfo:
 def _member_header(zf: zipfile.ZipFile, path: Path, key: str) -> _Member:
     try:
         zinfo = _entry(zf, path, key)
-        start = _stored_data_start(zf, zinfo)
-        if start is not None:  # an uncompressed member: its header straight from the archive
-            zf.fp.seek(start)
-            try:
-                return _header(io.BytesIO(zf.fp.read(min(zinfo.file_size, _HEADER_PREFIX))),
-                               path, key, zinfo)
-            except InputError:
-                pass  # a header longer than the prefix, or a bad one: zipfile's path decides
+        try:  # an uncompressed member: its header straight from the archive
+            stored = _stored_prefix(zf, path, key, zinfo)
+        except InputError:
+            stored = None  # a header longer than the prefix, or a bad one: zipfile decides
+        if stored is not None:
+            return stored[1]
         with zf.open(zinfo) as fh:
             return _header(fh, path, key, zinfo)
     except InputError:
@@ -243,6 +241,20 @@ def _stored_data_start(zf: zipfile.ZipFile, zinfo: zipfile.ZipInfo) -> int | Non
     return zinfo.header_offset + zipfile.sizeFileHeader + n_name + n_extra
 
 
+def _stored_prefix(zf: zipfile.ZipFile, path: Path, key: str, zinfo: zipfile.ZipInfo):
+    """(the first bytes of an uncompressed member, its parsed .npy header, the header's
+    length) with the archive positioned just after those bytes; None for any other member.
+    Raises what ``_header`` raises (a header longer than the prefix included)."""
+    start = _stored_data_start(zf, zinfo)
+    if start is None:
+        return None
+    zf.fp.seek(start)
+    prefix = zf.fp.read(min(zinfo.file_size, _HEADER_PREFIX))
+    head = io.BytesIO(prefix)
+    m = _header(head, path, key, zinfo)
+    return prefix, m, head.tell()
+
+
 def _read_stored(zf: zipfile.ZipFile, path: Path, key: str, zinfo: zipfile.ZipInfo):
     """Fast path of ``_read_member`` for an uncompressed member (what np.savez writes):
     read the array straight from the member's data offset into its final buffer (one copy
@@ -251,17 +263,13 @@ def _read_stored(zf: zipfile.ZipFile, path: Path, key: str, zinfo: zipfile.ZipIn
     or encrypted member, short read, bad CRC, odd header), so that ``_read_member``'s zipfile
     path reads it again and raises its precise InputError.
     """
-    start = _stored_data_start(zf, zinfo)
-    if start is None:
-        return None
     fp = zf.fp
     try:
-        fp.seek(start)
+        stored = _stored_prefix(zf, path, key, zinfo)
+        if stored is None:
+            return None
+        prefix, m, start = stored
         size = zinfo.file_size
-        prefix = fp.read(min(size, _HEADER_PREFIX))
-        head = io.BytesIO(prefix)
-        m = _header(head, path, key, zinfo)
-        start = head.tell()
         if start + m.nbytes > size:
             return None
         buf = np.empty(m.nbytes, dtype=np.uint8)

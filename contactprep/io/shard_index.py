@@ -33,8 +33,8 @@ from contactprep.io.locks import FileLock
 from contactprep.io.shard_schema import (HUMANML3D, INDEX_FIELDS, INDEX_LOCK_NAME, INDEX_NAME,
                                          INDEX_SCHEMA, INDEX_SCHEMA_VERSION, N_FEET, N_MMM,
                                          N_SMPL_BODY, SHARD_RE, Columns, config_json,
-                                         is_columnar, open_shard_file,
-                                         package_version, read_attrs, required_attrs, shard_files)
+                                         is_columnar, open_shard_file, package_version,
+                                         read_attrs, required_attrs, shard_files)
 
 ENTRY_KEYS = ("size", "sha256", "n_records", "n_frames")  # a shard's line in "shards"
 

@@ -44,11 +44,11 @@ without them lacks those attributes.
 
 The three arrays are chunked along time (2048 frames, or F if fewer) and compressed with
 HDF5's standard shuffle + deflate filters (``io.shard_codec`` produces the chunks), so any
-HDF5 reader (h5py, h5dump, MATLAB) reads them. Files are deterministic: no timestamps, records in id order, so
-the same inputs give identical bytes. Every file is written under ``NAME.partial`` and
-renamed when complete; ``index.json`` is replaced atomically and records each shard's size
-and SHA-256, so a truncated or altered shard is reported (InputError naming the file)
-instead of being read.
+HDF5 reader (h5py, h5dump, MATLAB) reads them. Files are deterministic: no timestamps,
+records in id order, so the same inputs give identical bytes. Every file is written under
+``NAME.partial`` and renamed when complete; ``index.json`` is replaced atomically and
+records each shard's size and SHA-256, so a truncated or altered shard is reported
+(InputError naming the file) instead of being read.
 
 A file holds the records of one dataset. One of HumanML3D records (written by ``label``
 from a ``match --dataset humanml3d`` table; ids are HumanML3D's motions, ``000000`` and its
