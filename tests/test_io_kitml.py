@@ -330,7 +330,10 @@ def test_compiled_parser_takes_plain_rows_and_refuses_everything_else():
     for odd in ["+1.5", " 1.5", "1.5 ", "1.", ".5", "nan", "inf", "1e39", "-1e39", "1e", "1.5e+",
                 "0x10", "1,5", "", "1.5,"]:
         row = "0," + ",".join(["1.5"] * 62 + [odd])
-        assert _parse(f"{good}\n{row}".encode())[0] == -1, odd
+        # the row last and unterminated, or first or last with its line break (the
+        # parser's two loops: with and without bounds checks)
+        for text in (f"{good}\n{row}", f"{row}\n{good}", f"{good}\n{row}\n"):
+            assert _parse(text.encode())[0] == -1, (odd, text[-30:])
     for text in [f"{good}\r\n{good}", f"{good}\n\n{good}", f"{good}\n{good}\n\n",
                  "x," + good[2:] + "\n" + good]:
         assert _parse(text.encode())[0] == -1, text[:20]

@@ -107,6 +107,41 @@ static const char *parse_number(const char *p, const char *end, double *value)
     return p;
 }
 
+/* parse_number for a field followed, somewhere before the end of the data, by a '\n'
+ * (every row but an unterminated last one): no bounds checks, since each scan stops at a
+ * character it cannot take and the '\n' is one. The plain case, up to 19 digits and no
+ * exponent, is one integer over one power of ten, as in parse_number (the same value: its
+ * leading zeros add nothing to the integer); anything else goes to parse_number. (Reading
+ * 8 digits at a time with word arithmetic was tried: slower on these files, ~9-digit numbers
+ * whose decimal point moves.) */
+static const char *parse_terminated(const char *p, const char *end, double *value)
+{
+    const char *start = p;
+    int negative = *p == '-';
+    uint64_t mantissa = 0;
+    int frac = 0;
+    p += negative;
+    const char *digits = p;
+    while ((unsigned)(*p - '0') < 10u)
+        mantissa = mantissa * 10 + (uint64_t)(*p++ - '0');
+    if (p == digits)
+        return NULL;
+    if (*p == '.') {
+        const char *f = ++p;
+        while ((unsigned)(*p - '0') < 10u)
+            mantissa = mantissa * 10 + (uint64_t)(*p++ - '0');
+        frac = (int)(p - f);
+        if (frac == 0)
+            return NULL;
+    }
+    if (*p == 'e' || *p == 'E' || p - digits - (frac > 0) > 19 || frac > 22 ||
+        mantissa > ((uint64_t)1 << 53))
+        return parse_number(start, end, value);
+    double v = (double)mantissa / POW10[frac];
+    *value = negative ? -v : v;
+    return p;
+}
+
 static PyObject *parse_into(PyObject *self, PyObject *args)
 {
     Py_buffer data, out;
@@ -126,6 +161,29 @@ static PyObject *parse_into(PyObject *self, PyObject *args)
     Py_ssize_t n = 0, written = 0;
 
     Py_BEGIN_ALLOW_THREADS
+    /* The rows up to the last '\n' need no bounds checks (parse_terminated). */
+    const char *last_nl = end - 1;
+    while (last_nl >= p && *last_nl != '\n')
+        last_nl--;
+    while (p <= last_nl) {
+        if (written + ncols - 1 > room)
+            goto bad;
+        for (Py_ssize_t c = 0; c < ncols; c++) {
+            double v;
+            p = parse_terminated(p, end, &v);
+            if (p == NULL)
+                goto bad;
+            if (c > 0) {
+                if (!isfinite(v) || fabs(v) > FLT_MAX)
+                    goto bad;
+                dst[written++] = (float)v;
+            }
+            if (*p != (c < ncols - 1 ? ',' : '\n'))
+                goto bad;
+            p++;
+        }
+        n++;
+    }
     while (p < end) {
         if (written + ncols - 1 > room)
             goto bad;

@@ -27,6 +27,11 @@ import numpy as np
 
 from contactprep.io import InputError, atomic_output
 
+try:  # zlib-ng's CRC-32 runs ~4x zlib's (SIMD folding): the same checksum, so the same checks
+    from zlib_ng.zlib_ng import crc32 as _crc32
+except ImportError:  # a platform without its wheel: zlib's, slower
+    from zlib import crc32 as _crc32
+
 LAYOUT_BY_WIDTH = {156: "smplh", 165: "smplx"}
 WIDTH_BY_LAYOUT = {v: k for k, v in LAYOUT_BY_WIDTH.items()}
 FPS_KEYS = ("mocap_framerate", "mocap_frame_rate")  # SMPL+H G, SMPL-X G
@@ -280,7 +285,7 @@ def _read_stored(zf: zipfile.ZipFile, path: Path, key: str, zinfo: zipfile.ZipIn
         tail = prefix[start + have:] + fp.read(size - len(prefix) - (m.nbytes - have))
         if start + m.nbytes + len(tail) != size:
             return None
-        crc = zlib.crc32(tail, zlib.crc32(buf, zlib.crc32(prefix[:start])))
+        crc = _crc32(tail, _crc32(buf, _crc32(prefix[:start])))
         if crc != zinfo.CRC:
             return None
     except (InputError, *_CORRUPT):

@@ -16,6 +16,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+try:  # zlib-ng's Adler-32 runs ~4x zlib's: the same checksum, so the same bytes
+    from zlib_ng.zlib_ng import adler32 as _adler32
+except ImportError:  # a platform without its wheel: zlib's, slower
+    from zlib import adler32 as _adler32
 
 CHUNK_FRAMES = 2048      # frames per chunk: 2048 x 252 B = 516 kB for mmm_joints
 GZIP_LEVEL = 1           # deflate level (floats: plane by plane, see deflate_planes)
@@ -92,7 +96,7 @@ def deflate_planes(raw: bytes, size: int) -> bytes:
             z = zlib.compressobj(0, zlib.DEFLATED, -15)
         parts.append(z.compress(view[k * n:(k + 1) * n]))
         parts.append(z.flush(zlib.Z_FINISH if k == size - 1 else zlib.Z_SYNC_FLUSH))
-    parts.append(zlib.adler32(raw).to_bytes(4, "big"))
+    parts.append(_adler32(raw).to_bytes(4, "big"))
     return b"".join(parts)
 
 

@@ -110,13 +110,18 @@ INDEX_FIELDS = ("split", "gtest", "n_frames", "discard", "status")
 SPLIT_NAMES = ("train", "val", "test", "gtest")
 
 
+_VERSION: list = []  # package_version's answer, once: a metadata lookup costs ~1-20 ms
+
+
 def package_version() -> str:
     """The installed contactprep's version, stored in every file ("unknown" from a source tree)."""
-    try:
-        from importlib.metadata import version
-        return version("contactprep")
-    except Exception:  # not installed (running from a source tree)
-        return "unknown"
+    if not _VERSION:
+        try:
+            from importlib.metadata import version
+            _VERSION.append(version("contactprep"))
+        except Exception:  # not installed (running from a source tree)
+            _VERSION.append("unknown")
+    return _VERSION[0]
 
 
 # ------------------------------------------------------------------------------- names
