@@ -10,7 +10,8 @@ Batch behaviour (``label_all``):
   ``report.jsonl`` and the batch goes on; records with another match status are "skipped";
 - the records to label are cut into shards of ``shard_size`` motions in id order; a worker
   (a forked process, ``label_pool.start_method``) labels one shard's motions and writes its
-  file, the parent indexes the files in order, so the output does not depend on ``workers``;
+  file as ``NAME.partial``; the parent, in order, flushes it to disk, renames it and indexes
+  it, so the output does not depend on ``workers`` and no worker waits on the disk;
 - rerun-safe: ids already in complete shards are skipped, everything else (including earlier
   errors) is redone; a shard left half-written by a killed run (``*.partial``) is removed, a
   complete-looking but damaged one is detected (size/SHA-256/HDF5 check), removed and rebuilt;
@@ -320,7 +321,8 @@ def _task(match: dict, settings: Settings):
 
 
 def _write_job(job: _ShardJob, results) -> tuple:
-    """Write the shard of ``job`` from its motions' ``_task`` results (in match order).
+    """Write the shard of ``job`` from its motions' ``_task`` results (in match order), left
+    at ``NAME.partial`` for ``_collect`` to finish (flush and rename).
     Returns ("shard", index entry or None when no motion succeeded, outcomes): an outcome is
     ``_task``'s result with the records replaced by their frame counts, so that only a few
     numbers travel back to the parent."""
@@ -336,7 +338,9 @@ def _write_job(job: _ShardJob, results) -> tuple:
         # An orphan must not put a file beside a rerun's (the watchdog thread of label_pool
         # ends it within 0.1 s anyway).
         os._exit(1)
-    entry = shards.write_shard_file(Path(job.out) / job.name, records, job.config, feet=SHARD_FEET)
+    # The parent finishes the file (_collect): its flush to disk is ~10 ms of waiting.
+    entry = shards.write_shard_file(Path(job.out) / job.name, records, job.config,
+                                    feet=SHARD_FEET, finish=False)
     return "shard", entry, outcomes
 
 
@@ -365,7 +369,8 @@ INDEX_EVERY_S = 1.0  # index.json is rewritten at most once a second, and at the
 
 def _collect(results, settings: Settings, workers: int, lines: dict, summary: LabelSummary,
              log, bar) -> None:
-    """The shards in job order: index the written files, report each motion. A shard whose
+    """The shards in job order: finish the written files (flush, rename), index them,
+    report each motion. A shard whose
     worker died is labelled again motion by motion, so that only the motion that kills a
     worker on its own is lost (as an error).
 
@@ -391,6 +396,7 @@ def _collect(results, settings: Settings, workers: int, lines: dict, summary: La
             entry, outcomes = res[1], res[2]
             if entry is not None:
                 out, config = Path(job.out), job.config
+                shards.finish_shard_file(out / job.name)
                 pending[job.name] = entry
                 summary.shards_written.append(job.name)
                 if time.monotonic() - last >= INDEX_EVERY_S:

@@ -539,3 +539,25 @@ def test_index_text_is_json_dumps_byte_for_byte(tmp_path, records):
                                           for k in index[sec]}
     index_text({"records": {"only": {"n": 1}}})
     assert set(shard_index._RENDERED) == {("records", "only")}
+
+
+def test_unfinished_shard_stays_partial_until_finished(tmp_path, records, monkeypatch):
+    """write_shard_file(finish=False), as label's workers call it, leaves only NAME.partial
+    (a leftover to label, never a complete-looking file); finish_shard_file flushes it to
+    disk before the rename and the folder after it, giving the bytes finish=True writes."""
+    full = S.write_shard_file(tmp_path / "a" / "shard-00000.h5", records[:4], CONFIG)
+    path = tmp_path / "b" / "shard-00000.h5"
+    entry = S.write_shard_file(path, records[:4], CONFIG, finish=False)
+    assert entry == full
+    assert sorted(p.name for p in path.parent.iterdir()) == ["shard-00000.h5.partial"]
+    with pytest.raises(InputError, match="no shard-"):
+        S.ShardIndex.scan(path.parent)
+    synced = []
+    real_fsync = os.fsync
+    monkeypatch.setattr(os, "fsync", lambda fd: (synced.append(os.path.exists(path)),
+                                                 real_fsync(fd))[1])
+    S.finish_shard_file(path)
+    assert synced == [False, True]  # the file before the rename, the folder after it
+    assert sorted(p.name for p in path.parent.iterdir()) == ["shard-00000.h5"]
+    assert path.read_bytes() == (tmp_path / "a" / "shard-00000.h5").read_bytes()
+    assert S.file_digest(path) == (entry["size"], entry["sha256"])

@@ -18,11 +18,12 @@ class InputError(ValueError):
         super().__init__(f"{self.path}: {problem}")
 
 
-__all__ = ["InputError", "atomic_output"]
+__all__ = ["InputError", "atomic_output", "commit_output"]
 
 
 @contextmanager
-def atomic_output(path, *, suffix: str = ".tmp", fsync: bool = False, temporary=None):
+def atomic_output(path, *, suffix: str = ".tmp", fsync: bool = False, temporary=None,
+                  commit: bool = True):
     """Write a file so that no reader ever sees it half-written.
 
     Yields a temporary path beside ``path`` (same folder, so the rename is atomic); when the
@@ -33,10 +34,14 @@ def atomic_output(path, *, suffix: str = ".tmp", fsync: bool = False, temporary=
     power loss, not just a kill). ``temporary``: a fixed temporary path instead of a fresh
     name, for a folder whose owner must recognise a killed writer's leftover (the shards'
     ``NAME.partial``); a leftover there is removed first, and the block creates the file
-    (h5py wants to create it itself).
+    (h5py wants to create it itself). ``commit=False`` (with ``temporary``): the block's
+    file stays at the temporary path, for :func:`commit_output` to finish later (removed
+    only if the block fails).
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    if not commit and temporary is None:
+        raise ValueError("commit=False needs a fixed temporary path")
     if temporary is None:
         fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=suffix)
         os.close(fd)
@@ -45,17 +50,27 @@ def atomic_output(path, *, suffix: str = ".tmp", fsync: bool = False, temporary=
         tmp.unlink(missing_ok=True)
     try:
         yield Path(tmp)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)
-        if fsync:
-            with open(tmp, "rb+") as fh:
-                os.fsync(fh.fileno())
-        os.replace(tmp, path)
+        if commit:
+            commit_output(tmp, path, fsync=fsync)
     except BaseException:
         with suppress(FileNotFoundError):
             os.unlink(tmp)
         raise
+
+
+def commit_output(tmp, path, *, fsync: bool = False) -> None:
+    """The end of :func:`atomic_output`, for a file written at ``tmp`` beside ``path``: the
+    usual permissions (umask), then the rename; ``fsync``: the file flushed to disk before
+    the rename and the folder after it. (``label``'s workers write a shard's temporary file
+    and leave the commit to the parent, so that they do not wait on the disk.)"""
+    path = Path(path)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)
+    if fsync:
+        with open(tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
+    os.replace(tmp, path)
     if fsync:
         _fsync_dir(path.parent)
 

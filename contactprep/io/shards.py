@@ -25,7 +25,7 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from contactprep.io import InputError, atomic_output  # InputError: for callers of this front
+from contactprep.io import InputError, atomic_output, commit_output  # InputError: for callers
 from contactprep.io.locks import FileLock, LockHeld, lock_is_held, read_lock_holder
 from contactprep.io.shard_codec import CHUNK_FRAMES, GZIP_LEVEL, HDF5_FILTERS, encode_array
 from contactprep.io.shard_index import (ShardIndex, check_config, config_differences,
@@ -42,13 +42,17 @@ _STR = h5py.string_dtype("utf-8")
 
 
 def write_shard_file(path, records: Iterable, config: Mapping, *,
-                     feet: FootTables | None = None) -> dict:
-    """Write one shard file atomically (``path.partial`` then rename). No index update.
+                     feet: FootTables | None = None, finish: bool = True) -> dict:
+    """Write one shard file atomically (``path.partial``, flushed to disk, then renamed). No
+    index update.
 
     ``records``: ShardRecord-like objects of one dataset (validated by ``check_record``),
     written in id order in the layout of ``io.shard_schema``. ``feet``: the foot channels'
     names and joint indices, stored as file attributes (omitted when None). Returns the
     shard's entry ``{"size", "sha256", "n_records", "n_frames", "records": {id: {...}}}``.
+    ``finish=False``: the file is left at ``path.partial``, not yet flushed, and
+    :func:`finish_shard_file` completes it (``label``: workers write, the parent finishes,
+    so the workers never wait ~10 ms a shard on the disk).
     """
     path = Path(path)
     if not SHARD_RE.match(path.name):
@@ -67,8 +71,8 @@ def write_shard_file(path, records: Iterable, config: Mapping, *,
     datasets = sorted({r.attrs["dataset"] for r in recs if "dataset" in r.attrs})
     columns = shard_columns(recs)
     # The fixed name NAME.partial (not a fresh one) lets label find a killed writer's leftover.
-    with atomic_output(path, temporary=path.with_name(path.name + PARTIAL_SUFFIX),
-                       fsync=True) as tmp:
+    with atomic_output(path, temporary=_partial(path), fsync=True,
+                       commit=finish) as tmp:
         with h5py.File(tmp, "w") as f:
             _write_header(f, cfg, len(recs), datasets, feet)
             for name, data in columns.items():
@@ -107,6 +111,19 @@ def _attrs_json(rec) -> str:
                      if isinstance(v, float) and not math.isfinite(v))
         raise ValueError(f"{rec.id}: attrs {bad} are not finite numbers; a shard stores "
                          f"attributes as JSON, which has no NaN or infinity") from None
+
+
+def _partial(path: Path) -> Path:
+    return path.with_name(path.name + PARTIAL_SUFFIX)
+
+
+def finish_shard_file(path) -> None:
+    """Complete a shard written by ``write_shard_file(..., finish=False)``: flush
+    ``path.partial`` to disk, rename it to ``path``, flush the folder. Until then the file
+    is a leftover that ``label`` removes (a complete-looking shard always survives a power
+    loss)."""
+    path = Path(path)
+    commit_output(_partial(path), path, fsync=True)
 
 
 def _write_header(f: h5py.File, cfg: str, n_records: int, datasets: list,
@@ -171,7 +188,7 @@ def write_shard(path, records: Iterable, config: Mapping, *, update_index: bool 
 
 
 __all__ = ["ShardRecord", "ShardSet", "ShardIndex", "ShardName", "FootTables",
-           "open_shards", "write_shard", "write_shard_file", "shard_columns", "check_record",
+           "open_shards", "write_shard", "write_shard_file", "finish_shard_file", "shard_columns", "check_record",
            "read_index", "write_index", "empty_index", "update_index_entries",
            "config_differences", "scan_shard", "reconcile", "shard_files", "parse_shard_name", "file_digest",
            "InputError", "FileLock", "LockHeld", "lock_is_held", "read_lock_holder", "SCHEMA",
