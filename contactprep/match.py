@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import json
 import os
+import stat
 import sys
 from pathlib import Path, PurePosixPath
 
@@ -69,12 +70,13 @@ def resolve_in_root(root: Path, rel: str) -> tuple[Path | None, str | None]:
 
     Returns ``(path, None)`` for a regular file inside the root, ``(None, None)`` when nothing is
     there, ``(None, reason)`` when something is there but refused (escaping symlink, loop, not a
-    file, unsafe name).
+    file, unsafe name). (On strings, not Path objects: label calls it once a motion.)
     """
     p = safe_relative(rel)
     if p is None:
         return None, f"path {rel!r} is absolute or contains '..'; refused"
-    candidate = root.joinpath(*p.parts)
+    base = os.fspath(root)
+    candidate = os.path.join(base, *p.parts)
     try:
         os.lstat(candidate)
     except (FileNotFoundError, NotADirectoryError):
@@ -82,16 +84,21 @@ def resolve_in_root(root: Path, rel: str) -> tuple[Path | None, str | None]:
     except OSError as err:  # ELOOP in a parent folder, permissions: something is there
         return None, f"{rel}: cannot resolve ({err.__class__.__name__}: {err.strerror})"
     try:
-        real = candidate.resolve(strict=True)
+        real = os.path.realpath(candidate, strict=True)
     except FileNotFoundError:
         return None, f"{rel}: dangling symlink"
-    except (RuntimeError, OSError) as err:  # symlink loop (ELOOP), permissions
+    except OSError as err:  # symlink loop (ELOOP), permissions
         return None, f"{rel}: cannot resolve ({err.__class__.__name__}: {err})"
-    if not real.is_relative_to(root):
+    inside = base if base.endswith(os.sep) else base + os.sep
+    if not real.startswith(inside):
         return None, f"{rel}: resolves outside the AMASS root ({real}); refused"
-    if not real.is_file():
+    try:
+        regular = stat.S_ISREG(os.stat(real).st_mode)
+    except OSError:
+        regular = False
+    if not regular:
         return None, f"{rel}: not a regular file"
-    return real, None
+    return Path(real), None
 
 
 def _unsafe_manifest_path(path: str) -> str | None:
