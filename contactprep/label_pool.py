@@ -39,6 +39,11 @@ def _init_worker(settings, parent: int | None = None, threads: int = 1) -> None:
         threading.Thread(target=_exit_with_parent, args=(parent,), daemon=True).start()
     if "torch" in sys.modules:  # thread pools of several workers would fight for the cores
         sys.modules["torch"].set_num_threads(threads)
+    # The same for BLAS: the workers are the parallelism. A forked child's OpenBLAS starts
+    # its threads again at the first matrix product (the FK's), and they spin between the
+    # products, taking a share of the cores from the other workers (~7 % of a run's CPU).
+    from threadpoolctl import threadpool_limits
+    threadpool_limits(threads, user_api="blas")
 
 
 def parent_alive() -> bool:
