@@ -72,16 +72,27 @@ def _died(m) -> tuple:
                      f"(killed or out of memory)")
 
 
+def _other_threads() -> list:
+    """This process's other threads that could hold a lock at a fork: all but tqdm's
+    monitor, which tqdm starts with any bar (a disabled one too, so ``match_all`` before
+    ``label_all`` in one process started it) and which only sleeps and reads tqdm's own
+    list of bars, never used by a worker."""
+    import threading
+
+    others = [t for t in threading.enumerate() if t is not threading.current_thread()]
+    monitor = getattr(sys.modules.get("tqdm._monitor"), "TMonitor", None)
+    return [t for t in others if monitor is None or not isinstance(t, monitor)]
+
+
 def start_method() -> str:
     """How workers start: forked where the platform can (no interpreter start-up and imports:
     ~0.35 s of a worker's CPU at each pool start), spawned where it cannot, where this
     process has loaded torch (whose thread pools a forked child must not inherit) or runs
-    other threads (a notebook's, an app's: one may hold a lock at the fork)."""
+    other threads (a notebook's, an app's: one may hold a lock at the fork;
+    ``_other_threads``)."""
     import multiprocessing as mp
-    import threading
 
-    if ("fork" in mp.get_all_start_methods() and "torch" not in sys.modules
-            and threading.active_count() == 1):
+    if "fork" in mp.get_all_start_methods() and "torch" not in sys.modules and not _other_threads():
         return "fork"
     return "spawn"
 

@@ -611,3 +611,31 @@ def test_cli_fails_when_nothing_could_be_labelled(tmp_path):
     assert "no motion could be labelled (3 errors" in res.output
     rep = label.read_report(tmp_path / "shards")
     assert len(rep) == 3 and all(x["status"] == "error" for x in rep.values())
+
+
+def test_workers_fork_beside_tqdms_monitor_not_beside_other_threads(monkeypatch):
+    """label_pool.start_method forks where no other thread could hold a lock at the fork.
+    tqdm's monitor thread (started by any bar, a disabled one too, so by match_all before
+    label_all in one process) does not count; any other thread does, and so does torch."""
+    import threading
+
+    from tqdm import tqdm
+
+    monkeypatch.delitem(sys.modules, "torch", raising=False)
+    bar = tqdm(range(2), disable=True)  # starts tqdm's monitor
+    try:
+        assert any(t.name == "tqdm_monitor" for t in threading.enumerate())
+        assert label_pool.start_method() == "fork"
+        stop = threading.Event()
+        other = threading.Thread(target=stop.wait)
+        other.start()
+        try:
+            assert label_pool.start_method() == "spawn"
+        finally:
+            stop.set()
+            other.join()
+        assert label_pool.start_method() == "fork"
+        monkeypatch.setitem(sys.modules, "torch", object())
+        assert label_pool.start_method() == "spawn"
+    finally:
+        bar.close()
