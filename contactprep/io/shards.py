@@ -188,7 +188,8 @@ def write_shard(path, records: Iterable, config: Mapping, *, update_index: bool 
 
 
 __all__ = ["ShardRecord", "ShardSet", "ShardIndex", "ShardName", "FootTables",
-           "open_shards", "write_shard", "write_shard_file", "finish_shard_file", "shard_columns", "check_record",
+           "open_shards", "write_shard", "write_shard_file", "finish_shard_file", "shard_columns",
+           "check_record",
            "read_index", "write_index", "empty_index", "update_index_entries",
            "config_differences", "scan_shard", "reconcile", "shard_files", "parse_shard_name", "file_digest",
            "InputError", "FileLock", "LockHeld", "lock_is_held", "read_lock_holder", "SCHEMA",
