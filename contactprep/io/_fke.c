@@ -142,6 +142,18 @@ static const char *parse_terminated(const char *p, const char *end, double *valu
     return p;
 }
 
+/* Field c's value into the output (all fields but the first, the frame index): 0, or -1 for
+ * a value that is not finite or beyond float32's range. */
+static inline int keep(double v, Py_ssize_t c, float *dst, Py_ssize_t *written)
+{
+    if (c == 0)
+        return 0;
+    if (!isfinite(v) || fabs(v) > FLT_MAX)
+        return -1;
+    dst[(*written)++] = (float)v;
+    return 0;
+}
+
 static PyObject *parse_into(PyObject *self, PyObject *args)
 {
     Py_buffer data, out;
@@ -171,13 +183,8 @@ static PyObject *parse_into(PyObject *self, PyObject *args)
         for (Py_ssize_t c = 0; c < ncols; c++) {
             double v;
             p = parse_terminated(p, end, &v);
-            if (p == NULL)
+            if (p == NULL || keep(v, c, dst, &written))
                 goto bad;
-            if (c > 0) {
-                if (!isfinite(v) || fabs(v) > FLT_MAX)
-                    goto bad;
-                dst[written++] = (float)v;
-            }
             if (*p != (c < ncols - 1 ? ',' : '\n'))
                 goto bad;
             p++;
@@ -190,13 +197,8 @@ static PyObject *parse_into(PyObject *self, PyObject *args)
         for (Py_ssize_t c = 0; c < ncols; c++) {
             double v;
             p = parse_number(p, end, &v);
-            if (p == NULL)
+            if (p == NULL || keep(v, c, dst, &written))
                 goto bad;
-            if (c > 0) {
-                if (!isfinite(v) || fabs(v) > FLT_MAX)
-                    goto bad;
-                dst[written++] = (float)v;
-            }
             if (c < ncols - 1) {
                 if (p >= end || *p != ',')
                     goto bad;
