@@ -370,9 +370,8 @@ INDEX_EVERY_S = 1.0  # index.json is rewritten at most once a second, and at the
 def _collect(results, settings: Settings, workers: int, lines: dict, summary: LabelSummary,
              log, bar) -> None:
     """The shards in job order: finish the written files (flush, rename), index them,
-    report each motion. A shard whose
-    worker died is labelled again motion by motion, so that only the motion that kills a
-    worker on its own is lost (as an error).
+    report each motion. A shard whose worker died is labelled again motion by motion, so
+    that only the motion that kills a worker on its own is lost (as an error).
 
     The index takes the finished shards at most once every INDEX_EVERY_S (and at the end,
     whatever stopped the loop): each update reads, merges and rewrites all of index.json

@@ -71,6 +71,7 @@ record was most of a shard's writing time.
 """
 from __future__ import annotations
 
+import functools
 import json
 import re
 from collections.abc import Mapping, Sequence
@@ -110,18 +111,14 @@ INDEX_FIELDS = ("split", "gtest", "n_frames", "discard", "status")
 SPLIT_NAMES = ("train", "val", "test", "gtest")
 
 
-_VERSION: list = []  # package_version's answer, once: a metadata lookup costs ~1-20 ms
-
-
+@functools.cache  # once a process: a metadata lookup costs ~1-20 ms, and label asks per shard
 def package_version() -> str:
     """The installed contactprep's version, stored in every file ("unknown" from a source tree)."""
-    if not _VERSION:
-        try:
-            from importlib.metadata import version
-            _VERSION.append(version("contactprep"))
-        except Exception:  # not installed (running from a source tree)
-            _VERSION.append("unknown")
-    return _VERSION[0]
+    try:
+        from importlib.metadata import version
+        return version("contactprep")
+    except Exception:  # not installed (running from a source tree)
+        return "unknown"
 
 
 # ------------------------------------------------------------------------------- names
