@@ -2,6 +2,7 @@
 InputError naming the file for every malformed archive."""
 import io
 import os
+import re
 import zipfile
 
 import numpy as np
@@ -370,3 +371,56 @@ def test_npy_header_fast_path_reads_what_numpy_reads(arr):
     np.lib.format.read_magic(theirs)
     assert amass._header_1_0(ours) == np.lib.format.read_array_header_1_0(theirs)
     assert ours.tell() == theirs.tell()
+
+
+# --- read_sequence's direct path against the zipfile path -----------------------------------
+
+def _outcome(path, direct: bool, monkeypatch):
+    monkeypatch.setattr(amass, "_DIRECT", direct)
+    try:
+        s = amass.read_sequence(path)
+    except InputError as err:  # numpy's header errors may name an object's address
+        return ("error", re.sub(r" at 0x[0-9a-f]+", "", str(err)))
+    return (s.path, s.gender, s.stored_gender, s.fps, s.layout,
+            *((a.dtype.str, a.shape, a.flags.writeable, a.tobytes()) for a in (s.poses, s.trans, s.betas)))
+
+
+VARIANTS = ["smplh", "smplx", "float32-fortran-bytes", "batch-betas"]
+
+
+@pytest.mark.skipif(not amass._DIRECT, reason="no os.pread/os.preadv on this platform")
+@pytest.mark.parametrize("variant", VARIANTS)
+def test_direct_path_reads_what_zipfile_reads_under_every_byte_damage(tmp_path, monkeypatch, variant):
+    """For a valid archive and for each one-byte change of it (every third position, the
+    low and the high bit) and each truncation, read_sequence answers exactly as through zipfile: the same values,
+    or the same error (the direct path hands every oddity back to the zipfile path)."""
+    a = _arrays(2, width=165 if variant == "smplx" else 156, n_betas=10,
+                fps_key="mocap_frame_rate" if variant == "smplx" else "mocap_framerate")
+    if variant == "float32-fortran-bytes":
+        a["poses"] = np.asfortranarray(a["poses"].astype(np.float32))
+        a["gender"] = np.array(b"Female")
+    if variant == "batch-betas":
+        a["betas"] = a["betas"][None]
+    path = _npz(tmp_path / "v_poses.npz", a)
+    good = path.read_bytes()
+    assert amass._read_sequence_direct(path) is not None  # the plain archive goes direct
+    monkeypatch.setattr(amass, "_read_sequence_direct", counted := _count(amass._read_sequence_direct))
+    cases = [good] + [good[:cut] for cut in range(0, len(good), 7)]
+    first = VARIANTS.index(variant) % 3  # each layout from another offset
+    cases += [good[:i] + bytes([good[i] ^ x]) + good[i + 1:]
+              for i in range(first, len(good), 3) for x in (1, 0x80)]
+    for data in cases:
+        path.write_bytes(data)
+        assert _outcome(path, True, monkeypatch) == _outcome(path, False, monkeypatch)
+    # damage to bytes neither path reads (dmpls, timestamps) still goes direct
+    assert counted.hits == len(cases) and counted.returned > len(cases) // 20
+
+
+def _count(func):
+    def wrapper(*args):
+        wrapper.hits += 1
+        out = func(*args)
+        wrapper.returned += out is not None
+        return out
+    wrapper.hits = wrapper.returned = 0
+    return wrapper

@@ -18,6 +18,7 @@ import math
 import os
 import re
 import struct
+import tokenize
 import zipfile
 import zlib
 from dataclasses import dataclass
@@ -40,9 +41,12 @@ MAX_FPS = 1000.0  # above any mocap system in AMASS; larger values are corrupt m
 _CHUNK_BYTES = 1 << 22
 _MAX_DEFLATE_RATIO = 1100  # deflate expands at most ~1032x: larger claims are corrupt
 
-# Errors the zip/npy layers raise on truncated or corrupt archives.
+# Errors the zip/npy layers raise on truncated or corrupt archives (numpy's header parser:
+# SyntaxError, or tokenize's TokenError for an unclosed bracket; np.dtype: TypeError for
+# a damaged descr such as '<f9').
 _CORRUPT = (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError, KeyError,
-            NotImplementedError, RuntimeError, SyntaxError, OverflowError)
+            NotImplementedError, RuntimeError, SyntaxError, OverflowError, tokenize.TokenError,
+            TypeError)
 
 
 @dataclass
@@ -110,7 +114,8 @@ def _open_zip(path: Path, *, whole: bool = False) -> zipfile.ZipFile:
         raise InputError(path, "file not found") from err
     except IsADirectoryError as err:
         raise InputError(path, "is a directory, not an .npz file") from err
-    except zipfile.BadZipFile as err:
+    except (zipfile.BadZipFile, NotImplementedError) as err:  # NotImplementedError: a zip
+        # feature np.savez never writes ("zip file version 17.3": a damaged version field)
         raise InputError(path, f"not a valid .npz (zip) file, truncated or corrupt ({err})") from err
     except OSError as err:
         raise InputError(path, f"cannot read ({err.strerror or err})") from err
@@ -428,6 +433,141 @@ def _read_small_members(zf, path: Path):
     return n, layout, fps, gender, betas, _stored_gender(raw_gender)
 
 
+# --- read_sequence's direct path: the archive np.savez writes, read with pread --------------
+# zipfile builds a ZipInfo per member and reads through seek/read on a buffer copy of the
+# file; for the common archive (every member stored, no comment, no zip64 records) the
+# central directory is a few hundred bytes at the end, and each array can be read straight
+# into its final buffer. ~0.25 ms less a sequence of 440 frames. Anything unusual returns
+# None and the zipfile path reads the file again and words the error.
+_EOCD = struct.Struct(zipfile.structEndArchive)
+_CDIR = struct.Struct(zipfile.structCentralDir)
+_LOCAL = struct.Struct(zipfile.structFileHeader)
+_DIRECT = hasattr(os, "pread") and hasattr(os, "preadv")  # not on Windows
+
+
+def _direct_directory(fd: int, size: int):
+    """{member name: (local header offset, size, CRC-32, name bytes)} and the directory's
+    offset, or None unless every member is stored and the layout is the plain one."""
+    n = min(size, _HEADER_PREFIX)
+    tail = os.pread(fd, n, size - n)
+    if len(tail) != n or n < _EOCD.size:
+        return None
+    sig, disk, cd_disk, n_here, n_all, cd_size, cd_off, comment = _EOCD.unpack_from(tail, n - _EOCD.size)
+    if (sig != zipfile.stringEndArchive or disk or cd_disk or n_here != n_all or comment
+            or cd_off + cd_size != size - _EOCD.size or cd_size > n - _EOCD.size
+            or tail[n - _EOCD.size - 20: n - _EOCD.size - 16] == zipfile.stringEndArchive64Locator):
+        return None
+    cd = tail[n - _EOCD.size - cd_size: n - _EOCD.size]
+    members, pos = {}, 0
+    for _ in range(n_all):
+        if pos + _CDIR.size > len(cd):
+            return None
+        f = _CDIR.unpack_from(cd, pos)
+        flags, method, crc, csize, usize, n_name, n_extra, n_comment, offset = (
+            f[5], f[6], f[9], f[10], f[11], f[12], f[13], f[14], f[18])
+        # stored, not encrypted nor patched, no zip64 sizes
+        if (f[0] != zipfile.stringCentralDir or method != zipfile.ZIP_STORED or flags & 0x61
+                or f[3] > zipfile.MAX_EXTRACT_VERSION or csize != usize or 0xFFFFFFFF in (usize, offset)):
+            return None
+        raw = cd[pos + _CDIR.size: pos + _CDIR.size + n_name]
+        try:
+            name = raw.decode("utf-8" if flags & 0x800 else "cp437")
+        except UnicodeDecodeError:
+            return None
+        extra, at = cd[pos + _CDIR.size + n_name: pos + _CDIR.size + n_name + n_extra], 0
+        while len(extra) - at >= 4:  # the framing zipfile checks (no zip64 field is used)
+            at += 4 + struct.unpack_from("<H", extra, at + 2)[0]
+        if name in members or at > len(extra) or "\x00" in name:  # zipfile cuts names at NUL
+            return None
+        members[name] = (offset, usize, crc, raw)
+        pos += _CDIR.size + n_name + n_extra + n_comment
+    return (members, cd_off) if pos == cd_size else None
+
+
+def _direct_array(fd: int, entry: tuple, end: int):
+    """One stored member's array, read into its own buffer and CRC-checked; None when
+    anything is unusual."""
+    offset, usize, crc, raw = entry
+    first = os.pread(fd, min(end - offset, _LOCAL.size + len(raw) + 64 + _HEADER_PREFIX), offset)
+    if len(first) < _LOCAL.size:
+        return None
+    f = _LOCAL.unpack_from(first)
+    rel = _LOCAL.size + f[zipfile._FH_FILENAME_LENGTH] + f[zipfile._FH_EXTRA_FIELD_LENGTH]
+    if (f[0] != zipfile.stringFileHeader or first[_LOCAL.size: _LOCAL.size + len(raw)] != raw
+            or f[zipfile._FH_FILENAME_LENGTH] != len(raw) or offset + rel + usize > end):
+        return None
+    head = first[rel: rel + usize]
+    if head[:8] != b"\x93NUMPY\x01\x00" or len(head) < 10:
+        return None
+    n_head = 10 + struct.unpack_from("<H", head, 8)[0]
+    m = _NPY_HEADER.fullmatch(head, 10, n_head)
+    if m is None:
+        return None
+    descr, fortran, dims = m.groups()
+    dtype = _DTYPES.get(descr)
+    if dtype is None:
+        dtype = _DTYPES.setdefault(descr, np.dtype(descr.decode("ascii")))
+    shape = tuple(int(d) for d in dims.split(b",") if d.strip())
+    nbytes = math.prod(shape) * dtype.itemsize
+    if dtype.hasobject or n_head + nbytes > usize:
+        return None
+    buf = np.empty(nbytes, dtype=np.uint8)
+    have = min(len(head) - n_head, nbytes)
+    buf[:have] = np.frombuffer(head, dtype=np.uint8, count=have, offset=n_head)
+    start = offset + rel + n_head
+    if have < nbytes and os.preadv(fd, [memoryview(buf)[have:]], start + have) != nbytes - have:
+        return None
+    rest = usize - n_head - nbytes  # bytes after the array (numpy writes none)
+    trailing = head[n_head + nbytes:] if have == nbytes else b""
+    if len(trailing) < rest:
+        trailing = os.pread(fd, rest, start + nbytes)
+    if len(trailing) != rest or _crc32(trailing, _crc32(buf, _crc32(head[:n_head]))) != crc:
+        return None
+    return buf.view(dtype).reshape(shape, order="F" if fortran == b"True" else "C")
+
+
+def _read_sequence_direct(path: Path):
+    """``read_sequence``'s result through the direct path, or None (the zipfile path decides).
+    The same members, the same checks in the same order, the same values."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return None
+    try:
+        found = _direct_directory(fd, os.fstat(fd).st_size)
+        if found is None:
+            return None
+        members, end = found
+        keys = {n[:-4] for n in members if n.endswith(".npy")}
+        if not {"poses", "trans", "betas", "gender"} <= keys:
+            return None
+        arrays = {}
+        for key in ("poses", "trans", _fps_key(keys, path), "gender", "betas"):
+            arrays[key] = _direct_array(fd, members[key + ".npy"], end)
+            if arrays[key] is None:
+                return None
+    except (InputError, *_CORRUPT):
+        return None
+    finally:
+        os.close(fd)
+    poses, trans = arrays.pop("poses"), arrays.pop("trans")
+    try:
+        n, layout = _check_poses(_Member("poses", poses.shape, False, poses.dtype, 0), path)
+        _check_trans(_Member("trans", trans.shape, False, trans.dtype, 0), path, n)
+        raw_gender = arrays.pop("gender")
+        betas = _as_betas(arrays.pop("betas"), path)
+        (fps_key, fps_value), = arrays.items()
+        fps = _as_fps(fps_value, path, fps_key)
+        gender = _as_gender(raw_gender, path)
+    except InputError:
+        return None
+    poses = poses.astype(np.float64, copy=False)
+    trans = trans.astype(np.float64, copy=False)
+    if not (np.isfinite(poses).all() and np.isfinite(trans).all()):
+        return None
+    return AmassSequence(str(path), poses, trans, betas, gender, fps, layout, _stored_gender(raw_gender))
+
+
 def sequence_info(path, *, check_values: bool = False) -> AmassInfo:
     """Frame count, frame rate, gender and layout from headers and small members only.
 
@@ -448,6 +588,10 @@ def sequence_info(path, *, check_values: bool = False) -> AmassInfo:
 def read_sequence(path) -> AmassSequence:
     """Read and validate a whole sequence. ``poses`` (T, 156|165) float64, ``trans`` (T, 3)."""
     path = Path(path)
+    if _DIRECT:
+        seq = _read_sequence_direct(path)
+        if seq is not None:
+            return seq
     with _open_zip(path, whole=True) as zf:
         n, layout, fps, gender, betas, stored = _read_small_members(zf, path)
         poses = _read_member(zf, path, "poses").astype(np.float64, copy=False)

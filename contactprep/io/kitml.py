@@ -62,8 +62,12 @@ def _is_number(cell: str) -> bool:
 
 
 def _read_text(path: Path) -> str:
+    """The file as text, line breaks translated as ``open(path, "r")`` does (through bytes:
+    a third of ``Path.read_text``'s time on these small files)."""
     try:
-        return path.read_text(encoding="utf-8")
+        with open(path, "rb") as fh:
+            text = fh.read().decode("utf-8")
+        return text.replace("\r\n", "\n").replace("\r", "\n") if "\r" in text else text
     except FileNotFoundError as err:
         raise InputError(path, "file not found") from err
     except UnicodeDecodeError as err:
@@ -109,7 +113,8 @@ def _read_fke_fast(path: Path):
     then decides and words the InputError exactly as before.
     """
     try:
-        data = path.read_bytes()
+        with open(path, "rb") as fh:
+            data = fh.read()
     except OSError:
         return None
     end = data.find(b"\n")
@@ -258,7 +263,10 @@ def read_meta(path) -> dict:
 
 def read_texts(kitml_dir, kitml_id: str) -> tuple[list[str], dict]:
     """Annotations and meta of one id, cross-checked (``nb_annotations`` = list length)."""
-    _, ann_path, meta_path = paths(kitml_dir, kitml_id)
+    return _read_texts(*paths(kitml_dir, kitml_id)[1:])
+
+
+def _read_texts(ann_path: Path, meta_path: Path) -> tuple[list[str], dict]:
     texts = read_annotations(ann_path)
     meta = read_meta(meta_path)
     if meta["nb_annotations"] != len(texts):
@@ -269,8 +277,8 @@ def read_texts(kitml_dir, kitml_id: str) -> tuple[list[str], dict]:
 
 def read_motion(kitml_dir, kitml_id: str) -> KitmlMotion:
     """Read all three files of one id. ``joints_mm`` (T, 21, 3) float32 mm, y up."""
-    fke_path, _, _ = paths(kitml_dir, kitml_id)
-    texts, meta = read_texts(kitml_dir, kitml_id)
+    fke_path, ann_path, meta_path = paths(kitml_dir, kitml_id)
+    texts, meta = _read_texts(ann_path, meta_path)
     return KitmlMotion(id=kitml_id, joints_mm=read_fke(fke_path), texts=texts, meta=meta)
 
 
