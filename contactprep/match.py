@@ -77,6 +77,25 @@ def resolve_in_root(root: Path, rel: str) -> tuple[Path | None, str | None]:
         return None, f"path {rel!r} is absolute or contains '..'; refused"
     base = os.fspath(root)
     candidate = os.path.join(base, *p.parts)
+    # The usual case: no symlink below the root, so the walk's own lstats decide (a tenth of
+    # realpath's time, which also walks the root's own folders). A symlink, or an error
+    # other than "nothing there", goes to the full resolution below, which words it.
+    walked = base
+    try:
+        for part in p.parts:
+            walked = os.path.join(walked, part)
+            st = os.lstat(walked)
+            if stat.S_ISLNK(st.st_mode):
+                break
+        else:
+            if p.parts:
+                if stat.S_ISREG(st.st_mode):
+                    return Path(candidate), None
+                return None, f"{rel}: not a regular file"
+    except (FileNotFoundError, NotADirectoryError):
+        return None, None
+    except OSError:
+        pass
     try:
         os.lstat(candidate)
     except (FileNotFoundError, NotADirectoryError):
