@@ -50,11 +50,12 @@ class BodyModel:
     v_template: np.ndarray   # (V, 3) rest vertices, SMPL's y-up rest frame
     shapedirs: np.ndarray    # (V, 3, S) shape directions (S=16 for AMASS models)
     posedirs: np.ndarray     # (V, 3, 9*(J-1)) pose blend shapes on (R_j - I), j = 1..J-1
-    #                          (None until needed after load_model(posedirs=False))
     J_regressor: np.ndarray  # (J, V)
     weights: np.ndarray      # (V, J) skinning weights
     parents: np.ndarray      # (J,) int64, parents[0] == -1, parents[j] < j
     faces: np.ndarray        # (F, 3) int64
+    # posedirs, weights and faces are None after load_model(posedirs=False) until a use
+    # needs them (complete_model)
     path: str = ""
     _cache: dict = field(default_factory=dict, repr=False)
 
@@ -203,12 +204,13 @@ def read_model_arrays(path, defer=()) -> dict:
 def load_model(path, *, posedirs: bool = True) -> BodyModel:
     """Load and validate a SMPL-H model file (either layout) -> :class:`BodyModel`.
 
-    ``posedirs=False`` (the labeller without heel vertices: joints never need them): the
-    76 MB pose blend shapes of an npz are not read, only their shape is checked from the
-    member's header; ``BodyModel.posedirs`` is then None and the first use that needs them
-    (``joints_and_heels``) loads and validates the whole model.
+    ``posedirs=False`` (the labeller without heel vertices: joints need only the rest shape
+    and the regressor): the 76 MB pose blend shapes, the skinning weights and the faces of
+    an npz are not read, only their shapes and types are checked from the members' headers;
+    those fields are then None and the first use that needs them (``joints_and_heels``)
+    loads and validates the whole model (:func:`complete_model`).
     """
-    arrays = read_model_arrays(path, defer=() if posedirs else ("posedirs",))
+    arrays = read_model_arrays(path, defer=() if posedirs else ("posedirs", "weights", "f"))
     try:
         v = np.asarray(arrays["v_template"], dtype=np.float64)
         shapedirs = np.asarray(arrays["shapedirs"], dtype=np.float64)
@@ -221,9 +223,15 @@ def load_model(path, *, posedirs: bool = True) -> BodyModel:
             if posedirs.dtype.kind != "f":
                 posedirs = posedirs.astype(np.float64)
         jreg = np.asarray(arrays["J_regressor"], dtype=np.float64)
-        weights = np.asarray(arrays["weights"], dtype=np.float64)
+        weights, faces = arrays["weights"], arrays["f"]
+        for name, arr, kinds in (("weights", weights, "biuf"), ("f", faces, "biu")):
+            if isinstance(arr, _Deferred) and arr.dtype.kind not in kinds:
+                raise ValueError(f"{name} has dtype {arr.dtype}")
+        if not isinstance(weights, _Deferred):
+            weights = np.asarray(weights, dtype=np.float64)
         kintree = np.asarray(arrays["kintree_table"]).astype(np.int64)
-        faces = np.asarray(arrays["f"]).astype(np.int64)
+        if not isinstance(faces, _Deferred):
+            faces = np.asarray(faces).astype(np.int64)
     except (TypeError, ValueError) as err:
         raise InputError(path, f"body model arrays are not numeric ({err})") from err
     if v.ndim != 2 or v.shape[1] != 3:
@@ -243,7 +251,8 @@ def load_model(path, *, posedirs: bool = True) -> BodyModel:
             raise InputError(path, f"{name} has shape {arr.shape}, expected {shape}")
     if shapedirs.ndim != 3 or shapedirs.shape[:2] != (nv, 3) or shapedirs.shape[2] < 1:
         raise InputError(path, f"shapedirs has shape {shapedirs.shape}, expected ({nv}, 3, S)")
-    if faces.ndim != 2 or faces.shape[1] != 3 or faces.min(initial=0) < 0 or faces.max(initial=0) >= nv:
+    if len(faces.shape) != 2 or faces.shape[1] != 3 or (
+            not isinstance(faces, _Deferred) and (faces.min(initial=0) < 0 or faces.max(initial=0) >= nv)):
         raise InputError(path, "faces 'f' are not (F, 3) vertex indices")
     for name, arr in (("v_template", v), ("shapedirs", shapedirs), ("posedirs", posedirs),
                       ("J_regressor", jreg), ("weights", weights)):
@@ -253,16 +262,18 @@ def load_model(path, *, posedirs: bool = True) -> BodyModel:
     parents[0] = -1  # stored as -1 or as uint32 max, depending on the release
     if np.any(parents[1:] < 0) or np.any(parents[1:] >= np.arange(1, nj)):
         raise InputError(path, "kintree_table parents are not in topological order")
-    if isinstance(posedirs, _Deferred):
-        posedirs = None  # loaded on first use, by _posedirs()
+    posedirs, weights, faces = (None if isinstance(a, _Deferred) else a  # complete_model
+                                for a in (posedirs, weights, faces))
     return BodyModel(v, shapedirs, posedirs, jreg, weights, parents, faces, path=str(path))
 
 
-def _posedirs(model: BodyModel) -> np.ndarray:
-    """``model.posedirs``, loading them (whole model validated) if load_model skipped them."""
+def complete_model(model: BodyModel) -> BodyModel:
+    """``model`` with the arrays ``load_model(posedirs=False)`` skipped loaded (the whole file
+    validated again); a no-op for a complete model."""
     if model.posedirs is None:
-        model.posedirs = load_model(model.path).posedirs
-    return model.posedirs
+        full = load_model(model.path)
+        model.posedirs, model.weights, model.faces = full.posedirs, full.weights, full.faces
+    return model
 
 
 # --------------------------------------------------------------------------------------------
@@ -295,8 +306,9 @@ def _fk_plan(model: BodyModel, heels: bool, only: tuple | None = None) -> dict:
     blend_joints = np.zeros(0, dtype=np.int64)
     if heels:
         hv = list(SMPLH_HEEL_VERTICES)
+        complete_model(model)
         skin_joints = np.nonzero(np.any(model.weights[hv] != 0, axis=0))[0]
-        pd = _posedirs(model)[hv].reshape(len(hv), 3, nj - 1, 9)
+        pd = model.posedirs[hv].reshape(len(hv), 3, nj - 1, 9)
         blend_joints = np.nonzero(np.any(pd != 0, axis=(0, 1, 3)))[0] + 1
         for j in skin_joints:  # a skinning joint needs its whole chain
             while j >= 0 and j not in nodes:
@@ -493,8 +505,9 @@ def _heel_skin(model: BodyModel, ch: _Chain, b: np.ndarray) -> _HeelSkin:
     hv = list(SMPLH_HEEL_VERTICES)
     skin, blend = ch.plan["skin_joints"], ch.plan["blend_joints"]
     pcols = (9 * (blend[:, None] - 1) + np.arange(9)).reshape(-1)
+    complete_model(model)
     return _HeelSkin(skin, blend, model.weights[hv][:, skin].astype(np.float32),
-                     _posedirs(model)[hv][:, :, pcols].astype(np.float32),
+                     model.posedirs[hv][:, :, pcols].astype(np.float32),
                      model.shaped_vertices(hv, b).astype(np.float32), ch.rest.astype(np.float32))
 
 
