@@ -85,7 +85,11 @@ class BodyModel:
         # model; a sequence's joints are then jt + jdirs @ betas (52x3x16 work, not 6890x...).
         if "joint_basis" not in self._cache:
             jt = self.J_regressor @ self.v_template
-            jdirs = np.einsum("jv,vks->jks", self.J_regressor, self.shapedirs)
+            # Only the vertices the regressor uses (312 of 6890 in SMPL-H): einsum sums over
+            # v one term after another, so leaving out the zero terms leaves every bit as it
+            # was (tests/test_body.py checks this), in 1/20 of the time.
+            used = np.flatnonzero(self.J_regressor.any(axis=0))
+            jdirs = np.einsum("jv,vks->jks", self.J_regressor[:, used], self.shapedirs[used])
             self._cache["joint_basis"] = (jt, jdirs)
         return self._cache["joint_basis"]
 

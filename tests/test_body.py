@@ -208,3 +208,24 @@ def test_smpl_to_mmm_is_a_rotation_then_the_scale():
     assert np.linalg.det(m) == 1.0 and MMM_UNITS_PER_METRE == 640.0
     v = np.random.default_rng(0).normal(size=(5, 3))
     np.testing.assert_allclose(mmm_mm_to_smpl(smpl_to_mmm_mm(v)), v, atol=1e-12)
+
+
+def test_joint_basis_over_the_used_vertices_is_the_full_sum_bit_for_bit(models):
+    """The joint basis sums only the vertices J_regressor uses; einsum adds the terms of
+    the full sum in order, so the zeros it leaves out change no bit. Checked on the synth
+    models and on random sparse regressors with values of every sign and scale."""
+    def full(jreg, dirs):
+        return np.einsum("jv,vks->jks", jreg, dirs)
+
+    m = body.load_model(body.find_model_file(models, "female"), posedirs=False)
+    assert m._joint_basis()[1].tobytes() == full(m.J_regressor, m.shapedirs).tobytes()
+    rng = np.random.default_rng(3)
+    for _ in range(10):
+        jreg = np.zeros((52, 700))
+        for j in range(52):
+            cols = rng.choice(700, size=rng.integers(1, 40), replace=False)
+            jreg[j, cols] = rng.normal(size=cols.size) * 10.0 ** rng.integers(-3, 3, cols.size)
+        dirs = rng.normal(size=(700, 3, 16)) * 10.0 ** rng.integers(-4, 2, (700, 1, 1))
+        model = body.BodyModel(np.zeros((700, 3)), dirs, None, jreg, None, np.arange(-1, 51),
+                               None)
+        assert model._joint_basis()[1].tobytes() == full(jreg, dirs).tobytes()
