@@ -1,3 +1,3 @@
-from contactprep.cli import main
+from contactprep.cli import run
 
-main()
+run()

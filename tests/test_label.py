@@ -1,4 +1,5 @@
 """``contactprep label``: timeline, exact wiring, determinism, faults, kills, reruns, locks, parts."""
+import atexit
 import contextlib
 import dataclasses
 import json
@@ -314,6 +315,46 @@ def test_workers_and_reruns_give_identical_output(universe, reference, tmp_path)
     with pytest.raises(label.LabelError, match="another configuration.*toe_height_thresh"):
         run_label(universe, tmp_path,
                   contact_config=dataclasses.replace(METRIC, toe_height_thresh=0.03))
+
+
+def test_console_script_exits_fast_with_the_same_status_and_output(universe, reference, tmp_path,
+                                                                   monkeypatch, capsys):
+    """The console script ends ``label`` with os._exit after the atexit callbacks and flushed
+    streams (no interpreter teardown): same outputs, same summary, same exit status."""
+    from contactprep import cli
+
+    ref_out, _ = reference
+    exits = []
+
+    def fake_exit(code):
+        exits.append(code)
+        raise SystemExit(code)  # stands in for os._exit: the test process must go on
+
+    monkeypatch.setattr(os, "_exit", fake_exit)
+    # (the real callbacks would shut h5py's library down in this test process)
+    monkeypatch.setattr(atexit, "_run_exitfuncs", lambda: exits.append("atexit"))
+    for extra, status in (((), 0), (("--strict",), 1)):
+        out = tmp_path / f"out{status}"
+        monkeypatch.setattr(cli, "_EXIT_FAST", False)
+        monkeypatch.setattr(sys, "argv", ["contactprep", *label_args(universe, out, *extra)])
+        with pytest.raises(SystemExit):
+            cli.run()
+        assert exits[-2:] == ["atexit", status]
+        assert shard_bytes(out) == shard_bytes(ref_out)
+        assert (out / "report.jsonl").read_bytes() == (ref_out / "report.jsonl").read_bytes()
+        assert "labelled 5 motion(s) this run" in capsys.readouterr().out
+    # a command that does not ask for it exits as Click does
+    monkeypatch.setattr(cli, "_EXIT_FAST", False)
+    monkeypatch.setattr(sys, "argv", ["contactprep", "--help"])
+    with pytest.raises(SystemExit) as info:
+        cli.run()
+    assert info.value.code == 0 and len(exits) == 4
+    # in a subprocess, as a user runs it: status and output arrive
+    proc = subprocess.run([sys.executable, "-m", "contactprep",
+                           *label_args(universe, tmp_path / "sub", "--strict")],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 1 and "labelled 5 motion(s)" in proc.stdout and "error" in proc.stderr
+    assert shard_bytes(tmp_path / "sub") == shard_bytes(ref_out)
 
 
 DRIVER = textwrap.dedent("""

@@ -67,3 +67,49 @@ def main():
       contactprep label --matches m.jsonl --amass AMASS --body-models BODY_MODELS --out S
       contactprep export humanml3d --shards S --out DIR [--vecs new_joint_vecs]
     """
+
+
+# A command whose outputs are all closed and flushed (``label``: shards fsynced, the report
+# written, the pool joined) may end the process without the interpreter's teardown, which
+# frees ~370 modules and every object: 50-100 ms after a 3 s label run, measured.
+_EXIT_FAST = False
+
+
+def exit_fast() -> None:
+    """Ask :func:`run` to end the process without the interpreter's teardown once the
+    command returns (or fails with its message). Only the console script does; Click's
+    test runner, which calls ``main`` in the caller's process, does not."""
+    global _EXIT_FAST
+    _EXIT_FAST = True
+
+
+def run() -> None:
+    """The console script (``contactprep``, ``python -m contactprep``): ``main`` as Click
+    runs it, then, if the command asked for it (:func:`exit_fast`) and no other thread
+    runs (daemon threads aside, which the interpreter does not wait for either), the atexit
+    callbacks, the flushed stdout/stderr and ``os._exit`` with the same exit status."""
+    import atexit
+    import os
+    import sys
+    import threading
+
+    try:
+        main()
+    except SystemExit as err:
+        others = [t for t in threading.enumerate()  # the interpreter would wait for them
+                  if t is not threading.main_thread() and not t.daemon]
+        if not _EXIT_FAST or others:
+            raise
+        code = err.code
+    else:  # main() in standalone mode always ends in SystemExit
+        return
+    if code is not None and not isinstance(code, int):  # as the interpreter words it
+        print(code, file=sys.stderr)
+        code = 1
+    getattr(atexit, "_run_exitfuncs", lambda: None)()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # closed pipe: the interpreter would not report it either
+            pass
+    os._exit(code or 0)

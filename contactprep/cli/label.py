@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import click
 
+from contactprep.cli import exit_fast
 from contactprep.cli._options import KITML_HELP, input_folder
 from contactprep.io import InputError
 
@@ -68,6 +69,7 @@ def command(matches, kitml_dir, amass_dir, body_models_dir, out_dir, workers, pr
         raise click.ClickException(str(err)) from err
     except OSError as err:  # disk full, permissions: no traceback, the message says it
         raise click.ClickException(f"cannot write into {out_dir}: {err}") from err
+    exit_fast()  # every shard is flushed and renamed, the report written, the pool joined
     click.echo(format_summary(summary))
     if summary.errors and not (summary.labelled or summary.already):
         # Nothing usable at all: a setup mistake (wrong --body-models, --amass), not bad files.
