@@ -218,19 +218,16 @@ def load_model(path, *, posedirs: bool = True) -> BodyModel:
     try:
         v = np.asarray(arrays["v_template"], dtype=np.float64)
         shapedirs = np.asarray(arrays["shapedirs"], dtype=np.float64)
-        posedirs = arrays["posedirs"]
-        if isinstance(posedirs, _Deferred):
-            if posedirs.dtype.kind not in "biuf":
-                raise ValueError(f"posedirs has dtype {posedirs.dtype}")
-        else:
+        posedirs, weights, faces = arrays["posedirs"], arrays["weights"], arrays["f"]
+        for name, arr, kinds in (("posedirs", posedirs, "biuf"), ("weights", weights, "biuf"),
+                                 ("f", faces, "biu")):  # the unread ones: their header's type
+            if isinstance(arr, _Deferred) and arr.dtype.kind not in kinds:
+                raise ValueError(f"{name} has dtype {arr.dtype}")
+        if not isinstance(posedirs, _Deferred):
             posedirs = np.asarray(posedirs)  # 76 MB in float64: kept as stored
             if posedirs.dtype.kind != "f":
                 posedirs = posedirs.astype(np.float64)
         jreg = np.asarray(arrays["J_regressor"], dtype=np.float64)
-        weights, faces = arrays["weights"], arrays["f"]
-        for name, arr, kinds in (("weights", weights, "biuf"), ("f", faces, "biu")):
-            if isinstance(arr, _Deferred) and arr.dtype.kind not in kinds:
-                raise ValueError(f"{name} has dtype {arr.dtype}")
         if not isinstance(weights, _Deferred):
             weights = np.asarray(weights, dtype=np.float64)
         kintree = np.asarray(arrays["kintree_table"]).astype(np.int64)

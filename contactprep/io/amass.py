@@ -151,13 +151,18 @@ def _header_1_0(fh):
         header = fh.read(struct.unpack("<H", size)[0])
         m = _NPY_HEADER.fullmatch(header)
         if m is not None:
-            descr, fortran, dims = m.groups()
-            dtype = _DTYPES.get(descr)
-            if dtype is None:
-                dtype = _DTYPES.setdefault(descr, np.dtype(descr.decode("ascii")))
-            return tuple(int(d) for d in dims.split(b",") if d.strip()), fortran == b"True", dtype
+            return _matched_header(m)
         size += header
     return np.lib.format.read_array_header_1_0(io.BytesIO(size))
+
+
+def _matched_header(m: re.Match) -> tuple:
+    """(shape, fortran, dtype) from a match of _NPY_HEADER."""
+    descr, fortran, dims = m.groups()
+    dtype = _DTYPES.get(descr)
+    if dtype is None:
+        dtype = _DTYPES.setdefault(descr, np.dtype(descr.decode("ascii")))
+    return tuple(int(d) for d in dims.split(b",") if d.strip()), fortran == b"True", dtype
 
 
 def _header(fh, path: Path, key: str, zinfo: zipfile.ZipInfo) -> _Member:
@@ -503,11 +508,7 @@ def _direct_array(fd: int, entry: tuple, end: int):
     m = _NPY_HEADER.fullmatch(head, 10, n_head)
     if m is None:
         return None
-    descr, fortran, dims = m.groups()
-    dtype = _DTYPES.get(descr)
-    if dtype is None:
-        dtype = _DTYPES.setdefault(descr, np.dtype(descr.decode("ascii")))
-    shape = tuple(int(d) for d in dims.split(b",") if d.strip())
+    shape, fortran, dtype = _matched_header(m)
     nbytes = math.prod(shape) * dtype.itemsize
     if dtype.hasobject or n_head + nbytes > usize:
         return None
@@ -523,7 +524,7 @@ def _direct_array(fd: int, entry: tuple, end: int):
         trailing = os.pread(fd, rest, start + nbytes)
     if len(trailing) != rest or _crc32(trailing, _crc32(buf, _crc32(head[:n_head]))) != crc:
         return None
-    return buf.view(dtype).reshape(shape, order="F" if fortran == b"True" else "C")
+    return buf.view(dtype).reshape(shape, order="F" if fortran else "C")
 
 
 def _read_sequence_direct(path: Path):
