@@ -16,7 +16,8 @@ PROTOCOL_HELP = (
 
 @click.command("evaluate", context_settings={"show_default": True})
 @click.option("--checkpoint", type=click.Path(exists=True, dir_okay=False), default=None,
-              help="Checkpoint written by `contactprep train` (e.g. RUN/best.pt).")
+              help="Checkpoint written by `contactprep train`: RUN/last.pt (what TEMOS samples "
+                   "from) or RUN/best.pt (lowest validation loss).")
 @click.option("--shards", type=click.Path(exists=True, file_okay=False), default=None,
               help="Shard folder written by `contactprep label`: reference motions and labels "
                    "(with --motions: only the labels, for CWV).")
