@@ -69,7 +69,8 @@ over the motion), and the ankle sits at its raw distances from both on that new 
 nothing is held and the pelvis is not lowered, every joint is copied, bit for bit.
 
 Units are whatever the joints are in (the toolkit's generated motions: MMM millimetres, y
-up, floor at y = 0, 12.5 fps); y must be up. Pure numpy; imports only ``skeletons`` and the leg geometry of ``ik``.
+up, floor at y = 0, 12.5 fps); y must be up. Pure numpy; imports only ``skeletons``, the leg
+geometry of ``ik`` and, for :func:`slide_floor`, ``footpath``.
 """
 from __future__ import annotations
 
@@ -77,6 +78,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from . import footpath
 from .ik import _EPS, _UP, _unit, place_foot, two_bone_ik
 from .skeletons import FOOT_JOINTS, FOOT_MMM_INDICES, MMM_BONES, MODEL_FPS, N_MMM
 
@@ -599,6 +601,41 @@ def contact_weighted_speed(joints_mm, contact_prob, fps=MODEL_FPS) -> np.ndarray
     return (p * speed).mean(axis=0)
 
 
+def slide_floor(joints_mm, contact_prob, *, fps=MODEL_FPS, max_drop=MAX_DROP, max_shift=0.0,
+                threshold=CONTACT_THRESHOLD, ceiling=True, iterations=footpath.ITERATIONS) -> np.ndarray:
+    """The least contact-weighted foot speed any leg-only clean-up could leave: a certified
+    lower bound (4,) on :func:`contact_weighted_speed` (FOOT_JOINTS order, joint units per
+    second; :func:`footpath.sliding_floor`).
+
+    "Leg-only": the hips' ground path is kept (or moved by at most ``max_shift``), the
+    pelvis comes down by at most ``max_drop`` (both fractions of the legs' median thigh +
+    shin, as :func:`clean_feet`'s), and each foot joint stays within thigh + shin + its raw
+    distance from the ankle of the hip. ``ceiling``: no foot joint rises above the higher of
+    its raw height and its highest raw height on a predicted-contact frame (``p >=
+    threshold``): a foot may be held where it stands, not lifted towards the hip to stay in
+    reach (False, or any ``max_shift`` > 0: no ceiling, a looser bound). Divide
+    ``floor.sum()`` by the raw motion's ``contact_weighted_speed(...).sum()``: where the
+    ratio is above a mark, no such clean-up reaches it. joints_mm (T, 21, 3), contact_prob
+    (T, 4)."""
+    j, p, _ = _check(joints_mm, contact_prob, 0, fps)
+    raw = j.astype(np.float64)
+    hips, reach = _leg_reach(raw)
+    scale = float(np.median(reach))
+    depth = 10.0 * scale if max_drop is None else max_drop * scale
+    T = len(raw)
+    H, X, R, C = np.zeros((4, T, 3)), np.zeros((4, T, 3)), np.zeros((4, T)), np.zeros((4, T))
+    for side, leg in enumerate(LEGS):
+        for c, k in ((leg["heel_channel"], "heel"), (leg["toe_channel"], "toe")):
+            H[c], X[c] = raw[:, leg["hip"]], raw[:, leg[k]]
+            R[c] = reach[:, side] + np.linalg.norm(raw[:, leg[k]] - raw[:, leg["ankle"]], axis=-1)
+            height = raw[:, leg[k], 1]
+            stance = height[p[:, c] >= threshold]
+            C[c] = np.maximum(height, stance.max()) if len(stance) else height
+    lower, _ = footpath.sliding_floor(H, X, p.T, R, depth, scale=scale, shift=max_shift * scale,
+                                      ceiling=C if ceiling else None, iterations=iterations)
+    return lower * float(fps) / T
+
+
 def median_bone_lengths(joints_mm) -> np.ndarray:
     """Median length over frames of each MMM bone (MMM_BONES order): (T, 21, 3) -> (20,)."""
     j = np.asarray(joints_mm, dtype=np.float64)
@@ -617,7 +654,7 @@ def cleanup_effect(raw_mm, cleaned_mm, contact_prob, fps=MODEL_FPS) -> dict:
             "bone_change": float(np.abs(bones).max())}
 
 
-__all__ = ["clean_feet", "cleanup_effect", "median_bone_lengths", "clean_feet_details",
+__all__ = ["clean_feet", "cleanup_effect", "median_bone_lengths", "clean_feet_details", "slide_floor",
            "FootCleanup", "contact_segments", "hold_corrections", "reachable_pin", "foot_pins", "drop_to_reach", "smooth_above",
            "place_foot", "two_bone_ik", "foot_speeds", "contact_weighted_speed", "LEGS",
            "CONTACT_THRESHOLD", "DEFAULT_BLEND_SECONDS", "SOFT_THRESHOLD", "MAX_DROP",
