@@ -154,15 +154,15 @@ def sliding_floor(hips, joints, prob, radius, depth, *, scale, shift=0.0, ceilin
     x_bar, y = x.copy(), np.zeros_like(x)
     lower = np.full(J, -np.inf)
     for it in range(iterations):
-        y = y + sig * np.einsum("st,jti->jsi", G, x_bar)
+        y = y + sig * (G @ x_bar)
         y *= np.minimum(1.0, w / np.maximum(np.linalg.norm(y, axis=-1, keepdims=True), 1e-300))
-        kty = np.einsum("ts,jti->jsi", G, y)
+        kty = G.T @ y
         x_new = project_reach(x - tau * kty, hips, radius, depth, shift, ceiling)
         x_bar, x = 2.0 * x_new - x, x_new
         if it % 25 == 24 or it == iterations - 1:
             # Weak duality: for |y_t| <= w_t, min_x sum w|Gx| >= min_x y.Gx = -support(-G^T y).
             lower = np.maximum(lower, -reach_support(-kty, hips, radius, depth, shift, ceiling).sum(-1))
-    upper = (w[..., 0] * np.linalg.norm(np.einsum("st,jti->jsi", G, x), axis=-1)).sum(-1)
+    upper = (w[..., 0] * np.linalg.norm(G @ x, axis=-1)).sum(-1)
     return np.maximum(lower, 0.0), upper
 
 
