@@ -124,7 +124,7 @@ def generated(folder):
     folder."""
     from pathlib import Path
 
-    from contactprep.cleanup import clean_feet_details, cleanup_effect, contact_weighted_speed, slide_floor
+    from contactprep.cleanup import clean_feet_details, cleanup_effect
 
     rows = []
     for f in sorted(Path(folder).glob("*.raw_joints.npy")):
@@ -132,9 +132,8 @@ def generated(folder):
         probs = np.load(str(f).replace(".raw_joints.npy", ".contacts.npy"))
         res = clean_feet_details(raw, probs, fps=FPS)
         clean = res.joints
-        effect = cleanup_effect(raw, clean, probs, FPS)
-        ratio, bone = effect["slide_ratio"], effect["bone_change"]
-        floor = slide_floor(raw, probs, fps=FPS).sum() / contact_weighted_speed(raw, probs, FPS).sum()
+        effect = cleanup_effect(raw, clean, probs, FPS, floor=True)
+        ratio, bone, floor = effect["slide_ratio"], effect["bone_change"], effect["floor_ratio"]
         moved = np.linalg.norm(clean - raw, axis=-1).mean()
         rows.append((f.name[:-len(".raw_joints.npy")], ratio, floor, bone, moved, res.pelvis_drop.max()))
         print(f"{rows[-1][0]:<40} cws {ratio:6.3f}  floor {floor:6.3f}  bone {bone:6.2%}  "

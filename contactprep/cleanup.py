@@ -642,16 +642,24 @@ def median_bone_lengths(joints_mm) -> np.ndarray:
     return np.array([np.median(np.linalg.norm(j[:, a] - j[:, b], axis=-1)) for a, b in MMM_BONES])
 
 
-def cleanup_effect(raw_mm, cleaned_mm, contact_prob, fps=MODEL_FPS) -> dict:
+def cleanup_effect(raw_mm, cleaned_mm, contact_prob, fps=MODEL_FPS, *, floor=False) -> dict:
     """What a clean-up did to one motion: ``slide_ratio``, its contact-weighted foot speed
     (:func:`contact_weighted_speed`, summed over the 4 channels) cleaned / raw (0 = every
     foot still where the head says contact; nan where the raw motion has none to weigh), and
-    ``bone_change``, the largest relative change of a bone's median length."""
-    before = float(contact_weighted_speed(raw_mm, contact_prob, fps).sum())
+    ``bone_change``, the largest relative change of a bone's median length. With ``floor``
+    also ``floor_ratio``: :func:`slide_floor` of the raw motion over the same raw sum, the
+    least ``slide_ratio`` any leg-only clean-up could reach (nan likewise; ~0.4 s for 62
+    frames)."""
+    speed = contact_weighted_speed(raw_mm, contact_prob, fps)
+    before = float(speed.sum())
     after = float(contact_weighted_speed(cleaned_mm, contact_prob, fps).sum())
     bones = median_bone_lengths(cleaned_mm) / median_bone_lengths(raw_mm) - 1
-    return {"slide_ratio": after / before if before > 0 else float("nan"),
-            "bone_change": float(np.abs(bones).max())}
+    out = {"slide_ratio": after / before if before > 0 else float("nan"),
+           "bone_change": float(np.abs(bones).max())}
+    if floor:
+        least = float(slide_floor(raw_mm, contact_prob, fps=fps).sum()) if before > 0 else 0.0
+        out["floor_ratio"] = least / before if before > 0 else float("nan")
+    return out
 
 
 __all__ = ["clean_feet", "cleanup_effect", "median_bone_lengths", "clean_feet_details", "slide_floor",

@@ -8,7 +8,8 @@
 is found: on PATH or from ``pip install contactprep[mp4]``) or ``.gif`` (Pillow) with the
 feet coloured by predicted contact and the floor drawn; with ``clean_feet`` also
 ``NNN_sK.raw_joints.npy``, the motion before clean-up; ``index.json`` lists what was
-written (with ``clean_feet``: what the clean-up did to each motion, ``cleanup_effect``). A
+written (with ``clean_feet``: what the clean-up did to each motion, ``cleanup_effect``, and
+with ``floor`` the least sliding any leg-only clean-up could have left, its floor). A
 seed makes a run repeatable (same seed, texts, lengths, samples and batch size -> the same
 motions).
 """
@@ -50,7 +51,8 @@ def frames_for(frames=None, seconds=None, fps=MODEL_FPS, max_frames=None) -> int
 
 
 def generate_motions(model, texts, *, samples=3, frames=62, fact=1.0, mean=False, seed=0,
-                     batch_size=32, device="cpu", progress=True, clean_feet=False) -> list[dict]:
+                     batch_size=32, device="cpu", progress=True, clean_feet=False,
+                     floor=False) -> list[dict]:
     """Sample ``samples`` motions of ``frames`` frames for each text.
 
     Returns one dict per (text, sample), text-major: ``text``, ``text_index``, ``sample``,
@@ -58,7 +60,8 @@ def generate_motions(model, texts, *, samples=3, frames=62, fact=1.0, mean=False
     With ``clean_feet`` the joints are cleaned with their own predicted contacts
     (``cleanup.clean_feet``) and the motion as drawn is kept as ``raw_joints``; the draws
     themselves do not change (same seed, same raw motions), and ``clean_feet`` holds
-    ``cleanup.cleanup_effect``: contact-weighted foot speed cleaned / raw, largest bone change.
+    ``cleanup.cleanup_effect``: contact-weighted foot speed cleaned / raw, largest bone change
+    (with ``floor``, its ``floor_ratio`` too: ``cleanup.slide_floor`` over the raw speed).
     """
     from .evaluate import clean_with_contacts
 
@@ -69,6 +72,8 @@ def generate_motions(model, texts, *, samples=3, frames=62, fact=1.0, mean=False
         raise ValueError("no text to generate from")
     if samples < 1 or batch_size < 1:
         raise ValueError("samples and batch_size must be >= 1")
+    if floor and not clean_feet:
+        raise ValueError("the floor is the clean-up's: floor needs clean_feet")
     pairs = [(ti, k) for ti in range(len(texts)) for k in range(samples)]
     from .runtime import resolve_device
 
@@ -95,7 +100,7 @@ def generate_motions(model, texts, *, samples=3, frames=62, fact=1.0, mean=False
                 item["raw_joints"] = item["joints"]
                 item["joints"] = clean_with_contacts(item["joints"], item["contact_prob"])
                 item["clean_feet"] = cleanup.cleanup_effect(item["raw_joints"], item["joints"],
-                                                            item["contact_prob"])
+                                                            item["contact_prob"], floor=floor)
             out.append(item)
     return out
 
@@ -274,7 +279,7 @@ def read_texts(path) -> list[str]:
 
 def generate_from_checkpoint(checkpoint, texts, out_dir, *, samples=3, frames=None, seconds=None,
                              fact=1.0, seed=0, batch_size=32, device="cpu", animation=True,
-                             progress=True, clean_feet=False) -> dict:
+                             progress=True, clean_feet=False, floor=False) -> dict:
     """Load a checkpoint, generate, write the files; returns the index dict."""
     from .model.checkpoint import load_checkpoint
     from .runtime import resolve_device
@@ -285,9 +290,9 @@ def generate_from_checkpoint(checkpoint, texts, out_dir, *, samples=3, frames=No
     n = frames_for(frames, seconds, fps, max_frames=(ckpt.get("config") or {}).get("max_frames"))
     results = generate_motions(model, texts, samples=samples, frames=n, fact=fact, seed=seed,
                                batch_size=batch_size, device=device, progress=progress,
-                               clean_feet=clean_feet)
+                               clean_feet=clean_feet, floor=floor)
     config = {"samples": samples, "frames": n, "fact": fact, "seed": seed, "batch_size": batch_size,
-              "clean_feet": bool(clean_feet)}
+              "clean_feet": bool(clean_feet), "floor": bool(floor)}
     return write_generations(results, out_dir, animation=animation, fps=fps,
                              checkpoint=Path(checkpoint).resolve(), config=config, progress=progress)
 

@@ -467,3 +467,9 @@ def test_cleanup_effect_scales_with_the_slide_and_sees_bone_changes():
     assert eff["slide_ratio"] == pytest.approx(1.1, abs=1e-12) and eff["bone_change"] == pytest.approx(0.1, abs=1e-12)
     np.testing.assert_allclose(cleanup.median_bone_lengths(j), np.median(bone_lengths(j), axis=0), rtol=0, atol=0)
     assert np.isnan(cleanup.cleanup_effect(j, j, np.zeros_like(p))["slide_ratio"])
+    # floor=True adds the raw motion's floor over its own slide (nan likewise), nothing else
+    eff = cleanup.cleanup_effect(raw, slow, p, floor=True)
+    assert set(eff) == {"slide_ratio", "bone_change", "floor_ratio"} and eff["slide_ratio"] == pytest.approx(0.25)
+    assert eff["floor_ratio"] == cleanup.slide_floor(raw, p).sum() / cleanup.contact_weighted_speed(raw, p).sum()
+    assert 0 <= eff["floor_ratio"] < 1
+    assert np.isnan(cleanup.cleanup_effect(j, j, np.zeros_like(p), floor=True)["floor_ratio"])

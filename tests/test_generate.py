@@ -221,7 +221,23 @@ def test_generate_cli_end_to_end(tmp_path):
         c = mc["clean_feet"]
         slide = "no contact to clean" if c["slide_ratio"] is None else \
             f"foot sliding {c['slide_ratio']:.2f}x the raw motion's"
-        assert ln.endswith(f"(clean-up: {slide}, bones within {c['bone_change']:.1%})"), ln
+        assert ln.endswith(f"(clean-up: {slide}; bones within {c['bone_change']:.1%})"), ln
+    # --floor: each motion's floor as well, on its line and in index.json; the same draws
+    r5 = CliRunner().invoke(main, args + ["--out", str(tmp_path / "d"), "--no-animation",
+                                          "--clean-feet", "--floor"])
+    assert r5.exit_code == 0, r5.output
+    index_d = json.loads((tmp_path / "d" / "index.json").read_text())
+    assert index_d["config"]["floor"] is True and index_c["config"]["floor"] is False
+    lines = [ln for ln in r5.output.splitlines() if ln.startswith("[")]
+    for ln, mc, md in zip(lines, index_c["motions"], index_d["motions"]):
+        c = md["clean_feet"]
+        assert {k: c[k] for k in mc["clean_feet"]} == mc["clean_feet"]
+        if c["slide_ratio"] is not None:
+            assert f"foot sliding {c['slide_ratio']:.2f}x the raw motion's, " \
+                   f"floor {c['floor_ratio']:.2f}x; bones" in ln, ln
+    for bad in (["--floor"], ["--floor", "--clean-feet", "--split", "gtest"]):
+        r6 = CliRunner().invoke(main, args + ["--out", str(tmp_path / "e"), *bad])
+        assert r6.exit_code == 2 and "--floor goes with --clean-feet and TEXTS" in r6.output
     r3 = CliRunner().invoke(main, args[:1] + args[4:6])  # no TEXT at all
     assert r3.exit_code != 0 and "at least one TEXT" in r3.output
 
@@ -230,7 +246,7 @@ def test_clean_feet_keeps_the_draws_and_cleans_with_their_contacts(tmp_path):
     """clean_feet: "joints" is cleanup.clean_feet(raw, contacts) exactly, "raw_joints" is the
     motion drawn without the flag (same seed), written as NAME.raw_joints.npy beside
     NAME.joints.npy; a model without a contact head is refused with the reason."""
-    from contactprep.cleanup import clean_feet, cleanup_effect
+    from contactprep.cleanup import clean_feet, cleanup_effect, contact_weighted_speed, slide_floor
 
     kw = dict(samples=2, frames=12, seed=4, progress=False)
     plain = G.generate_motions(WalkModel(), ["a person walks"], **kw)
@@ -248,3 +264,14 @@ def test_clean_feet_keeps_the_draws_and_cleans_with_their_contacts(tmp_path):
     assert m["clean_feet"] == {k: round(v, 6) for k, v in clean[1]["clean_feet"].items()}
     with pytest.raises(ValueError, match="no contact head"):
         G.generate_motions(WalkModel(contacts=False), ["a person walks"], clean_feet=True, **kw)
+    # floor: the same motions, and each one's floor is cleanup.slide_floor's ratio exactly
+    floored = G.generate_motions(WalkModel(), ["a person walks"], clean_feet=True, floor=True, **kw)
+    for a, b in zip(clean, floored):
+        np.testing.assert_array_equal(b["joints"], a["joints"])
+        assert {k: b["clean_feet"][k] for k in a["clean_feet"]} == a["clean_feet"]
+        raw, p = b["raw_joints"], b["contact_prob"]
+        assert b["clean_feet"]["floor_ratio"] == (
+            slide_floor(raw, p).sum() / contact_weighted_speed(raw, p).sum())
+        assert 0 <= b["clean_feet"]["floor_ratio"] <= b["clean_feet"]["slide_ratio"] + 1e-9
+    with pytest.raises(ValueError, match="floor needs clean_feet"):
+        G.generate_motions(WalkModel(), ["a person walks"], floor=True, **kw)

@@ -31,6 +31,12 @@ from contactprep.io import InputError
                    "NAME.raw_joints.npy the motion as drawn; each motion's line says how "
                    "much its feet still slide (contact-weighted foot speed, cleaned / raw) and "
                    "the largest change of a bone's median length.")
+@click.option("--floor", is_flag=True,
+              help="With --clean-feet: also each motion's floor, the least sliding (cleaned / "
+                   "raw) that any clean-up keeping the hips' ground path and the legs' lengths "
+                   "could leave (a certified lower bound, ~0.4 s a 5 s motion). A floor close "
+                   "to the clean-up's figure says the motion, not the clean-up, keeps the feet "
+                   "sliding.")
 @click.option("--split", type=click.Choice(["gtest", "test", "val"]), default=None,
               help="Instead of TEXTS: one TEMOS-format sample folder for every motion of this "
                    "split of --shards (<id>.npy or <id>_<k>.npy at 100 Hz, as TEMOS's sample.py "
@@ -42,7 +48,7 @@ from contactprep.io import InputError
                    "contactprep: the first), as `contactprep evaluate --protocol` does.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def command(texts, checkpoint, texts_file, samples, fact, frames, seconds, out_dir, seed,
-            batch_size, device, no_animation, clean_feet, split, shards, protocol, quiet):
+            batch_size, device, no_animation, clean_feet, floor, split, shards, protocol, quiet):
     """Generate motions for each TEXT: joints (T, 21, 3) MMM mm y up .npy, contact
     probabilities (T, 4) .npy and an animation (MP4 with ffmpeg, GIF otherwise) with the feet
     coloured by predicted contact; index.json lists the files. With --split and --shards:
@@ -55,6 +61,8 @@ def command(texts, checkpoint, texts_file, samples, fact, frames, seconds, out_d
     """
     from contactprep import generate as gen
 
+    if floor and (not clean_feet or split is not None):
+        raise click.UsageError("--floor goes with --clean-feet and TEXTS (not --split)")
     if split is not None:
         if texts or texts_file or frames is not None or seconds is not None:
             raise click.UsageError("--split samples the split's own descriptions and lengths: "
@@ -82,7 +90,7 @@ def command(texts, checkpoint, texts_file, samples, fact, frames, seconds, out_d
         index = gen.generate_from_checkpoint(
             checkpoint, sentences, out_dir, samples=samples, frames=frames, seconds=seconds,
             fact=fact, seed=seed, batch_size=batch_size, device=device,
-            animation=not no_animation, progress=not quiet, clean_feet=clean_feet)
+            animation=not no_animation, progress=not quiet, clean_feet=clean_feet, floor=floor)
     except (InputError, ValueError) as err:
         raise click.ClickException(str(err)) from err
     for m in index["motions"]:
@@ -92,6 +100,8 @@ def command(texts, checkpoint, texts_file, samples, fact, frames, seconds, out_d
             c = m["clean_feet"]
             slide = "no contact to clean" if c["slide_ratio"] is None else \
                 f"foot sliding {c['slide_ratio']:.2f}x the raw motion's"
-            cleaned = f" (clean-up: {slide}, bones within {c['bone_change']:.1%})"
+            if c.get("floor_ratio") is not None:
+                slide += f", floor {c['floor_ratio']:.2f}x"
+            cleaned = f" (clean-up: {slide}; bones within {c['bone_change']:.1%})"
         click.echo(f"[{m['text_index']}.{m['sample']}] {m['text']!r}: {m['frames']} frames -> {files}{cleaned}")
     click.echo(f"wrote {len(index['motions'])} motions to {out_dir} (index.json)")
