@@ -23,6 +23,7 @@ import contextlib
 import dataclasses
 import json
 import math
+import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -37,7 +38,8 @@ from contactprep.data import (BucketBatchSampler, Collate, MotionData, MotionDat
 from contactprep.features import features_to_joints
 from contactprep.io import InputError, atomic_output
 from contactprep.model.checkpoint import (CHECKPOINT_FORMAT, Checkpoint, atomic_torch_save,
-                                          load_checkpoint, read_training_state, save_checkpoint)
+                                          copy_checkpoint, load_checkpoint, read_training_state,
+                                          save_checkpoint)
 from contactprep.model.contact_loss import (DEFAULT_CONTACT_LOSS, ContactLoss, contact_loss_from_spec,
                                             reference_foot_speed)
 from contactprep.model.temos import (CONTACT_TERMS, LOSS_TERMS, TemosConfig, build_model, temos_losses,
@@ -388,13 +390,31 @@ def _open_run_folder(cfg: TrainConfig, main: bool) -> Checkpoint | None:
         raise InputError(cfg.last_path, "this run folder already has a checkpoint: pass --resume "
                                         "to continue it, or choose another --out")
     if cfg.resume and cfg.last_path.exists():
-        return read_training_state(cfg.last_path)
+        last = read_training_state(cfg.last_path)
+        if main:
+            _finish_best(cfg, last)
+        return last
     if cfg.resume:
         # Allowed (a job killed before its first checkpoint reruns with the same command), but
         # said on the terminal even with --quiet: a mistyped --out must not pass unnoticed.
         print(f"--resume: no checkpoint at {cfg.last_path}: starting a new run", file=sys.stderr,
               flush=True)
     return None
+
+
+def _finish_best(cfg: TrainConfig, last: Checkpoint) -> None:
+    """best.pt is made from last.pt after it is written (``_loop``); a run killed in between
+    has a last.pt whose validation is the run's best and an older best.pt. Finish that copy."""
+    if not last.val or last.val.get("total") != last.best_val:
+        return
+    if cfg.best_path.exists() and os.path.samefile(cfg.best_path, cfg.last_path):
+        return
+    try:
+        step = torch.load(cfg.best_path, map_location="cpu", weights_only=True).get("step")
+    except Exception:  # missing or unreadable: made again from last.pt
+        step = None
+    if step != last.step:
+        copy_checkpoint(cfg.last_path, cfg.best_path)
 
 
 def _load_data(shards, manifest, resumed: Checkpoint | None, say, progress: bool) -> _Data:
@@ -538,19 +558,20 @@ def _save(r: _Run, p: Progress, path: Path, val: dict, interrupted=False) -> Non
         data=r.data.counts, interrupted=interrupted), path)
 
 
-def _validate_and_log(r: _Run, p: Progress) -> dict:
-    """Validate, log it, and write best.pt when the total improves ({} without val data)."""
+def _validate_and_log(r: _Run, p: Progress) -> tuple[dict, bool]:
+    """Validate and log it -> (validation, whether its total is the best so far, which is
+    then recorded in ``p``); ({}, False) without val data."""
     if not len(r.data.val_set):
-        return {}
+        return {}, False
     val = validate(r.net, r.val_loader, contact_loss=r.contact_loss, device=r.device,
                    seed=r.cfg.seed, world=r.world)
     r.metrics.write({"split": "val", "epoch": p.epoch, "step": p.step, **val})
     r.say(f"epoch {p.epoch} step {p.step}: val total {val['total']:.4f} recon_text "
           f"{val['recon_text']:.4f} ape_root {val['ape_root_m']:.3f} m")
-    if val["total"] < p.best_val:
+    better = val["total"] < p.best_val
+    if better:
         p.best_val = val["total"]
-        _save(r, p, r.cfg.best_path, val)
-    return val
+    return val, better
 
 
 @dataclass
@@ -616,13 +637,17 @@ def _loop(r: _Run, p: Progress) -> tuple[dict, bool]:
     r.net.train()
     try:
         if p.step == 0:  # where the curves start
-            val = _validate_and_log(r, p)
+            val, better = _validate_and_log(r, p)
+            if better:
+                _save(r, p, cfg.best_path, val)
         while p.epoch < cfg.epochs and (cfg.max_steps is None or p.step < cfg.max_steps):
             window = _train_epoch(r, p, bar, window)
             if p.batch_in_epoch >= steps_per_epoch:  # the epoch is complete
                 p.epoch, p.batch_in_epoch = p.epoch + 1, 0
-            val = _validate_and_log(r, p)
+            val, better = _validate_and_log(r, p)
             _save(r, p, cfg.last_path, val)
+            if better and r.rank == 0:  # the same checkpoint: best.pt is last.pt's bytes
+                copy_checkpoint(cfg.last_path, cfg.best_path)
     except KeyboardInterrupt:
         interrupted = True
         r.say(f"interrupted at epoch {p.epoch}, step {p.step}: writing {cfg.last_path}")

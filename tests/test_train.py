@@ -7,6 +7,7 @@ whole file well under a minute on 1-2 CPU threads.
 """
 import json
 import math
+import os
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -363,6 +364,72 @@ def test_checkpoint_contents_and_load(records, text_dir, tmp_path):
     # A run folder with a checkpoint is not overwritten without --resume.
     with pytest.raises(InputError, match="--resume"):
         run(records, tmp_path / "r", text_dir, epochs=1)
+
+
+def test_best_pt_is_the_checkpoint_of_the_lowest_validation(records, text_dir, tmp_path):
+    """best.pt holds the run as it was at its lowest validation total: the same weights as a
+    run stopped at that epoch, its step and total recorded, intact after last.pt moves on."""
+    run(records, tmp_path / "a", text_dir, epochs=4, seed=3, lr=3e-2)  # lowest at epoch 3 here
+    val = read_metrics(tmp_path / "a" / "metrics.jsonl", "val")
+    lowest = min(val, key=lambda v: v["total"])
+    best = torch.load(tmp_path / "a" / "best.pt", weights_only=True)
+    last = torch.load(tmp_path / "a" / "last.pt", weights_only=True)
+    assert best["step"] == lowest["step"] and best["best_val"] == lowest["total"]
+    assert best["val"]["total"] == lowest["total"] and last["step"] == 4 * 5
+    if lowest["epoch"] > 0:  # a run stopped at that epoch ends with these weights exactly
+        run(records, tmp_path / "b", text_dir, epochs=lowest["epoch"], seed=3, lr=3e-2)
+        stopped = torch.load(tmp_path / "b" / "last.pt", weights_only=True)
+        for k, v in best["model"].items():
+            assert torch.equal(v, stopped["model"][k]), k
+    if lowest["step"] == last["step"]:
+        assert (tmp_path / "a" / "best.pt").read_bytes() == (tmp_path / "a" / "last.pt").read_bytes()
+
+
+def test_a_run_killed_before_best_pt_is_made_finishes_it_on_resume(records, text_dir, tmp_path,
+                                                                   monkeypatch):
+    """Killed after an epoch's last.pt (the best so far) but before best.pt is made from it:
+    --resume makes best.pt from that last.pt before training on."""
+    from contactprep.model import checkpoint as C
+
+    calls = []
+
+    def dies_second_time(src, dst):
+        calls.append(dst)
+        if len(calls) == 2:
+            raise RuntimeError("killed")
+        C.copy_checkpoint(src, dst)
+
+    monkeypatch.setattr(T, "copy_checkpoint", dies_second_time)
+    with pytest.raises(RuntimeError, match="killed"):
+        run(records, tmp_path / "r", text_dir, epochs=3, seed=3)
+    last = torch.load(tmp_path / "r" / "last.pt", weights_only=True)
+    assert last["epoch"] == 2 and last["val"]["total"] == last["best_val"]
+    assert torch.load(tmp_path / "r" / "best.pt", weights_only=True)["epoch"] == 1  # behind
+    monkeypatch.setattr(T, "copy_checkpoint", C.copy_checkpoint)
+    run(records, tmp_path / "r", text_dir, epochs=2, seed=3, resume=True)  # nothing left to train
+    best = torch.load(tmp_path / "r" / "best.pt", weights_only=True)
+    assert best["epoch"] == 2 and all(torch.equal(v, last["model"][k]) for k, v in best["model"].items())
+
+
+def test_copy_checkpoint_links_or_copies_and_survives_the_next_save(tmp_path, monkeypatch):
+    """copy_checkpoint: dst has src's bytes (a hard link, or a copy where links fail), and
+    keeps them when src is replaced by the next atomic save."""
+    from contactprep.model import checkpoint as C
+
+    for links in (True, False):
+        d = tmp_path / str(links)
+        d.mkdir()
+        C.atomic_torch_save({"step": 1, "w": torch.arange(5)}, d / "last.pt")
+        if not links:
+            def no_link(*a, **kw):
+                raise OSError("no hard links on this file system")
+            monkeypatch.setattr(C.os, "link", no_link)
+        C.copy_checkpoint(d / "last.pt", d / "best.pt")
+        assert (d / "best.pt").read_bytes() == (d / "last.pt").read_bytes()
+        assert os.path.samefile(d / "best.pt", d / "last.pt") is links
+        C.atomic_torch_save({"step": 2, "w": torch.zeros(5)}, d / "last.pt")
+        assert torch.load(d / "best.pt", weights_only=True)["step"] == 1
+        assert sorted(p.name for p in d.iterdir()) == ["best.pt", "last.pt"]  # no temp left
 
 
 def test_load_checkpoint_mismatches_name_both(records, text_dir, tmp_path):

@@ -12,6 +12,8 @@ keys do (the loaders then keep reading the older one).
 """
 from __future__ import annotations
 
+import os
+import shutil
 from dataclasses import MISSING, dataclass, field, fields
 from pathlib import Path
 
@@ -87,6 +89,22 @@ def atomic_torch_save(obj, path: Path) -> None:
         torch.save(obj, tmp)
 
 
+def copy_checkpoint(src, dst) -> None:
+    """Make ``dst`` the same checkpoint as the finished file ``src``, atomically: a hard link
+    where the file system has them (nothing is written again: checkpoints are only ever
+    replaced by a rename, never rewritten in place, so ``dst`` keeps these bytes when ``src``
+    is next replaced), else a copy flushed to disk. ``train`` writes ``best.pt`` this way
+    when the epoch's ``last.pt`` is also the best: on small data sets, where an epoch is a
+    step or two, a second ``torch.save`` an epoch cost as much as a third of the run."""
+    src, dst = Path(src), Path(dst)
+    with atomic_output(dst, fsync=True) as tmp:
+        try:
+            tmp.unlink()
+            os.link(src, tmp)
+        except OSError:  # no hard links here (FAT, some network shares): copy the bytes
+            shutil.copyfile(src, tmp)
+
+
 def _refusal(err: Exception) -> str:
     # Not torch's own text: it suggests weights_only=False, i.e. running the file's code.
     return (f"torch.load(weights_only=True) refused it: {type(err).__name__}; files that "
@@ -160,4 +178,4 @@ def _checkpoint_text_encoder(path, cfg: dict, override, device, cache_dir) -> Fr
 
 
 __all__ = ["CHECKPOINT_FORMAT", "Checkpoint", "save_checkpoint", "read_training_state",
-           "load_checkpoint", "check_feature_layout", "atomic_torch_save"]
+           "load_checkpoint", "check_feature_layout", "atomic_torch_save", "copy_checkpoint"]
