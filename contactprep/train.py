@@ -404,16 +404,18 @@ def _open_run_folder(cfg: TrainConfig, main: bool) -> Checkpoint | None:
 
 def _finish_best(cfg: TrainConfig, last: Checkpoint) -> None:
     """best.pt is made from last.pt after it is written (``_loop``); a run killed in between
-    has a last.pt whose validation is the run's best and an older best.pt. Finish that copy."""
-    if not last.val or last.val.get("total") != last.best_val:
+    has a last.pt that is the run's best (its own validation, not a Ctrl-C's copy of an
+    earlier one) and a best.pt whose total is not. Finish that copy."""
+    if last.interrupted or not last.val or last.val.get("total") != last.best_val:
         return
     if cfg.best_path.exists() and os.path.samefile(cfg.best_path, cfg.last_path):
         return
     try:
-        step = torch.load(cfg.best_path, map_location="cpu", weights_only=True).get("step")
+        best = torch.load(cfg.best_path, map_location="cpu", weights_only=True)
+        stale = (best.get("val") or {}).get("total") != last.best_val
     except Exception:  # missing or unreadable: made again from last.pt
-        step = None
-    if step != last.step:
+        stale = True
+    if stale:
         copy_checkpoint(cfg.last_path, cfg.best_path)
 
 
@@ -633,7 +635,7 @@ def _loop(r: _Run, p: Progress) -> tuple[dict, bool]:
     bar = tqdm(total=total_steps if cfg.max_steps is None else min(cfg.max_steps, total_steps),
                initial=p.step, desc="train", unit="step", dynamic_ncols=True,
                disable=True if (cfg.quiet or r.rank != 0) else None)
-    window, val, interrupted = _Window(), {}, False
+    window, val, interrupted, best_pending = _Window(), {}, False, False
     r.net.train()
     try:
         if p.step == 0:  # where the curves start
@@ -644,14 +646,17 @@ def _loop(r: _Run, p: Progress) -> tuple[dict, bool]:
             window = _train_epoch(r, p, bar, window)
             if p.batch_in_epoch >= steps_per_epoch:  # the epoch is complete
                 p.epoch, p.batch_in_epoch = p.epoch + 1, 0
-            val, better = _validate_and_log(r, p)
+            val, best_pending = _validate_and_log(r, p)
             _save(r, p, cfg.last_path, val)
-            if better and r.rank == 0:  # the same checkpoint: best.pt is last.pt's bytes
+            if best_pending and r.rank == 0:  # the same checkpoint: best.pt is last.pt's bytes
                 copy_checkpoint(cfg.last_path, cfg.best_path)
+            best_pending = False
     except KeyboardInterrupt:
         interrupted = True
         r.say(f"interrupted at epoch {p.epoch}, step {p.step}: writing {cfg.last_path}")
         _save(r, p, cfg.last_path, val, interrupted=True)
+        if best_pending and r.rank == 0:  # Ctrl-C between last.pt and best.pt: same weights
+            copy_checkpoint(cfg.last_path, cfg.best_path)
     finally:
         bar.close()
         r.metrics.close()

@@ -411,9 +411,32 @@ def test_a_run_killed_before_best_pt_is_made_finishes_it_on_resume(records, text
     assert best["epoch"] == 2 and all(torch.equal(v, last["model"][k]) for k, v in best["model"].items())
 
 
+def test_resume_after_ctrl_c_keeps_the_validated_best_pt(records, text_dir, tmp_path, monkeypatch):
+    """Ctrl-C mid-epoch writes last.pt with the previous (best) validation beside newer
+    weights; --resume must not take those unvalidated weights for best.pt."""
+    real, calls = T.train_step, []
+
+    def ctrl_c_third_time(*a, **kw):
+        calls.append(1)
+        if len(calls) == 3:
+            raise KeyboardInterrupt
+        return real(*a, **kw)
+
+    monkeypatch.setattr(T, "train_step", ctrl_c_third_time)
+    run(records, tmp_path / "r", text_dir, max_steps=6, seed=3)
+    last = torch.load(tmp_path / "r" / "last.pt", weights_only=True)
+    best = torch.load(tmp_path / "r" / "best.pt", weights_only=True)
+    assert last["interrupted"] and last["step"] == 2 and best["step"] == 0
+    assert last["val"]["total"] == last["best_val"] == best["val"]["total"]
+    monkeypatch.setattr(T, "train_step", real)
+    run(records, tmp_path / "r", text_dir, max_steps=2, seed=3, resume=True)  # nothing to train
+    again = torch.load(tmp_path / "r" / "best.pt", weights_only=True)
+    assert again["step"] == 0 and all(torch.equal(v, best["model"][k]) for k, v in again["model"].items())
+
+
 def test_copy_checkpoint_links_or_copies_and_survives_the_next_save(tmp_path, monkeypatch):
-    """copy_checkpoint: dst has src's bytes (a hard link, or a copy where links fail), and
-    keeps them when src is replaced by the next atomic save."""
+    """copy_checkpoint: dst has src's bytes (a hard link, or a copy where links fail), src's
+    mode untouched, and keeps them when src is replaced by the next atomic save."""
     from contactprep.model import checkpoint as C
 
     for links in (True, False):
@@ -424,9 +447,12 @@ def test_copy_checkpoint_links_or_copies_and_survives_the_next_save(tmp_path, mo
             def no_link(*a, **kw):
                 raise OSError("no hard links on this file system")
             monkeypatch.setattr(C.os, "link", no_link)
+        os.chmod(d / "last.pt", 0o440)
         C.copy_checkpoint(d / "last.pt", d / "best.pt")
+        C.copy_checkpoint(d / "last.pt", d / "best.pt")  # again: nothing changes, nothing left
         assert (d / "best.pt").read_bytes() == (d / "last.pt").read_bytes()
         assert os.path.samefile(d / "best.pt", d / "last.pt") is links
+        assert (d / "last.pt").stat().st_mode & 0o777 == 0o440  # the link does not chmod it
         C.atomic_torch_save({"step": 2, "w": torch.zeros(5)}, d / "last.pt")
         assert torch.load(d / "best.pt", weights_only=True)["step"] == 1
         assert sorted(p.name for p in d.iterdir()) == ["best.pt", "last.pt"]  # no temp left

@@ -18,7 +18,7 @@ class InputError(ValueError):
         super().__init__(f"{self.path}: {problem}")
 
 
-__all__ = ["InputError", "atomic_output", "commit_output"]
+__all__ = ["InputError", "atomic_output", "commit_output", "fsync_dir"]
 
 
 @contextmanager
@@ -72,10 +72,10 @@ def commit_output(tmp, path, *, fsync: bool = False) -> None:
             os.fsync(fh.fileno())
     os.replace(tmp, path)
     if fsync:
-        _fsync_dir(path.parent)
+        fsync_dir(path.parent)
 
 
-def _fsync_dir(path: Path) -> None:
+def fsync_dir(path) -> None:
     """Flush a folder's entries (a rename in it) to disk; silently skipped where unsupported."""
     try:
         fd = os.open(path, os.O_RDONLY)

@@ -21,7 +21,7 @@ import torch
 
 from contactprep import __version__
 from contactprep.features import FEATURE_LAYOUT
-from contactprep.io import InputError, atomic_output
+from contactprep.io import InputError, atomic_output, fsync_dir
 from contactprep.model.temos import build_model
 from contactprep.model.text import FrozenTextEncoder, TextEncoderError
 from contactprep.runtime import resolve_device
@@ -97,12 +97,18 @@ def copy_checkpoint(src, dst) -> None:
     when the epoch's ``last.pt`` is also the best: on small data sets, where an epoch is a
     step or two, a second ``torch.save`` an epoch cost as much as a third of the run."""
     src, dst = Path(src), Path(dst)
-    with atomic_output(dst, fsync=True) as tmp:
-        try:
-            tmp.unlink()
-            os.link(src, tmp)
-        except OSError:  # no hard links here (FAT, some network shares): copy the bytes
-            shutil.copyfile(src, tmp)
+    if dst.exists() and os.path.samefile(src, dst):
+        return  # (a rename of a link over its own file would do nothing and leave the link)
+    tmp = dst.parent / f".{dst.name}.{os.getpid()}.link.tmp"  # removed by train on restart
+    tmp.unlink(missing_ok=True)
+    try:
+        os.link(src, tmp)  # no chmod: it would change src's mode too
+        os.replace(tmp, dst)
+        fsync_dir(dst.parent)
+    except OSError:  # no hard links here (FAT, some network shares): copy the bytes
+        tmp.unlink(missing_ok=True)
+        with atomic_output(dst, fsync=True) as out:
+            shutil.copyfile(src, out)
 
 
 def _refusal(err: Exception) -> str:
