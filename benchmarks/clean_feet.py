@@ -29,10 +29,12 @@ Printed per kind and overall (means over motions):
 
 ``--generated``: per generated motion (``NAME.raw_joints.npy`` and ``NAME.contacts.npy``),
 ``cws`` and ``bone`` as above, ``moved`` and the pelvis drop (no ground truth, so no APE),
-and ``floor``: ``cleanup.slide_floor`` over the raw motion's contact-weighted speed, a
+``floor``: ``cleanup.slide_floor`` over the raw motion's contact-weighted speed, a
 certified lower bound on the ``cws`` of any clean-up that keeps the hips' ground path, the
-10 % pelvis-drop cap, the legs' lengths and the feet at or below their stance heights. Where
-``floor`` is above 0.2, no such clean-up reaches the issue's mark on that motion.
+10 % pelvis-drop cap and the legs' lengths (``clean_feet`` among them: never above its
+``cws``), and ``grounded``: the same with the feet also kept at or below their stance
+heights (``ceiling=True``), the bound for clean-ups that do not lift a foot to keep it in
+reach. Where ``floor`` is above 0.2, no such clean-up reaches the issue's mark on that motion.
 """
 from __future__ import annotations
 
@@ -120,11 +122,11 @@ def measure(truth, raw, probs):
 
 
 def generated(folder):
-    """cws, floor, bone, moved and pelvis drop of every motion in a ``generate --clean-feet``
-    folder."""
+    """cws, floor, bone, moved, pelvis drop and grounded floor of every motion in a
+    ``generate --clean-feet`` folder."""
     from pathlib import Path
 
-    from contactprep.cleanup import clean_feet_details, cleanup_effect
+    from contactprep.cleanup import clean_feet_details, cleanup_effect, contact_weighted_speed, slide_floor
 
     rows = []
     for f in sorted(Path(folder).glob("*.raw_joints.npy")):
@@ -134,9 +136,13 @@ def generated(folder):
         clean = res.joints
         effect = cleanup_effect(raw, clean, probs, FPS, floor=True)
         ratio, bone, floor = effect["slide_ratio"], effect["bone_change"], effect["floor_ratio"]
+        grounded = (slide_floor(raw, probs, fps=FPS, ceiling=True).sum()
+                    / contact_weighted_speed(raw, probs, FPS).sum())
         moved = np.linalg.norm(clean - raw, axis=-1).mean()
-        rows.append((f.name[:-len(".raw_joints.npy")], ratio, floor, bone, moved, res.pelvis_drop.max()))
-        print(f"{rows[-1][0]:<40} cws {ratio:6.3f}  floor {floor:6.3f}  bone {bone:6.2%}  "
+        rows.append((f.name[:-len(".raw_joints.npy")], ratio, floor, bone, moved, res.pelvis_drop.max(),
+                     grounded))
+        print(f"{rows[-1][0]:<40} cws {ratio:6.3f}  floor {floor:6.3f}  grounded {grounded:6.3f}  "
+              f"bone {bone:6.2%}  "
               f"moved {moved:6.1f} mm  drop max {rows[-1][5]:5.1f} mm  "
               f"p>=0.5 on {np.mean(probs >= 0.5):4.0%} of frames")
     return rows

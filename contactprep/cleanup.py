@@ -406,13 +406,13 @@ def smooth_above(x, half_width) -> np.ndarray:
     return np.maximum(out, x)  # rounding only
 
 
-def _leg_reach(raw) -> tuple[np.ndarray, np.ndarray]:
-    """Hips (T, 2, 3) and thigh + shin (T, 2), a hair short so a pin on the edge counts as
-    reachable, per leg of LEGS."""
+def _leg_reach(raw, short=1e-6) -> tuple[np.ndarray, np.ndarray]:
+    """Hips (T, 2, 3) and thigh + shin (T, 2) per leg of LEGS, ``short`` of it short (the
+    clean-up's: a pin on the edge then counts as reachable; the floor's: 0, the full leg)."""
     hips = np.stack([raw[:, leg["hip"]] for leg in LEGS], axis=1)
     reach = np.stack([(np.linalg.norm(raw[:, leg["knee"]] - raw[:, leg["hip"]], axis=-1)
                        + np.linalg.norm(raw[:, leg["ankle"]] - raw[:, leg["knee"]], axis=-1))
-                      for leg in LEGS], axis=1) * (1 - 1e-6)
+                      for leg in LEGS], axis=1) * (1 - short)
     return hips, reach
 
 
@@ -602,7 +602,7 @@ def contact_weighted_speed(joints_mm, contact_prob, fps=MODEL_FPS) -> np.ndarray
 
 
 def slide_floor(joints_mm, contact_prob, *, fps=MODEL_FPS, max_drop=MAX_DROP, max_shift=0.0,
-                threshold=CONTACT_THRESHOLD, ceiling=True, iterations=footpath.ITERATIONS) -> np.ndarray:
+                threshold=CONTACT_THRESHOLD, ceiling=False, iterations=footpath.ITERATIONS) -> np.ndarray:
     """The least contact-weighted foot speed any leg-only clean-up could leave: a certified
     lower bound (4,) on :func:`contact_weighted_speed` (FOOT_JOINTS order, joint units per
     second; :func:`footpath.sliding_floor`).
@@ -610,16 +610,18 @@ def slide_floor(joints_mm, contact_prob, *, fps=MODEL_FPS, max_drop=MAX_DROP, ma
     "Leg-only": the hips' ground path is kept (or moved by at most ``max_shift``), the
     pelvis comes down by at most ``max_drop`` (both fractions of the legs' median thigh +
     shin, as :func:`clean_feet`'s), and each foot joint stays within thigh + shin + its raw
-    distance from the ankle of the hip. ``ceiling``: no foot joint rises above the higher of
-    its raw height and its highest raw height on a predicted-contact frame (``p >=
-    threshold``): a foot may be held where it stands, not lifted towards the hip to stay in
-    reach (False, or any ``max_shift`` > 0: no ceiling, a looser bound). Divide
-    ``floor.sum()`` by the raw motion's ``contact_weighted_speed(...).sum()``: where the
-    ratio is above a mark, no such clean-up reaches it. joints_mm (T, 21, 3), contact_prob
-    (T, 4)."""
+    distance from the ankle of the hip. :func:`clean_feet` is one of these, so the floor is
+    never above what it leaves. ``ceiling``: also no foot joint above the higher of its raw
+    height and its highest raw height on a predicted-contact frame (``p >= threshold``): a
+    foot held where it stands, never lifted towards the hip to stay in reach. A tighter
+    bound for that grounded kind of clean-up, which :func:`clean_feet` is not always (it may
+    pin a stance bridged over lifted frames at their median, or let a foot follow an ankle
+    that cannot reach its pin); ignored with any ``max_shift`` > 0. Divide ``floor.sum()`` by
+    the raw motion's ``contact_weighted_speed(...).sum()``: where the ratio is above a mark,
+    no such clean-up reaches it. joints_mm (T, 21, 3), contact_prob (T, 4)."""
     j, p, _ = _check(joints_mm, contact_prob, 0, fps)
     raw = j.astype(np.float64)
-    hips, reach = _leg_reach(raw)
+    hips, reach = _leg_reach(raw, short=0.0)
     scale = float(np.median(reach))
     depth = 10.0 * scale if max_drop is None else max_drop * scale
     T = len(raw)
@@ -648,8 +650,9 @@ def cleanup_effect(raw_mm, cleaned_mm, contact_prob, fps=MODEL_FPS, *, floor=Fal
     foot still where the head says contact; nan where the raw motion has none to weigh), and
     ``bone_change``, the largest relative change of a bone's median length. With ``floor``
     also ``floor_ratio``: :func:`slide_floor` of the raw motion over the same raw sum, the
-    least ``slide_ratio`` any leg-only clean-up could reach (nan likewise; ~0.4 s for 62
-    frames)."""
+    least ``slide_ratio`` any leg-only clean-up could reach (this one included), and
+    ``grounded_floor_ratio``, the same for clean-ups that keep the feet at or below their
+    stance heights (``ceiling=True``); nan likewise; ~0.8 s for 62 frames."""
     speed = contact_weighted_speed(raw_mm, contact_prob, fps)
     before = float(speed.sum())
     after = float(contact_weighted_speed(cleaned_mm, contact_prob, fps).sum())
@@ -657,8 +660,10 @@ def cleanup_effect(raw_mm, cleaned_mm, contact_prob, fps=MODEL_FPS, *, floor=Fal
     out = {"slide_ratio": after / before if before > 0 else float("nan"),
            "bone_change": float(np.abs(bones).max())}
     if floor:
-        least = float(slide_floor(raw_mm, contact_prob, fps=fps).sum()) if before > 0 else 0.0
-        out["floor_ratio"] = least / before if before > 0 else float("nan")
+        for key, ceiling in (("floor_ratio", False), ("grounded_floor_ratio", True)):
+            least = float(slide_floor(raw_mm, contact_prob, fps=fps, ceiling=ceiling).sum()) \
+                if before > 0 else 0.0
+            out[key] = least / before if before > 0 else float("nan")
     return out
 
 

@@ -66,9 +66,9 @@ def place_foot(ankle, heel, toe, heel_target, toe_target, heel_weight, toe_weigh
     joint of weight 0 only gives the direction; when the targets are L apart both are met).
     The ankle keeps its place relative to the foot under the smallest rotation turning the
     raw heel->toe direction into the new one, so all three foot bones keep their lengths;
-    where ``both_held`` changes the heel-toe distance, the ankle is then put back at its raw
-    distances from heel and toe (``two_bone_ik`` on the foot's triangle), so only heel-toe
-    changes.
+    where ``both_held`` changes the heel-toe distance (never beyond what the heel-ankle-toe
+    triangle allows), the ankle is then put back at its raw distances from heel and toe
+    (``two_bone_ik`` on the foot's triangle), so only heel-toe changes.
     """
     wh = np.asarray(heel_weight, dtype=np.float64)[:, None]
     wt = np.asarray(toe_weight, dtype=np.float64)[:, None]
@@ -84,7 +84,13 @@ def place_foot(ankle, heel, toe, heel_target, toe_target, heel_weight, toe_weigh
         # a gliding foot): keep the raw length and only fit it between them.
         s = s * (np.abs(spacing - length) <= MAX_FOOT_STRETCH * length)
         stretched = s[:, 0] > 0
-        length = length + s * (spacing - length)
+        # ... and only as far as the heel-ankle-toe triangle still closes (a flat foot, its
+        # ankle near the heel-toe line, has little slack): the ankle's bones keep their lengths.
+        side_h = np.linalg.norm(ankle - heel, axis=-1, keepdims=True)
+        side_t = np.linalg.norm(toe - ankle, axis=-1, keepdims=True)
+        length = np.clip(length + s * (spacing - length), np.abs(side_h - side_t),
+                         (side_h + side_t) * (1 - 1e-9))
+        length = np.where(stretched[:, None], length, raw_length)
     u1 = _unit(toe_target - heel_target, _unit(span, np.broadcast_to(_UP, span.shape)))
     u0 = _unit(span, u1)  # a heel on its toe has no direction: then no rotation
     if turn is not None:

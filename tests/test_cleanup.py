@@ -189,6 +189,25 @@ def test_bone_lengths_kept_on_every_frame():
     np.testing.assert_allclose(np.median(got, axis=0), np.median(want, axis=0), rtol=0.02)
 
 
+def test_a_flat_foot_stretches_only_as_far_as_its_ankle_bones_allow():
+    """Heel and toe held 8 % farther apart than a flat foot (ankle 7 mm above its heel-toe
+    line: its triangle closes at 2.6 % longer): the foot takes the longest spacing the
+    triangle allows, and the ankle keeps both its bones; a foot with slack meets both pins."""
+    from contactprep.ik import place_foot
+
+    d = lambda a, b: float(np.linalg.norm(a - b))  # noqa: E731
+    heel, toe = np.array([[0.0, 30.0, -50.0]]), np.array([[0.0, 20.0, 120.0]])
+    for ankle, closes in ((np.array([[0.0, 45.0, 0.0]]), False), (np.array([[0.0, 90.0, 0.0]]), True)):
+        target_toe = heel + (toe - heel) * 1.08
+        a, h, t = place_foot(ankle, heel, toe, heel, target_toe, np.array([1e9]), np.array([1e9]),
+                             both_held=np.array([1.0]))
+        assert d(h, a) == pytest.approx(d(heel, ankle), rel=1e-9)
+        assert d(a, t) == pytest.approx(d(ankle, toe), rel=1e-9)
+        most = d(heel, ankle) + d(ankle, toe)
+        assert d(h, t) == pytest.approx(d(heel, target_toe) if closes else most, rel=1e-8)
+        assert (d(heel, target_toe) < most) is closes
+
+
 def test_out_of_reach_foot_is_reached_by_lowering_the_pelvis():
     # The hip walks on 18 mm/frame over a foot held for 14 frames with a nearly straight
     # leg: no spot on the ground is in reach of every frame unless the hips come down.
@@ -469,7 +488,11 @@ def test_cleanup_effect_scales_with_the_slide_and_sees_bone_changes():
     assert np.isnan(cleanup.cleanup_effect(j, j, np.zeros_like(p))["slide_ratio"])
     # floor=True adds the raw motion's floor over its own slide (nan likewise), nothing else
     eff = cleanup.cleanup_effect(raw, slow, p, floor=True)
-    assert set(eff) == {"slide_ratio", "bone_change", "floor_ratio"} and eff["slide_ratio"] == pytest.approx(0.25)
-    assert eff["floor_ratio"] == cleanup.slide_floor(raw, p).sum() / cleanup.contact_weighted_speed(raw, p).sum()
-    assert 0 <= eff["floor_ratio"] < 1
-    assert np.isnan(cleanup.cleanup_effect(j, j, np.zeros_like(p), floor=True)["floor_ratio"])
+    assert set(eff) == {"slide_ratio", "bone_change", "floor_ratio", "grounded_floor_ratio"}
+    assert eff["slide_ratio"] == pytest.approx(0.25)
+    raw_slide = cleanup.contact_weighted_speed(raw, p).sum()
+    assert eff["floor_ratio"] == cleanup.slide_floor(raw, p).sum() / raw_slide
+    assert eff["grounded_floor_ratio"] == cleanup.slide_floor(raw, p, ceiling=True).sum() / raw_slide
+    assert 0 <= eff["floor_ratio"] <= eff["grounded_floor_ratio"] < 1
+    none = cleanup.cleanup_effect(j, j, np.zeros_like(p), floor=True)
+    assert np.isnan(none["floor_ratio"]) and np.isnan(none["grounded_floor_ratio"])

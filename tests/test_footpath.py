@@ -96,8 +96,8 @@ def test_slide_floor_bounds_the_clean_up_and_a_ceiling_only_raises_it():
     from test_cleanup import sliding_motion
 
     for j, p in (sliding_motion(), gliding_body()):
-        free = cleanup.slide_floor(j, p, ceiling=False)
-        floor = cleanup.slide_floor(j, p)
+        free = cleanup.slide_floor(j, p)
+        floor = cleanup.slide_floor(j, p, ceiling=True)
         cleaned = cleanup.contact_weighted_speed(cleanup.clean_feet(j, p), p)
         assert (free >= 0).all() and (floor >= free - 1e-6).all()
         assert (floor <= cleaned + 1e-6).all()
@@ -109,3 +109,45 @@ def test_slide_floor_bounds_the_clean_up_and_a_ceiling_only_raises_it():
     # A constant weight only scales the problem: the right foot (p 0.02, the mirror image)
     # has the same ratio to its raw slide.
     np.testing.assert_allclose(floor[1] / raw[1], floor[0] / raw[0], rtol=1e-3)
+
+
+def bridged_lift(T=30, body_step=40.0, lift=250.0):
+    """A bent-knee body gliding along +z; the head says "contact" on the left foot at both
+    ends (p 0.9) and half-believes it (p 0.3, over the clean-up's soft threshold) in between,
+    where the foot is lifted 250 mm by two-bone IK (every bone rigid). The clean-up bridges
+    it into one stance pinned at its median, above the raw stance height: outside the
+    grounded family the ceiling bounds."""
+    from test_cleanup import bent_pose
+
+    from contactprep.ik import two_bone_ik
+
+    j = np.repeat(bent_pose()[None], T, axis=0)
+    j[:, :, 2] += body_step * np.arange(T)[:, None]
+    up, mid = np.array([0.0, lift, 0.0]), slice(4, T - 4)
+    j[mid, 12], j[mid, 13], _ = two_bone_ik(j[mid, 11], j[mid, 12], j[mid, 13], j[mid, 13] + up,
+                                           pole_hint=j[mid, 15] - j[mid, 14])
+    j[mid, 14] += up
+    j[mid, 15] += up
+    p = np.full((T, 4), 0.02)
+    p[:, [0, 2]] = 0.9
+    p[mid, 0] = p[mid, 2] = 0.3
+    return j, p
+
+
+def test_the_floor_is_never_above_what_clean_feet_leaves():
+    """clean_feet is a leg-only clean-up, so the floor (no ceiling) bounds it channel by
+    channel: on the bridged stance it lifts (where the grounded floor does not bound it) and
+    on jittered sliding motions."""
+    from test_cleanup import LEFT_LEG, sliding_motion
+
+    j, p = bridged_lift()
+    cleaned = cleanup.contact_weighted_speed(cleanup.clean_feet(j, p), p)
+    assert (cleanup.slide_floor(j, p) <= cleaned + 1e-6).all()
+    assert cleanup.slide_floor(j, p, ceiling=True)[0] > cleaned[0] + 1.0  # lifted past it
+    rng = np.random.default_rng(5)
+    for _ in range(4):
+        j, p = sliding_motion(slide=rng.uniform(2, 12))
+        j[:, LEFT_LEG] += rng.normal(0, 4.0, size=(len(j), 4, 3))
+        p = np.clip(p + rng.uniform(-0.3, 0.3, size=p.shape), 0, 1)
+        cleaned = cleanup.contact_weighted_speed(cleanup.clean_feet(j, p), p)
+        assert (cleanup.slide_floor(j, p) <= cleaned + 1e-6).all()

@@ -233,11 +233,16 @@ def test_generate_cli_end_to_end(tmp_path):
         c = md["clean_feet"]
         assert {k: c[k] for k in mc["clean_feet"]} == mc["clean_feet"]
         if c["slide_ratio"] is not None:
-            assert f"foot sliding {c['slide_ratio']:.2f}x the raw motion's, " \
-                   f"floor {c['floor_ratio']:.2f}x; bones" in ln, ln
+            assert f"foot sliding {c['slide_ratio']:.2f}x the raw motion's, floor " \
+                   f"{c['floor_ratio']:.2f}x ({c['grounded_floor_ratio']:.2f}x keeping the " \
+                   f"feet down); bones" in ln, ln
     for bad in (["--floor"], ["--floor", "--clean-feet", "--split", "gtest"]):
         r6 = CliRunner().invoke(main, args + ["--out", str(tmp_path / "e"), *bad])
         assert r6.exit_code == 2 and "--floor goes with --clean-feet and TEXTS" in r6.output
+    for bad in (["--shards", str(tmp_path)], ["--protocol", "temos"]):  # not silently ignored
+        r7 = CliRunner().invoke(main, args + ["--out", str(tmp_path / "e"), *bad])
+        assert r7.exit_code == 2 and "they go with --split" in r7.output
+    assert not (tmp_path / "e").exists()
     r3 = CliRunner().invoke(main, args[:1] + args[4:6])  # no TEXT at all
     assert r3.exit_code != 0 and "at least one TEXT" in r3.output
 
@@ -270,8 +275,10 @@ def test_clean_feet_keeps_the_draws_and_cleans_with_their_contacts(tmp_path):
         np.testing.assert_array_equal(b["joints"], a["joints"])
         assert {k: b["clean_feet"][k] for k in a["clean_feet"]} == a["clean_feet"]
         raw, p = b["raw_joints"], b["contact_prob"]
-        assert b["clean_feet"]["floor_ratio"] == (
-            slide_floor(raw, p).sum() / contact_weighted_speed(raw, p).sum())
-        assert 0 <= b["clean_feet"]["floor_ratio"] <= b["clean_feet"]["slide_ratio"] + 1e-9
+        c = b["clean_feet"]
+        assert c["floor_ratio"] == slide_floor(raw, p).sum() / contact_weighted_speed(raw, p).sum()
+        assert c["grounded_floor_ratio"] == (slide_floor(raw, p, ceiling=True).sum()
+                                             / contact_weighted_speed(raw, p).sum())
+        assert 0 <= c["floor_ratio"] <= min(c["slide_ratio"], c["grounded_floor_ratio"]) + 1e-9
     with pytest.raises(ValueError, match="floor needs clean_feet"):
         G.generate_motions(WalkModel(), ["a person walks"], floor=True, **kw)

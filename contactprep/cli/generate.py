@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import click
+from click.core import ParameterSource
 
 from contactprep.cli._options import device_option
 from contactprep.io import InputError
@@ -32,11 +33,12 @@ from contactprep.io import InputError
                    "much its feet still slide (contact-weighted foot speed, cleaned / raw) and "
                    "the largest change of a bone's median length.")
 @click.option("--floor", is_flag=True,
-              help="With --clean-feet: also each motion's floor, the least sliding (cleaned / "
-                   "raw) that any clean-up keeping the hips' ground path and the legs' lengths "
-                   "could leave (a certified lower bound, ~0.4 s a 5 s motion). A floor close "
-                   "to the clean-up's figure says the motion, not the clean-up, keeps the feet "
-                   "sliding.")
+              help="With --clean-feet: also each motion's floor, a certified lower bound on the "
+                   "sliding (cleaned / raw) that any clean-up keeping the hips' ground path, the "
+                   "legs' lengths and the 10 % pelvis-drop cap could leave, this one included; "
+                   "and the same for clean-ups that also keep each foot at or below its stance "
+                   "height (~0.8 s a 5 s motion). A floor close to the clean-up's figure says "
+                   "the motion, not the clean-up, keeps the feet sliding.")
 @click.option("--split", type=click.Choice(["gtest", "test", "val"]), default=None,
               help="Instead of TEXTS: one TEMOS-format sample folder for every motion of this "
                    "split of --shards (<id>.npy or <id>_<k>.npy at 100 Hz, as TEMOS's sample.py "
@@ -63,6 +65,10 @@ def command(texts, checkpoint, texts_file, samples, fact, frames, seconds, out_d
 
     if floor and (not clean_feet or split is not None):
         raise click.UsageError("--floor goes with --clean-feet and TEXTS (not --split)")
+    given = click.get_current_context().get_parameter_source("protocol")
+    if split is None and (shards is not None or given is not ParameterSource.DEFAULT):
+        raise click.UsageError("--shards and --protocol choose a split's motions and their "
+                               "descriptions: they go with --split")
     if split is not None:
         if texts or texts_file or frames is not None or seconds is not None:
             raise click.UsageError("--split samples the split's own descriptions and lengths: "
@@ -101,7 +107,8 @@ def command(texts, checkpoint, texts_file, samples, fact, frames, seconds, out_d
             slide = "no contact to clean" if c["slide_ratio"] is None else \
                 f"foot sliding {c['slide_ratio']:.2f}x the raw motion's"
             if c.get("floor_ratio") is not None:
-                slide += f", floor {c['floor_ratio']:.2f}x"
+                slide += (f", floor {c['floor_ratio']:.2f}x ({c['grounded_floor_ratio']:.2f}x "
+                          "keeping the feet down)")
             cleaned = f" (clean-up: {slide}; bones within {c['bone_change']:.1%})"
         click.echo(f"[{m['text_index']}.{m['sample']}] {m['text']!r}: {m['frames']} frames -> {files}{cleaned}")
     click.echo(f"wrote {len(index['motions'])} motions to {out_dir} (index.json)")
