@@ -150,3 +150,11 @@ def test_humor_side_by_side_quick(tmp_path):
     assert abs(ours_med - (ours_a + ours_b) / 2) <= 1  # the median of two, as printed
     ratio = float(re.search(r"^humor_ratio=([0-9.]+)$", out.strip().splitlines()[-1]).group(1))
     assert ratio == pytest.approx(ours_med / humor_med, rel=0.01)
+
+
+def test_train_small_quick_against_itself():
+    """Racing this checkout against itself: both trees' runs timed, and the same checkpoints."""
+    out = run_script("train_small.py", "--quick", "--against", str(ROOT))
+    for tree in ("this", "against"):
+        assert re.search(rf"^  {tree} +.*: median +[0-9.]+ s wall", out, re.M), out
+    assert "same checkpoints: yes" in out and re.search(r"^train_small_s=[0-9.]+$", out, re.M)
