@@ -298,12 +298,16 @@ def _check(joints, contact_prob, blend_frames, fps):
     return j, p, int(blend_frames)
 
 
-def foot_pins(heel, toe, heel_segments, toe_segments, reach=None) -> tuple[list, list]:
+def foot_pins(heel, toe, heel_segments, toe_segments, reach=None, *, heel_on=None,
+              toe_on=None) -> tuple[list, list]:
     """One consistent placement per foot: heel and toe pins that a rigid foot can meet.
 
-    ``heel``, ``toe`` (T, 3) raw positions; ``*_segments`` as :func:`contact_segments`.
-    Returns ``(heel_pins, toe_pins)``, lists of (3,) per segment. Each pin starts at its
-    segment's per-coordinate median. Where a heel and a toe segment share frames (the foot
+    ``heel``, ``toe`` (T, 3) raw positions; ``*_segments`` as :func:`contact_segments`;
+    ``heel_on``, ``toe_on`` (T,) bool or None: the frames predicted in contact. Returns
+    ``(heel_pins, toe_pins)``, lists of (3,) per segment. Each pin starts at the
+    per-coordinate median of its segment's frames in contact (all of them without ``*_on``:
+    a segment bridged over frames of lower probability, where the raw foot may be lifted,
+    is held where the foot stood, not in the air). Where a heel and a toe segment share frames (the foot
     flat), the two medians come from different frames and need not be a foot's length
     apart, so both joints could not be met at once; the pair is then replaced by the
     nearest pair (least squares) whose offset toe - heel is the raw foot's own over the
@@ -316,8 +320,12 @@ def foot_pins(heel, toe, heel_segments, toe_segments, reach=None) -> tuple[list,
     frames) are then moved together along the ground, as little as it takes for every
     frame of the stance to reach them (:func:`reachable_pin`), so the foot keeps its shape.
     """
-    heel_pins = [np.median(heel[a:b], axis=0) for a, b in heel_segments]
-    toe_pins = [np.median(toe[a:b], axis=0) for a, b in toe_segments]
+    def stood(x, on, a, b):
+        frames = x[a:b] if on is None else x[a:b][on[a:b]]
+        return np.median(frames if len(frames) else x[a:b], axis=0)
+
+    heel_pins = [stood(heel, heel_on, a, b) for a, b in heel_segments]
+    toe_pins = [stood(toe, toe_on, a, b) for a, b in toe_segments]
     links, paired = [], set()
     foot_length = np.median(np.linalg.norm(toe - heel, axis=-1))
     for i, (ha, hb) in enumerate(heel_segments):
@@ -416,8 +424,8 @@ def _leg_reach(raw, short=1e-6) -> tuple[np.ndarray, np.ndarray]:
     return hips, reach
 
 
-def _all_pins(raw, segments, hips, reach) -> list:
-    """``foot_pins`` of both feet, indexed by foot channel."""
+def _all_pins(raw, segments, hips, reach, on) -> list:
+    """``foot_pins`` of both feet, indexed by foot channel; ``on`` (T, 4): in contact."""
     pins = [None] * 4
     for side, leg in enumerate(LEGS):
         hc, tc = leg["heel_channel"], leg["toe_channel"]
@@ -425,7 +433,8 @@ def _all_pins(raw, segments, hips, reach) -> list:
         # pin + (ankle - joint), which the hip reaches within thigh + shin.
         centres = [hips[:, side] - (raw[:, leg["ankle"]] - raw[:, leg[k]]) for k in ("heel", "toe")]
         pins[hc], pins[tc] = foot_pins(raw[:, leg["heel"]], raw[:, leg["toe"]], segments[hc],
-                                       segments[tc], (*centres, reach[:, side]))
+                                       segments[tc], (*centres, reach[:, side]),
+                                       heel_on=on[:, hc], toe_on=on[:, tc])
     return pins
 
 
@@ -513,7 +522,7 @@ def _clean(raw, p, dtype, threshold, blend, max_drop, margin, soft_threshold) ->
     segments = tuple(contact_segments(p[:, c], threshold, soft_threshold) for c in range(4))
     soft = [_shoulders(p[:, c], segments[c], threshold, soft_threshold) for c in range(4)]
     hips, reach = _leg_reach(raw)
-    pins = _all_pins(raw, segments, hips, reach)
+    pins = _all_pins(raw, segments, hips, reach, p >= threshold)
     cap = np.inf if max_drop is None else max_drop * np.median(reach)
 
     weights = np.zeros((len(raw), 4))

@@ -208,6 +208,28 @@ def test_a_flat_foot_stretches_only_as_far_as_its_ankle_bones_allow():
         assert (d(heel, target_toe) < most) is closes
 
 
+def test_a_bridged_stance_is_held_where_the_foot_stood():
+    """Contact at both ends (p 0.9), p 0.3 in between while the raw foot rises 250 mm: the
+    soft rules bridge it into one stance, held at the ground position and height of its
+    contact frames (not at the median of all its frames, in the air)."""
+    from contactprep.ik import two_bone_ik
+
+    T, mid, up = 30, slice(4, 26), np.array([0.0, 250.0, 0.0])
+    j = np.repeat(bent_pose()[None], T, axis=0)
+    j[mid, 12], j[mid, 13], _ = two_bone_ik(j[mid, 11], j[mid, 12], j[mid, 13], j[mid, 13] + up,
+                                           pole_hint=j[mid, 15] - j[mid, 14])
+    j[mid, 14] += up
+    j[mid, 15] += up
+    p = np.full((T, 4), 0.02)
+    p[:, [0, 2]] = 0.9
+    p[mid, 0] = p[mid, 2] = 0.3
+    res = cleanup.clean_feet_details(j, p)
+    assert res.segments[0] == ((0, T),) and res.segments[2] == ((0, T),)
+    for joint in (14, 15):  # heel, toe: still where they stood on every frame
+        np.testing.assert_allclose(res.joints[:, joint], np.repeat(j[:1, joint], T, axis=0), atol=1e-6)
+    np.testing.assert_allclose(bone_lengths(res.joints), bone_lengths(j), rtol=1e-9)
+
+
 def test_out_of_reach_foot_is_reached_by_lowering_the_pelvis():
     # The hip walks on 18 mm/frame over a foot held for 14 frames with a nearly straight
     # leg: no spot on the ground is in reach of every frame unless the hips come down.

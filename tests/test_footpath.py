@@ -115,8 +115,8 @@ def bridged_lift(T=30, body_step=40.0, lift=250.0):
     """A bent-knee body gliding along +z; the head says "contact" on the left foot at both
     ends (p 0.9) and half-believes it (p 0.3, over the clean-up's soft threshold) in between,
     where the foot is lifted 250 mm by two-bone IK (every bone rigid). The clean-up bridges
-    it into one stance pinned at its median, above the raw stance height: outside the
-    grounded family the ceiling bounds."""
+    it into one stance; where the legs cannot reach its pin the foot follows the ankle up,
+    above its stance height: outside the grounded family the ceiling bounds."""
     from test_cleanup import bent_pose
 
     from contactprep.ik import two_bone_ik
@@ -136,14 +136,15 @@ def bridged_lift(T=30, body_step=40.0, lift=250.0):
 
 def test_the_floor_is_never_above_what_clean_feet_leaves():
     """clean_feet is a leg-only clean-up, so the floor (no ceiling) bounds it channel by
-    channel: on the bridged stance it lifts (where the grounded floor does not bound it) and
-    on jittered sliding motions."""
+    channel: on the bridged stance, where it lifts the foot above its stance height, and on
+    jittered sliding motions."""
     from test_cleanup import LEFT_LEG, sliding_motion
 
     j, p = bridged_lift()
-    cleaned = cleanup.contact_weighted_speed(cleanup.clean_feet(j, p), p)
+    res = cleanup.clean_feet_details(j, p)
+    cleaned = cleanup.contact_weighted_speed(res.joints, p)
     assert (cleanup.slide_floor(j, p) <= cleaned + 1e-6).all()
-    assert cleanup.slide_floor(j, p, ceiling=True)[0] > cleaned[0] + 1.0  # lifted past it
+    assert res.joints[0, 14, 1] > j[0, 14, 1] + 100  # lifted: out of the grounded family
     rng = np.random.default_rng(5)
     for _ in range(4):
         j, p = sliding_motion(slide=rng.uniform(2, 12))
