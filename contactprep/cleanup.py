@@ -12,8 +12,9 @@ the legs:
    ``prob >= 0.2`` (``soft_threshold``) between them are one (a flicker of the prediction,
    not a step).
 2. **Pins, one placement per foot** (:func:`foot_pins`). Each segment's pin starts at the
-   per-coordinate median of the joint's raw positions over it: ground position (x, z) and
-   height (y) alike. The median, not the first frame, because the first and last frames of
+   per-coordinate median of the joint's raw positions over its contact frames (a segment
+   bridged over lower ones may lift the foot there): ground position (x, z) and height (y)
+   alike. The median, not the first frame, because the first and last frames of
    a predicted segment are the least certain, and because it halves the largest correction
    a steady slide needs. The height is held as it is, not snapped to y = 0: MMM's heel and
    toe joints sit a few centimetres above the floor even when planted. Where a heel and a
