@@ -141,8 +141,8 @@ def sample_joints(model, texts, lengths, *, fact=1.0, mean=False, generator=None
 def sample_noise(n_seq: int, dim: int, samples: int, seed: int) -> list[torch.Tensor]:
     """Latent noise per sample k: (n_seq, dim) standard normal, row i for sequence i, from
     a CPU generator seeded by (seed, k). So sample k of a text depends on the seed, k and the
-    text's place in the evaluation set only, not on --batch-size or --samples: row (i) is the
-    same whatever N rows (ii)/(iii) use."""
+    text's place in the evaluation set only, not on --batch-size or --samples: row (i)'s noise
+    is the same whatever N rows (ii)/(iii) use (and its description too: ``sample_split``)."""
     out = []
     for k in range(samples):
         g = torch.Generator().manual_seed(int(seed) * 1_000_003 + k)
@@ -160,7 +160,13 @@ def sample_split(model, eval_set: dict, *, split="gtest", samples=10, fact=1.0, 
     ``sample_noise`` (models without ``cfg.latent_dim`` draw from one generator seeded with
     ``seed``); its 12.5 fps joints, with ``clean_feet`` first cleaned with its own predicted
     contacts (``cleanup.clean_feet``), are upsampled to 100 Hz with TEMOS's blend. Returns {"samples": {id: [N (T', 21, 3) float32]}, "mean":
-    {id: array} or None, "texts": {id: [N texts]}}, T' = (ceil(T / 8) - 1) * 8 + 1.
+    {id: array} or None, "texts": {id: [N texts]}, "single": {id: array} or None,
+    "single_texts": {id: text} or None}, T' = (ceil(T / 8) - 1) * 8 + 1.
+
+    Row (i) is TEMOS's one-sample run (``sample.py`` with one sample: sample 0's noise, but
+    the description its own draw picks, ``description_index`` with N = 1). Where that is
+    sample 0's description for every motion, "single" is None and row (i) is sample 0;
+    else "single" holds the one-sample run, drawn again (one more pass) with sample 0's noise.
     """
     from tqdm import tqdm
 
@@ -180,21 +186,27 @@ def sample_split(model, eval_set: dict, *, split="gtest", samples=10, fact=1.0, 
     dim = getattr(getattr(model, "cfg", None), "latent_dim", None)
     noise = sample_noise(n_seq, dim, samples, seed) if dim else None
 
-    def text(i, k):
+    def text(i, k, n_samples=samples):
         ts = eval_set["texts"][i]
         if description == "first":
             return ts[0]
-        return ts[description_index(split, len(ts), k, samples, i)]
+        return ts[description_index(split, len(ts), k, n_samples, i)]
 
-    bar = tqdm(total=len(batches) * (samples + int(mean)), desc="sample", unit="batch",
-               disable=not progress or not sys.stderr.isatty())
+    # TEMOS's row (i) comes from its own one-sample run: a motion's description may differ.
+    redraw = [i for i in range(n_seq) if text(i, 0, 1) != text(i, 0)]
 
-    def run(k):  # k None: the distribution mean
+    # (the mean row too: TEMOS samples the mean as a one-sample run)
+    bar = tqdm(total=len(batches) * (samples + int(mean) + int(bool(redraw))), desc="sample",
+               unit="batch", disable=not progress or not sys.stderr.isatty())
+
+    def run(k, n_samples=samples):  # k None: the distribution mean
         out = {}
         for idx in batches:
             eps = None if (k is None or noise is None) else noise[k][torch.as_tensor(idx)]
-            joints, probs = sample_joints(model, [text(i, k or 0) for i in idx], [frames[i] for i in idx],
-                                          fact=fact, mean=k is None, generator=gen, noise=eps)
+            joints, probs = sample_joints(model, [text(i, k or 0, 1 if k is None else n_samples)
+                                                  for i in idx],
+                                          [frames[i] for i in idx], fact=fact, mean=k is None,
+                                          generator=gen, noise=eps)
             for b, i in enumerate(idx):
                 j = joints[b, : frames[i]].numpy().astype(np.float32)
                 if clean_feet:
@@ -206,9 +218,13 @@ def sample_split(model, eval_set: dict, *, split="gtest", samples=10, fact=1.0, 
 
     per_k = [run(k) for k in range(samples)]
     mean_set = run(None) if mean else None
+    # The whole one-sample run, in the same batches, so it is the --samples 1 run bit for bit.
+    single = run(0, 1) if redraw else None
     bar.close()
     return {"samples": {kid: [p[kid] for p in per_k] for kid in ids}, "mean": mean_set,
-            "texts": {kid: [text(i, k) for k in range(samples)] for i, kid in enumerate(ids)}}
+            "texts": {kid: [text(i, k) for k in range(samples)] for i, kid in enumerate(ids)},
+            "single": single,
+            "single_texts": {ids[i]: text(i, 0, 1) for i in redraw} if redraw else None}
 
 
 def clean_with_contacts(joints, contact_prob):
@@ -236,9 +252,11 @@ def evaluate_model(model, eval_set: dict, *, split="gtest", samples=10, fact=1.0
                          description=proto.description, clean_feet=clean_feet)
     refs, cons = _eval_references(eval_set)
     res = score_samples(drawn["samples"], refs, cons, protocol=proto, mean=drawn["mean"],
-                        step=eval_set["steps"][0])
+                        single=drawn["single"], step=eval_set["steps"][0])
     res["skipped"] = dict(eval_set.get("skipped", {}))
     res["texts"] = drawn["texts"]
+    if drawn["single_texts"]:
+        res["single_texts"] = drawn["single_texts"]
     return res
 
 
@@ -324,15 +342,17 @@ def split_keyids(split: str, ids_file=None, manifest=None) -> list[str]:
 
 
 def evaluate_motions(motions, kitml, *, split="gtest", ids_file=None, shards=None,
-                     protocol=DEFAULT_PROTOCOL, manifest=None) -> dict:
+                     protocol=DEFAULT_PROTOCOL, manifest=None, labelled_only=False) -> dict:
     """Score sample folders in TEMOS's format (``io.temos_samples``) against KIT-ML.
 
     motions: one folder or a list of at most two, one per layout: ``<id>.npy`` (one sample:
     row (i)) and/or ``<id>_<k>.npy`` (N samples: rows (ii) and (iii), and (i) from k = 0 when
     no one-sample folder is given). The references are the KIT-ML joints
     (``<kitml>/<id>_fke.csv``, 100 Hz) of every id of the split (or of ``ids_file``); CWV on
-    the ids that ``shards`` holds with labels. A missing or bad file is an InputError naming
-    it. Returns the rows as ``score_samples`` does, with "configuration" and "motions"."""
+    the ids that ``shards`` holds with labels; ``labelled_only`` (needs ``shards``): only
+    those ids, APE/AVE included (the report's Tables 2-3). A missing or bad file is an
+    InputError naming it. Returns the rows as ``score_samples`` does, with "configuration"
+    and "motions"."""
     from .io.kitml import paths, read_fke
     from .io.temos_samples import read_sample_folder
 
@@ -341,6 +361,15 @@ def evaluate_motions(motions, kitml, *, split="gtest", ids_file=None, shards=Non
     if not 1 <= len(folders) <= 2:
         raise ValueError("give one or two sample folders (one per layout)")
     keyids = split_keyids(split, ids_file, manifest)
+    records = None
+    if shards is not None:
+        records, shards_desc = _open_records(shards)
+    if labelled_only:
+        if records is None:
+            raise ValueError("labelled_only needs the shards (their contact labels)")
+        keyids = [kid for kid in keyids if kid in records and record_has_labels(records[kid])]
+        if not keyids:
+            raise InputError(shards_desc, f"none of the {split!r} ids has contact labels here")
     layouts = {}
     for folder in folders:
         n, sets = read_sample_folder(folder, keyids)
@@ -350,8 +379,7 @@ def evaluate_motions(motions, kitml, *, split="gtest", ids_file=None, shards=Non
         layouts[kind] = (str(folder), sets)
     refs = {kid: read_fke(paths(kitml, kid)[0]) for kid in keyids}
     contacts, step = {}, feat.subsample_step(KITML_FPS, MODEL_FPS)
-    if shards is not None:
-        records, _ = _open_records(shards)
+    if records is not None:
         for kid in keyids:
             rec = records.get(kid)
             if rec is not None and record_has_labels(rec):
@@ -369,7 +397,7 @@ def evaluate_motions(motions, kitml, *, split="gtest", ids_file=None, shards=Non
         "protocol": proto.name, "protocol_settings": _protocol_config(proto), "split": split,
         "ids_file": None if ids_file is None else str(ids_file), "samples": res["n_samples"],
         "kitml": str(kitml), "shards": None if shards is None else str(shards),
-        "units": "m, m/s", "cwv_columns": list(CWV_COLUMNS),
+        "labelled_only": bool(labelled_only), "units": "m, m/s", "cwv_columns": list(CWV_COLUMNS),
     }
     return res
 

@@ -372,6 +372,16 @@ def test_evaluate_cli_end_to_end(tiny_run, tmp_path):
                                    "--shards", str(tiny_run / "shards"), "--quiet"])
     assert rb.exit_code != 0
     assert "other-layout-v9" in rb.output and "temos-rifke64-v1" in rb.output
+    # Options that do not apply to the mode are refused, not silently ignored.
+    (tmp_path / "ids.txt").write_text("00006\n")
+    motions = ["evaluate", "--motions", str(tmp_path), "--kitml", str(tmp_path), "--out", str(tmp_path / "m")]
+    for bad, says in (
+            (["--checkpoint", str(ckpt), "--shards", str(tiny_run / "shards"), "--ids", str(tmp_path / "ids.txt")],
+             "--ids and --kitml go with --motions"),
+            (motions + ["--samples", "7", "--mean"], "--samples, --mean: options of sampling a checkpoint"),
+            (motions + ["--labelled-only"], "--labelled-only needs --shards")):
+        ru = CliRunner().invoke(main, bad if bad[0] == "evaluate" else ["evaluate", *bad])
+        assert ru.exit_code == 2 and says in ru.output, ru.output
 
 
 def test_temos_protocol_uses_knees_and_elbows():
@@ -403,6 +413,59 @@ def test_protocol_i_does_not_depend_on_samples_or_batch_size(tiny_run):
         assert small["ii"][k] == pytest.approx(many["ii"][k], rel=1e-5, abs=1e-9)
     other = E.evaluate_checkpoint(ckpt, shards, samples=1, seed=6, progress=False)
     assert other["i"]["APE_root"] != one["i"]["APE_root"]
+
+
+def test_protocol_i_is_temos_one_sample_run_with_several_descriptions(tiny_run, tmp_path):
+    """With three descriptions per motion, TEMOS's one-sample run and sample 0 of its N-sample
+    run may describe a motion differently (its numpy draw is seeded by the previous motion's
+    last sample index): row (i) is the one-sample run's, the same for any N, and the rows
+    (ii)/(iii) keep the N-sample texts."""
+    from contactprep.io.shards import write_shard
+
+    recs = []
+    for i in range(6, 9):
+        r = _shard_record(i, "test", 100 + 8 * i)
+        r.texts = ["a person walks forward", "a person jumps up and down", "someone waves the left hand"]
+        recs.append(r)
+    write_shard(tmp_path / "shards" / "shard-00000.h5", recs, {"preset": "humor"})
+    ckpt = tiny_run / "run" / "best.pt"
+    one = E.evaluate_checkpoint(ckpt, tmp_path / "shards", samples=1, seed=5, mean=True, progress=False)
+    four = E.evaluate_checkpoint(ckpt, tmp_path / "shards", samples=4, seed=5, mean=True, progress=False)
+    first = {kid: E.description_index("gtest", 3, 0, 4, n) for n, kid in enumerate(four["ids"])}
+    single = {kid: E.description_index("gtest", 3, 0, 1, n) for n, kid in enumerate(four["ids"])}
+    assert first != single  # the case this is about: some motion is described differently
+    assert {k: v[0] for k, v in four["texts"].items()} == {k: recs[0].texts[first[k]] for k in first}
+    assert four["single_texts"] == {k: recs[0].texts[single[k]] for k in single if single[k] != first[k]}
+    assert "single_texts" not in one
+    for k in E.METRIC_KEYS:
+        assert four["i"][k] == one["i"][k] and four["mean"][k] == one["mean"][k]
+    # TEMOS's own workflow: a one-sample and an N-sample folder, scored together, give the
+    # checkpoint's rows bit for bit; --labelled-only now restricts --motions too.
+    from click.testing import CliRunner
+
+    from contactprep.cli import main
+    from contactprep.io.kitml import write_motion
+
+    for r in recs:
+        write_motion(tmp_path / "kitml", r.id, r.mmm_joints, r.texts)
+    folders = []
+    for n in (1, 4):
+        folders.append(tmp_path / f"samples{n}")
+        res = CliRunner().invoke(main, ["generate", "--split", "gtest", "--shards", str(tmp_path / "shards"),
+                                        "--checkpoint", str(ckpt), "--samples", str(n), "--seed", "5",
+                                        "--out", str(folders[-1]), "--quiet"])
+        assert res.exit_code == 0, res.output
+    both = E.evaluate_motions(folders, tmp_path / "kitml", shards=tmp_path / "shards",
+                              ids_file=folders[0] / "keyids.txt")
+    for row in ("i", "ii", "iii"):
+        assert {k: both[row][k] for k in E.METRIC_KEYS} == {k: four[row][k] for k in E.METRIC_KEYS}
+        assert both[row]["CWV"] == four[row]["CWV"]
+    recs[1].contacts[:] = 0
+    recs[1].attrs["discard"] = True  # 00007 loses its labels
+    write_shard(tmp_path / "shards" / "shard-00000.h5", recs, {"preset": "humor"})
+    labelled = E.evaluate_motions(folders, tmp_path / "kitml", shards=tmp_path / "shards",
+                                  ids_file=folders[0] / "keyids.txt", labelled_only=True)
+    assert labelled["ids"] == ["00006", "00008"] and labelled["configuration"]["labelled_only"] is True
 
 
 def test_labelled_only_and_protocol_are_recorded(tiny_run):

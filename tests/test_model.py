@@ -258,6 +258,20 @@ def test_default_text_encoder_offline_frozen_and_cached(minilm, tmp_path):
     assert again.lm is None and torch.equal(h2, hidden)
 
 
+def test_a_description_encodes_the_same_whatever_it_is_cached_with(minilm):
+    """Each description's states are those of it encoded alone, bit for bit, whether it is
+    first cached alone or among longer and shorter ones: evaluations that meet the same
+    texts in another order (a one-sample run, then the N-sample one) give the same numbers."""
+    texts = ["someone jumps up", "The woman stands without moving.",
+             "a person walks forward and then turns around to the left slowly and sits down", "x"]
+    crowd = FrozenTextEncoder(DEFAULT_TEXT_ENCODER)
+    crowd.precompute(texts + [f"a person walks {i} steps" for i in range(70)])  # > one batch
+    for t in texts:
+        alone, _ = minilm.encode_uncached([t])
+        got, _ = crowd.encode([t])
+        assert torch.equal(got[0], alone[0]), t
+
+
 def test_disk_cache_is_not_reused_for_other_weights_under_the_same_name(tmp_path):
     """A folder overwritten with another model (same path, same size) gets its own states."""
     from test_train import tiny_text_encoder

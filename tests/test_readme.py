@@ -24,6 +24,7 @@ SHRINK = {
     "evaluate": ["--samples", "2", "--quiet"],
     "generate": ["--samples", "1", "--seconds", "1.6"],
     "generate --split": ["--samples", "2", "--quiet"],  # the same samples evaluate draws
+    "generate --split, one sample": ["--quiet"],  # row (i)'s one-sample run stays one sample
     "synth": ["--motions", "16", "--quiet"],
     "label": ["--quiet"],
     "match": ["--quiet"],
@@ -66,6 +67,8 @@ def test_walkthrough_runs_in_order(tmp_path, monkeypatch):
         args = argv[1:]
         if args[0] != "compare" and "--motions" not in args:
             key = "generate --split" if args[0] == "generate" and "--split" in args else args[0]
+            if key == "generate --split" and args[args.index("--samples") + 1] == "1":
+                key += ", one sample"
             args = args + SHRINK.get(key, [])
         result = runner.invoke(main, args, catch_exceptions=False)
         assert result.exit_code == 0, f"`{shlex.join(argv)}` failed:\n{result.output}"

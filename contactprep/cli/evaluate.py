@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import click
+from click.core import ParameterSource
 
 from contactprep.cli._options import device_option
 from contactprep.io import InputError
@@ -77,6 +78,9 @@ def command(checkpoint, shards, motion_dirs, kitml, ids_file, split, protocol, s
     if compare:
         raise click.UsageError(f"--compare is now its own command: contactprep compare "
                                f"{compare[0]} {compare[1]}")
+    ctx = click.get_current_context()
+    given = [f"--{name.replace('_', '-')}" for name in ("samples", "fact", "mean", "batch_size", "seed", "device")
+             if ctx.get_parameter_source(name) is not ParameterSource.DEFAULT]
     try:
         if motion_dirs:
             if checkpoint is not None:
@@ -85,12 +89,20 @@ def command(checkpoint, shards, motion_dirs, kitml, ids_file, split, protocol, s
                 raise click.UsageError("--motions needs --kitml (the references) and --out")
             if clean_feet:
                 raise click.UsageError("--clean-feet needs a checkpoint (its predicted contacts)")
+            if given:  # the folders hold the samples: nothing is drawn here
+                raise click.UsageError(f"{', '.join(given)}: options of sampling a checkpoint; "
+                                       "--motions scores the samples its folders hold")
+            if labelled_only and shards is None:
+                raise click.UsageError("--labelled-only needs --shards (the contact labels)")
             res = ev.evaluate_motions(list(motion_dirs), kitml, split=split, ids_file=ids_file,
-                                      shards=shards, protocol=protocol)
+                                      shards=shards, protocol=protocol, labelled_only=labelled_only)
         else:
             if checkpoint is None or shards is None:
                 raise click.UsageError("give --checkpoint and --shards, or --motions DIR --kitml "
                                        "DIR (to compare two evaluations: contactprep compare A B)")
+            if ids_file is not None or kitml is not None:
+                raise click.UsageError("--ids and --kitml go with --motions; a checkpoint is "
+                                       "scored on --split of --shards")
             res = ev.evaluate_checkpoint(checkpoint, shards, split=split, samples=samples, fact=fact,
                                          mean=mean, batch_size=batch_size, seed=seed, device=device,
                                          progress=not quiet, labelled_only=labelled_only,

@@ -172,11 +172,16 @@ class FrozenTextEncoder:
             return 0
         from tqdm.auto import tqdm
 
-        # Similar lengths together so little padding is computed.
-        todo.sort(key=len)
-        chunks = range(0, len(todo), self.batch_size)
-        for i in tqdm(chunks, desc="encoding texts", disable=None if progress else True, leave=False):
-            chunk = todo[i:i + self.batch_size]
+        # Texts of one token count together: no padding computed, and a text's states do not
+        # depend on which others it is encoded with (padding a text to a longer one's length
+        # changes its states by ~1e-6), so they are the same whatever order texts come in.
+        n_tokens = [len(ids) for ids in self.tokenizer(todo, truncation=True)["input_ids"]]
+        groups: dict[int, list[str]] = {}
+        for text, n in zip(todo, n_tokens):
+            groups.setdefault(n, []).append(text)
+        chunks = [g[i:i + self.batch_size] for _, g in sorted(groups.items())
+                  for i in range(0, len(g), self.batch_size)]
+        for chunk in tqdm(chunks, desc="encoding texts", disable=None if progress else True, leave=False):
             hidden, mask = self.encode_uncached(chunk)
             for text, h, m in zip(chunk, hidden.cpu(), mask.cpu()):
                 self._cache[text_key(text)] = h[m].clone()  # (L_i, H): real tokens only
