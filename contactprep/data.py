@@ -216,11 +216,12 @@ class BucketBatchSampler:
 
     Epoch ``e`` with seed ``s``: a permutation from ``np.random.default_rng([s, e])``; with
     ``num_replicas`` R > 1 it is padded by repeating its start to a multiple of R (the
-    ``DistributedSampler`` rule). ``bucketed``: chunks of ``bucket_batches`` global batches
-    (``batch_size * R`` samples) are sorted by length, cut into global batches, and the
-    batches shuffled; otherwise the permutation is cut in order (random batches, the TEMOS
-    way). Rank r takes every R-th element of each global batch, so all ranks run the same
-    number of batches of similar lengths. ``u`` picks the description (random per epoch when
+    ``DistributedSampler`` rule; ``pad_replicas=False``: not padded, for validation, where
+    every sample counts once and a rank may run one batch fewer). ``bucketed``: chunks of
+    ``bucket_batches`` global batches (``batch_size * R`` samples) are sorted by length, cut
+    into global batches, and the batches shuffled; otherwise the permutation is cut in order
+    (random batches, the TEMOS way). Rank r takes every R-th element of each global batch, so
+    (padded) all ranks run the same number of batches of similar lengths. ``u`` picks the description (random per epoch when
     ``random_text``, else 0 = the first). With R = 1 every sample appears exactly once.
     ``set_epoch(e, start_batch=k)`` skips the first k batches (exact resume).
     """
