@@ -180,7 +180,7 @@ def _remove_partials(out: Path, part: tuple[int, int]) -> None:
             p.unlink(missing_ok=True)
 
 
-def _reconcile(out: Path, config: dict, log) -> tuple[dict, list]:
+def _reconcile(out: Path, config: dict, log, part=(1, 1)) -> tuple[dict, list]:
     """Check every complete-looking shard against index.json and rebuild the index.
 
     A shard whose size and SHA-256 match its index entry is trusted; any other (killed between
@@ -194,9 +194,11 @@ def _reconcile(out: Path, config: dict, log) -> tuple[dict, list]:
     if foreign:
         name, cfg = foreign[0]
         diff = "; ".join(shards.config_differences(cfg, config))
+        advice = ("Use --overwrite to start over, or another --out." if part[1] == 1 else
+                  "--overwrite with --part removes only this part's shards: run without --part "
+                  "and with --overwrite to start over, or use another --out.")
         raise LabelError(f"{out} holds {len(foreign)} shard(s) (e.g. {name}) labelled with "
-                         f"another configuration ({diff}). Use --overwrite to start over, or "
-                         f"another --out.")
+                         f"another configuration ({diff}). {advice}")
     shards.write_index(out, config, good)
     return good, removed
 
@@ -244,6 +246,8 @@ def _read_table(matches, kitml_dir, amass_dir, body_models_dir) -> tuple[list, s
     datasets, repeats an output id, or a folder it needs is missing."""
     records = read_matches(matches) if isinstance(matches, (str, os.PathLike)) else list(matches)
     source = matches if isinstance(matches, (str, os.PathLike)) else "<matches>"
+    if not records:  # an empty table: nothing to label is a mistake upstream, not a success
+        raise InputError(source, "the match table holds no records")
     datasets = sorted({record_dataset(r) for r in records})
     if len(datasets) > 1:
         raise InputError(source, f"mixes {' and '.join(datasets)} records; label each "
@@ -265,6 +269,25 @@ def _read_table(matches, kitml_dir, amass_dir, body_models_dir) -> tuple[list, s
         if not Path(d).is_dir():
             raise InputError(d, f"{what} folder not found")
     return records, dataset
+
+
+def _stale(mine: list, done: dict, good: dict, out) -> None:
+    """LabelError when the shards hold a motion that this table now says otherwise about: no
+    longer matched, or matched differently (matched vs resampled). Without it the rerun
+    would report the table's view while ``train`` reads the old record."""
+    stale = []
+    for r in mine:
+        rid = r["id"]
+        if rid not in done:
+            continue
+        stored = good[done[rid]]["records"][rid].get("status")
+        if r["status"] not in MATCHED or stored != r["status"]:
+            stale.append(f"{rid} ({stored} in {done[rid]}, {r['status']} in the table)")
+    if stale:
+        shown = "; ".join(stale[:5]) + (f"; and {len(stale) - 5} more" if len(stale) > 5 else "")
+        raise LabelError(f"{out} holds {len(stale)} motion(s) that this match table now matches "
+                         f"otherwise: {shown}. Label them again with --overwrite, or choose "
+                         f"another --out")
 
 
 def _sort_out(mine: list, done: dict, good: dict, summary: LabelSummary) -> tuple[dict, list]:
@@ -458,12 +481,13 @@ def label_all(matches, kitml_dir, amass_dir, body_models_dir, out_dir, *, worker
             if overwrite:
                 _remove_own_outputs(out, part)
             _remove_partials(out, part)
-            good, summary.shards_removed = _reconcile(out, config, log)
+            good, summary.shards_removed = _reconcile(out, config, log, part)
         done = {rid: name for name, e in good.items() for rid in e["records"]}
         prefix = part_prefix(part)
         taken = {shards.parse_shard_name(n).number for n in good if n.startswith(prefix)
                  and (part[1] != 1 or shards.parse_shard_name(n).part is None)}
 
+        _stale(mine, done, good, out)
         lines, todo = _sort_out(mine, done, good, summary)
         info(f"label: {len(mine)} id(s){'' if part[1] == 1 else f' in part {part[0]}/{part[1]}'}: "
              f"{len(todo)} to label, {len(summary.already)} already in shards, "

@@ -54,15 +54,19 @@ class Entry:
 
 
 def _parse(text: str, source: str) -> dict[str, Entry]:
-    lines = [ln for ln in text.splitlines() if ln.strip() and not ln.startswith("#")]
+    # (file line number, line) of the lines that are not blank or comments: errors name the
+    # file's own line numbers
+    lines = [(n, ln) for n, ln in enumerate(text.splitlines(), start=1)
+             if ln.strip() and not ln.startswith("#")]
     if not lines:
         raise ManifestError(source, "manifest is empty")
-    reader = csv.reader(io.StringIO("\n".join(lines)), delimiter="\t", quoting=csv.QUOTE_NONE)
-    header = tuple(next(reader))
+    rows = [(n, row) for (n, _), row in zip(lines, csv.reader(
+        io.StringIO("\n".join(ln for _, ln in lines)), delimiter="\t", quoting=csv.QUOTE_NONE))]
+    header = tuple(rows[0][1])
     if header != COLUMNS:
         raise ManifestError(source, f"manifest header is {header}, expected {COLUMNS}")
     entries: dict[str, Entry] = {}
-    for lineno, row in enumerate(reader, start=2):
+    for lineno, row in rows[1:]:
         if len(row) != len(COLUMNS):
             raise ManifestError(source, f"row {lineno}: {len(row)} columns, expected {len(COLUMNS)}")
         kid, ident, path, split, gtest, missing = row
@@ -74,6 +78,9 @@ def _parse(text: str, source: str) -> dict[str, Entry]:
             raise ManifestError(source, f"row {lineno}: split {split!r} is not train/val/test/-")
         if gtest not in ("0", "1") or missing not in ("0", "1"):
             raise ManifestError(source, f"row {lineno}: gtest/known_missing must be 0 or 1")
+        if gtest == "1" and split != "test":  # gtest is a subset of test: else a test motion trains
+            raise ManifestError(source, f"row {lineno}: id {kid} is in gtest but its split is "
+                                        f"{split!r}, not 'test'")
         if kid in entries:
             raise ManifestError(source, f"row {lineno}: id {kid} appears twice")
         # Paths that would escape the AMASS root ("..", absolute) load here and are refused per

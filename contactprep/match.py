@@ -182,7 +182,10 @@ def match_one(kitml_dir, amass_root: Path, kitml_id: str, entry: Entry | None,
 
     ``amass_root`` must be resolved (``Path.resolve()``).
     """
-    rec = _record(kitml_id)
+    # A file name that is not UTF-8 reaches us with surrogate escapes, which no JSON line can
+    # hold: the record names it with its bytes shown as \\xNN.
+    shown = _shown(kitml_id)
+    rec = _record(shown)
     reasons: dict[str, str] = {}
 
     # KIT-ML side: frame count (newline count) and descriptions (cross-checked with meta).
@@ -194,6 +197,8 @@ def match_one(kitml_dir, amass_root: Path, kitml_id: str, entry: Entry | None,
         texts, _ = kitml.read_texts(kitml_dir, kitml_id)
     except InputError as err:
         reasons["kitml_invalid"] = str(err)
+    if shown != kitml_id:
+        reasons["kitml_invalid"] = f"{Path(kitml_dir) / shown}{kitml.FKE_SUFFIX}: the file name is not valid UTF-8"
     if texts is not None and not texts:
         reasons["no_annotations"] = "the annotation list is empty"
 
@@ -228,14 +233,21 @@ def match_one(kitml_dir, amass_root: Path, kitml_id: str, entry: Entry | None,
                 f"KIT-ML has {rec['kitml_frames']} frames, AMASS {rec['amass_frames']} "
                 f"(difference {diff} <= tolerance {length_tolerance}): resample by time")
 
+    if shown != kitml_id:  # the messages quote the name too
+        reasons = {k: _shown(v) for k, v in reasons.items()}
     return _set_status(rec, reasons, PRIORITY)
+
+
+def _shown(text: str) -> str:
+    """``text`` with the surrogate escapes of a non-UTF-8 file name written as \\xNN."""
+    return text.encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace")
 
 
 def read_ids_file(path) -> list[str]:
     """Ids from a text file, one per line (blank lines and ``#`` comments ignored)."""
     path = Path(path)
     try:
-        lines = path.read_text("utf-8").splitlines()
+        lines = path.read_text("utf-8-sig").splitlines()  # (a BOM is not part of the first id)
     except (OSError, UnicodeDecodeError) as err:
         raise InputError(path, f"cannot read id list ({err})") from err
     ids = [ln.split("#", 1)[0].strip() for ln in lines]
@@ -243,6 +255,8 @@ def read_ids_file(path) -> list[str]:
     for i in ids:
         if "/" in i or "\\" in i or i.startswith(".") or any(c.isspace() for c in i):
             raise InputError(path, f"{i!r} is not a KIT-ML id")
+    if not ids:
+        raise InputError(path, "the id list holds no ids (only blank lines and # comments)")
     return list(dict.fromkeys(ids))
 
 
@@ -269,7 +283,12 @@ def match_all(kitml_dir, amass_dir, manifest=None, ids=None, length_tolerance: i
             manifest = load_manifest(manifest)
         except ManifestError as err:
             raise InputError(err.path, err.problem) from err
-    ids = kitml.list_ids(kitml_dir) if ids is None else sorted(dict.fromkeys(ids))
+    listed = ids is None
+    ids = kitml.list_ids(kitml_dir) if listed else sorted(dict.fromkeys(ids))
+    if not ids:
+        raise InputError(kitml_dir, f"no <id>{kitml.FKE_SUFFIX} files here: is it the KIT-ML "
+                                    "folder itself (the one holding 00001_fke.csv, ...)?"
+                         if listed else "no ids to match (an empty id list)")
     from tqdm import tqdm  # here, not at the top: label's spawned workers import this module
 
     bar = tqdm(ids, desc="match", unit="id", disable=not progress or not sys.stderr.isatty())
@@ -433,5 +452,8 @@ def read_matches(path) -> list[dict]:
             raise InputError(path, f"line {lineno}: not a match record (no string 'id')")
         if rec.get("status") not in ALL_STATUSES:
             raise InputError(path, f"line {lineno}: unknown status {rec.get('status')!r}")
+        if rec.get("dataset", "kitml") not in ("kitml", "humanml3d"):
+            raise InputError(path, f"line {lineno}: unknown dataset {rec.get('dataset')!r} "
+                                   f"(kitml or humanml3d)")
         records.append(rec)
     return records

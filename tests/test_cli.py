@@ -135,3 +135,25 @@ def test_installed_console_script(universe, tmp_path):
     assert res.returncode == 1, res.stderr  # --strict: two ids did not match
     assert "length_mismatch" in res.stdout and "usable: 1 motions" in res.stdout
     assert _status(out)["00001"] == "matched"
+
+
+def test_an_unwritable_out_is_a_message_not_a_traceback(tmp_path):
+    """--out inside a file: synth and match say they cannot write there (exit 1, naming the
+    path) instead of a traceback; an empty KIT-ML folder is an error, not an empty table."""
+    from click.testing import CliRunner
+
+    from contactprep.cli import main
+
+    afile = tmp_path / "afile"
+    afile.write_text("not a folder")
+    u = tmp_path / "u"
+    assert CliRunner().invoke(main, ["synth", "--out", str(u), "--motions", "2", "--quiet"]).exit_code == 0
+    for args in (["synth", "--out", str(afile / "sub"), "--motions", "2", "--quiet"],
+                 ["match", "--kitml", str(u / "kitml"), "--amass", str(u / "amass"), "--quiet",
+                  "--out", str(afile / "m.jsonl")]):
+        r = CliRunner().invoke(main, args)
+        assert r.exit_code == 1 and isinstance(r.exception, SystemExit), r.output
+        assert "Error: cannot write" in r.output and str(afile) in r.output, r.output
+    r = CliRunner().invoke(main, ["match", "--kitml", str(u), "--amass", str(u / "amass"),
+                                  "--out", str(tmp_path / "m.jsonl")])
+    assert r.exit_code == 1 and "is it the KIT-ML folder itself" in r.output, r.output

@@ -81,6 +81,22 @@ def test_crlf_and_blank_lines_counted_like_read(tmp_path):
     assert kitml.count_fke_frames(path) == 6
 
 
+def test_every_line_break_read_splits_at_is_counted_the_same(tmp_path):
+    """A lone \\r (old Mac), \\f or \\v between rows: count_fke_frames agrees with read_fke
+    (before: 0 frames, or one row short, and so a false length mismatch); an empty cell is
+    refused by both, naming the row."""
+    lines = [kitml.FKE_HEADER] + [",".join(map(str, r)) for r in _rows(6)]
+    for n, sep in enumerate(("\r", "\n\x0c", "\x0b", "\r\n")):
+        path = tmp_path / f"s{n}_fke.csv"
+        path.write_text(sep.join(lines) + sep, encoding="utf-8", newline="")
+        assert kitml.read_fke(path).shape == (6, 21, 3)
+        assert kitml.count_fke_frames(path) == 6, repr(sep)
+    rows = _rows(5)
+    rows[2][5] = ""
+    path = _write_csv(tmp_path / "e_fke.csv", rows)
+    _raises(path, kitml.count_fke_frames, "malformed CSV")
+
+
 def test_list_ids_only_fke_files(tmp_path):
     kitml.write_motion(tmp_path, "00002", _joints(3), ["b"])
     kitml.write_motion(tmp_path, "00001", _joints(3), ["a"])

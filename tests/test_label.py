@@ -317,6 +317,61 @@ def test_workers_and_reruns_give_identical_output(universe, reference, tmp_path)
                   contact_config=dataclasses.replace(METRIC, toe_height_thresh=0.03))
 
 
+def test_a_rerun_with_a_table_that_now_matches_otherwise_is_refused(universe, reference, tmp_path):
+    """Index 2 was labelled as matched_resampled (tolerance 50); a table made without the
+    tolerance says length_mismatch for it, and one that says plain "matched" disagrees too:
+    the rerun refuses, naming the id, what the shards hold and what the table says, instead
+    of reporting "skipped" while the shards keep the record; --overwrite relabels."""
+    import shutil
+
+    ref_out, _ = reference
+    shutil.copytree(ref_out, tmp_path / "out")
+    kid = universe["ids"][2]
+    recs = match.read_matches(universe["root"] / "matches.jsonl")
+    for status in ("length_mismatch", "matched"):
+        table = [dict(r, status=status) if r["id"] == kid else r for r in recs]
+        with pytest.raises(label.LabelError, match=rf"1 motion\(s\).*{kid} \(matched_resampled in "
+                                                   rf"shard-\d+\.h5, {status} in the table\).*--overwrite"):
+            label.label_all(table, universe["root"] / "kitml", universe["root"] / "amass",
+                            universe["root"] / "body_models", tmp_path / "out", shard_size=2,
+                            progress=False, quiet=True, log=lambda m: None)
+    s = label.label_all(table, universe["root"] / "kitml", universe["root"] / "amass",
+                        universe["root"] / "body_models", tmp_path / "out", shard_size=2,
+                        progress=False, quiet=True, log=lambda m: None, overwrite=True)
+    assert kid in s.labelled and open_shards(tmp_path / "out").info(kid)["status"] == "matched"
+
+
+def test_an_index_whose_sections_disagree_is_rebuilt(universe, reference, tmp_path):
+    """index.json with an id dropped from "records", or a shard entry that is not one: a
+    clear InputError from open_shards, and a rerun of label rebuilds it from the shards."""
+    import json
+    import shutil
+
+    from contactprep.io import InputError
+
+    ref_out, _ = reference
+    for n, edit in enumerate((lambda ix: ix["records"].pop(sorted(ix["records"])[0]),
+                              lambda ix: ix["shards"].update({sorted(ix["shards"])[0]: 5}))):
+        out = tmp_path / f"out{n}"
+        shutil.copytree(ref_out, out)
+        ix = json.loads((out / "index.json").read_text())
+        edit(ix)
+        (out / "index.json").write_text(json.dumps(ix))
+        with pytest.raises(InputError, match="malformed index: .*rerun `contactprep label`"):
+            open_shards(out)
+        run_label(universe, out)
+        assert open_shards(out).ids == open_shards(ref_out).ids
+
+
+def test_an_empty_match_table_is_refused(universe, tmp_path):
+    from contactprep.io import InputError
+
+    (tmp_path / "m.jsonl").write_text("")
+    with pytest.raises(InputError, match="m.jsonl.*holds no records"):
+        label.label_all(tmp_path / "m.jsonl", universe["root"] / "kitml", universe["root"] / "amass",
+                        universe["root"] / "body_models", tmp_path / "out", progress=False, quiet=True)
+
+
 def test_console_script_exits_fast_with_the_same_status_and_output(universe, reference, tmp_path,
                                                                    monkeypatch, capsys):
     """The console script ends ``label`` with os._exit after the atexit callbacks and flushed

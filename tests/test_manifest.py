@@ -85,6 +85,9 @@ def test_user_manifest(tmp_path):
     (["00001\tkit\tx_poses.npz\ttrain\tyes\t0"], None, "0 or 1"),
     (["00001\tkit\ta_poses.npz\ttrain\t0\t0", "00001\tkit\tb_poses.npz\ttrain\t0\t0"], None,
      "twice"),
+    (["00001\tkit\tx_poses.npz\ttrain\t1\t0"], None, "in gtest but its split is 'train'"),
+    # error rows are the file's lines: the comment and the blank line count
+    (["# a comment", "", "00001\tkit\tx_poses.npz\tdev\t0\t0"], None, "row 5: split 'dev'"),
 ])
 def test_user_manifest_invalid(tmp_path, rows, header, words):
     path = _table(tmp_path, *rows, header=header or "\t".join(COLUMNS))

@@ -228,6 +228,35 @@ def test_bad_arguments(universe, tmp_path):
         match.match_all(kdir, tmp_path / "no", manifest=manifest)
     with pytest.raises(ValueError, match="length_tolerance"):
         match.match_all(kdir, adir, manifest=manifest, length_tolerance=-1)
+    # No motion at all (a parent folder given as --kitml, an empty one) is an error, not an
+    # empty table that every later stage accepts.
+    with pytest.raises(InputError, match="is it the KIT-ML folder itself"):
+        match.match_all(kdir.parent, adir, manifest=manifest)
+    with pytest.raises(InputError, match="an empty id list"):
+        match.match_all(kdir, adir, manifest=manifest, ids=[])
+
+
+def test_odd_kitml_files_are_that_id_s_problem_not_the_batch_s(tmp_path):
+    """A 5000-digit number, lists nested 10^5 deep, a lone surrogate in a description and a
+    file name that is not UTF-8: each is that id's kitml_invalid, naming the file; the other
+    ids are matched and the table is written."""
+    root = tmp_path / "u"
+    kdir, adir, manifest = build_universe(root)
+    (kdir / "00001_meta.json").write_text('{"nb_annotations": ' + "9" * 5000 + "}")
+    (kdir / "00002_annotations.json").write_text("[" * 100000 + "]" * 100000)
+    (kdir / "00003_annotations.json").write_text('["a person walks \\ud800 forward", "x"]')
+    odd = os.fsencode(kdir) + b"/0008\xe9" + kitml.FKE_SUFFIX.encode()
+    with open(odd, "wb") as fh:
+        fh.write(b"1,2\n")
+    recs = {r["id"]: r for r in match.match_all(kdir, adir, manifest=manifest)}
+    for kid, words in (("00001", "00001_meta.json: unreadable JSON (ValueError"),
+                       ("00002", "00002_annotations.json: unreadable JSON (RecursionError"),
+                       ("00003", "00003_annotations.json: item 0 is not valid Unicode")):
+        assert recs[kid]["status"] == "kitml_invalid" and words in recs[kid]["reason"], recs[kid]
+    assert recs["0008\\xe9"]["status"] == "not_in_manifest"  # outranks kitml_invalid
+    match.write_matches(tmp_path / "m.jsonl", list(recs.values()))
+    assert len(match.read_matches(tmp_path / "m.jsonl")) == len(recs)
+    assert recs["00006"]["status"] != "kitml_invalid"
 
 
 @pytest.mark.parametrize("rel", ["../outside/escape_poses.npz", "/etc/passwd", "KIT/../../x",
@@ -287,6 +316,11 @@ def test_read_ids_file(tmp_path):
     assert match.read_ids_file(p) == ["00002", "00001"]
     p.write_text("00001\n../etc\n")
     with pytest.raises(InputError, match="not a KIT-ML id"):
+        match.read_ids_file(p)
+    p.write_text("\ufeff00003\n00001\n", encoding="utf-8")  # saved with a BOM
+    assert match.read_ids_file(p) == ["00003", "00001"]
+    p.write_text("# nothing\n\n")
+    with pytest.raises(InputError, match="holds no ids"):
         match.read_ids_file(p)
 
 

@@ -337,3 +337,16 @@ def test_cli_clean_feet_figure(tmp_path):
     assert res.exit_code == 2 and "--clean-feet needs --contacts" in res.output
     res = CliRunner().invoke(plot_cli, ["--shards", str(tmp_path), "--id", "1", "--clean-feet"])
     assert res.exit_code == 2 and "go with --npy" in res.output
+
+
+def test_plot_contacts_refuses_options_that_would_do_nothing(tmp_path):
+    from click.testing import CliRunner
+
+    from contactprep.cli import main
+
+    base = ["plot-contacts", "--shards", str(tmp_path), "--id", "00001", "--out", str(tmp_path / "c.png")]
+    for extra, says in ((["--frames", "0:10"], "--frames without --glb"),
+                        (["--spread", "2"], "--spread without --glb"),
+                        (["--seed", "3"], "--seed without --grid")):
+        r = CliRunner().invoke(main, base + extra)
+        assert r.exit_code == 2 and "would do nothing" in r.output and says in r.output, r.output

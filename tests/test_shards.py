@@ -265,6 +265,22 @@ def test_non_finite_attributes_are_refused(tmp_path, records):
     assert not list(tmp_path.glob("shard-*"))
 
 
+def test_what_a_shard_cannot_hold_is_refused_per_record(records):
+    """A lone surrogate in a description (valid JSON: "\\ud800") and NaN joints are refused by
+    check_record, naming the id, so label records that motion's error and writes the rest
+    instead of failing when the whole shard is written."""
+    r = records[1]
+    texts = S.ShardRecord(r.id, r.mmm_joints, r.contacts, r.foot_heights,
+                          ["fine", "a person walks \ud800 forward"], dict(r.attrs))
+    with pytest.raises(ValueError, match=r"'00001': text 1 is not valid Unicode \(a lone surrogate at character 15\)"):
+        S.check_record(texts)
+    joints = r.mmm_joints.copy()
+    joints[3, 2, 1] = np.nan
+    with pytest.raises(ValueError, match="00001: mmm_joints and foot_heights must be finite"):
+        S.check_record(S.ShardRecord(r.id, joints, r.contacts, r.foot_heights, r.texts, dict(r.attrs)))
+    assert S.check_record(r).texts == r.texts
+
+
 def test_truncated_and_corrupt_shards(tmp_path, records):
     S.write_shard(tmp_path / "shard-00000.h5", records[:4], CONFIG)
     S.write_shard(tmp_path / "shard-00001.h5", records[4:], CONFIG)

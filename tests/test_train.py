@@ -577,6 +577,11 @@ def test_cli_train_from_a_shard_folder(records, text_dir, tmp_path):
     # Again without --resume: refused with a clear message; with it: continues.
     res = CliRunner().invoke(main, args)
     assert res.exit_code != 0 and "--resume" in res.output
+    # label writes every record's split: a --manifest would change nothing, so it is refused
+    (tmp_path / "m.tsv").write_text("whatever\n")
+    res = CliRunner().invoke(main, args[:3] + ["--out", str(tmp_path / "run2"), "--manifest", str(tmp_path / "m.tsv")])
+    assert res.exit_code == 2 and "would change nothing" in res.output, res.output
+    assert not (tmp_path / "run2").exists()
     res = CliRunner().invoke(main, args[:6] + ["4"] + args[7:] + ["--resume"])
     assert res.exit_code == 0 and "4 steps" in res.output, res.output
     res = CliRunner().invoke(main, args[:4] + [str(tmp_path / "run2")] + args[5:-1]

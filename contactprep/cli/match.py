@@ -29,7 +29,9 @@ from contactprep.io import InputError
               help="Frame-count difference still accepted (status matched_resampled).")
 @click.option("--check-values/--header-only", default=True,
               help="Scan every AMASS pose array for NaN/Inf (streamed), or read headers only.")
-@click.option("--strict", is_flag=True, help="Exit with status 1 if any id did not match.")
+@click.option("--strict", is_flag=True,
+              help="Exit with status 1 if any id did not match (HumanML3D's HumanAct12 motions, "
+                   "never in AMASS, do not count).")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def command(dataset, kitml_dir, amass_dir, index_file, manifest, ids_file, out,
             length_tolerance, check_values, strict, quiet):
@@ -65,11 +67,14 @@ def command(dataset, kitml_dir, amass_dir, index_file, manifest, ids_file, out,
         match.write_matches(out, records)
     except InputError as err:
         raise click.ClickException(str(err)) from err
+    except OSError as err:  # e.g. --out inside a file, or a read-only folder
+        raise click.ClickException(f"cannot write {out}: {err.strerror or err}") from err
     # One line per id that cannot be used, naming the file and the problem (also in --out).
-    for r in records:
-        if r["status"] not in match.MATCHED:
-            click.echo(f"{r['id']} {r['status']}: {r['reason']}", err=True)
+    # HumanAct12 motions are not AMASS motions by design: counted in the summary, not failures.
+    failed = [r for r in records if r["status"] not in match.MATCHED and r["status"] != "humanact12"]
+    for r in failed:
+        click.echo(f"{r['id']} {r['status']}: {r['reason']}", err=True)
     click.echo(match.format_summary(records))
     click.echo(f"wrote {len(records)} records to {out}")
-    if strict and any(r["status"] not in match.MATCHED for r in records):
+    if strict and failed:
         click.get_current_context().exit(1)

@@ -4,6 +4,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import click
+from click.core import ParameterSource
 
 from contactprep.io import InputError
 from contactprep.skeletons import MODEL_FPS
@@ -63,6 +64,14 @@ def command(shards_dir, ids, grid, seed, npy_path, contacts_path, title, clean_f
 
     if (shards_dir is None) == (npy_path is None):
         raise click.UsageError("give either --shards (with --id or --grid) or --npy")
+    given = click.get_current_context().get_parameter_source
+    unused = [f"--{n} without --{needs}" for n, needs, value in
+              (("frames", "glb", glb_path), ("spread", "glb", glb_path), ("seed", "grid", grid))
+              if value is None and given(n) is not ParameterSource.DEFAULT]
+    if clean_feet and given("layout") is not ParameterSource.DEFAULT:
+        unused.append("--layout with --clean-feet (its figure has a layout of its own)")
+    if unused:  # said, not silently ignored
+        raise click.UsageError(f"these options would do nothing: {'; '.join(unused)}")
     try:
         plots.figure_format(out_path)  # refuse a bad name before any work
         if glb_path is not None and glb_path.suffix.lower() != ".glb":
@@ -104,6 +113,8 @@ def command(shards_dir, ids, grid, seed, npy_path, contacts_path, title, clean_f
         raise click.ClickException(str(err)) from None
     except (ValueError, ImportError) as err:
         raise click.ClickException(str(err)) from None
+    except OSError as err:  # --out inside a file, a read-only folder
+        raise click.ClickException(f"cannot write {err.filename or out_path}: {err.strerror or err}") from None
 
 
 def _shard_records(shards_dir, ids, grid, seed):

@@ -28,8 +28,12 @@ def command(out_dir, motions, seed, with_faults, quiet):
     """
     from contactprep.synth import make_universe
 
-    summary = make_universe(out_dir, n_motions=motions, seed=seed, with_faults=with_faults,
-                            progress=not quiet)
+    try:
+        summary = make_universe(out_dir, n_motions=motions, seed=seed, with_faults=with_faults,
+                                progress=not quiet)
+    except OSError as err:  # --out inside a file, a read-only folder, a full disk
+        raise click.ClickException(f"cannot write {err.filename or out_dir}: "
+                                   f"{err.strerror or err}") from None
     if quiet:
         return
     counts = ", ".join(f"{k} {v}" for k, v in sorted(summary["status_counts"].items()))

@@ -63,7 +63,8 @@ def _check_contact_loss(ctx, param, value):
 @click.option("--cache-dir", default=None, type=click.Path(file_okay=False),
               help="Keep encoded descriptions on disk here (keyed by encoder and text hash).")
 @click.option("--manifest", default=None, type=click.Path(exists=True, dir_okay=False),
-              help="Splits for records without attrs['split'] (default: the bundled table).")
+              help="Splits for records without attrs['split'] (default: the bundled table). "
+                   "Shards from `contactprep label` carry their own: there it is refused.")
 @click.option("--resume", is_flag=True,
               help="Continue RUN/last.pt exactly where it stopped (same model, --lr, --seed and "
                    "--batch-size; --epochs / --max-steps may change).")
@@ -102,10 +103,22 @@ def command(shards_dir, out_dir, epochs, max_steps, batch_size, lr, contact_loss
         model_config={"latent_dim": latent_dim, "ff_size": ff_size, "num_layers": num_layers,
                       "num_heads": num_heads, "dropout": dropout})
     try:
-        summary = run(cfg, _open_source(shards_dir),
-                      manifest=load_manifest(manifest) if manifest else None)
+        source = _open_source(shards_dir)
+        split_of = (lambda i: source.info(i).get("split")) if hasattr(source, "info") else \
+            (lambda i: (getattr(source[i], "attrs", None) or {}).get("split"))
+        if manifest and all(split_of(i) for i in source):  # (the index's facts: no array read)
+            # label writes every record's split (from match's table): this one would change
+            # nothing, and a user who passes it expects it to
+            raise click.UsageError(f"--manifest: every record of {shards_dir} carries its own "
+                                   f"split (label wrote it from the match table), so the table "
+                                   f"would change nothing; to split otherwise, match and label "
+                                   f"with --manifest")
+        summary = run(cfg, source, manifest=load_manifest(manifest) if manifest else None)
     except (InputError, TextEncoderError, ValueError) as err:
         raise click.ClickException(str(err)) from err
+    except OSError as err:  # --out inside a file, a read-only folder, a full disk
+        raise click.ClickException(f"cannot write {err.filename or out_dir}: "
+                                   f"{err.strerror or err}") from None
     if int(os.environ.get("RANK", "0")) != 0:  # torchrun: one report, from rank 0
         return
     best = summary["best_val"]

@@ -201,6 +201,10 @@ def count_fke_frames(path) -> int:
         raise InputError(path, "file not found") from err
     except OSError as err:
         raise InputError(path, f"cannot read ({err.strerror or err})") from err
+    if data.count(b"\r") != data.count(b"\r\n") or data.translate(None, _NOT_LINE_BREAKS):
+        # Line breaks other than \n and \r\n (a lone \r, \v, \f, ...), which read_fke's
+        # str.splitlines also splits on: count its way, or the two disagree on the length.
+        return len(read_fke(path))
     lines = [ln for ln in data.split(b"\n") if ln.strip()]  # same rule as read_fke
     try:
         first = [ln.decode("utf-8") for ln in lines[:2]]
@@ -220,12 +224,15 @@ def count_fke_frames(path) -> int:
     body = lines[int(header):]
     start = data.find(body[0])
     if any(ln.count(b",") != N_COLUMNS - 1 for ln in body) or \
-            data[start:].translate(None, _NUMBER_BYTES):
-        read_fke(path)
+            data[start:].translate(None, _NUMBER_BYTES) or b",," in data:
+        return len(read_fke(path))  # raises, naming the row; else its own count
     return n_frames
 
 
 _NUMBER_BYTES = b"0123456789eE+-.,\r\n\t "  # every byte a row of finite numbers may hold
+# The bytes that str.splitlines() breaks lines at, besides \n and \r: \v \f \x1c \x1d \x1e
+# (and, in UTF-8, \x85, \u2028 and \u2029, whose bytes are never in a number).
+_NOT_LINE_BREAKS = bytes(b for b in range(256) if b not in b"\x0b\x0c\x1c\x1d\x1e")
 
 
 def _read_json(path: Path):
@@ -233,6 +240,8 @@ def _read_json(path: Path):
         return json.loads(_read_text(path))
     except json.JSONDecodeError as err:
         raise InputError(path, f"invalid JSON ({err.msg} at line {err.lineno})") from err
+    except (ValueError, RecursionError) as err:  # a 5000-digit number, lists nested 10^5 deep
+        raise InputError(path, f"unreadable JSON ({type(err).__name__}: {str(err)[:120]})") from None
 
 
 def read_annotations(path) -> list[str]:
@@ -244,6 +253,11 @@ def read_annotations(path) -> list[str]:
     for i, item in enumerate(data):
         if not isinstance(item, str):
             raise InputError(path, f"item {i} is {type(item).__name__}, expected a string")
+        try:
+            item.encode("utf-8")
+        except UnicodeEncodeError as err:  # JSON's "\ud800": text no file can hold
+            raise InputError(path, f"item {i} is not valid Unicode (a lone surrogate "
+                                   f"{item[err.start]!r} at character {err.start})") from None
     return data
 
 

@@ -325,6 +325,20 @@ def read_index(shard_dir, *, missing_ok: bool = False) -> dict:
     for key in ("shards", "index", "records"):
         if not isinstance(index.get(key), dict):
             raise InputError(path, f"malformed index: {key!r} is not an object")
+    # The sections must agree with each other (a hand edit, a partial copy): else a KeyError
+    # later, where a rerun of `label` could not rebuild it.
+    shards, where, records = index["shards"], index["index"], index["records"]
+    bad = next((f"shard {n!r} has no {sorted(ENTRY_KEYS)} entry" for n, e in shards.items()
+                if not isinstance(e, dict) or any(k not in e for k in ENTRY_KEYS)), None)
+    bad = bad or next((f"id {i!r} is in {n!r}, which 'shards' does not list"
+                       for i, n in where.items() if n not in shards), None)
+    bad = bad or next((f"id {i!r} is in 'index' but not in 'records'" for i in where
+                       if not isinstance(records.get(i), dict)), None)
+    bad = bad or next((f"id {i!r} is in 'records' but not in 'index'" for i in records
+                       if i not in where), None)
+    if bad:
+        raise InputError(path, f"malformed index: {bad}; rerun `contactprep label` on this "
+                               f"folder to rebuild it")
     return index
 
 

@@ -216,6 +216,8 @@ def check_record(rec) -> ShardRecord:
     if contacts.dtype != bool and contacts.size and not ((contacts == 0) | (contacts == 1)).all():
         raise ValueError(f"{rid}: contacts must be 0/1")
     contacts = np.ascontiguousarray(contacts, dtype=np.uint8)
+    if not (np.isfinite(joints).all() and np.isfinite(heights).all()):
+        raise ValueError(f"{rid}: {name} and foot_heights must be finite (no NaN or infinity)")
     texts = list(rec.texts)
     if not all(isinstance(s, str) for s in texts):
         raise ValueError(f"{rid}: texts must be strings")
@@ -225,6 +227,19 @@ def check_record(rec) -> ShardRecord:
         raise ValueError(f"{rid}: attrs lack {missing}")
     for k, v in attrs.items():
         attrs[k] = plain_value(v, f"{rid}: attr {k!r}")
+    bad = sorted(k for k, v in attrs.items() if isinstance(v, float) and not np.isfinite(v))
+    if bad:  # stored as JSON, which has no NaN or infinity
+        raise ValueError(f"{rid}: attrs {bad} are not finite numbers; a shard stores "
+                         f"attributes as JSON, which has no NaN or infinity")
+    # What the shard stores as UTF-8 must be text UTF-8 can hold (JSON's "\ud800" is not):
+    # found here, per motion, not when the whole shard is written.
+    for what, value in [("id", rid), *((f"text {i}", t) for i, t in enumerate(texts)),
+                        *((f"attr {k!r}", v) for k, v in attrs.items() if isinstance(v, str))]:
+        try:
+            value.encode("utf-8")
+        except UnicodeEncodeError as err:
+            raise ValueError(f"{rid!r}: {what} is not valid Unicode (a lone surrogate at "
+                             f"character {err.start})") from None
     if attrs["n_frames"] != t:
         raise ValueError(f"{rid}: attrs n_frames={attrs['n_frames']} but the arrays have {t} frames")
     if humanml3d:
