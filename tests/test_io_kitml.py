@@ -83,8 +83,8 @@ def test_crlf_and_blank_lines_counted_like_read(tmp_path):
 
 def test_every_line_break_read_splits_at_is_counted_the_same(tmp_path):
     """A lone \\r (old Mac), \\f or \\v between rows: count_fke_frames agrees with read_fke
-    (before: 0 frames, or one row short, and so a false length mismatch); an empty cell is
-    refused by both, naming the row."""
+    (before: 0 frames, or one row short, and so a false length mismatch); an empty cell
+    passes the cheap count and is refused by read_fke, naming the row."""
     lines = [kitml.FKE_HEADER] + [",".join(map(str, r)) for r in _rows(6)]
     for n, sep in enumerate(("\r", "\n\x0c", "\x0b", "\r\n")):
         path = tmp_path / f"s{n}_fke.csv"
@@ -94,7 +94,8 @@ def test_every_line_break_read_splits_at_is_counted_the_same(tmp_path):
     rows = _rows(5)
     rows[2][5] = ""
     path = _write_csv(tmp_path / "e_fke.csv", rows)
-    _raises(path, kitml.count_fke_frames, "malformed CSV")
+    assert kitml.count_fke_frames(path) == 5
+    _raises(path, kitml.read_fke, "malformed CSV")
 
 
 def test_list_ids_only_fke_files(tmp_path):

@@ -192,7 +192,10 @@ def count_fke_frames(path) -> int:
     Checks only what is cheap: the file reads, the first data row has 64 numeric cells,
     there are at least 2 rows, every row has 64 cells and no character a finite number
     cannot hold (a bad row deep in the file is found here, not only when labelling). Only
-    when one of those fails is the file parsed, by ``read_fke``, for its exact message.
+    when one of those fails is the file parsed, by ``read_fke``, for its exact message and
+    its count (lines broken by a lone \r or \f are counted as it counts them). An empty cell
+    or a number too large for a float (1e999) passes here and is refused when labelling:
+    finding them costs as much as parsing.
     """
     path = Path(path)
     try:
@@ -201,9 +204,10 @@ def count_fke_frames(path) -> int:
         raise InputError(path, "file not found") from err
     except OSError as err:
         raise InputError(path, f"cannot read ({err.strerror or err})") from err
-    if data.count(b"\r") != data.count(b"\r\n") or data.translate(None, _NOT_LINE_BREAKS):
-        # Line breaks other than \n and \r\n (a lone \r, \v, \f, ...), which read_fke's
-        # str.splitlines also splits on: count its way, or the two disagree on the length.
+    if b"\r" in data and data.count(b"\r") != data.count(b"\r\n"):
+        # A lone \r, which read_fke's str.splitlines also breaks lines at: count its way, or
+        # the two disagree on the length. (\v, \f, \x1c-\x1e in the rows are not number
+        # bytes: the check below hands those files to read_fke too.)
         return len(read_fke(path))
     lines = [ln for ln in data.split(b"\n") if ln.strip()]  # same rule as read_fke
     try:
@@ -212,8 +216,8 @@ def count_fke_frames(path) -> int:
         raise InputError(path, "not UTF-8 text") from err
     header = bool(first) and not _is_number(first[0].split(",")[0].strip() or "x")
     n_frames = len(lines) - int(header)
-    if n_frames < 2:
-        raise InputError(path, f"{max(n_frames, 0)} frame(s); a motion needs at least 2")
+    if n_frames < 2:  # (or rows broken by \f alone): read_fke's count, or its message
+        return len(read_fke(path))
     cells = first[int(header)].strip().split(",")
     if len(cells) != N_COLUMNS or not all(_is_number(c) for c in cells):
         raise InputError(path, f"first data row has {len(cells)} cells (or non-numeric ones), "
@@ -224,15 +228,12 @@ def count_fke_frames(path) -> int:
     body = lines[int(header):]
     start = data.find(body[0])
     if any(ln.count(b",") != N_COLUMNS - 1 for ln in body) or \
-            data[start:].translate(None, _NUMBER_BYTES) or b",," in data:
+            data[start:].translate(None, _NUMBER_BYTES):
         return len(read_fke(path))  # raises, naming the row; else its own count
     return n_frames
 
 
 _NUMBER_BYTES = b"0123456789eE+-.,\r\n\t "  # every byte a row of finite numbers may hold
-# The bytes that str.splitlines() breaks lines at, besides \n and \r: \v \f \x1c \x1d \x1e
-# (and, in UTF-8, \x85, \u2028 and \u2029, whose bytes are never in a number).
-_NOT_LINE_BREAKS = bytes(b for b in range(256) if b not in b"\x0b\x0c\x1c\x1d\x1e")
 
 
 def _read_json(path: Path):
