@@ -44,6 +44,26 @@ def sliding_motion(T=30, body_step=8.0, slide=6.0, seg=(8, 22)):
     return j, p
 
 
+def bridged_lift(T=30, body_step=0.0, lift=250.0):
+    """A bent-knee body moving along +z at ``body_step`` mm a frame; the head says "contact"
+    on the left foot at both ends (p 0.9) and half-believes it (p 0.3, over the clean-up's
+    soft threshold) in between, where the foot is lifted ``lift`` mm by two-bone IK (every
+    bone rigid): the soft rules bridge it into one stance."""
+    from contactprep.ik import two_bone_ik
+
+    j = np.repeat(bent_pose()[None], T, axis=0)
+    j[:, :, 2] += body_step * np.arange(T)[:, None]
+    up, mid = np.array([0.0, lift, 0.0]), slice(4, T - 4)
+    j[mid, 12], j[mid, 13], _ = two_bone_ik(j[mid, 11], j[mid, 12], j[mid, 13], j[mid, 13] + up,
+                                           pole_hint=j[mid, 15] - j[mid, 14])
+    j[mid, 14] += up
+    j[mid, 15] += up
+    p = np.full((T, 4), 0.02)
+    p[:, [0, 2]] = 0.9
+    p[mid, 0] = p[mid, 2] = 0.3
+    return j, p
+
+
 def bone_lengths(j):
     return np.stack([np.linalg.norm(j[:, a] - j[:, b], axis=-1) for a, b in MMM_BONES], axis=1)
 
@@ -212,17 +232,8 @@ def test_a_bridged_stance_is_held_where_the_foot_stood():
     """Contact at both ends (p 0.9), p 0.3 in between while the raw foot rises 250 mm: the
     soft rules bridge it into one stance, held at the ground position and height of its
     contact frames (not at the median of all its frames, in the air)."""
-    from contactprep.ik import two_bone_ik
-
-    T, mid, up = 30, slice(4, 26), np.array([0.0, 250.0, 0.0])
-    j = np.repeat(bent_pose()[None], T, axis=0)
-    j[mid, 12], j[mid, 13], _ = two_bone_ik(j[mid, 11], j[mid, 12], j[mid, 13], j[mid, 13] + up,
-                                           pole_hint=j[mid, 15] - j[mid, 14])
-    j[mid, 14] += up
-    j[mid, 15] += up
-    p = np.full((T, 4), 0.02)
-    p[:, [0, 2]] = 0.9
-    p[mid, 0] = p[mid, 2] = 0.3
+    T = 30
+    j, p = bridged_lift(T)
     res = cleanup.clean_feet_details(j, p)
     assert res.segments[0] == ((0, T),) and res.segments[2] == ((0, T),)
     for joint in (14, 15):  # heel, toe: still where they stood on every frame

@@ -111,36 +111,14 @@ def test_slide_floor_bounds_the_clean_up_and_a_ceiling_only_raises_it():
     np.testing.assert_allclose(floor[1] / raw[1], floor[0] / raw[0], rtol=1e-3)
 
 
-def bridged_lift(T=30, body_step=40.0, lift=250.0):
-    """A bent-knee body gliding along +z; the head says "contact" on the left foot at both
-    ends (p 0.9) and half-believes it (p 0.3, over the clean-up's soft threshold) in between,
-    where the foot is lifted 250 mm by two-bone IK (every bone rigid). The clean-up bridges
-    it into one stance; where the legs cannot reach its pin the foot follows the ankle up,
-    above its stance height: outside the grounded family the ceiling bounds."""
-    from test_cleanup import bent_pose
-
-    from contactprep.ik import two_bone_ik
-
-    j = np.repeat(bent_pose()[None], T, axis=0)
-    j[:, :, 2] += body_step * np.arange(T)[:, None]
-    up, mid = np.array([0.0, lift, 0.0]), slice(4, T - 4)
-    j[mid, 12], j[mid, 13], _ = two_bone_ik(j[mid, 11], j[mid, 12], j[mid, 13], j[mid, 13] + up,
-                                           pole_hint=j[mid, 15] - j[mid, 14])
-    j[mid, 14] += up
-    j[mid, 15] += up
-    p = np.full((T, 4), 0.02)
-    p[:, [0, 2]] = 0.9
-    p[mid, 0] = p[mid, 2] = 0.3
-    return j, p
-
-
 def test_the_floor_is_never_above_what_clean_feet_leaves():
     """clean_feet is a leg-only clean-up, so the floor (no ceiling) bounds it channel by
     channel: on the bridged stance, where it lifts the foot above its stance height, and on
     jittered sliding motions."""
-    from test_cleanup import LEFT_LEG, sliding_motion
+    from test_cleanup import LEFT_LEG, bridged_lift, sliding_motion
 
-    j, p = bridged_lift()
+    j, p = bridged_lift(body_step=40.0)  # gliding: where the legs cannot reach the pin, the
+    # foot follows the ankle up, above its stance height (outside the grounded family)
     res = cleanup.clean_feet_details(j, p)
     cleaned = cleanup.contact_weighted_speed(res.joints, p)
     assert (cleanup.slide_floor(j, p) <= cleaned + 1e-6).all()
