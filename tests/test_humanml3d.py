@@ -349,3 +349,16 @@ def test_vec_contact_columns_on_humanml3d_sample():
     assert np.array_equal(ours, vecs[:-1, 259:263])
     swapped = ours[:, [2, 3, 0, 1]]
     assert (swapped == vecs[:-1, 259:263]).mean() < 0.7
+
+
+def test_match_strict_does_not_count_humanact12_motions(universe, tmp_path):
+    """HumanAct12 motions are never in AMASS: summarised, not reported as failures; --strict
+    fails here only for the motions that really did not match."""
+    root, index, _, _ = universe
+    res = CliRunner().invoke(main, [
+        "match", "--dataset", "humanml3d", "--index", str(index), "--amass", str(root / "amass"),
+        "--out", str(tmp_path / "m.jsonl"), "--quiet", "--strict"])
+    failed = [ln.split()[0] for ln in res.stderr.splitlines() if ln.strip()]
+    assert res.exit_code == 1 and sorted(failed) == sorted(
+        n for n, c in CASES.items() if c[7] not in ("matched", "humanact12")), res.stderr
+    assert "humanact12" in res.stdout  # in the summary

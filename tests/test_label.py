@@ -363,6 +363,18 @@ def test_an_index_whose_sections_disagree_is_rebuilt(universe, reference, tmp_pa
         assert open_shards(out).ids == open_shards(ref_out).ids
 
 
+def test_part_overwrite_over_another_configuration_says_what_it_removes(universe, reference, tmp_path):
+    """--part K/N --overwrite removes only that part's shards: over another configuration's
+    shards the refusal says so, instead of advising the --overwrite just given."""
+    import shutil
+
+    ref_out, _ = reference
+    shutil.copytree(ref_out, tmp_path / "out")
+    with pytest.raises(label.LabelError, match="another configuration.*--overwrite with --part "
+                                               "removes only this part's shards"):
+        run_label(universe, tmp_path / "out", contact_config=METRIC, part="1/2", overwrite=True)
+
+
 def test_an_empty_match_table_is_refused(universe, tmp_path):
     from contactprep.io import InputError
 

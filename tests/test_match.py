@@ -310,6 +310,13 @@ def test_read_matches_invalid(tmp_path, content, words):
         assert w in str(info.value)
 
 
+def test_read_matches_refuses_an_unknown_dataset(tmp_path):
+    p = tmp_path / "m.jsonl"
+    p.write_text('{"id": "00001", "status": "matched", "dataset": "kit"}\n')
+    with pytest.raises(InputError, match="line 1: unknown dataset 'kit'"):
+        match.read_matches(p)
+
+
 def test_read_ids_file(tmp_path):
     p = tmp_path / "ids.txt"
     p.write_text("00002\n# comment\n\n00001  # trailing\n00002\n")
