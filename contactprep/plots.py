@@ -50,8 +50,9 @@ def contact_plot_data(record, fps=None) -> dict:
     """The arrays drawn for one shard record (the shard's own values, not recomputed).
 
     ``record`` is any object with ``.id``, ``.contacts`` (T, 4), ``.foot_heights`` (T, 4)
-    and ``.texts``; ``fps`` is the rate of its frames, default the KIT-ML timeline's 100 Hz
-    (shards store labels on the KIT-ML frames).
+    and ``.texts``; ``fps`` is the rate of its frames, default the record's own
+    ``attrs['fps']`` (HumanML3D records: 20) or else the KIT-ML timeline's 100 Hz (KIT-ML
+    shards store labels on the KIT-ML frames).
 
     Returns a dict: ``id`` str, ``times`` (T,) float64 seconds (frame / fps), ``heights``
     (T, 4) metres above the labelling floor (= ``record.foot_heights``), ``contacts`` (T, 4)
@@ -59,7 +60,9 @@ def contact_plot_data(record, fps=None) -> dict:
     right toe), ``title`` (the first description, or "(no description)"), ``fps`` float,
     ``caption`` (id and rate, printed under the time axis).
     """
-    fps = KITML_FPS if fps is None else float(fps)
+    if fps is None:
+        fps = (getattr(record, "attrs", None) or {}).get("fps") or KITML_FPS
+    fps = float(fps)
     if not fps > 0:
         raise ValueError(f"fps must be > 0, got {fps}")
     heights = np.asarray(record.foot_heights)

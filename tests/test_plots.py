@@ -76,6 +76,9 @@ def test_plot_data_fps_and_missing_description():
     d = plots.contact_plot_data(rec, fps=12.5)
     np.testing.assert_allclose(d["times"], np.arange(10) * 0.08)
     assert d["title"] == "(no description)"
+    rec.attrs = {"dataset": "humanml3d", "fps": 20.0}  # a HumanML3D record: its own 20 fps
+    np.testing.assert_allclose(plots.contact_plot_data(rec)["times"], np.arange(10) * 0.05)
+    np.testing.assert_allclose(plots.contact_plot_data(rec, fps=12.5)["times"], np.arange(10) * 0.08)
 
 
 def test_plot_data_rejects_inconsistent_record():

@@ -29,8 +29,8 @@ from contactprep.skeletons import MODEL_FPS
                    "clean-up (feet pinned where contact is predicted, legs re-solved) side by "
                    "side instead; --glb then shows the cleaned motion.")
 @click.option("--fps", type=click.FloatRange(min=0, min_open=True),
-              help="Frame rate of the plotted frames [default: 100 for shards (KIT-ML), "
-                   "12.5 for --npy (generated)].")
+              help="Frame rate of the plotted frames [default: the shards' own (100 for "
+                   "KIT-ML, 20 for HumanML3D), 12.5 for --npy (generated)].")
 @click.option("--layout", type=click.Choice(["panels", "overlay"]), default="panels",
               show_default=True, help="A panel per foot joint, or all four in one panel.")
 @click.option("--out", "out_path", type=click.Path(dir_okay=False, path_type=Path),
