@@ -362,3 +362,16 @@ def test_match_strict_does_not_count_humanact12_motions(universe, tmp_path):
     assert res.exit_code == 1 and sorted(failed) == sorted(
         n for n, c in CASES.items() if c[7] not in ("matched", "humanact12")), res.stderr
     assert "humanact12" in res.stdout  # in the summary
+
+
+def test_plot_contacts_of_humanml3d_shards(labelled, tmp_path):
+    """Drawn on the records' own 20 fps axis; --glb (MMM joints) is refused with the reason."""
+    from contactprep import plots
+
+    rec = shards.open_shards(labelled)[sorted(shards.open_shards(labelled).ids)[0]]
+    d = plots.contact_plot_data(rec)
+    assert d["fps"] == 20.0 and d["times"][1] == pytest.approx(0.05)
+    res = CliRunner().invoke(main, ["plot-contacts", "--shards", str(labelled), "--grid", "1",
+                                    "--out", str(tmp_path / "c.png"), "--glb", str(tmp_path / "c.glb")])
+    assert res.exit_code == 2 and "HumanML3D" in res.output and "SMPL joints only" in res.output
+    assert (tmp_path / "c.png").stat().st_size > 0 and not (tmp_path / "c.glb").exists()

@@ -106,6 +106,9 @@ def command(shards_dir, ids, grid, seed, npy_path, contacts_path, title, clean_f
         written = plots.plot_contacts(items, out_path, layout=layout, fps=fps)
         click.echo(f"figure: {written}")
         if glb_path is not None:
+            if glb_source[0] is None:
+                raise click.UsageError("--glb draws MMM joints, and these shard records (HumanML3D) "
+                                       "hold SMPL joints only")
             glb = plots.export_glb(glb_source[0], glb_source[1], glb_path, frames=frames,
                                    spread=spread)
             click.echo(f"glb: {glb}")
@@ -137,4 +140,5 @@ def _shard_records(shards_dir, ids, grid, seed):
                                        f"{', '.join(missing)} ({len(known)} ids in the shards)")
     records = [shards[i] for i in ids]
     first = records[0]
-    return records, (first.mmm_joints, first.contacts)
+    # (HumanML3D records hold SMPL joints, no MMM ones: --glb says so when it is asked for)
+    return records, (getattr(first, "mmm_joints", None), first.contacts)
