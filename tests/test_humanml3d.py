@@ -375,3 +375,9 @@ def test_plot_contacts_of_humanml3d_shards(labelled, tmp_path):
                                     "--out", str(tmp_path / "c.png"), "--glb", str(tmp_path / "c.glb")])
     assert res.exit_code == 2 and "HumanML3D" in res.output and "SMPL joints only" in res.output
     assert (tmp_path / "c.png").stat().st_size > 0 and not (tmp_path / "c.glb").exists()
+
+
+def test_export_copy_unlabelled_needs_vecs(labelled, tmp_path):
+    res = CliRunner().invoke(main, ["export", "humanml3d", "--shards", str(labelled), "--out",
+                                    str(tmp_path / "ex"), "--copy-unlabelled"])
+    assert res.exit_code == 2 and "give --vecs" in res.output and not (tmp_path / "ex").exists()

@@ -279,6 +279,9 @@ def test_what_a_shard_cannot_hold_is_refused_per_record(records):
     with pytest.raises(ValueError, match="00001: mmm_joints and foot_heights must be finite"):
         S.check_record(S.ShardRecord(r.id, joints, r.contacts, r.foot_heights, r.texts, dict(r.attrs)))
     assert S.check_record(r).texts == r.texts
+    with pytest.raises(ValueError, match="00001: attr 'split' is 'training', not one of"):
+        S.check_record(S.ShardRecord(r.id, r.mmm_joints, r.contacts, r.foot_heights, r.texts,
+                                     dict(r.attrs, split="training")))
 
 
 def test_truncated_and_corrupt_shards(tmp_path, records):

@@ -33,6 +33,8 @@ def humanml3d(shard_dir, out_dir, vecs_dir, copy_unlabelled, strict):
     """
     from contactprep.humanml3d import export
 
+    if copy_unlabelled and vecs_dir is None:  # it copies from --vecs: without it, nothing
+        raise click.UsageError("--copy-unlabelled copies motions from --vecs: give --vecs")
     try:
         summary = export(shard_dir, out_dir, vecs_dir, copy_unlabelled=copy_unlabelled,
                          log=lambda msg: click.echo(msg, err=True))

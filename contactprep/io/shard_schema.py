@@ -109,6 +109,7 @@ REQUIRED_ATTRS = ("amass_path", "amass_fps", "amass_frames", "n_frames", "floor_
 # Per-id facts copied into index.json so split()/info() need no shard opened.
 INDEX_FIELDS = ("split", "gtest", "n_frames", "discard", "status")
 SPLIT_NAMES = ("train", "val", "test", "gtest")
+RECORD_SPLITS = ("train", "val", "test", "-")  # a record's own split ("-": in none)
 
 
 @functools.cache  # once a process: a metadata lookup costs ~1-20 ms, and label asks per shard
@@ -227,6 +228,8 @@ def check_record(rec) -> ShardRecord:
         raise ValueError(f"{rid}: attrs lack {missing}")
     for k, v in attrs.items():
         attrs[k] = plain_value(v, f"{rid}: attr {k!r}")
+    if attrs["split"] not in RECORD_SPLITS:  # ShardSet.split() would never find "training"
+        raise ValueError(f"{rid}: attr 'split' is {attrs['split']!r}, not one of {RECORD_SPLITS}")
     bad = sorted(k for k, v in attrs.items() if isinstance(v, float) and not np.isfinite(v))
     if bad:  # stored as JSON, which has no NaN or infinity
         raise ValueError(f"{rid}: attrs {bad} are not finite numbers; a shard stores "
