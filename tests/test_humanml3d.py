@@ -131,6 +131,9 @@ def test_index_rules():
         parse_index("source_path,start_frame,end_frame,new_name\na,0,1,x.npy\nb,0,1,x.npy\n", "F")
     with pytest.raises(Exception, match="not integers"):
         parse_index("source_path,start_frame,end_frame,new_name\na,0,z,x.npy\n", "F")
+    from contactprep.io import InputError
+    with pytest.raises(InputError, match="F: malformed CSV .*field larger than field limit"):
+        parse_index("source_path,start_frame,end_frame,new_name\n" + "a" * 200000 + ",0,1,x.npy\n", "F")
 
 
 def test_mirror_swaps_exactly():

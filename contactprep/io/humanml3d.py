@@ -32,6 +32,13 @@ class IndexRow:
 
 def parse_index(text: str, source: str) -> list[IndexRow]:
     """Rows of an index.csv text; InputError (``source`` named) for a malformed file."""
+    try:
+        return _parse_index(text, source)
+    except csv.Error as err:  # a cell over csv's field limit, a NUL byte, ...
+        raise InputError(source, f"malformed CSV ({err})") from None
+
+
+def _parse_index(text: str, source: str) -> list[IndexRow]:
     reader = csv.reader(io.StringIO(text))
     try:
         header = tuple(c.strip() for c in next(reader))
