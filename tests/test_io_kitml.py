@@ -95,7 +95,10 @@ def test_every_line_break_read_splits_at_is_counted_the_same(tmp_path):
     rows[2][5] = ""
     path = _write_csv(tmp_path / "e_fke.csv", rows)
     assert kitml.count_fke_frames(path) == 5
-    _raises(path, kitml.read_fke, "malformed CSV")
+    _raises(path, kitml.read_fke, "malformed CSV", "on line 4, cell 6")  # the file's own line
+    rows = _rows(5)
+    rows[4] = rows[4][:40]
+    _raises(_write_csv(tmp_path / "t_fke.csv", rows), kitml.read_fke, "columns changed", "on line 6")
 
 
 def test_list_ids_only_fke_files(tmp_path):
@@ -166,7 +169,7 @@ def test_fke_non_finite(tmp_path, bad):
     rows = _rows(5)
     rows[3][7] = bad
     path = _write_csv(tmp_path / "f_fke.csv", rows)
-    _raises(path, kitml.read_fke, "non-finite", "row 3")
+    _raises(path, kitml.read_fke, "non-finite", "on line 5")  # data row 3, after the header
 
 
 def test_fke_not_utf8(tmp_path):

@@ -163,16 +163,17 @@ def read_fke(path) -> np.ndarray:
     fast = _read_fke_fast(path)
     if fast is not None:
         return fast
-    lines = [ln for ln in _read_text(path).splitlines() if ln.strip()]
-    if lines and not _is_number(lines[0].split(",")[0].strip() or "x"):
-        lines = lines[1:]  # header row
+    numbered = [(n, ln) for n, ln in enumerate(_read_text(path).splitlines(), start=1) if ln.strip()]
+    if numbered and not _is_number(numbered[0][1].split(",")[0].strip() or "x"):
+        numbered = numbered[1:]  # header row
+    lines = [ln for _, ln in numbered]
     if len(lines) < 2:
         raise InputError(path, f"{len(lines)} frame(s); a motion needs at least 2")
     try:
         data = np.loadtxt(lines, delimiter=",", dtype=np.float64, ndmin=2)
     except ValueError as err:
-        # numpy names the row and the cell; keep its words (column count or non-number).
-        raise InputError(path, f"malformed CSV: {err}") from err
+        # numpy names the row and the cell; keep its words, with the row as a line of the file
+        raise InputError(path, f"malformed CSV: {_file_line(str(err), [n for n, _ in numbered])}") from err
     if data.shape[1] != N_COLUMNS:
         raise InputError(path, f"{data.shape[1]} columns per row, expected {N_COLUMNS} "
                                f"(frame index + 21 joints x 3)")
@@ -180,10 +181,25 @@ def read_fke(path) -> np.ndarray:
     bad = ~np.isfinite(joints)
     if bad.any():
         row = int(np.argwhere(bad)[0, 0])
-        raise InputError(path, f"non-finite joint coordinate (NaN/Inf) in data row {row}")
+        raise InputError(path, f"non-finite joint coordinate (NaN/Inf) on line {numbered[row][0]}")
     if np.abs(joints).max() > np.finfo(np.float32).max:
         raise InputError(path, "joint coordinate too large for float32")
     return joints.reshape(-1, N_JOINTS, 3).astype(np.float32)
+
+
+def _file_line(message: str, line_of: list) -> str:
+    """numpy's loadtxt message with its row (of the lines it was given: 0-based for a cell
+    it cannot convert, 1-based for a row of another length) as the file's line number."""
+    import re
+
+    m = re.search(r" at row (\d+), column (\d+)", message)
+    if m and int(m.group(1)) < len(line_of):
+        return (f"{message[:m.start()]} on line {line_of[int(m.group(1))]}, cell "
+                f"{m.group(2)}{message[m.end():]}")
+    m = re.search(r" at row (\d+); use `usecols`.*", message)
+    if m and 1 <= int(m.group(1)) <= len(line_of):
+        return f"{message[:m.start()]} on line {line_of[int(m.group(1)) - 1]}"
+    return message
 
 
 def count_fke_frames(path) -> int:
