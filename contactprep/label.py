@@ -273,9 +273,10 @@ def _read_table(matches, kitml_dir, amass_dir, body_models_dir) -> tuple[list, s
 
 def _stale(mine: list, done: dict, good: dict, out) -> None:
     """LabelError when the shards hold a motion that this table now says otherwise about: no
-    longer matched, or matched differently (matched vs resampled). Without it the rerun
-    would report the table's view while ``train`` reads the old record."""
-    stale = []
+    longer matched, matched differently (matched vs resampled), or matched to another AMASS
+    file. Without it the rerun would report the table's view while ``train`` reads the old
+    record."""
+    stale, same = [], {}
     for r in mine:
         rid = r["id"]
         if rid not in done:
@@ -283,11 +284,34 @@ def _stale(mine: list, done: dict, good: dict, out) -> None:
         stored = good[done[rid]]["records"][rid].get("status")
         if r["status"] not in MATCHED or stored != r["status"]:
             stale.append(f"{rid} ({stored} in {done[rid]}, {r['status']} in the table)")
+        elif record_dataset(r) == "kitml":
+            same.setdefault(done[rid], []).append(r)
+    for name, recs in same.items():  # the AMASS file: in the shard's attributes column only
+        stored = _stored_sources(Path(out) / name, [r["id"] for r in recs])
+        for r in recs:
+            was = stored.get(r["id"])
+            if was is not None and was != r.get("amass_path"):
+                stale.append(f"{r['id']} (from {was} in {name}, {r.get('amass_path')} in the table)")
     if stale:
         shown = "; ".join(stale[:5]) + (f"; and {len(stale) - 5} more" if len(stale) > 5 else "")
         raise LabelError(f"{out} holds {len(stale)} motion(s) that this match table now matches "
                          f"otherwise: {shown}. Label them again with --overwrite, or choose "
                          f"another --out")
+
+
+def _stored_sources(path: Path, ids: list) -> dict:
+    """id -> the amass_path a shard's record was labelled from, read from its attributes
+    column alone (no arrays); {} for a shard of an older layout, which keeps no such column."""
+    from contactprep.io.shard_schema import Columns, is_columnar, open_shard_file
+
+    f = open_shard_file(path)
+    try:
+        if not is_columnar(f):
+            return {}
+        cols = Columns(f)
+        return {i: json.loads(cols.attrs[cols.row[i]]).get("amass_path") for i in ids if i in cols.row}
+    finally:
+        f.close()
 
 
 def _sort_out(mine: list, done: dict, good: dict, summary: LabelSummary) -> tuple[dict, list]:

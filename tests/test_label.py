@@ -319,9 +319,10 @@ def test_workers_and_reruns_give_identical_output(universe, reference, tmp_path)
 
 def test_a_rerun_with_a_table_that_now_matches_otherwise_is_refused(universe, reference, tmp_path):
     """Index 2 was labelled as matched_resampled (tolerance 50); a table made without the
-    tolerance says length_mismatch for it, and one that says plain "matched" disagrees too:
-    the rerun refuses, naming the id, what the shards hold and what the table says, instead
-    of reporting "skipped" while the shards keep the record; --overwrite relabels."""
+    tolerance says length_mismatch for it, one that says plain "matched" disagrees too, and
+    one that matches index 0 to another AMASS file as well: the rerun refuses, naming the id,
+    what the shards hold and what the table says, instead of reporting "skipped" (or the new
+    file) while the shards keep the old record; --overwrite relabels."""
     import shutil
 
     ref_out, _ = reference
@@ -335,6 +336,15 @@ def test_a_rerun_with_a_table_that_now_matches_otherwise_is_refused(universe, re
             label.label_all(table, universe["root"] / "kitml", universe["root"] / "amass",
                             universe["root"] / "body_models", tmp_path / "out", shard_size=2,
                             progress=False, quiet=True, log=lambda m: None)
+    # Matched to another AMASS file, same status: the shard's attributes still say the old one.
+    other = universe["ids"][0]
+    old_path = next(r["amass_path"] for r in recs if r["id"] == other)
+    moved = [dict(r, amass_path="KIT/9/elsewhere_poses.npz") if r["id"] == other else r for r in recs]
+    with pytest.raises(label.LabelError, match=rf"{other} \(from {old_path} in shard-\d+\.h5, "
+                                               r"KIT/9/elsewhere_poses.npz in the table\)"):
+        label.label_all(moved, universe["root"] / "kitml", universe["root"] / "amass",
+                        universe["root"] / "body_models", tmp_path / "out", shard_size=2,
+                        progress=False, quiet=True, log=lambda m: None)
     s = label.label_all(table, universe["root"] / "kitml", universe["root"] / "amass",
                         universe["root"] / "body_models", tmp_path / "out", shard_size=2,
                         progress=False, quiet=True, log=lambda m: None, overwrite=True)
