@@ -663,17 +663,15 @@ def cleanup_effect(raw_mm, cleaned_mm, contact_prob, fps=MODEL_FPS, *, floor=Fal
     least ``slide_ratio`` any leg-only clean-up could reach (this one included), and
     ``grounded_floor_ratio``, the same for clean-ups that keep the feet at or below their
     stance heights (``ceiling=True``); nan likewise; ~0.8 s for 62 frames."""
-    speed = contact_weighted_speed(raw_mm, contact_prob, fps)
-    before = float(speed.sum())
+    before = float(contact_weighted_speed(raw_mm, contact_prob, fps).sum())
     after = float(contact_weighted_speed(cleaned_mm, contact_prob, fps).sum())
     bones = median_bone_lengths(cleaned_mm) / median_bone_lengths(raw_mm) - 1
     out = {"slide_ratio": after / before if before > 0 else float("nan"),
            "bone_change": float(np.abs(bones).max())}
     if floor:
         for key, ceiling in (("floor_ratio", False), ("grounded_floor_ratio", True)):
-            least = float(slide_floor(raw_mm, contact_prob, fps=fps, ceiling=ceiling).sum()) \
-                if before > 0 else 0.0
-            out[key] = least / before if before > 0 else float("nan")
+            out[key] = (float(slide_floor(raw_mm, contact_prob, fps=fps, ceiling=ceiling).sum())
+                        / before if before > 0 else float("nan"))
     return out
 
 

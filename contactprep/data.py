@@ -221,8 +221,8 @@ class BucketBatchSampler:
     ``bucket_batches`` global batches (``batch_size * R`` samples) are sorted by length, cut
     into global batches, and the batches shuffled; otherwise the permutation is cut in order
     (random batches, the TEMOS way). Rank r takes every R-th element of each global batch, so
-    (padded) all ranks run the same number of batches of similar lengths. ``u`` picks the description (random per epoch when
-    ``random_text``, else 0 = the first). With R = 1 every sample appears exactly once.
+    (padded) all ranks run the same number of batches of similar lengths. ``u`` picks the
+    description (random per epoch when ``random_text``, else 0 = the first). With R = 1 every sample appears exactly once.
     ``set_epoch(e, start_batch=k)`` skips the first k batches (exact resume).
     """
 

@@ -61,7 +61,8 @@ def generate_motions(model, texts, *, samples=3, frames=62, fact=1.0, mean=False
     (``cleanup.clean_feet``) and the motion as drawn is kept as ``raw_joints``; the draws
     themselves do not change (same seed, same raw motions), and ``clean_feet`` holds
     ``cleanup.cleanup_effect``: contact-weighted foot speed cleaned / raw, largest bone change
-    (with ``floor``, its ``floor_ratio`` too: ``cleanup.slide_floor`` over the raw speed).
+    (with ``floor`` also ``floor_ratio`` and ``grounded_floor_ratio``: ``cleanup.slide_floor``
+    without and with its ceiling, over the raw speed).
     """
     from .evaluate import clean_with_contacts
 

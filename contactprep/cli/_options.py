@@ -18,6 +18,12 @@ def device_option(default: str, note: str = ""):
                         help=f"auto = cuda when available{note}.")
 
 
+def cannot_write(err: OSError, out) -> click.ClickException:
+    """The message for an OSError while writing ``out`` (--out inside a file, a read-only
+    folder, a full disk): the path the system names, else ``out``, and why; no traceback."""
+    return click.ClickException(f"cannot write {err.filename or out}: {err.strerror or err}")
+
+
 def need_kitml(kitml_dir, why: str) -> None:
     """--kitml is optional only for HumanML3D work: refuse its absence otherwise."""
     if kitml_dir is None:

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import click
 
-from contactprep.cli._options import KITML_HELP, input_folder, need_kitml
+from contactprep.cli._options import KITML_HELP, cannot_write, input_folder, need_kitml
 from contactprep.io import InputError
 
 
@@ -67,8 +67,8 @@ def command(dataset, kitml_dir, amass_dir, index_file, manifest, ids_file, out,
         match.write_matches(out, records)
     except InputError as err:
         raise click.ClickException(str(err)) from err
-    except OSError as err:  # e.g. --out inside a file, or a read-only folder
-        raise click.ClickException(f"cannot write {out}: {err.strerror or err}") from err
+    except OSError as err:
+        raise cannot_write(err, out) from err
     # One line per id that cannot be used, naming the file and the problem (also in --out).
     # HumanAct12 motions are not AMASS motions by design: counted in the summary, not failures.
     failed = [r for r in records if r["status"] not in match.MATCHED and r["status"] != "humanact12"]

@@ -6,6 +6,7 @@ from pathlib import Path
 import click
 from click.core import ParameterSource
 
+from contactprep.cli._options import cannot_write
 from contactprep.io import InputError
 from contactprep.skeletons import MODEL_FPS
 
@@ -116,8 +117,8 @@ def command(shards_dir, ids, grid, seed, npy_path, contacts_path, title, clean_f
         raise click.ClickException(str(err)) from None
     except (ValueError, ImportError) as err:
         raise click.ClickException(str(err)) from None
-    except OSError as err:  # --out inside a file, a read-only folder
-        raise click.ClickException(f"cannot write {err.filename or out_path}: {err.strerror or err}") from None
+    except OSError as err:
+        raise cannot_write(err, out_path) from None
 
 
 def _shard_records(shards_dir, ids, grid, seed):

@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import click
 
+from contactprep.cli._options import cannot_write
+
 
 @click.command("synth", context_settings={"show_default": True})
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False, dir_okay=True),
@@ -31,9 +33,8 @@ def command(out_dir, motions, seed, with_faults, quiet):
     try:
         summary = make_universe(out_dir, n_motions=motions, seed=seed, with_faults=with_faults,
                                 progress=not quiet)
-    except OSError as err:  # --out inside a file, a read-only folder, a full disk
-        raise click.ClickException(f"cannot write {err.filename or out_dir}: "
-                                   f"{err.strerror or err}") from None
+    except OSError as err:
+        raise cannot_write(err, out_dir) from None
     if quiet:
         return
     counts = ", ".join(f"{k} {v}" for k, v in sorted(summary["status_counts"].items()))

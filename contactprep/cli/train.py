@@ -10,7 +10,7 @@ import os
 
 import click
 
-from contactprep.cli._options import device_option
+from contactprep.cli._options import cannot_write, device_option
 from contactprep.io import InputError
 from contactprep.model.contact_loss import (CONTACT_LOSS_PRESETS, DEFAULT_CONTACT_LOSS,
                                             contact_loss_from_spec)
@@ -116,9 +116,8 @@ def command(shards_dir, out_dir, epochs, max_steps, batch_size, lr, contact_loss
         summary = run(cfg, source, manifest=load_manifest(manifest) if manifest else None)
     except (InputError, TextEncoderError, ValueError) as err:
         raise click.ClickException(str(err)) from err
-    except OSError as err:  # --out inside a file, a read-only folder, a full disk
-        raise click.ClickException(f"cannot write {err.filename or out_dir}: "
-                                   f"{err.strerror or err}") from None
+    except OSError as err:
+        raise cannot_write(err, out_dir) from None
     if int(os.environ.get("RANK", "0")) != 0:  # torchrun: one report, from rank 0
         return
     best = summary["best_val"]

@@ -18,7 +18,17 @@ class InputError(ValueError):
         super().__init__(f"{self.path}: {problem}")
 
 
-__all__ = ["InputError", "atomic_output", "commit_output", "fsync_dir"]
+__all__ = ["InputError", "atomic_output", "commit_output", "fsync_dir", "lone_surrogate"]
+
+
+def lone_surrogate(text: str) -> int | None:
+    """Where ``text`` holds a lone surrogate (JSON's "\\ud800": text no UTF-8 file can hold),
+    the index of the first; None for text that encodes."""
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError as err:
+        return err.start
+    return None
 
 
 @contextmanager

@@ -14,12 +14,13 @@ from __future__ import annotations
 
 import json
 import os
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
-from contactprep.io import InputError, atomic_output
+from contactprep.io import InputError, atomic_output, lone_surrogate
 
 KITML_FPS = 100.0
 N_JOINTS = 21
@@ -190,8 +191,6 @@ def read_fke(path) -> np.ndarray:
 def _file_line(message: str, line_of: list) -> str:
     """numpy's loadtxt message with its row (of the lines it was given: 0-based for a cell
     it cannot convert, 1-based for a row of another length) as the file's line number."""
-    import re
-
     m = re.search(r" at row (\d+), column (\d+)", message)
     if m and int(m.group(1)) < len(line_of):
         return (f"{message[:m.start()]} on line {line_of[int(m.group(1))]}, cell "
@@ -270,11 +269,10 @@ def read_annotations(path) -> list[str]:
     for i, item in enumerate(data):
         if not isinstance(item, str):
             raise InputError(path, f"item {i} is {type(item).__name__}, expected a string")
-        try:
-            item.encode("utf-8")
-        except UnicodeEncodeError as err:  # JSON's "\ud800": text no file can hold
+        at = lone_surrogate(item)
+        if at is not None:
             raise InputError(path, f"item {i} is not valid Unicode (a lone surrogate "
-                                   f"{item[err.start]!r} at character {err.start})") from None
+                                   f"{item[at]!r} at character {at})")
     return data
 
 

@@ -82,7 +82,7 @@ from typing import NamedTuple
 import h5py
 import numpy as np
 
-from contactprep.io import InputError
+from contactprep.io import InputError, lone_surrogate
 
 SCHEMA = "contactprep-shards"
 INDEX_SCHEMA_VERSION = 1       # the index.json format
@@ -238,11 +238,10 @@ def check_record(rec) -> ShardRecord:
     # found here, per motion, not when the whole shard is written.
     for what, value in [("id", rid), *((f"text {i}", t) for i, t in enumerate(texts)),
                         *((f"attr {k!r}", v) for k, v in attrs.items() if isinstance(v, str))]:
-        try:
-            value.encode("utf-8")
-        except UnicodeEncodeError as err:
+        at = lone_surrogate(value)
+        if at is not None:
             raise ValueError(f"{rid!r}: {what} is not valid Unicode (a lone surrogate at "
-                             f"character {err.start})") from None
+                             f"character {at})")
     if attrs["n_frames"] != t:
         raise ValueError(f"{rid}: attrs n_frames={attrs['n_frames']} but the arrays have {t} frames")
     if humanml3d:
