@@ -82,6 +82,25 @@ def record_split(record, manifest) -> str:
     return entry.split if entry is not None else "-"
 
 
+def refuse_unused_manifest(source) -> None:
+    """Raise ValueError when every record of ``source`` carries its own ``attrs['split']``.
+
+    ``label`` writes each record's split from match's table, so a manifest handed to
+    training on its shards would change nothing, while the user who passed it expects it to.
+    Reads the shard index's facts where the source has them (no array is read)."""
+    records = open_records(source)
+    info = getattr(records, "info", None)
+    if info is not None:
+        split_of = lambda i: info(i).get("split")  # noqa: E731
+    else:
+        split_of = lambda i: (getattr(records[i], "attrs", None) or {}).get("split")  # noqa: E731
+    if len(records) and all(split_of(i) for i in records):
+        name = source if isinstance(source, (str, PathLike)) else getattr(records, "dir", "the source")
+        raise ValueError(f"--manifest: every record of {name} carries its own split (label "
+                         f"wrote it from the match table), so the table would change nothing; "
+                         f"to split otherwise, match and label with --manifest")
+
+
 def load_motions(source, *, splits=("train", "val"), manifest=None, min_frames=MIN_FRAMES,
                  max_frames=MAX_FRAMES, filter_splits=("train", "val"), keep_discarded=False,
                  progress=False) -> MotionData:

@@ -34,7 +34,8 @@ import torch
 import torch.distributed as dist
 
 from contactprep.data import (BucketBatchSampler, Collate, MotionData, MotionDataset,
-                              channel_mean_bce, feature_stats, load_motions, to_device)
+                              channel_mean_bce, feature_stats, load_motions,
+                              refuse_unused_manifest, to_device)
 from contactprep.features import features_to_joints
 from contactprep.io import InputError, atomic_output
 from contactprep.model.checkpoint import (CHECKPOINT_FORMAT, Checkpoint, atomic_torch_save,
@@ -670,10 +671,13 @@ def run(cfg: TrainConfig, shards, manifest=None) -> dict:
     """Train TEMOS (+ contact head when ``cfg.contact_weight > 0``) and write checkpoints.
 
     ``shards``: a shard folder or any Mapping id -> record (see contactprep.data);
-    ``manifest``: splits for records without ``attrs['split']`` (default: the bundled one).
+    ``manifest``: splits for records without ``attrs['split']`` (default: the bundled one);
+    refused (ValueError) when every record carries its own, as label's shards do.
     Returns a summary dict: steps, epochs_done, best_val, last_val, interrupted, out_dir /
     last / best paths, n_train, n_val, config, ``model`` (the trained Temos, train mode) and
     ``bce_baseline`` (data.channel_mean_bce of the val split; NaN without a contact head)."""
+    if manifest is not None:
+        refuse_unused_manifest(shards)
     rank, world, device = setup_distributed(resolve_device(str(cfg.device)))
     main, show = rank == 0, rank == 0 and not cfg.quiet
     resumed = _open_run_folder(cfg, main)

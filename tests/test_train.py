@@ -204,6 +204,18 @@ def test_split_from_manifest_when_attrs_lack_it():
     assert data.skipped["train_ids_not_in_source"] == sum(e.split == "train" for e in man.values()) - 1
 
 
+def test_train_refuses_a_manifest_that_every_record_overrides(records, text_dir, tmp_path):
+    from contactprep.manifest import load_manifest
+
+    with pytest.raises(ValueError, match="would change nothing"):
+        run(records, tmp_path / "run", text_dir, max_steps=1, manifest=load_manifest())
+    assert not (tmp_path / "run").exists()  # refused before the run folder is made
+    # one record without its own split: the manifest gives it one, so it is used
+    base = make_records(1)["00000"]
+    mixed = dict(records, nosplit=Rec("nosplit", base.mmm_joints, base.contacts, base.texts, {}))
+    D.refuse_unused_manifest({k: v for k, v in mixed.items()})  # no error
+
+
 def test_bucket_sampler_every_sample_once_and_deterministic():
     lengths = np.random.default_rng(0).integers(20, 200, size=203)
     s = D.BucketBatchSampler(lengths, 32, seed=3, bucket_batches=3)
@@ -578,9 +590,10 @@ def test_cli_train_from_a_shard_folder(records, text_dir, tmp_path):
     res = CliRunner().invoke(main, args)
     assert res.exit_code != 0 and "--resume" in res.output
     # label writes every record's split: a --manifest would change nothing, so it is refused
-    (tmp_path / "m.tsv").write_text("whatever\n")
+    (tmp_path / "m.tsv").write_text("kitml_id\tidentifier\tamass_path\tsplit\tgtest\tknown_missing\n"
+                                    "00001\tkit\tKIT/1/a.npz\ttrain\t0\t0\n")
     res = CliRunner().invoke(main, args[:3] + ["--out", str(tmp_path / "run2"), "--manifest", str(tmp_path / "m.tsv")])
-    assert res.exit_code == 2 and "would change nothing" in res.output, res.output
+    assert res.exit_code == 1 and "would change nothing" in res.output, res.output
     assert not (tmp_path / "run2").exists()
     res = CliRunner().invoke(main, args[:6] + ["4"] + args[7:] + ["--resume"])
     assert res.exit_code == 0 and "4 steps" in res.output, res.output

@@ -104,15 +104,6 @@ def command(shards_dir, out_dir, epochs, max_steps, batch_size, lr, contact_loss
                       "num_heads": num_heads, "dropout": dropout})
     try:
         source = _open_source(shards_dir)
-        split_of = (lambda i: source.info(i).get("split")) if hasattr(source, "info") else \
-            (lambda i: (getattr(source[i], "attrs", None) or {}).get("split"))
-        if manifest and all(split_of(i) for i in source):  # (the index's facts: no array read)
-            # label writes every record's split (from match's table): this one would change
-            # nothing, and a user who passes it expects it to
-            raise click.UsageError(f"--manifest: every record of {shards_dir} carries its own "
-                                   f"split (label wrote it from the match table), so the table "
-                                   f"would change nothing; to split otherwise, match and label "
-                                   f"with --manifest")
         summary = run(cfg, source, manifest=load_manifest(manifest) if manifest else None)
     except (InputError, TextEncoderError, ValueError) as err:
         raise click.ClickException(str(err)) from err
