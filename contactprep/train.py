@@ -11,7 +11,8 @@ checkpoints ``best.pt`` / ``last.pt`` (model.checkpoint, written atomically), pl
 Where the run is (epoch, batch in the epoch, step, best validation loss) lives in one
 :class:`Progress`, saved in every checkpoint with the optimizer and every RNG, so
 ``resume=True`` continues exactly: N steps straight and N/2 + resume + N/2 give identical
-weights (single process; tests check it).
+weights (single process; tests check it). Ctrl-C is held until the step it lands in is done
+(:class:`_CtrlC`), so an interrupted run's last.pt is such a point too.
 
 Multi-GPU / multi-process: ``torchrun --nproc-per-node N -m contactprep train ...``;
 DistributedDataParallel (NCCL on CUDA, gloo on CPU), the batch sampler splits each global
@@ -24,7 +25,9 @@ import dataclasses
 import json
 import math
 import os
+import signal
 import sys
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -99,6 +102,11 @@ class TrainConfig:
 
     def __post_init__(self):
         object.__setattr__(self, "out_dir", Path(self.out_dir))
+        # refused here, before a run folder is made, not by the optimiser after it
+        if not (math.isfinite(self.contact_weight) and self.contact_weight >= 0):
+            raise ValueError(f"contact_weight must be a finite number >= 0, got {self.contact_weight!r}")
+        if not (math.isfinite(self.lr) and self.lr > 0):
+            raise ValueError(f"lr must be a finite number > 0, got {self.lr!r}")
 
     @property
     def last_path(self) -> Path:
@@ -316,8 +324,8 @@ def resolve_contact_loss(contact_loss, scale, train_items, resumed=None) -> Cont
     head) when that leaves no weight. A loss in the "reference" unit gets its reference speed from ``train_items``
     (contact_loss.reference_foot_speed), or, when resuming, from the checkpoint's loss
     (``resumed``, its config dict) so the run goes on with the same number."""
-    if scale < 0:
-        raise ValueError(f"contact_weight must be >= 0, got {scale!r}")
+    if not (math.isfinite(scale) and scale >= 0):
+        raise ValueError(f"contact_weight must be a finite number >= 0, got {scale!r}")
     if isinstance(contact_loss, str):
         loss = contact_loss_from_spec(contact_loss, scale=scale)
     elif isinstance(contact_loss, ContactLoss):
@@ -378,6 +386,7 @@ class _Run:
     loader: torch.utils.data.DataLoader
     val_loader: torch.utils.data.DataLoader
     metrics: MetricsLog
+    ctrl_c: _CtrlC
 
 
 def _open_run_folder(cfg: TrainConfig, main: bool) -> Checkpoint | None:
@@ -599,6 +608,50 @@ class _Window:
                 "samples_per_s": self.n * r.cfg.batch_size * r.world / max(self.total_s, 1e-12)}
 
 
+class _CtrlC:
+    """Ctrl-C during training, held until the step it lands in is done.
+
+    A KeyboardInterrupt raised mid-step would leave a state no step boundary has: the RNG
+    advanced by the step's dropout and noise, perhaps the weights updated before the step
+    is counted; last.pt from there does not resume exactly. So the first Ctrl-C only sets
+    ``pressed``; the loop stops at the next boundary (``check``) and writes last.pt there.
+    The previous handler is back at once: a second Ctrl-C stops mid-step, without writing.
+    Signals reach the main thread only; elsewhere this does nothing."""
+
+    def __init__(self, say, world: int):
+        self.say, self.world, self.pressed, self._old = say, world, False, None
+
+    def __enter__(self):
+        if threading.current_thread() is threading.main_thread():
+            self._old = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def __exit__(self, *exc):
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
+
+    def _handle(self, signum, frame):
+        self.pressed = True
+        signal.signal(signal.SIGINT, self._old)
+        self.say("Ctrl-C: finishing this step, then writing last.pt (Ctrl-C again stops at "
+                 "once, without writing)")
+
+    def check(self) -> None:
+        """Raise _Stop where any rank was interrupted (one collective a step when world > 1:
+        every rank must stop at the same step, or the checkpoint's gather waits forever)."""
+        pressed = self.pressed
+        if self.world > 1:
+            flag = torch.tensor([float(pressed)], device="cuda" if dist.get_backend() == "nccl" else "cpu")
+            dist.all_reduce(flag, op=dist.ReduceOp.MAX)
+            pressed = bool(flag.item())
+        if pressed:
+            raise _Stop
+
+
+class _Stop(Exception):
+    """Ctrl-C, taken at a step boundary (see _CtrlC)."""
+
+
 def _train_epoch(r: _Run, p: Progress, bar, window: _Window) -> _Window:
     """The rest of epoch ``p.epoch`` from batch ``p.batch_in_epoch``, or up to max_steps.
     Returns the metrics window (a new one after each line written)."""
@@ -622,6 +675,7 @@ def _train_epoch(r: _Run, p: Progress, bar, window: _Window) -> _Window:
             window = _Window()
         if cfg.max_steps is not None and p.step >= cfg.max_steps:
             break
+        r.ctrl_c.check()
     return window
 
 
@@ -636,28 +690,31 @@ def _loop(r: _Run, p: Progress) -> tuple[dict, bool]:
     bar = tqdm(total=total_steps if cfg.max_steps is None else min(cfg.max_steps, total_steps),
                initial=p.step, desc="train", unit="step", dynamic_ncols=True,
                disable=True if (cfg.quiet or r.rank != 0) else None)
-    window, val, interrupted, best_pending = _Window(), {}, False, False
+    window, val, interrupted = _Window(), {}, False
     r.net.train()
     try:
-        if p.step == 0:  # where the curves start
-            val, better = _validate_and_log(r, p)
-            if better:
-                _save(r, p, cfg.best_path, val)
-        while p.epoch < cfg.epochs and (cfg.max_steps is None or p.step < cfg.max_steps):
-            window = _train_epoch(r, p, bar, window)
-            if p.batch_in_epoch >= steps_per_epoch:  # the epoch is complete
-                p.epoch, p.batch_in_epoch = p.epoch + 1, 0
-            val, best_pending = _validate_and_log(r, p)
-            _save(r, p, cfg.last_path, val)
-            if best_pending and r.rank == 0:  # the same checkpoint: best.pt is last.pt's bytes
-                copy_checkpoint(cfg.last_path, cfg.best_path)
-            best_pending = False
-    except KeyboardInterrupt:
+        with r.ctrl_c:
+            if p.step == 0:  # where the curves start
+                val, better = _validate_and_log(r, p)
+                if better:
+                    _save(r, p, cfg.best_path, val)
+            while p.epoch < cfg.epochs and (cfg.max_steps is None or p.step < cfg.max_steps):
+                r.ctrl_c.check()
+                window = _train_epoch(r, p, bar, window)
+                if p.batch_in_epoch >= steps_per_epoch:  # the epoch is complete
+                    p.epoch, p.batch_in_epoch = p.epoch + 1, 0
+                val, best = _validate_and_log(r, p)
+                _save(r, p, cfg.last_path, val)
+                if best and r.rank == 0:  # the same checkpoint: best.pt is last.pt's bytes
+                    copy_checkpoint(cfg.last_path, cfg.best_path)
+    except _Stop:  # at a step boundary: last.pt resumes exactly
         interrupted = True
         r.say(f"interrupted at epoch {p.epoch}, step {p.step}: writing {cfg.last_path}")
         _save(r, p, cfg.last_path, val, interrupted=True)
-        if best_pending and r.rank == 0:  # Ctrl-C between last.pt and best.pt: same weights
-            copy_checkpoint(cfg.last_path, cfg.best_path)
+    except KeyboardInterrupt:  # the second Ctrl-C, mid-step: nothing exact to write
+        interrupted = True
+        r.say(f"stopped mid-step at step {p.step}; {cfg.last_path} is left as the last epoch "
+              f"wrote it")
     finally:
         bar.close()
         r.metrics.close()
@@ -704,7 +761,7 @@ def run(cfg: TrainConfig, shards, manifest=None) -> dict:
     metrics = _open_metrics(cfg, None if resumed is None else progress.step, main, say)
 
     r = _Run(cfg, rank, world, device, say, model, net, optimizer, contact_loss, model_record,
-             data, sampler, loader, val_loader, metrics)
+             data, sampler, loader, val_loader, metrics, _CtrlC(say, world))
     val, interrupted = _loop(r, progress)
     if world > 1 and dist.is_initialized():
         dist.barrier()

@@ -203,12 +203,27 @@ def test_resolve_contact_loss():
     ("normalised:power=x", "'x' is not a value for power"),
     ("normalised:trajectory_gradient=maybe", "'maybe' is not a value for trajectory_gradient"),
     ("normalised:power=3", "power must be 1 or 2"),
-    ("normalised:bce_weight=-1", "weights must be >= 0"),
+    ("normalised:bce_weight=-1", "bce_weight must be a finite number >= 0, got -1"),
+    # NaN passes a "< 0" test; both NaN would even read as "no loss" and train plain TEMOS
+    ("normalised:velocity_weight=nan", "velocity_weight must be a finite number >= 0, got nan"),
+    ("normalised:bce_weight=inf", "bce_weight must be a finite number >= 0, got inf"),
     ("humor:unit=furlongs", "unit 'furlongs' is not one of"),
 ])
 def test_contact_loss_spec_errors_name_the_problem(spec, message):
     with pytest.raises(ValueError, match=message):
         CL.contact_loss_from_spec(spec)
+
+
+@pytest.mark.parametrize("settings, message", [
+    ({"contact_weight": math.nan}, "contact_weight must be a finite number"),
+    ({"contact_weight": math.inf}, "contact_weight must be a finite number"),
+    ({"lr": math.nan}, "lr must be a finite number > 0"),
+    ({"lr": 0.0}, "lr must be a finite number > 0"),
+])
+def test_train_config_refuses_non_finite_settings(settings, message, tmp_path):
+    with pytest.raises(ValueError, match=message):
+        T.TrainConfig(out_dir=tmp_path / "run", **settings)
+    assert not (tmp_path / "run").exists()
 
 
 def test_contact_loss_spec_values():

@@ -426,22 +426,15 @@ def test_a_run_killed_before_best_pt_is_made_finishes_it_on_resume(records, text
 def test_resume_after_ctrl_c_keeps_the_validated_best_pt(records, text_dir, tmp_path, monkeypatch):
     """Ctrl-C mid-epoch writes last.pt with the previous (best) validation beside newer
     weights; --resume must not take those unvalidated weights for best.pt."""
-    real, calls = T.train_step, []
-
-    def ctrl_c_third_time(*a, **kw):
-        calls.append(1)
-        if len(calls) == 3:
-            raise KeyboardInterrupt
-        return real(*a, **kw)
-
-    monkeypatch.setattr(T, "train_step", ctrl_c_third_time)
+    real = T.train_step
+    monkeypatch.setattr(T, "train_step", _ctrl_c_on_call(real, {3}))
     run(records, tmp_path / "r", text_dir, max_steps=6, seed=3)
     last = torch.load(tmp_path / "r" / "last.pt", weights_only=True)
     best = torch.load(tmp_path / "r" / "best.pt", weights_only=True)
-    assert last["interrupted"] and last["step"] == 2 and best["step"] == 0
+    assert last["interrupted"] and last["step"] == 3 and best["step"] == 0
     assert last["val"]["total"] == last["best_val"] == best["val"]["total"]
     monkeypatch.setattr(T, "train_step", real)
-    run(records, tmp_path / "r", text_dir, max_steps=2, seed=3, resume=True)  # nothing to train
+    run(records, tmp_path / "r", text_dir, max_steps=3, seed=3, resume=True)  # nothing to train
     again = torch.load(tmp_path / "r" / "best.pt", weights_only=True)
     assert again["step"] == 0 and all(torch.equal(v, best["model"][k]) for k, v in again["model"].items())
 
@@ -546,24 +539,58 @@ def test_a_broken_tensorboard_install_does_not_stop_training(records, text_dir, 
             "created directly)") in (tmp_path / "bad" / "train.log").read_text()
 
 
-def test_interrupt_writes_checkpoint_and_resumes(records, text_dir, tmp_path, monkeypatch):
-    calls = {"n": 0}
+def _ctrl_c_on_call(real, calls: set, twice: set = frozenset()):
+    """train_step that presses Ctrl-C (a real SIGINT to this process) on the given calls,
+    after the optimiser step but before the loop counts it (the worst moment for a resume);
+    on ``twice`` calls also before the step's work."""
+    import signal
+
+    n = {"calls": 0}
+
+    def step(*a, **kw):
+        n["calls"] += 1
+        if n["calls"] in twice:
+            os.kill(os.getpid(), signal.SIGINT)
+        out = real(*a, **kw)
+        if n["calls"] in calls:
+            os.kill(os.getpid(), signal.SIGINT)
+        return out
+
+    return step
+
+
+def test_ctrl_c_stops_at_a_step_boundary_and_resumes_exactly(records, text_dir, tmp_path,
+                                                              monkeypatch):
+    """Ctrl-C lands in step 3 after its optimiser step: last.pt is written after the step,
+    and the resumed run ends with the weights, optimiser state and losses of an uninterrupted one."""
     real = T.train_step
-
-    def flaky(*a, **k):
-        calls["n"] += 1
-        if calls["n"] == 3:
-            raise KeyboardInterrupt
-        return real(*a, **k)
-
-    monkeypatch.setattr(T, "train_step", flaky)
-    s = run(records, tmp_path / "i", text_dir, max_steps=6)
-    assert s["interrupted"] and s["steps"] == 2
+    run(records, tmp_path / "straight", text_dir, max_steps=7, seed=4)
+    monkeypatch.setattr(T, "train_step", _ctrl_c_on_call(real, {3}))
+    s = run(records, tmp_path / "i", text_dir, max_steps=7, seed=4)
+    assert s["interrupted"] and s["steps"] == 3
     ck = torch.load(tmp_path / "i" / "last.pt", weights_only=True)
-    assert ck["interrupted"] and ck["step"] == 2 and ck["batch_in_epoch"] == 2
+    assert ck["interrupted"] and ck["step"] == 3 and ck["batch_in_epoch"] == 3
     monkeypatch.setattr(T, "train_step", real)
-    s = run(records, tmp_path / "i", text_dir, max_steps=6, resume=True)
-    assert s["steps"] == 6 and not s["interrupted"]
+    s = run(records, tmp_path / "i", text_dir, max_steps=7, seed=4, resume=True)
+    assert s["steps"] == 7 and not s["interrupted"]
+    a = torch.load(tmp_path / "straight" / "last.pt", weights_only=True)
+    b = torch.load(tmp_path / "i" / "last.pt", weights_only=True)
+    for k, v in a["model"].items():
+        assert torch.equal(v, b["model"][k]), k
+    assert a["optimizer"]["state"][0]["step"] == b["optimizer"]["state"][0]["step"]
+    la = [r["total"] for r in read_metrics(tmp_path / "straight" / "metrics.jsonl") if r["split"] == "train"]
+    lb = [r["total"] for r in read_metrics(tmp_path / "i" / "metrics.jsonl") if r["split"] == "train"]
+    assert la == lb
+
+
+def test_a_second_ctrl_c_stops_mid_step_without_writing(records, text_dir, tmp_path, monkeypatch):
+    """Ctrl-C twice inside one step: it stops at once, and last.pt stays the epoch end's
+    (a mid-step state would not resume exactly)."""
+    monkeypatch.setattr(T, "train_step", _ctrl_c_on_call(T.train_step, {7}, {7}))
+    s = run(records, tmp_path / "i", text_dir, max_steps=9, seed=4)  # epochs of 5 steps
+    assert s["interrupted"]
+    ck = torch.load(tmp_path / "i" / "last.pt", weights_only=True)
+    assert not ck["interrupted"] and ck["step"] == 5 and ck["epoch"] == 1
 
 
 def test_cli_train_from_a_shard_folder(records, text_dir, tmp_path):

@@ -38,7 +38,7 @@ def _check_contact_loss(ctx, param, value):
               help="Shard folder written by `contactprep label`.")
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False),
               help="Run folder: best.pt, last.pt, metrics.jsonl, train.log.")
-@click.option("--epochs", default=1000, type=click.IntRange(min=1), help="Epochs (TEMOS: 1000).")
+@click.option("--epochs", default=1000, type=click.IntRange(min=1), help="Epochs (TEMOS's trainer config: max_epochs 1001).")
 @click.option("--max-steps", default=None, type=click.IntRange(min=1),
               help="Stop after this many optimiser steps in total (default: no limit).")
 @click.option("--batch-size", default=32, type=click.IntRange(min=1), help="Batch size per process.")
@@ -86,8 +86,9 @@ def command(shards_dir, out_dir, epochs, max_steps, batch_size, lr, contact_loss
     """Train TEMOS with the foot-contact loss on labelled shards.
 
     Validates every epoch (every loss term, APE of the root joint in metres), keeps
-    best.pt and last.pt (written atomically; Ctrl-C writes last.pt too) and logs
-    metrics.jsonl. --resume continues weights, optimiser, RNG and data position exactly.
+    best.pt and last.pt (written atomically; Ctrl-C finishes its step and writes last.pt;
+    twice stops at once) and logs metrics.jsonl. --resume continues weights, optimiser,
+    RNG and data position exactly.
     """
     from contactprep.manifest import load_manifest
     from contactprep.model.text import TextEncoderError
@@ -95,14 +96,14 @@ def command(shards_dir, out_dir, epochs, max_steps, batch_size, lr, contact_loss
 
     if latent_dim % num_heads:
         raise click.BadParameter(f"--latent-dim {latent_dim} is not divisible by --num-heads {num_heads}")
-    cfg = TrainConfig(
-        out_dir=out_dir, epochs=epochs, max_steps=max_steps, batch_size=batch_size, lr=lr,
-        contact_loss=contact_loss, contact_weight=contact_weight, seed=seed, device=device,
-        text_encoder=text_encoder, cache_dir=cache_dir, reference=reference, resume=resume,
-        num_workers=num_workers, log_every=log_every, quiet=quiet,
-        model_config={"latent_dim": latent_dim, "ff_size": ff_size, "num_layers": num_layers,
-                      "num_heads": num_heads, "dropout": dropout})
     try:
+        cfg = TrainConfig(
+            out_dir=out_dir, epochs=epochs, max_steps=max_steps, batch_size=batch_size, lr=lr,
+            contact_loss=contact_loss, contact_weight=contact_weight, seed=seed, device=device,
+            text_encoder=text_encoder, cache_dir=cache_dir, reference=reference, resume=resume,
+            num_workers=num_workers, log_every=log_every, quiet=quiet,
+            model_config={"latent_dim": latent_dim, "ff_size": ff_size, "num_layers": num_layers,
+                          "num_heads": num_heads, "dropout": dropout})
         source = _open_source(shards_dir)
         summary = run(cfg, source, manifest=load_manifest(manifest) if manifest else None)
     except (InputError, TextEncoderError, ValueError) as err:

@@ -142,8 +142,10 @@ class ContactLoss:
             raise ValueError(f"contact loss weighting {self.weighting!r} is not one of {WEIGHTINGS}")
         if self.power not in (1, 2):
             raise ValueError(f"contact loss power must be 1 or 2, got {self.power!r}")
-        if self.bce_weight < 0 or self.velocity_weight < 0:
-            raise ValueError("contact loss weights must be >= 0")
+        for key in ("bce_weight", "velocity_weight"):  # NaN would pass a "< 0" test
+            value = getattr(self, key)
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"contact loss {key} must be a finite number >= 0, got {value!r}")
 
     @property
     def active(self) -> bool:
