@@ -229,11 +229,14 @@ def animate_skeleton(joints_mm, contact_prob, path, fps=MODEL_FPS, title=None,
 def write_generations(results: list[dict], out_dir, *, animation=True, fps=MODEL_FPS,
                       checkpoint=None, config=None, progress=True) -> dict:
     """Write the files of ``generate_motions``'s results into ``out_dir`` and an
-    ``index.json`` (returned as a dict): texts, and per sample its files and frame count."""
+    ``index.json`` (returned as a dict): texts, and per sample its files and frame count.
+    A rerun into the same folder replaces the run before: the files its index.json lists and
+    this run does not write are removed."""
     from tqdm import tqdm
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    previous = _files_of_index(out / "index.json")
     fmt = animation_format() if animation else None
     entries = []
     for r in tqdm(results, desc="write", unit="motion", disable=not progress or not sys.stderr.isatty()):
@@ -262,7 +265,26 @@ def write_generations(results: list[dict], out_dir, *, animation=True, fps=MODEL
     }
     with atomic_output(out / "index.json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
         json.dump(index, fh, indent=1)
+    # The previous run's files that this one did not rewrite (fewer samples, no --clean-feet,
+    # no animation) would sit under the same names as this run's: a raw_joints.npy from
+    # another draw beside the new joints.npy. Only files its index.json lists are removed.
+    for name in previous - _files_of_index(out / "index.json"):
+        (out / name).unlink(missing_ok=True)
     return index
+
+
+_FILE_KEYS = ("joints", "raw_joints", "contacts", "animation")
+
+
+def _files_of_index(path: Path) -> set:
+    """The file names an index.json of write_generations lists (none if absent or unreadable:
+    then nothing is removed)."""
+    try:
+        motions = json.loads(path.read_text("utf-8")).get("motions") or []
+    except (OSError, ValueError, AttributeError):
+        return set()
+    return {Path(m[k]).name for m in motions if isinstance(m, dict) for k in _FILE_KEYS
+            if isinstance(m.get(k), str) and Path(m[k]).name == m[k]}
 
 
 def read_texts(path) -> list[str]:
@@ -309,9 +331,11 @@ def generate_split_samples(checkpoint, shards, out_dir, *, split="gtest", sample
     upsampled with TEMOS's blend), exactly the motions ``evaluate_checkpoint`` scores with the
     same arguments (``evaluate.sample_split``: same noise, same descriptions under the
     protocol's rule). Also ``keyids.txt`` (the ids written, one per line, for ``--ids``) and
-    ``samples.json`` (the descriptions used and the settings). Returns samples.json's dict."""
+    ``samples.json`` (the descriptions used and the settings). A rerun into the same folder
+    replaces the run before, files included; a folder of ``.npy`` files without samples.json is
+    refused. Returns samples.json's dict."""
     from .evaluate import get_protocol, load_split_model, sample_split
-    from .io.temos_samples import write_sample_folder
+    from .io.temos_samples import replace_sample_folder
 
     proto = get_protocol(protocol)
     model, _, eval_set, shards_desc = load_split_model(checkpoint, shards, split=split, device=device)
@@ -319,7 +343,7 @@ def generate_split_samples(checkpoint, shards, out_dir, *, split="gtest", sample
                          batch_size=batch_size, seed=seed, device=device, progress=progress,
                          description=proto.description, clean_feet=clean_feet)
     out = Path(out_dir)
-    write_sample_folder(out, drawn["samples"])
+    replace_sample_folder(out, drawn["samples"], marker="samples.json")  # a rerun replaces a run
     with atomic_output(out / "keyids.txt") as tmp:
         tmp.write_text("".join(f"{kid}\n" for kid in eval_set["ids"]), encoding="utf-8")
     info = {"checkpoint": str(Path(checkpoint).resolve()), "shards": shards_desc, "split": split,

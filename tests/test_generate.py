@@ -107,6 +107,47 @@ def test_no_contacts_and_no_animation(tmp_path):
     assert set(index["motions"][0]) == {"text", "text_index", "sample", "frames", "joints"}
 
 
+def test_a_rerun_into_the_same_folder_replaces_the_run_before(tmp_path):
+    """Fewer samples and no clean-up the second time: the first run's files under the same
+    names (sample 1, the raw motion, the animation) go; a file no index lists stays."""
+    out = tmp_path / "out"
+    first = G.generate_motions(WalkModel(), ["a person walks"], samples=2, frames=5, seed=1,
+                               progress=False)
+    for r in first:
+        r["raw_joints"] = r["joints"] + 1.0  # as --clean-feet writes it
+    G.write_generations(first, out, animation=True, progress=False)
+    (out / "notes.txt").write_text("mine")
+    second = G.generate_motions(WalkModel(), ["a person walks"], samples=1, frames=5, seed=2,
+                                progress=False)
+    index = G.write_generations(second, out, animation=False, progress=False)
+    assert sorted(p.name for p in out.iterdir()) == sorted(
+        ["index.json", "notes.txt", index["motions"][0]["joints"], index["motions"][0]["contacts"]])
+    np.testing.assert_array_equal(np.load(out / index["motions"][0]["joints"]), second[0]["joints"])
+
+
+def test_a_split_rerun_replaces_the_sample_folder(tmp_path):
+    """generate --split writes through replace_sample_folder: 3 samples, then 2 into the same
+    folder leaves exactly the 2 (evaluate counts files); a folder of someone else's .npy
+    files is refused."""
+    from contactprep.io import InputError
+    from contactprep.io.temos_samples import folder_layout, replace_sample_folder
+
+    folder = tmp_path / "s"
+    three = {k: [np.full((4, 21, 3), i, np.float32) for i in range(3)] for k in ("00001", "00002")}
+    replace_sample_folder(folder, three, marker="samples.json")
+    (folder / "samples.json").write_text("{}")
+    two = {"00001": three["00001"][:2]}
+    replace_sample_folder(folder, two, marker="samples.json")
+    assert sorted(p.name for p in folder.glob("*.npy")) == ["00001_0.npy", "00001_1.npy"]
+    assert folder_layout(folder, ["00001"]) == 2
+    theirs = tmp_path / "theirs"
+    theirs.mkdir()
+    np.save(theirs / "00001_0.npy", three["00001"][0])
+    with pytest.raises(InputError, match="no samples.json: not a folder this command wrote"):
+        replace_sample_folder(theirs, two, marker="samples.json")
+    assert sorted(p.name for p in theirs.iterdir()) == ["00001_0.npy"]
+
+
 def test_animate_skeleton_gif(tmp_path):
     from PIL import Image
 

@@ -93,4 +93,25 @@ def write_sample_folder(folder, samples: dict[str, list[np.ndarray]]) -> list[Pa
     return written
 
 
-__all__ = ["sample_path", "read_sample", "folder_layout", "read_sample_folder", "write_sample_folder"]
+def replace_sample_folder(folder, samples: dict[str, list[np.ndarray]], marker: str) -> list[Path]:
+    """:func:`write_sample_folder` into a folder a run of ours may have filled before, then
+    remove that run's ``.npy`` files this one did not rewrite: a rerun with fewer samples or
+    other ids would otherwise leave them, and a reader that counts files would score two runs
+    as one. ``marker``: the file our runs leave beside their samples (samples.json); a folder
+    that holds ``.npy`` files without it is not ours to clear, and is refused (InputError)."""
+    folder = Path(folder)
+    old = sorted(folder.glob("*.npy")) if folder.is_dir() else []
+    if old and not (folder / marker).is_file():
+        raise InputError(folder, f"holds {len(old)} .npy file(s) (e.g. {old[0].name}) but no "
+                                 f"{marker}: not a folder this command wrote; choose an empty "
+                                 f"folder")
+    written = write_sample_folder(folder, samples)
+    keep = set(written)
+    for path in old:
+        if path not in keep:
+            path.unlink(missing_ok=True)
+    return written
+
+
+__all__ = ["sample_path", "read_sample", "folder_layout", "read_sample_folder", "write_sample_folder",
+           "replace_sample_folder"]
