@@ -205,6 +205,26 @@ def test_determinism_and_cli(universe, tmp_path):
     assert set(exp["status"]) != set(json.loads((out / "truth" / "expected.json").read_text())["status"])
 
 
+def test_faults_leave_the_clean_motions_as_they_are(universe, tmp_path):
+    """--with-faults adds its motions; every clean one keeps its kind, duration, gender and
+    files (the universe fixture has faults, this one has not)."""
+    out, _, expected = universe
+    clean = tmp_path / "clean"
+    synth.make_universe(clean, n_motions=N_CLEAN, seed=SEED, progress=False)
+    alone = json.loads((clean / "truth" / "expected.json").read_text())
+    ids = clean_ids(expected)
+    assert ids == sorted(alone["status"])
+    for key in ("kinds", "genders", "splits", "fps"):
+        assert {i: alone[key][i] for i in ids} == {i: expected[key][i] for i in ids}, key
+    for i in ids:
+        assert (clean / "kitml" / f"{i}_fke.csv").read_bytes() == (out / "kitml" / f"{i}_fke.csv").read_bytes(), i
+    with_f = synth.universe.choose_motions(load_manifest(), N_CLEAN, SEED, with_faults=True)
+    without = synth.universe.choose_motions(load_manifest(), N_CLEAN, SEED)
+    by_id = {m.id: m for m in with_f}
+    assert [(m.kind, m.seconds, m.gender, m.amass_rel) for m in without] == [
+        (by_id[m.id].kind, by_id[m.id].seconds, by_id[m.id].gender, by_id[m.id].amass_rel) for m in without]
+
+
 def test_descriptions_follow_the_plan():
     rng = np.random.default_rng(0)
     texts = synth.texts.describe("turn", {"angle": -120.0, "steps": 4}, "female", rng, 5)

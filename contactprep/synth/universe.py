@@ -137,8 +137,9 @@ def choose_motions(manifest, n_motions, seed, with_faults=False) -> list:
     usable = [e for e in manifest.values()
               if not e.known_missing and e.split in ("train", "val", "test")]
     motions = _clean_motions(_clean_entries(manifest, usable, n_motions, rng), rng)
-    if with_faults:
-        motions += _fault_motions(manifest, usable, {m.id for m in motions}, rng)
+    if with_faults:  # their own generator: the clean motions' draws below stay as without them
+        motions += _fault_motions(manifest, usable, {m.id for m in motions},
+                                  np.random.default_rng([int(seed), 7, 1]))
     kinds = [KINDS[i] for i in rng.permutation(len(KINDS))]
     for k, m in enumerate(motions):
         m.subdataset = m.amass_rel.split("/", 1)[0]
