@@ -212,9 +212,9 @@ def export(shard_dir, out_dir, vecs_dir=None, *, copy_unlabelled: bool = False,
             summary.errors[rid] = str(err)
             log(f"error {rid}: {err}")
     if vecs is not None and copy_unlabelled:
-        labelled = set(ids)
+        rewritten = set(summary.vecs_written)  # the errors too: the folder must be complete
         for p in sorted(vecs.glob("*.npy")):
-            if p.stem not in labelled:
+            if p.stem not in rewritten:
                 shutil.copyfile(p, out / "new_joint_vecs" / p.name)
                 summary.copied.append(p.stem)
     report = {"contacts": summary.written, "vecs_rewritten": summary.vecs_written,

@@ -282,8 +282,8 @@ def test_export_vecs(labelled, tmp_path):
         rec = s[rid]
         assert c.dtype == np.float32 and c.shape == (rec.n_frames - 1, 4)
         assert np.array_equal(c, rec.contacts[:-1][:, [0, 2, 1, 3]])
-        if rid == "000002":
-            assert not (out / "new_joint_vecs" / "000002.npy").exists()
+        if rid == "000002":  # an error: copied as it was (the folder is complete), and listed
+            assert np.array_equal(np.load(out / "new_joint_vecs" / "000002.npy"), given[rid][:-1])
             continue
         v = np.load(out / "new_joint_vecs" / f"{rid}.npy")
         assert v.dtype == np.float32 and v.shape == given[rid].shape
@@ -291,7 +291,8 @@ def test_export_vecs(labelled, tmp_path):
         assert np.array_equal(v[:, :259].view(np.uint32), given[rid][:, :259].view(np.uint32))
     assert np.array_equal(np.load(out / "new_joint_vecs" / "000007.npy"), np.zeros((5, 263)))
     report = json.loads((out / "export_report.json").read_text())
-    assert list(report["errors"]) == ["000002"] and report["copied_unchanged"] == ["000007"]
+    assert list(report["errors"]) == ["000002"] and report["copied_unchanged"] == ["000002", "000007"]
+    assert sorted(p.stem for p in (out / "new_joint_vecs").glob("*.npy")) == sorted(p.stem for p in vecs.glob("*.npy"))
 
 
 def test_velocity_contacts_rule():
