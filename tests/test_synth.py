@@ -225,6 +225,24 @@ def test_faults_leave_the_clean_motions_as_they_are(universe, tmp_path):
         (by_id[m.id].kind, by_id[m.id].seconds, by_id[m.id].gender, by_id[m.id].amass_rel) for m in without]
 
 
+def test_synth_into_a_used_folder_replaces_its_universe(tmp_path):
+    out = tmp_path / "u"
+    r = CliRunner().invoke(main, ["synth", "--out", str(out), "--motions", "6", "--quiet"])
+    assert r.exit_code == 0, r.output
+    (out / "matches.jsonl").write_text("mine\n")  # not synth's: kept
+    r = CliRunner().invoke(main, ["synth", "--out", str(out), "--motions", "3", "--seed", "5", "--quiet"])
+    assert r.exit_code == 0, r.output
+    expected = json.loads((out / "truth" / "expected.json").read_text())
+    assert sorted(p.name[:5] for p in (out / "kitml").glob("*_fke.csv")) == sorted(expected["status"])
+    assert len(expected["status"]) == 3 and (out / "matches.jsonl").read_text() == "mine\n"
+    theirs = tmp_path / "theirs"
+    theirs.mkdir()
+    (theirs / "thesis.tex").write_text("x")
+    r = CliRunner().invoke(main, ["synth", "--out", str(theirs), "--motions", "2", "--quiet"])
+    assert r.exit_code == 1 and "holds no synthetic universe" in r.output, r.output
+    assert sorted(p.name for p in theirs.iterdir()) == ["thesis.tex"]
+
+
 def test_descriptions_follow_the_plan():
     rng = np.random.default_rng(0)
     texts = synth.texts.describe("turn", {"angle": -120.0, "steps": 4}, "female", rng, 5)

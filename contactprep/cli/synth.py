@@ -4,11 +4,13 @@ from __future__ import annotations
 import click
 
 from contactprep.cli._options import cannot_write
+from contactprep.io import InputError
 
 
 @click.command("synth", context_settings={"show_default": True})
 @click.option("--out", "out_dir", required=True, type=click.Path(file_okay=False, dir_okay=True),
-              help="Folder to write body_models/, amass/, kitml/ and truth/ into.")
+              help="Folder to write body_models/, amass/, kitml/ and truth/ into (a universe "
+                   "already there is replaced).")
 @click.option("--motions", default=24, type=click.IntRange(min=0),
               help="Number of clean motions (ids from the bundled manifest).")
 @click.option("--seed", default=0, type=int, help="Same seed, same data.")
@@ -33,6 +35,8 @@ def command(out_dir, motions, seed, with_faults, quiet):
     try:
         summary = make_universe(out_dir, n_motions=motions, seed=seed, with_faults=with_faults,
                                 progress=not quiet)
+    except InputError as err:
+        raise click.ClickException(str(err)) from None
     except OSError as err:
         raise cannot_write(err, out_dir) from None
     if quiet:

@@ -20,6 +20,7 @@ clean motions are the same with and without them.
 from __future__ import annotations
 
 import json
+import shutil
 import sys
 import time
 from dataclasses import dataclass
@@ -30,7 +31,7 @@ import numpy as np
 from tqdm import tqdm
 
 from contactprep.body import GENDERS, joints_and_heels
-from contactprep.io import amass, atomic_output, kitml
+from contactprep.io import InputError, amass, atomic_output, kitml
 from contactprep.io.amass import write_npz
 from contactprep.manifest import load_manifest
 from contactprep.skeletons import MMM_FROM_SMPL, MMM_JOINTS, SMPL_JOINTS, smpl_to_mmm_mm
@@ -243,6 +244,31 @@ def _expected(motions, written, status, seed, n_motions, with_faults) -> dict:
     }
 
 
+_FOLDERS = ("body_models", "amass", "kitml", "truth")  # what synth writes, all of it
+
+
+def _prepare_out(out: Path) -> Path:
+    """The folder to write into, a previous universe in it removed: written over, its files
+    of other ids would stay beside the new ones (match would find both, expected.json only
+    the new). Only synth's own folders are removed, and only where the folder is synth's
+    (truth/expected.json, or nothing but synth's folders); else InputError."""
+    if out.exists() and not out.is_dir():
+        raise InputError(out, "exists and is not a folder")
+    if not out.is_dir():
+        return out
+    others = sorted(p.name for p in out.iterdir() if p.name not in _FOLDERS)
+    if others and not (out / "truth" / "expected.json").is_file():
+        raise InputError(out, f"folder is not empty (e.g. {others[0]}) and holds no synthetic "
+                              f"universe (truth/expected.json); choose another --out")
+    for name in _FOLDERS:
+        if (out / name).is_symlink():  # never write synthetic files into a linked real folder
+            raise InputError(out / name, "is a link; synth writes its own folders: choose "
+                                         "another --out")
+        if (out / name).is_dir():
+            shutil.rmtree(out / name)
+    return out
+
+
 def make_universe(out_dir, n_motions: int = 24, seed: int = 0, with_faults: bool = False,
                   progress: bool = True) -> dict:
     """Write a synthetic KIT-ML + AMASS + SMPL-H universe under ``out_dir`` (see the package
@@ -251,13 +277,15 @@ def make_universe(out_dir, n_motions: int = 24, seed: int = 0, with_faults: bool
     ``n_motions`` clean motions (matched by ``contactprep match``), plus one motion per fault
     in FAULTS when ``with_faults``. Same arguments -> the same data: every file synth writes
     itself is byte-identical, the AMASS npz (``io.amass.write_sequence``) equal array by array.
-    Returns a summary dict: ``out``, ``n_motions``, ``n_faults``, ``ids``, ``frames`` (AMASS
+    A previous universe in ``out_dir`` is replaced; a non-empty folder that holds none is
+    refused (InputError). Returns a summary dict: ``out``, ``n_motions``, ``n_faults``,
+    ``ids``, ``frames`` (AMASS
     frames written), ``seconds``, ``status_counts`` (what match will report), ``elapsed_s``.
     """
     if n_motions < 0:
         raise ValueError(f"n_motions must be >= 0, got {n_motions}")
     start = time.perf_counter()
-    out = Path(out_dir)
+    out = _prepare_out(Path(out_dir))
     motions = choose_motions(load_manifest(), n_motions, seed, with_faults)
     models = _write_body_models(out, seed)
     for sub in FPS:
