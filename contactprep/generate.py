@@ -28,7 +28,8 @@ from . import cleanup
 from .cleanup import CONTACT_THRESHOLD
 from .io import InputError, atomic_output
 from .io.kitml import KITML_FPS
-from .skeletons import FOOT_JOINTS, FOOT_MMM_INDICES, MMM_BONES, MODEL_FPS, N_MMM
+from .skeletons import (FOOT_JOINTS, FOOT_MMM_INDICES, MMM_BONES, MMM_UNITS_PER_METRE, MODEL_FPS,
+                        N_MMM)
 
 DEFAULT_SECONDS = 5.0
 
@@ -158,7 +159,8 @@ def animate_skeleton(joints_mm, contact_prob, path, fps=MODEL_FPS, title=None,
     import matplotlib.pyplot as plt
     from matplotlib import animation
 
-    j = np.asarray(joints_mm, dtype=np.float64) / 1000.0  # metres for the axes
+    # physical metres, as plot-contacts and the GLB draw them (MMM's "mm" are 1/640 m)
+    j = np.asarray(joints_mm, dtype=np.float64) / MMM_UNITS_PER_METRE
     if j.ndim != 3 or j.shape[1:] != (N_MMM, 3) or len(j) < 1:
         raise ValueError(f"joints must be (T, {N_MMM}, 3), got {j.shape}")
     probs = None if contact_prob is None else np.asarray(contact_prob, dtype=np.float64)

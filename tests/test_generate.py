@@ -148,6 +148,31 @@ def test_a_split_rerun_replaces_the_sample_folder(tmp_path):
     assert sorted(p.name for p in theirs.iterdir()) == ["00001_0.npy"]
 
 
+def test_animation_draws_physical_metres_like_the_other_figures(tmp_path, monkeypatch):
+    """The animation's "height (m)" axis is MMM units / 640, as plot-contacts and the GLB:
+    a head 1037 MMM units up is drawn at 1.62 m, not at 1.04 m."""
+    from matplotlib import animation
+
+    from contactprep.skeletons import MMM_UNITS_PER_METRE
+
+    drawn = {}
+
+    class Capture:
+        def __init__(self, fig, func, frames, **kw):
+            drawn["fig"], drawn["func"] = fig, func
+
+        def save(self, path, writer):
+            open(path, "wb").close()
+
+    monkeypatch.setattr(animation, "FuncAnimation", Capture)
+    j = np.zeros((3, 21, 3))
+    j[..., 1] = np.linspace(0.0, 1037.0, 21)  # the top joint at 1037 MMM units
+    G.animate_skeleton(j, None, tmp_path / "a.gif")
+    drawn["func"](0)
+    tops = [max(line.get_data_3d()[2], default=0.0) for line in drawn["fig"].axes[0].lines]
+    assert max(tops) == pytest.approx(1037.0 / MMM_UNITS_PER_METRE) == pytest.approx(1.6203, abs=1e-4)
+
+
 def test_animate_skeleton_gif(tmp_path):
     from PIL import Image
 
