@@ -59,6 +59,12 @@ def test_prepare_folder_clears_only_a_demo_folder(tmp_path):
     assert sorted(p.name for p in demo.iterdir()) == sorted([MARKER, "notes.txt"])
 
 
+def test_an_unwritable_out_is_a_message(tmp_path):
+    (tmp_path / "afile").write_text("")
+    r = CliRunner().invoke(demo_cli, ["--quick", "--quiet", "--out", str(tmp_path / "afile" / "sub")])
+    assert r.exit_code == 1 and r.output.startswith("Error: cannot write ") and "Not a directory" in r.output
+
+
 def test_settings():
     assert (settings_for().motions, settings_for().epochs) == (128, 60)
     q = settings_for(quick=True)

@@ -309,6 +309,12 @@ def test_generate_cli_end_to_end(tmp_path):
         r7 = CliRunner().invoke(main, args + ["--out", str(tmp_path / "e"), *bad])
         assert r7.exit_code == 2 and "they go with --split" in r7.output
     assert not (tmp_path / "e").exists()
+    (tmp_path / "afile").write_text("")
+    for mode in ([], ["--split", "test", "--shards", str(tmp_path)]):  # --out inside a file
+        cmd = (args[:1] + args[4:6] + mode) if mode else args
+        r8 = CliRunner().invoke(main, cmd + ["--out", str(tmp_path / "afile" / "sub")])
+        assert r8.exit_code == 1 and r8.output.startswith("Error: cannot write ") \
+            and "Not a directory" in r8.output, r8.output
     r3 = CliRunner().invoke(main, args[:1] + args[4:6])  # no TEXT at all
     assert r3.exit_code != 0 and "at least one TEXT" in r3.output
 

@@ -235,6 +235,8 @@ def test_synth_into_a_used_folder_replaces_its_universe(tmp_path):
     expected = json.loads((out / "truth" / "expected.json").read_text())
     assert sorted(p.name[:5] for p in (out / "kitml").glob("*_fke.csv")) == sorted(expected["status"])
     assert len(expected["status"]) == 3 and (out / "matches.jsonl").read_text() == "mine\n"
+    r = CliRunner().invoke(main, ["synth", "--out", str(tmp_path / "neg"), "--seed", "-1"])
+    assert r.exit_code == 2 and "-1 is not in the range x>=0" in r.output, r.output
     theirs = tmp_path / "theirs"
     theirs.mkdir()
     (theirs / "thesis.tex").write_text("x")

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import click
 
+from contactprep.cli._options import cannot_write
 from contactprep.io import InputError
 
 
@@ -18,7 +19,7 @@ from contactprep.io import InputError
 @click.option("--quick", is_flag=True,
               help="The shortest setting (CI): 16 motions, 4 epochs, 2 evaluation samples; "
                    "about 20 s.")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of every stage.")
+@click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Seed of every stage.")
 @click.option("--quiet", is_flag=True,
               help="Only the step lines and the results: no progress bars or training log.")
 def command(out_dir, motions, epochs, quick, seed, quiet):
@@ -37,3 +38,5 @@ def command(out_dir, motions, epochs, quick, seed, quiet):
                  echo=click.echo, progress=not quiet)
     except InputError as err:
         raise click.ClickException(str(err)) from None
+    except OSError as err:  # the demo reads only what it wrote: this is --out unwritable
+        raise cannot_write(err, out_dir) from None

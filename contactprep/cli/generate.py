@@ -1,11 +1,22 @@
 """``contactprep generate``: a thin wrapper over :mod:`contactprep.generate`."""
 from __future__ import annotations
 
+from pathlib import Path
+
 import click
 from click.core import ParameterSource
 
-from contactprep.cli._options import device_option
+from contactprep.cli._options import cannot_write, device_option
 from contactprep.io import InputError
+
+
+def _make_out(out_dir) -> None:
+    """Create --out before the model runs: a path inside a file or a read-only folder is a
+    message now, not a traceback after the sampling."""
+    try:
+        Path(out_dir).mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise cannot_write(err, out_dir) from None
 
 
 @click.command("generate", context_settings={"show_default": True})
@@ -75,6 +86,7 @@ def command(texts, checkpoint, texts_file, samples, fact, frames, seconds, out_d
                                    "no TEXTS, --texts, --frames or --seconds")
         if shards is None:
             raise click.UsageError("--split needs --shards")
+        _make_out(out_dir)
         try:
             info = gen.generate_split_samples(checkpoint, shards, out_dir, split=split,
                                               samples=samples, fact=fact, seed=seed,
@@ -93,6 +105,7 @@ def command(texts, checkpoint, texts_file, samples, fact, frames, seconds, out_d
         sentences = list(texts) + (gen.read_texts(texts_file) if texts_file else [])
         if not sentences:
             raise click.UsageError("give at least one TEXT or --texts FILE")
+        _make_out(out_dir)
         index = gen.generate_from_checkpoint(
             checkpoint, sentences, out_dir, samples=samples, frames=frames, seconds=seconds,
             fact=fact, seed=seed, batch_size=batch_size, device=device,

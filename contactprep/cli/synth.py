@@ -13,7 +13,7 @@ from contactprep.io import InputError
                    "already there is replaced).")
 @click.option("--motions", default=24, type=click.IntRange(min=0),
               help="Number of clean motions (ids from the bundled manifest).")
-@click.option("--seed", default=0, type=int, help="Same seed, same data.")
+@click.option("--seed", default=0, type=click.IntRange(min=0), help="Same seed, same data.")
 @click.option("--with-faults", is_flag=True,
               help="Add one motion per fault real downloads have: AMASS file missing, frame "
                    "count mismatch, truncated npz, NaN poses, empty annotations, id not in the "

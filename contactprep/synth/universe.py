@@ -284,6 +284,8 @@ def make_universe(out_dir, n_motions: int = 24, seed: int = 0, with_faults: bool
     """
     if n_motions < 0:
         raise ValueError(f"n_motions must be >= 0, got {n_motions}")
+    if seed < 0:  # numpy's seed sequences take non-negative entropy only
+        raise ValueError(f"seed must be >= 0, got {seed}")
     start = time.perf_counter()
     out = _prepare_out(Path(out_dir))
     motions = choose_motions(load_manifest(), n_motions, seed, with_faults)
