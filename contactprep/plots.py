@@ -31,10 +31,12 @@ from contactprep.skeletons import (
     FOOT_JOINTS,
     FOOT_LABELS,
     FOOT_MMM_INDICES,
+    FOOT_SMPL_INDICES,
     MMM_BONES,
     MMM_UNITS_PER_METRE,
     MODEL_FPS,
     N_MMM,
+    SMPL_FOOT_LABELS,
 )
 
 # The report's colours: red in contact, blue not.
@@ -56,8 +58,9 @@ def contact_plot_data(record, fps=None) -> dict:
 
     Returns a dict: ``id`` str, ``times`` (T,) float64 seconds (frame / fps), ``heights``
     (T, 4) metres above the labelling floor (= ``record.foot_heights``), ``contacts`` (T, 4)
-    bool, ``joints`` (the FOOT_JOINTS names), ``labels`` (left heel, right heel, left toe,
-    right toe), ``title`` (the first description, or "(no description)"), ``fps`` float,
+    bool, ``joints`` (the FOOT_JOINTS names; "SMPL 7" .. for HumanML3D records, which keep
+    the SMPL joints), ``labels`` (left heel, right heel, left toe, right toe; ankles for
+    HumanML3D), ``title`` (the first description, or "(no description)"), ``fps`` float,
     ``caption`` (id and rate, printed under the time axis).
     """
     if fps is None:
@@ -74,13 +77,14 @@ def contact_plot_data(record, fps=None) -> dict:
         raise ValueError(f"{ident}: contacts has shape {contacts.shape}, "
                          f"foot_heights {heights.shape}; they must match")
     texts = list(record.texts or [])
+    smpl = (getattr(record, "attrs", None) or {}).get("dataset") == "humanml3d"
     return {
         "id": ident,
         "times": np.arange(len(heights), dtype=np.float64) / fps,
         "heights": heights,
         "contacts": contacts.astype(bool),
-        "joints": FOOT_JOINTS,
-        "labels": FOOT_LABELS,
+        "joints": tuple(f"SMPL {i}" for i in FOOT_SMPL_INDICES) if smpl else FOOT_JOINTS,
+        "labels": SMPL_FOOT_LABELS if smpl else FOOT_LABELS,
         "title": texts[0] if texts else "(no description)",
         "fps": fps,
         "caption": f"id {ident}, {fps:g} fps",
@@ -249,7 +253,7 @@ def plot_contacts(records, out_path, *, layout="panels", fps=None, dpi=130) -> P
     if layout == "overlay":
         # Two rows (colours, then marker shapes); matplotlib fills legend columns first.
         shapes = [Line2D([], [], ls="", marker=m, color="0.35", label=lab)
-                  for m, lab in zip(_MARKERS, FOOT_LABELS)]
+                  for m, lab in zip(_MARKERS, data[0]["labels"])]
         blank = Line2D([], [], ls="", label=" ")
         colours = legend + [blank]
         legend = [h for pair in zip(colours, shapes) for h in pair]

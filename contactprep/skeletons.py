@@ -45,6 +45,8 @@ FOOT_MMM_INDICES = (14, 19, 15, 20)
 # SMPL joints HuMoR labels for those channels: ankle -> heel, toe base -> toe.
 FOOT_SMPL_INDICES = (7, 8, 10, 11)
 FOOT_LABELS = ("left heel", "right heel", "left toe", "right toe")
+# HumanML3D records keep those SMPL joints themselves (no MMM body): ankles, not heels.
+SMPL_FOOT_LABELS = ("left ankle", "right ankle", "left toe", "right toe")
 
 # TEMOS's SMPL-H -> MMM correspondence; "left_heel"/"right_heel" are the heel vertices.
 MMM_FROM_SMPL = {

@@ -378,7 +378,8 @@ def test_plot_contacts_of_humanml3d_shards(labelled, tmp_path):
     res = CliRunner().invoke(main, ["plot-contacts", "--shards", str(labelled), "--grid", "1",
                                     "--out", str(tmp_path / "c.png"), "--glb", str(tmp_path / "c.glb")])
     assert res.exit_code == 2 and "HumanML3D" in res.output and "SMPL joints only" in res.output
-    assert (tmp_path / "c.png").stat().st_size > 0 and not (tmp_path / "c.glb").exists()
+    assert not (tmp_path / "c.png").exists() and not (tmp_path / "c.glb").exists()  # refused first
+    assert d["labels"][0] == "left ankle" and d["joints"][0] == "SMPL 7"  # not the MMM heel
 
 
 def test_export_copy_unlabelled_needs_vecs(labelled, tmp_path):

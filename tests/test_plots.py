@@ -79,6 +79,12 @@ def test_plot_data_fps_and_missing_description():
     rec.attrs = {"dataset": "humanml3d", "fps": 20.0}  # a HumanML3D record: its own 20 fps
     np.testing.assert_allclose(plots.contact_plot_data(rec)["times"], np.arange(10) * 0.05)
     np.testing.assert_allclose(plots.contact_plot_data(rec, fps=12.5)["times"], np.arange(10) * 0.08)
+    # its channels are SMPL joints 7, 8, 10, 11: ankles and toes, not MMM heels
+    d = plots.contact_plot_data(rec)
+    assert d["labels"] == ("left ankle", "right ankle", "left toe", "right toe")
+    assert d["joints"] == ("SMPL 7", "SMPL 8", "SMPL 10", "SMPL 11")
+    rec.attrs = {}
+    assert plots.contact_plot_data(rec)["labels"][:2] == ("left heel", "right heel")
 
 
 def test_plot_data_rejects_inconsistent_record():

@@ -103,13 +103,13 @@ def command(shards_dir, ids, grid, seed, npy_path, contacts_path, title, clean_f
             if contacts_path is not None or title is not None or clean_feet:
                 raise click.UsageError("--contacts/--title/--clean-feet go with --npy")
             items, glb_source = _shard_records(shards_dir, ids, grid, seed)
+            if glb_path is not None and glb_source[0] is None:  # before any file is written
+                raise click.UsageError("--glb draws MMM joints, and these shard records (HumanML3D) "
+                                       "hold SMPL joints only")
             click.echo(f"plotting {len(items)} motion(s): {', '.join(r.id for r in items)}")
         written = plots.plot_contacts(items, out_path, layout=layout, fps=fps)
         click.echo(f"figure: {written}")
         if glb_path is not None:
-            if glb_source[0] is None:
-                raise click.UsageError("--glb draws MMM joints, and these shard records (HumanML3D) "
-                                       "hold SMPL joints only")
             glb = plots.export_glb(glb_source[0], glb_source[1], glb_path, frames=frames,
                                    spread=spread)
             click.echo(f"glb: {glb}")
