@@ -503,3 +503,53 @@ def test_metric_floor_is_stable_across_rates():
                               preset="metric").floor_height for r in RATES]
     assert max(floors) - min(floors) < 0.002
     assert abs(np.mean(floors) - (0.25 + TOE_H)) < 0.002
+
+
+# ---------------------------------------------------------------- edges a wrong version passed
+# C08: a tie between group medians goes to the first group in label order (noise first)
+def test_floor_tie_goes_to_the_noise_group_and_sets_the_terrain_reference():
+    # fps 1, HuMoR preset: blocks of 2 frames at one left-toe position (the first frame of a
+    # block is static: it does not move to the next one), 1 m apart in x
+    heights = [0.0, 0.1, 0.1, 0.1, 0.2, 0.3, 0.3, 0.3]      # noise, A x3, noise, C x3
+    pelvis = [0.9, 1.5, 1.5, 1.5, 0.9, 1.0, 1.0, 1.0]
+    T = 2 * len(heights) + 1
+    j = np.zeros((T, 22, 3))
+    j[:, :, 2] = 0.5
+    for b, (h, p) in enumerate(zip(heights, pelvis)):
+        j[2 * b: 2 * b + 2, 10] = (float(b), 0.0, h)
+        j[2 * b: 2 * b + 2, 0, 2] = p
+    j[-1, 10] = (20.0, 0.0, 1.0)
+    j[-1, 0, 2] = 0.9
+    j[:, [7, 8, 11], 0] = np.arange(T)[:, None] * 1.0     # heels, right toe: always moving
+    c = detect_contacts(j, 1.0)
+    # groups: noise {0.0, 0.2} median 0.1, A median 0.1, C median 0.3 (size 3 > int(0.25))
+    assert c.n_static == 8 and c.floor_height == 0.1
+    # floor group = noise (first), its pelvis median 0.9; C's pelvis 1.0 > 0.9 + 0.04
+    assert c.discard is True
+
+
+def test_min_contact_duration_rounds_up_to_frames():
+    c = detect_contacts(metric_trajectory(), 1.0, preset="metric", min_contact_s=1.5)  # -> 2 frames
+    expected = np.array([
+        [0, 0, 0, 0, 0, 0, 0, 1, 1, 0, 0, 0],   # LMrot: only the 2-frame run 7-8 survives
+        [0, 0, 1, 1, 0, 0, 0, 0, 0, 0, 0, 0],   # RMrot: its 2-frame run
+        [0, 0, 0, 1, 1, 1, 0, 0, 0, 0, 0, 0],   # LF: the 3-frame run; 1-frame runs dropped
+        [1] * 12,
+    ], bool).T
+    np.testing.assert_array_equal(c.contacts, expected)
+
+
+# C27: with the noise left out (metric), the group medians index past the noise entries
+def test_metric_floor_median_of_a_spread_cluster_with_noise_present():
+    t = 12
+    j = np.zeros((t, 22, 3))
+    j[:, :, 2] = 1.0
+    x = np.arange(t, dtype=float)
+    x[6:] -= 1.0                                   # LF still between frames 5 and 6: 2 noise samples
+    j[:, 10, 0], j[:, 10, 2] = x, -0.05
+    j[:, 11, 1] = -0.2
+    j[:, 11, 2] = 0.030 + 0.0002 * np.arange(t)    # RF static, heights spread over 2.2 mm: one cluster
+    c = detect_contacts(j, 1.0, preset="metric")
+    assert c.n_static == t + 2
+    # median of the 12 cluster heights: mean of the 6th and 7th = 0.030 + 0.0002 * 5.5
+    assert c.floor_height == pytest.approx(0.0311, abs=1e-12)

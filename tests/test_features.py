@@ -6,6 +6,7 @@ import pytest
 import torch
 
 from contactprep import features as F
+from contactprep.skeletons import MMM_JOINTS
 from mmm_body import STANDING as BODY_NP
 
 
@@ -148,3 +149,29 @@ def test_bad_shapes():
         F.joints_to_features(torch.zeros(5, 20, 3))
     with pytest.raises(ValueError):
         F.features_to_joints(torch.zeros(5, 63))
+
+
+# ---------------------------------------------------------------- edges a wrong version passed
+# F10, F11: the rebuild re-anchors heading and trajectory at frame 0, whatever frame 0 holds
+def test_rebuild_ignores_frame_0_velocities():
+    f = torch.zeros(3, 64, dtype=torch.float64)
+    f[:, 0] = 900.0
+    f[:, 61] = 0.5                               # 0.5 rad per frame, frame 0 included
+    f[:, 63] = 10.0                              # 10 mm per frame forward (local z), frame 0 included
+    m = F.rebuild_motion(f)
+    np.testing.assert_allclose(m.heading.numpy(), [0.0, 0.5, 1.0], atol=1e-12)
+    # traj[t] = sum_{s=1..t} (10 sin(theta_s), 10 cos(theta_s))
+    x1, z1 = 10 * math.sin(0.5), 10 * math.cos(0.5)
+    expect = [[0, 0], [x1, z1], [x1 + 10 * math.sin(1.0), z1 + 10 * math.cos(1.0)]]
+    np.testing.assert_allclose(m.trajectory.numpy(), expect, atol=1e-9)
+    np.testing.assert_allclose(m.root[0].numpy(), [0, 900, 0], atol=1e-12)
+
+
+# F17: TEMOS's softmin uses the max over time (matters when the feet barely move in height)
+def test_floor_of_a_nearly_flat_motion():
+    j = np.zeros((3, 21, 3))
+    j[..., 1] = 500.0
+    feet = [MMM_JOINTS.index(n) for n in ("LMrot", "RMrot", "LF", "RF")]
+    j[:, feet, 1] = np.array([0.0, 1.0, 2.0])[:, None]     # lowest foot 0, 1, 2 mm
+    # min 0, max 2: 0 - ln(0.5 + e^-2)
+    assert float(F.floor_height(torch.as_tensor(j))) == pytest.approx(-math.log(0.5 + math.exp(-2.0)), rel=1e-12)

@@ -250,3 +250,43 @@ def test_cwv_in_the_reports_units():
     np.testing.assert_allclose(E.cwv_report_units([0.0225, 0.1], "i"), [1.8, 8.0], rtol=1e-12)
     np.testing.assert_allclose(E.cwv_report_units(0.0225, "ii"), 1.8, rtol=1e-12)
     np.testing.assert_allclose(E.cwv_report_units(0.025, "iii"), 0.002, rtol=1e-12)
+
+
+# ---------------------------------------------------------------- edges a wrong version passed
+# M16: a motion of exactly 2 model frames still gets its CWV
+def test_cwv_of_a_two_model_frame_sample():
+    model = _standing(2)
+    model[1, :, 2] += 10.0                       # 10 mm per 12.5 fps frame = 0.125 m/s
+    sample = upsample(model)                     # 9 frames at 100 Hz
+    ref = _standing(9)
+    labels = np.zeros((9, 4), np.uint8)
+    labels[:, 2] = 1                             # LF = left toe, report column 0
+    for protocol in ("temos", "contactprep"):
+        res = E.score_samples({"x": [sample]}, {"x": ref}, {"x": labels}, protocol=protocol)
+        assert res["i"]["CWV"] == pytest.approx([0.125, 0, 0, 0], rel=1e-6)
+
+
+# M19: the end frames' speeds are one-sided first differences
+def test_cwv_end_frames_are_one_sided():
+    gen = _standing(3)
+    gen[:, :, 2] += np.array([0.0, 10.0, 30.0])[:, None]   # 10 then 20 mm per frame
+    c = np.zeros((1, 3, 4))
+    c[0, 0, 2] = 1                               # LF in contact at frame 0 only
+    c[0, 2, 3] = 1                               # RF in contact at frame 2 only
+    cwv = E.contact_weighted_velocity(gen[None], c, [3], fps=12.5)
+    # frame 0: (10 - 0) mm/frame; frame 2: (30 - 10); x 12.5 fps / 1000, / T = 3
+    np.testing.assert_allclose(cwv, [10 * 12.5 / 1000 / 3, 20 * 12.5 / 1000 / 3, 0, 0], rtol=1e-12)
+
+
+# M21: row (ii) is TEMOS's float32 np.mean of the per-sample aggregates, bit for bit
+def test_row_ii_is_a_float32_mean_under_temos():
+    def stats(v):
+        z = lambda *s: np.zeros((1,) + s, np.float32)  # noqa: E731
+        return {"APE_root": np.float32([v]), "APE_traj": z(), "APE_pose": z(20), "APE_joints": z(21),
+                "AVE_root": z(), "AVE_traj": z(), "AVE_pose": z(20), "AVE_joints": z(21),
+                "n_frames": np.array([1])}
+    tiny = 2.0 ** -24
+    res = E.protocol_results([stats(1.0), stats(tiny), stats(tiny)], protocol="temos")
+    # float32: 1 + 2^-24 rounds (to even) to 1, twice; 1 / 3 in float32 = 0.3333333432674408
+    assert res["ii"]["APE_root"] == 0.3333333432674408
+    # (float64 would give (1 + 2^-23) / 3 = 0.33333337306976318)
