@@ -3,6 +3,7 @@ import numpy as np
 import pytest
 
 from contactprep import cleanup
+from contactprep.ik import place_foot, two_bone_ik
 from contactprep.skeletons import FOOT_MMM_INDICES, MMM_BONES
 
 LEFT_LEG = (12, 13, 14, 15)   # knee, ankle, heel, toe (the hip moves only with the pelvis)
@@ -529,3 +530,203 @@ def test_cleanup_effect_scales_with_the_slide_and_sees_bone_changes():
     assert 0 <= eff["floor_ratio"] <= eff["grounded_floor_ratio"] < 1
     none = cleanup.cleanup_effect(j, j, np.zeros_like(p), floor=True)
     assert np.isnan(none["floor_ratio"]) and np.isnan(none["grounded_floor_ratio"])
+
+
+# ---------------------------------------------------------------- edges a wrong version passed
+FADE3 = 0.5 * (1 + np.cos(np.pi * np.array([1, 2, 3]) / 4))  # 0.8536, 0.5, 0.1464
+
+
+def test_shoulder_reaches_frame_0():
+    p = np.array([0.35, 0.9, 0.9, 0.05, 0.05])
+    soft, runs = cleanup._shoulders(p, ((1, 3),), 0.5, 0.2)
+    assert soft[0] == pytest.approx((0.35 - 0.2) / 0.3)  # 0.5
+    assert runs == ()
+
+
+def test_shoulder_continues_through_p_equal_soft_threshold():
+    p = np.zeros(12)
+    p[8:12] = 0.9
+    p[7], p[6] = 0.2, 0.44       # 0.2 is "in [0.2, 0.5)": the shoulder goes on to frame 6
+    soft, _ = cleanup._shoulders(p, ((8, 12),), 0.5, 0.2)
+    assert soft[7] == 0.0
+    assert soft[6] == pytest.approx(0.8)  # (0.44 - 0.2) / 0.3
+
+
+def test_soft_shoulder_after_a_segment_is_used():
+    pos = np.stack([np.arange(12) * 5.0, np.zeros(12), np.zeros(12)], axis=1)
+    soft = np.zeros(12)
+    soft[5], soft[6] = 0.5, 0.8
+    off, w = cleanup.hold_corrections(pos, ((2, 5),), 0, soft=soft, margin=0)
+    np.testing.assert_allclose(w, [0, 0, 1, 1, 1, 0.5, 0.8, 0, 0, 0, 0, 0])
+    pin = np.array([15.0, 0.0, 0.0])  # median of x = 10, 15, 20
+    np.testing.assert_allclose((pos + off)[5], 0.5 * pin + 0.5 * pos[5])   # x = 20
+    np.testing.assert_allclose((pos + off)[6], 0.8 * pin + 0.2 * pos[6])   # x = 18
+
+
+def test_a_neighbours_fade_never_moves_a_held_frame():
+    pos = np.stack([np.arange(20) * 5.0, np.zeros(20), np.zeros(20)], axis=1)
+    off, w = cleanup.hold_corrections(pos, ((2, 8), (10, 16)), 3)
+    held = pos + off
+    np.testing.assert_allclose(held[2:8], np.broadcast_to([22.5, 0, 0], (6, 3)))    # median 10..35
+    np.testing.assert_allclose(held[10:16], np.broadcast_to([62.5, 0, 0], (6, 3)))  # median 50..75
+
+
+def test_smooth_above_of_a_spike_is_a_raised_cosine_plateau():
+    x = np.zeros(30)
+    x[10] = 5.0
+    y = cleanup.smooth_above(x, 3)
+    # running max: 5 on frames 7..13; kernel 0.5(1 + cos(pi j / 4)), j = -3..3, sum 4
+    k = np.array([0.1464466094, 0.5, 0.8535533906, 1.0, 0.8535533906, 0.5, 0.1464466094]) / 4
+    want = np.zeros(30)
+    want[4:17] = 5 * np.cumsum(k)[[0, 1, 2, 3, 4, 5, 6, 6, 6, 6, 6, 6, 6]]
+    want[11:17] = want[9:3:-1]
+    want[10] = 5.0
+    np.testing.assert_allclose(y, want, atol=1e-9)
+    assert y[9] == pytest.approx(5 * (1 - 0.1464466094 / 4))   # 4.81694
+
+
+def test_held_heel_stays_on_its_pin_while_the_toe_fades_in():
+    j, p = sliding_motion()
+    p[:, 2] = 0.1
+    p[12:22, 2] = 0.9            # the toe lands 4 frames after the heel
+    res = cleanup.clean_feet_details(j, p, blend_frames=3)
+    heel = res.joints[:, 14]
+    held = np.flatnonzero(res.weights[:, 0] >= 1)
+    assert held.tolist() == list(range(7, 23))
+    np.testing.assert_allclose(heel[held], np.broadcast_to(heel[15], (len(held), 3)), atol=1e-9)
+
+
+def test_pelvis_cap_is_a_tenth_of_the_median_leg():
+    j, p = sliding_motion(T=30, body_step=40.0, slide=0.0, seg=(5, 25))
+    # frames 26..29 (outside the held segment and its fades): both legs 1.5x as long
+    for hip in (11, 16):
+        j[26:, hip + 1:hip + 5] = j[26:, hip, None] + 1.5 * (j[26:, hip + 1:hip + 5] - j[26:, hip, None])
+    res = cleanup.clean_feet_details(j, p, blend_frames=2)
+    far = res.unreachable[:, 0]
+    assert far.any()
+    leg = np.hypot(400.0, 90.0) * 2                       # thigh + shin of bent_pose: 820.5 mm
+    np.testing.assert_allclose(res.pelvis_drop[far], 0.1 * leg * (1 - 1e-6), rtol=1e-3)
+
+
+def test_each_joint_is_pinned_where_it_stood_by_its_own_contacts():
+    """Heel: contact on frames 0-3 and 16-19, p 0.3 between (bridged into one stance) while the
+    raw foot is lifted 250 mm on frames 4-15; toe: contact only on frames 24-29, foot at rest.
+    The heel's pin comes from the heel's own contact frames: y = 30 mm (bent_pose), not the
+    median of the bridged frames (280 mm, in the air)."""
+    T = 30
+    j = np.repeat(bent_pose()[None], T, axis=0)
+    up, mid = np.array([0.0, 250.0, 0.0]), slice(4, 16)
+    j[mid, 12], j[mid, 13], _ = two_bone_ik(j[mid, 11], j[mid, 12], j[mid, 13], j[mid, 13] + up,
+                                           pole_hint=j[mid, 15] - j[mid, 14])
+    j[mid, 14] += up
+    j[mid, 15] += up
+    p = np.full((T, 4), 0.02)
+    p[0:4, 0] = p[16:20, 0] = 0.9
+    p[4:16, 0] = 0.3
+    p[24:30, 2] = 0.9
+    res = cleanup.clean_feet_details(j, p)
+    assert res.soft and res.segments[0] == ((0, 20),) and res.segments[2] == ((24, 30),)
+    np.testing.assert_allclose(res.joints[0:20, 14], np.broadcast_to(j[0, 14], (20, 3)), atol=1e-6)
+
+
+def test_bone_change_sees_shrunk_bones():
+    j, p = sliding_motion()
+    assert cleanup.cleanup_effect(j, 0.9 * j, p)["bone_change"] == pytest.approx(0.1, abs=1e-12)
+
+
+def _two_frame_glide(D):
+    j = np.repeat(bent_pose()[None], 2, axis=0)
+    j[1, :, 2] += D
+    return j
+
+
+def test_slide_floor_of_two_frames_far_apart():
+    """Hips 3000 mm apart: each heel ball has radius 820.5 + 70.71 (thigh + shin + ankle-heel),
+    so the heel moves at least 3000 - 2 * 891.2 mm; both frames' gradient is that step:
+    floor = 2 * step * 12.5 / 2 (fps / T)."""
+    D = 3000.0
+    j = _two_frame_glide(D)
+    p = np.zeros((2, 4))
+    p[:, 0] = 1.0
+    R = 2 * np.hypot(400.0, 90.0) + np.hypot(50.0, 50.0)
+    expect = 2 * (D - 2 * R) * 12.5 / 2
+    got = cleanup.slide_floor(j, p)
+    assert got[0] == pytest.approx(expect, rel=1e-3)
+    assert got[1:].tolist() == [0.0, 0.0, 0.0]
+
+
+def _raised_then_lowered():
+    """Straight vertical left leg, heel right under the ankle (at full reach of the hip):
+    frame 0 the whole body 100 mm up (heel at y 130), frame 1 at rest (heel at y 30)."""
+    j = np.repeat(bent_pose()[None], 2, axis=0)
+    for t in range(2):
+        j[t, 12] = [-100, 480, 0]
+        j[t, 13] = [-100, 80, 0]
+        j[t, 14] = [-100, 30, 0]
+        j[t, 15] = [-100, 20, 120]
+    j[0, :, 1] += 100.0
+    return j
+
+
+@pytest.mark.parametrize("p0", [0.5, 0.9])
+def test_C23_grounded_floor_lets_the_foot_stay_at_its_stance_height(p0):
+    j = _raised_then_lowered()
+    p = np.zeros((2, 4))
+    p[0, 0], p[1, 0] = p0, 0.1   # frame 0 (heel at 130 mm) is the stance; a held heel never moves
+    got = cleanup.slide_floor(j, p, max_drop=0.0, ceiling=True)
+    assert got[0] == pytest.approx(0.0, abs=1e-6)
+
+
+def test_default_blend_rounds():
+    j, p = sliding_motion()
+    assert cleanup.clean_feet_details(j, p, fps=20.0).blend_frames == 5   # round(4.8)
+
+
+def test_pelvis_drop_rises_over_the_whole_blend_window():
+    j, p = sliding_motion(body_step=18.0, slide=0.0)
+    for t in range(len(j)):
+        j[t, 12] = 0.5 * (j[t, 11] + j[t, 13]) + [0, 0, 5.0]
+    res = cleanup.clean_feet_details(j, p, blend_frames=3)
+    d = res.pelvis_drop
+    # smoothing with half-width 3: raised-cosine weights / 4, the largest 1/4 of any rise
+    assert np.abs(np.diff(d)).max() <= 0.25 * d.max() + 1e-9
+
+
+def test_too_near_target_is_unreachable():
+    hip = np.zeros((1, 3))
+    knee = np.array([[0.0, -300.0, 50.0]])
+    ankle = knee + [[0.0, -100.0, 0.0]]           # thigh 304.1, shin 100: fold limit 204.1
+    target = np.array([[0.0, -50.0, 0.0]])
+    k, a, bad = two_bone_ik(hip, knee, ankle, target)
+    assert bad.tolist() == [True]
+    np.testing.assert_allclose(a[0], [0.0, -(np.hypot(300, 50) - 100), 0.0], atol=1e-9)
+
+
+def test_knee_behind_the_hip_when_the_shin_is_longer():
+    hip = np.zeros((1, 3))
+    knee = np.array([[0.0, -60.0, 80.0]])          # thigh 100
+    ankle = knee + [[0.0, -300.0, 0.0]]            # shin 300
+    target = np.array([[0.0, -250.0, 0.0]])        # x = (100^2 - 300^2 + 250^2) / 500 = -35
+    k, a, bad = two_bone_ik(hip, knee, ankle, target)
+    assert not bad[0]
+    np.testing.assert_allclose(a[0], target[0], atol=1e-9)
+    np.testing.assert_allclose(k[0], [0.0, 35.0, np.sqrt(100**2 - 35**2)], atol=1e-9)
+
+
+def test_pins_15_percent_apart_keep_the_raw_foot_length():
+    heel, toe = np.array([[0.0, 30.0, -50.0]]), np.array([[0.0, 20.0, 120.0]])
+    ankle = np.array([[0.0, 90.0, 0.0]])
+    a, h, t = place_foot(ankle, heel, toe, heel, heel + 1.15 * (toe - heel), np.array([1e9]),
+                         np.array([1e9]), both_held=np.array([1.0]))
+    assert np.linalg.norm(t - h) == pytest.approx(np.hypot(10.0, 170.0), rel=1e-9)
+
+
+def test_straight_leg_along_x_bends_perpendicular():
+    hip = np.zeros((1, 3))
+    knee, ankle = np.array([[300.0, 0, 0]]), np.array([[600.0, 0, 0]])
+    target = np.array([[500.0, 0, 0]])
+    k, a, bad = two_bone_ik(hip, knee, ankle, target)
+    np.testing.assert_allclose(a[0], target[0], atol=1e-9)
+    assert np.linalg.norm(k[0]) == pytest.approx(300.0, rel=1e-12)
+    assert np.linalg.norm(a[0] - k[0]) == pytest.approx(300.0, rel=1e-12)
+    assert k[0, 0] == pytest.approx(250.0) and np.hypot(k[0, 1], k[0, 2]) == pytest.approx(np.sqrt(300**2 - 250**2))

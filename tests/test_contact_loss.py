@@ -321,3 +321,42 @@ def test_describe_names_a_loss_that_leaves_the_body_alone():
                     "1.250 m/s (the training set's RMS foot speed))^2")
     off = T.describe_contact_loss(dataclasses.replace(loss, trajectory_gradient=False))
     assert off == text + " (no gradient on the trajectory: feet, not body)"
+
+
+# ---------------------------------------------------------------- edges a wrong version passed
+def test_label_weights_line_up_with_their_frames():
+    """Body at 40 mm/frame = 0.5 m/s on every foot; label 1 on channel 0, frames 0-5 only, of
+    12. Frames 1..10 have a central difference; 5 of them (1-5) are labelled:
+    vel = 5 / 10 * (0.5 / 0.8)^2 = 0.1953125."""
+    f, mean, std = sliding_body(T_=12, lift=0.0)
+    labels = torch.zeros(1, 12, 4)
+    labels[0, :6, 0] = 1.0
+    mask = torch.ones(1, 12, dtype=torch.bool)
+    loss = CL.contact_loss_preset("normalised", reference_speed=0.8, weighting="labels")
+    _, vel = CL.contact_terms((f - mean) / std, torch.zeros(1, 12, 4), labels, mask, mean, std, loss)
+    assert vel.item() == pytest.approx(0.5 * (0.5 / 0.8) ** 2, rel=1e-4)
+
+
+def test_padding_never_enters_the_bce():
+    f, mean, std = sliding_body(T_=8)
+    pad = torch.cat((f, f[:, -1:].expand(1, 4, -1)), 1)
+    probs = torch.tensor([0.9, 0.2, 0.5, 0.7])
+    logits = torch.cat((torch.logit(probs).expand(1, 8, 4), torch.zeros(1, 4, 4)), 1)
+    labels = torch.cat((torch.tensor([1.0, 0.0, 1.0, 0.0]).expand(1, 8, 4), torch.zeros(1, 4, 4)), 1)
+    mask = torch.arange(12)[None] < 8
+    bce, _ = CL.contact_terms((pad - mean) / std, logits, labels, mask, mean, std,
+                              CL.CONTACT_LOSS_PRESETS["humor"])
+    expect = -(math.log(0.9) + math.log(0.8) + math.log(0.5) + math.log(0.3)) / 4   # 0.556405
+    assert bce.item() == pytest.approx(expect, rel=1e-5)
+
+
+def test_a_bce_only_loss_is_still_a_loss():
+    loss = CL.contact_loss_from_spec("humor:velocity_weight=0")
+    assert loss.active and loss.bce_weight == 0.01
+    assert CL.contact_loss_from_spec("humor:bce_weight=0").active
+    assert not CL.contact_loss_from_spec("humor:bce_weight=0,velocity_weight=0").active
+
+
+def test_the_preset_name_is_not_a_field_to_set():
+    with pytest.raises(ValueError, match="'name=report' is not field=value"):
+        CL.contact_loss_from_spec("normalised:name=report")

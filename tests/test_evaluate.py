@@ -6,8 +6,10 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+import torch
 
 from contactprep import evaluate as E
+from contactprep.io import InputError
 from contactprep.skeletons import MMM_JOINTS
 
 # Standing MMM body (mm, y up) whose heading is 0 (right side at +x): rebuilt motions keep
@@ -558,3 +560,69 @@ def test_clean_feet_scores_the_cleaned_motions(tiny_run, monkeypatch):
     refs, cons = E._eval_references(eval_set)
     direct = E.score_samples(drawn["samples"], refs, cons)
     assert {k: res["ii"][k] for k in E.METRIC_KEYS} == {k: direct["ii"][k] for k in E.METRIC_KEYS}
+
+
+# ---------------------------------------------------------------- edges a wrong version passed
+def test_labels_of_another_length_are_not_usable():
+    rec = SimpleNamespace(mmm_joints=np.zeros((100, 21, 3)), contacts=np.zeros((120, 4), np.uint8), attrs={})
+    assert E.record_has_labels(rec) is False
+    rec.contacts = np.zeros((100, 4), np.uint8)
+    assert E.record_has_labels(rec) is True
+
+
+def test_labels_are_cut_with_max_frames():
+    recs = {"00002": _record("00002", 100)}
+    es = E.load_eval_set(recs, "test", max_frames=4)
+    assert es["joints"][0].shape == (32, 21, 3) and es["contacts"][0].shape == (32, 4)
+
+
+def test_noise_of_one_seed_is_not_another_seeds_next_sample():
+    a = E.sample_noise(3, 8, 2, seed=5)[1]
+    b = E.sample_noise(3, 8, 1, seed=6)[0]
+    assert not torch.equal(a, b)
+    # the documented scheme: one CPU generator per (seed, k)
+    want = torch.randn(3, 8, generator=torch.Generator().manual_seed(5 * 1_000_003 + 1))
+    assert torch.equal(a, want)
+
+
+def test_labels_of_another_length_than_the_kitml_file_are_refused(tmp_path):
+    from contactprep.io.kitml import write_motion
+    from contactprep.io.shards import write_shard
+    from contactprep.io.temos_samples import write_sample_folder
+
+    rec = _shard_record(6, "test", 100)
+    write_shard(tmp_path / "shards" / "shard-00000.h5", [rec], {"preset": "humor"})
+    write_motion(tmp_path / "kitml", rec.id, rec.mmm_joints[:96], rec.texts)   # 96 frames
+    write_sample_folder(tmp_path / "s", {rec.id: [rec.mmm_joints[:96].astype(np.float32)]})
+    (tmp_path / "ids").write_text(rec.id + "\n")
+    with pytest.raises(InputError, match="96 frames, but the shards' labels of 00006 have 100"):
+        E.evaluate_motions(tmp_path / "s", tmp_path / "kitml", shards=tmp_path / "shards",
+                           ids_file=tmp_path / "ids")
+
+
+def test_compare_names_a_clean_feet_difference():
+    a, b = _fake_result(), _fake_result()
+    a["configuration"]["clean_feet"], b["configuration"]["clean_feet"] = False, True
+    assert "| | clean_feet (differs) | False | True | |" in E.compare_tables(a, b)
+
+
+def test_blank_descriptions_are_not_descriptions():
+    recs = {"00001": _record("00001", 40, texts=("   ", "a person walks")),
+            "00002": _record("00002", 40, texts=(" \n",))}
+    es = E.load_eval_set(recs, "test")
+    assert es["ids"] == ["00001"] and es["texts"] == [["a person walks"]]
+    assert es["skipped"]["no_text"] == 1
+
+
+def test_cwv_table_has_four_decimals():
+    res = _fake_result()
+    md = E.markdown_tables(res)
+    c = res["i"]["CWV"]
+    assert "| (i) | " + " | ".join(f"{v:.4f}" for v in c) + " |" in md
+
+
+def test_compare_counts_come_from_each_side():
+    a, b = _fake_result(), _fake_result()
+    b["n_sequences"], b["n_cwv"] = 5, 4
+    t = E.compare_tables(a, b)
+    assert "| | n_sequences | 2 | 5 | |" in t and "| | n_cwv | 2 | 4 | |" in t
