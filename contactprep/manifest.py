@@ -86,7 +86,7 @@ def _parse(text: str, source: str) -> dict[str, Entry]:
         # Paths that would escape the AMASS root ("..", absolute) load here and are refused per
         # id by match (status amass_invalid), so one bad row does not stop a whole batch.
         entries[kid] = Entry(kid, ident, path, split, gtest == "1", missing == "1")
-    return entries
+    return dict(sorted(entries.items()))  # id order, whatever the file's
 
 
 def bundled_text(name: str) -> str:

@@ -8,6 +8,7 @@ rotations on the synthetic model's arrays), not with contactprep's.
 """
 from __future__ import annotations
 
+import copy
 import json
 
 import numpy as np
@@ -16,6 +17,7 @@ from click.testing import CliRunner
 from scipy.spatial.transform import Rotation
 
 from contactprep import humanml3d as H
+from contactprep import label
 from contactprep.body import joints_and_heels, joints_from_poses, load_model
 from contactprep.cli import main
 from contactprep.contacts import detect_contacts
@@ -386,3 +388,42 @@ def test_export_copy_unlabelled_needs_vecs(labelled, tmp_path):
     res = CliRunner().invoke(main, ["export", "humanml3d", "--shards", str(labelled), "--out",
                                     str(tmp_path / "ex"), "--copy-unlabelled"])
     assert res.exit_code == 2 and "give --vecs" in res.output and not (tmp_path / "ex").exists()
+
+
+# ---------------------------------------------------------------- edges a wrong version passed
+MATCHED = {n: c[10] for n, c in CASES.items() if c[7] == "matched"}  # name -> frames
+
+
+def _label(u, out, records, **kw):
+    root, _, bm, _ = u
+    return label.label_all(records, None, root / "amass", bm, out, progress=False, quiet=True,
+                           log=lambda m: None, **kw)
+
+
+def _records(u):
+    root, index, _, _ = u
+    return match_humanml3d(root / "amass", index, progress=False)
+
+
+def test_shard_size_counts_a_motion_and_its_mirror_as_two(universe, tmp_path):
+    s = _label(universe, tmp_path, _records(universe), shard_size=2)
+    # 7 matched motions, 2 records each, 2 records a shard: one motion (and its mirror) a shard
+    assert len(s.shards_written) == len(MATCHED) == 7
+    where = shards.read_index(tmp_path)["index"]  # id -> shard name
+    for name in s.shards_written:
+        ids = sorted(i for i, n in where.items() if n == name)
+        assert len(ids) == 2 and ids[1] == "M" + ids[0]
+
+
+def test_summary_frames_include_the_mirrors_and_report_the_motion_s_own(universe, tmp_path):
+    s = _label(universe, tmp_path, _records(universe))
+    assert s.kitml_frames == 2 * sum(MATCHED.values()) == 2 * 262
+    report = label.read_report(tmp_path)
+    assert {n: report[n]["n_frames"] for n in MATCHED} == MATCHED
+
+
+def test_a_record_whose_frame_count_no_longer_fits_is_refused(universe, tmp_path):
+    recs = [copy.deepcopy(r) for r in _records(universe) if r["id"] == "000000"]
+    recs[0]["frames"] += 1  # 56: the file gives 55
+    s = _label(universe, tmp_path, recs)
+    assert s.labelled == [] and "the file changed, rerun match" in s.errors["000000"]

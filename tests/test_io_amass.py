@@ -3,6 +3,7 @@ InputError naming the file for every malformed archive."""
 import io
 import os
 import re
+import struct
 import zipfile
 
 import numpy as np
@@ -424,3 +425,85 @@ def _count(func):
         return out
     wrapper.hits = wrapper.returned = 0
     return wrapper
+
+
+# ---------------------------------------------------------------- edges a wrong version passed
+def test_a_frame_rate_of_exactly_the_maximum_is_accepted(tmp_path):
+    path = _npz(tmp_path / "f_poses.npz", _arrays(5, fps=1000.0))
+    for func in BOTH:
+        assert func(path).fps == 1000.0
+
+
+def _npy(arr, shape=None):
+    buf = io.BytesIO()
+    np.lib.format.write_array_header_1_0(
+        buf, {"descr": np.lib.format.dtype_to_descr(arr.dtype), "fortran_order": False,
+              "shape": tuple(arr.shape if shape is None else shape)})
+    buf.write(arr.tobytes())
+    return buf.getvalue()
+
+
+def _zip(path, arrays, overrides=(), method=zipfile.ZIP_STORED):
+    with zipfile.ZipFile(path, "w", method) as zf:
+        for key, arr in arrays.items():
+            zf.writestr(f"{key}.npy", overrides[key] if key in overrides else _npy(np.asarray(arr)))
+    return path
+
+
+def test_a_header_declaring_one_value_more_than_the_member_holds_is_refused(tmp_path):
+    """16 betas stored, 17 declared: 8 bytes short, fewer than the header's own length."""
+    a = _arrays(5)
+    path = _zip(tmp_path / "b_poses.npz", a, {"betas": _npy(a["betas"], shape=(17,))})
+    for func in BOTH:
+        _raises(path, func, "'betas': header declares", "corrupt")
+
+
+def _patch_central(path, name, field, value):
+    """Set a size of member ``name`` in the central directory only (``field``: 20 for the
+    compressed size, 24 for the uncompressed one: offsets in a central directory entry)."""
+    data = bytearray(path.read_bytes())
+    eocd = data.rfind(b"PK\x05\x06")
+    at = struct.unpack_from("<I", data, eocd + 16)[0]  # the central directory's offset
+    while data[at:at + 4] == b"PK\x01\x02":
+        n_name, n_extra, n_comment = struct.unpack_from("<HHH", data, at + 28)
+        if data[at + 46: at + 46 + n_name] == name.encode():
+            struct.pack_into("<I", data, at + field, value)
+            path.write_bytes(bytes(data))
+            return
+        at += 46 + n_name + n_extra + n_comment
+    raise AssertionError(f"{name} not in the central directory")
+
+
+def test_a_stored_entry_with_two_sizes_is_refused(tmp_path):
+    path = _zip(tmp_path / "s_poses.npz", _arrays(5))
+    with zipfile.ZipFile(path) as zf:
+        size = zf.getinfo("betas.npy").file_size
+    _patch_central(path, "betas.npy", 24, size + 8)
+    for func in BOTH:
+        _raises(path, func, "'betas': stored zip entry with two different sizes")
+
+
+def test_a_deflated_entry_claiming_more_than_deflate_can_give_is_refused(tmp_path):
+    path = _zip(tmp_path / "d_poses.npz", _arrays(5), method=zipfile.ZIP_DEFLATED)
+    _patch_central(path, "betas.npy", 24, 0x7FFFFFFF)
+    for func in BOTH:
+        _raises(path, func, "'betas': the zip entry claims", "deflate cannot")
+
+
+def test_nan_poses_after_the_first_chunk_are_found(tmp_path):
+    """4000 frames x 156 float64 = 4.99 MB: more than one 4 MiB chunk of the stream."""
+    a = _arrays(4000)
+    a["poses"][-1, 100] = np.nan
+    path = _npz(tmp_path / "n_poses.npz", a)
+    _raises(path, lambda p: amass.sequence_info(p, check_values=True), "'poses' contains NaN")
+    assert amass.sequence_info(path).n_frames == 4000  # headers only: not looked at
+
+
+def test_an_entry_reaching_past_the_end_of_the_file_is_refused(tmp_path):
+    """A compressed size smaller than the file, but that starts late enough to end past it."""
+    path = _zip(tmp_path / "e_poses.npz", _arrays(5), method=zipfile.ZIP_DEFLATED)
+    size = path.stat().st_size
+    _patch_central(path, "betas.npy", 20, size - 10)
+    for func in BOTH:
+        _raises(path, func, f"'betas': the zip entry claims {size - 10} bytes but the file "
+                            f"holds {size}")

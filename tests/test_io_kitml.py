@@ -398,3 +398,36 @@ def test_both_paths_round_through_float64_like_loadtxt(tmp_path, monkeypatch, fa
            for _, lo in cells]
     twice = np.array([float(c) for c, _ in cells]).astype(np.float32)
     assert (twice != np.array(his, np.float32)).sum() >= 3
+
+
+# ---------------------------------------------------------------- edges a wrong version passed
+def test_meta_counting_fewer_descriptions_than_the_list_is_refused(tmp_path):
+    kitml.write_motion(tmp_path, "00001", _joints(4), ["one", "two"], {"nb_annotations": 1})
+    msg = _raises(tmp_path / "00001_meta.json",
+                  lambda p: kitml.read_texts(tmp_path, "00001"), "nb_annotations is 1")
+    assert "2 description(s)" in msg
+
+
+def test_count_refuses_a_short_row_after_the_first(tmp_path):
+    rows = _rows(6)
+    rows[3] = rows[3][:-1]  # 63 cells, numbers only
+    path = _write_csv(tmp_path / "00001_fke.csv", rows)
+    _raises(path, kitml.count_fke_frames)
+
+
+def test_count_refuses_a_lone_carriage_return_inside_a_cell(tmp_path):
+    """read_fke breaks lines at a lone \\r (str.splitlines): that row becomes two short rows,
+    a malformed file, and the counter must not count it as one good row."""
+    path = _write_csv(tmp_path / "00001_fke.csv", _rows(5))
+    text = path.read_bytes().split(b"\n")
+    text[2] = text[2].replace(b".0,", b".\r0,", 1)  # inside a number: no comma lost
+    path.write_bytes(b"\n".join(text))
+    _raises(path, kitml.read_fke)
+    _raises(path, kitml.count_fke_frames)
+
+
+def test_a_value_beyond_float32_is_refused_not_read_as_inf(tmp_path):
+    rows = _rows(4)
+    rows[2][7] = 1e39  # finite in float64, inf in float32
+    path = _write_csv(tmp_path / "00001_fke.csv", rows)
+    _raises(path, kitml.read_fke, "too large for float32")

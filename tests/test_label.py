@@ -1,6 +1,7 @@
 """``contactprep label``: timeline, exact wiring, determinism, faults, kills, reruns, locks, parts."""
 import atexit
 import contextlib
+import copy
 import dataclasses
 import json
 import os
@@ -757,3 +758,91 @@ def test_workers_fork_beside_tqdms_monitor_not_beside_other_threads(monkeypatch)
         assert label_pool.start_method() == "spawn"
     finally:
         bar.close()
+
+
+# ---------------------------------------------------------------- edges a wrong version passed
+def _label_list(u, out, records, **kw):
+    r = u["root"]
+    kw.setdefault("shard_size", 2)
+    return label.label_all(records, r / "kitml", r / "amass", r / "body_models", out,
+                           progress=False, quiet=True, log=lambda m: None, **kw)
+
+
+def _good(u, i):
+    return copy.deepcopy(u["records"][u["ids"][i]])
+
+
+@pytest.mark.parametrize("key", ["kitml_frames", "amass_frames"])
+def test_a_frame_count_that_changed_since_matching_is_a_label_error(universe, tmp_path, key):
+    """The table says one frame more than the file holds: the motion is refused (an error
+    naming the change), not labelled on a timeline the table never checked."""
+    rec = _good(universe, 0)
+    rec[key] += 1
+    s = _label_list(universe, tmp_path, [rec])
+    assert s.labelled == [] and list(s.errors) == [rec["id"]]
+    assert "the file changed, rerun match" in s.errors[rec["id"]]
+
+
+def test_a_record_without_a_string_amass_path_is_worded_as_such(universe, tmp_path):
+    rec = _good(universe, 0)
+    rec["amass_path"] = 5
+    s = _label_list(universe, tmp_path, [rec])
+    assert "match record has no AMASS path (5)" in s.errors[rec["id"]]
+
+
+def test_a_path_refused_at_label_time_says_why(universe, tmp_path):
+    """An amass_path that would leave the root is refused with resolve_in_root's words, not
+    reported as a file that vanished."""
+    rec = _good(universe, 0)
+    rec["amass_path"] = "../outside_poses.npz"
+    s = _label_list(universe, tmp_path, [rec])
+    msg = s.errors[rec["id"]]
+    assert "refused" in msg and "file not found" not in msg
+
+
+def test_a_part_of_another_n_holding_its_lock_is_refused(universe, tmp_path):
+    """Parts of different N share ids (crc32 % 2 vs % 3): 1/3 must not run beside 1/2."""
+    lock = S.FileLock(tmp_path / "label-p1of2.lock").acquire()
+    try:
+        with pytest.raises(label.LabelError, match="label-p1of2.lock"):
+            run_label(universe, tmp_path, part="1/3")
+    finally:
+        lock.release()
+
+
+def test_shards_are_cut_in_id_order_whatever_the_table_order(universe, reference, tmp_path):
+    ref_out, _ = reference
+    records = [universe["records"][i] for i in sorted(universe["records"], reverse=True)]
+    _label_list(universe, tmp_path, records)
+    assert shard_bytes(tmp_path) == shard_bytes(ref_out)
+
+
+def test_overwrite_of_a_full_run_starts_a_new_report(universe, tmp_path):
+    """--overwrite on a full run deletes the report too: ids of the old table that the new
+    one lacks are not reported any more."""
+    run_label(universe, tmp_path)
+    keep = [_good(universe, 0), _good(universe, 1)]
+    _label_list(universe, tmp_path, keep, overwrite=True)
+    assert sorted(label.read_report(tmp_path)) == sorted(r["id"] for r in keep)
+
+
+def test_a_part_run_removes_its_own_leftover_partial(universe, tmp_path):
+    tmp_path.mkdir(exist_ok=True)
+    mine = tmp_path / f"shard-p1of2-00042.h5{S.PARTIAL_SUFFIX}"
+    other = tmp_path / f"shard-p2of2-00042.h5{S.PARTIAL_SUFFIX}"  # another part's: kept
+    mine.write_bytes(b"half written")
+    other.write_bytes(b"half written")
+    run_label(universe, tmp_path, part="1/2")
+    assert not mine.exists() and other.exists()
+
+
+def test_shard_size_zero_is_refused(universe, tmp_path):
+    with pytest.raises(ValueError, match="shard_size must be >= 1"):
+        run_label(universe, tmp_path, shard_size=0)
+
+
+def test_frames_per_second_counts_amass_frames():
+    """The summary's rate is of AMASS frames (what FK and detection process)."""
+    s = label.LabelSummary("out", amass_frames=300, kitml_frames=100, seconds=2.0)
+    assert s.frames_per_second == 150.0
+    assert label.LabelSummary("out", amass_frames=300).frames_per_second == 0.0

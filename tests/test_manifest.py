@@ -110,3 +110,45 @@ def test_user_manifest_unreadable(tmp_path):
     empty.write_text("# only a comment\n")
     with pytest.raises(ManifestError, match="empty"):
         load_manifest(empty)
+
+
+# ---------------------------------------------------------------- edges a wrong version passed
+# ------------------------------------------------------------------- the manifest format
+def test_split_gtest_is_not_a_split_value(tmp_path):
+    """gtest is its own column; the split column holds train/val/test/- only."""
+    path = _table(tmp_path, "00001\tkit\tx_poses.npz\tgtest\t0\t0")
+    with pytest.raises(ManifestError, match="split 'gtest'"):
+        load_manifest(path)
+
+
+@pytest.mark.parametrize("split", ["val", "-"])
+def test_gtest_needs_the_test_split_whatever_the_other_split(tmp_path, split):
+    path = _table(tmp_path, f"00001\tkit\tx_poses.npz\t{split}\t1\t0")
+    with pytest.raises(ManifestError, match="in gtest but its split is"):
+        load_manifest(path)
+
+
+def test_a_header_with_the_right_names_in_another_order_is_refused(tmp_path):
+    cols = list(COLUMNS)
+    cols[0], cols[1] = cols[1], cols[0]
+    path = _table(tmp_path, "kit\t00001\tx_poses.npz\ttrain\t0\t0", header="\t".join(cols))
+    with pytest.raises(ManifestError) as info:
+        load_manifest(path)
+    assert info.value.problem.startswith("manifest header is")  # (the path may say "header")
+
+
+def test_split_ids_are_sorted_whatever_the_table_order(tmp_path):
+    path = _table(tmp_path, "00003\tkit\tc_poses.npz\ttrain\t0\t0",
+                  "00001\tkit\ta_poses.npz\ttrain\t0\t0", "00002\tkit\tb_poses.npz\tval\t0\t0")
+    assert split_ids(load_manifest(path), "train") == ["00001", "00003"]
+    assert list(load_manifest(path)) == ["00001", "00002", "00003"]  # "sorted" there too
+
+
+def test_quote_characters_are_literal_in_a_row(tmp_path):
+    """No CSV quoting (data_manifest/README.md: tab-separated, one row a line): a path that
+    starts with a double quote is kept as written and does not swallow the next row."""
+    path = _table(tmp_path, '00001\tkit\t"odd_poses.npz\ttrain\t0\t0',
+                  "00002\tkit\tb_poses.npz\ttrain\t0\t0")
+    m = load_manifest(path)
+    assert list(m) == ["00001", "00002"]
+    assert m["00001"].amass_path == '"odd_poses.npz'

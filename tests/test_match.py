@@ -377,3 +377,82 @@ def test_synth_with_faults_tolerance_and_header_only(synth_universe):
     assert recs[short_id]["status"] == "matched_resampled"
     assert recs[short_id]["amass_frames"] - recs[short_id]["kitml_frames"] == offset
     assert nan_ids and all(recs[i]["status"] == "matched" for i in nan_ids)
+
+
+# ---------------------------------------------------------------- edges a wrong version passed
+def _one(tmp_path, rows, kid, **kw):
+    (rec,) = match.match_all(tmp_path / "kitml", tmp_path / "amass", ids=[kid], progress=False,
+                             manifest=write_manifest(tmp_path / "manifest.tsv", rows), **kw)
+    return rec
+
+
+def test_no_annotations_outranks_a_missing_amass_file(tmp_path):
+    (tmp_path / "amass").mkdir()
+    kitml.write_motion(tmp_path / "kitml", "00001", np.zeros((T, 21, 3)), [])
+    rec = _one(tmp_path, [("00001", "kit", "1/none_poses.npz", "train", 0, 0)], "00001")
+    assert rec["status"] == "no_annotations"
+    assert rec["reason"] == "the annotation list is empty"
+
+
+@pytest.mark.parametrize("amass_side", ["missing", "invalid"])
+def test_kitml_invalid_outranks_the_amass_side(tmp_path, amass_side):
+    (tmp_path / "amass").mkdir()
+    # nb_annotations 5 for a list of 2: the KIT-ML files disagree
+    kitml.write_motion(tmp_path / "kitml", "00001", np.zeros((T, 21, 3)), ["a", "b"],
+                       {"nb_annotations": 5})
+    if amass_side == "invalid":
+        cut = _seq(tmp_path / "amass/KIT/1/x_poses.npz", T)
+        cut.write_bytes(cut.read_bytes()[:-200])
+    rec = _one(tmp_path, [("00001", "kit", "1/x_poses.npz", "train", 0, 0)], "00001")
+    assert rec["status"] == "kitml_invalid"
+    assert "nb_annotations is 5" in rec["reason"]
+
+
+def test_a_refused_candidate_does_not_stop_the_fallback(tmp_path):
+    """KIT's copy is a symlink out of the root (refused); CMU, next in the kit order, has a
+    good one: that one is used."""
+    kitml.write_motion(tmp_path / "kitml", "00001", np.zeros((T, 21, 3)), ["walk"])
+    _seq(tmp_path / "outside/x_poses.npz", T)
+    (tmp_path / "amass/KIT/1").mkdir(parents=True)
+    os.symlink(tmp_path / "outside/x_poses.npz", tmp_path / "amass/KIT/1/x_poses.npz")
+    _seq(tmp_path / "amass/CMU/1/x_poses.npz", T)
+    rec = _one(tmp_path, [("00001", "kit", "1/x_poses.npz", "train", 0, 0)], "00001")
+    assert rec["status"] == "matched"
+    assert rec["subdatasets_tried"] == ["KIT", "CMU"]
+    assert rec["amass_path"] == "CMU/1/x_poses.npz"
+
+
+def test_a_sibling_folder_sharing_the_root_s_name_prefix_is_outside(tmp_path):
+    """root .../amass; a symlink to .../amass_other/x: the string starts like the root but the
+    file is not inside it."""
+    root = tmp_path / "amass"
+    (root / "KIT/1").mkdir(parents=True)
+    _seq(tmp_path / "amass_other/x_poses.npz", 10)
+    os.symlink(tmp_path / "amass_other/x_poses.npz", root / "KIT/1/x_poses.npz")
+    path, why = match.resolve_in_root(root.resolve(), "KIT/1/x_poses.npz")
+    assert path is None and "outside the AMASS root" in why
+
+
+@pytest.mark.parametrize("path,words", [("/abs/x_poses.npz", "is absolute; refused"),
+                                        ("../x_poses.npz", "contains '..'")])
+def test_an_unsafe_manifest_path_is_amass_invalid_and_nothing_is_tried(tmp_path, path, words):
+    (tmp_path / "amass").mkdir()
+    kitml.write_motion(tmp_path / "kitml", "00001", np.zeros((T, 21, 3)), ["walk"])
+    rec = _one(tmp_path, [("00001", "kit", path, "train", 0, 0)], "00001")
+    assert rec["status"] == "amass_invalid"
+    assert words in rec["reason"]
+    assert rec["subdatasets_tried"] == []
+
+
+def test_records_carry_the_manifest_gtest_flag_not_known_missing(tmp_path):
+    (tmp_path / "amass").mkdir()
+    rows = [("00001", "kit", "1/a_poses.npz", "test", 1, 0),   # gtest, present
+            ("00002", "kit", "2/b_poses.npz", "-", 0, 1)]      # known missing, not gtest
+    for kid in ("00001", "00002"):
+        kitml.write_motion(tmp_path / "kitml", kid, np.zeros((T, 21, 3)), ["walk"])
+    _seq(tmp_path / "amass/KIT/1/a_poses.npz", T)
+    recs = {r["id"]: r for r in match.match_all(
+        tmp_path / "kitml", tmp_path / "amass", progress=False,
+        manifest=write_manifest(tmp_path / "manifest.tsv", rows))}
+    assert (recs["00001"]["split"], recs["00001"]["gtest"]) == ("test", True)
+    assert (recs["00002"]["split"], recs["00002"]["gtest"]) == ("-", False)

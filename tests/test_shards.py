@@ -17,6 +17,7 @@ import pytest
 from contactprep import open_shards, skeletons
 from contactprep.io import InputError
 from contactprep.io import shard_reader
+from contactprep.io.shard_index import scan_shard
 from contactprep.io import shards as S
 
 CONFIG = {"preset": "humor", "heel": "ankle", "contact_speed_thresh": 0.005}
@@ -580,3 +581,55 @@ def test_unfinished_shard_stays_partial_until_finished(tmp_path, records, monkey
     assert sorted(p.name for p in path.parent.iterdir()) == ["shard-00000.h5"]
     assert path.read_bytes() == (tmp_path / "a" / "shard-00000.h5").read_bytes()
     assert S.file_digest(path) == (entry["size"], entry["sha256"])
+
+
+# ---------------------------------------------------------------- edges a wrong version passed
+def _recs(n=3, t=6):
+    rng = np.random.default_rng(3)
+    return [make_record(i, t + i, rng) for i in range(n)]
+
+
+def test_attribute_key_order_does_not_change_the_bytes(tmp_path):
+    a, b = _recs(), _recs()
+    for r in b:
+        r.attrs = dict(reversed(list(r.attrs.items())))
+    assert [list(r.attrs) for r in a] != [list(r.attrs) for r in b]
+    S.write_shard_file(tmp_path / "a" / "shard-00000.h5", a, CONFIG)
+    S.write_shard_file(tmp_path / "b" / "shard-00000.h5", b, CONFIG)
+    assert (tmp_path / "a/shard-00000.h5").read_bytes() == (tmp_path / "b/shard-00000.h5").read_bytes()
+
+
+def _damaged(tmp_path, edit):
+    path = tmp_path / "shard-00000.h5"
+    S.write_shard_file(path, _recs(), CONFIG)
+    with h5py.File(path, "r+") as f:
+        edit(f)
+    return path
+
+
+def _edit_attrs(key, change):
+    def edit(f):
+        raw = f["attrs"][1]
+        attrs = json.loads(raw.decode() if isinstance(raw, bytes) else raw)
+        change(attrs)
+        f["attrs"][1] = json.dumps(attrs, sort_keys=True)
+    return edit
+
+
+def test_scan_refuses_a_header_record_count_that_is_not_the_file_s(tmp_path):
+    path = _damaged(tmp_path, lambda f: f.attrs.__setitem__("n_records", 4))
+    with pytest.raises(InputError, match="holds 3 records, its header says 4"):
+        scan_shard(path)
+
+
+def test_scan_refuses_a_record_without_a_required_attribute(tmp_path):
+    path = _damaged(tmp_path, _edit_attrs("split", lambda a: a.pop("split")))
+    with pytest.raises(InputError, match=r"record '00001' lacks attributes \['split'\]"):
+        scan_shard(path)
+
+
+def test_scan_refuses_a_frame_count_its_arrays_do_not_have(tmp_path):
+    """Record 00001 has 7 frames in the arrays; its attributes say 8."""
+    path = _damaged(tmp_path, _edit_attrs("n_frames", lambda a: a.__setitem__("n_frames", 8)))
+    with pytest.raises(InputError, match="00001/mmm_joints has shape"):
+        scan_shard(path)
