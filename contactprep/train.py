@@ -616,13 +616,16 @@ class _CtrlC:
     is counted; last.pt from there does not resume exactly. So the first Ctrl-C only sets
     ``pressed``; the loop stops at the next boundary (``check``) and writes last.pt there.
     The previous handler is back at once: a second Ctrl-C stops mid-step, without writing.
-    Signals reach the main thread only; elsewhere this does nothing."""
+    Signals reach the main thread only; elsewhere, or where SIGINT is ignored, this does
+    nothing."""
 
     def __init__(self, say, world: int):
         self.say, self.world, self.pressed, self._old = say, world, False, None
 
     def __enter__(self):
-        if threading.current_thread() is threading.main_thread():
+        # (a process started to ignore SIGINT, as nohup and `cmd &` do, keeps ignoring it)
+        if threading.current_thread() is threading.main_thread() and \
+                signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
             self._old = signal.signal(signal.SIGINT, self._handle)
         return self
 

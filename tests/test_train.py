@@ -423,7 +423,8 @@ def test_a_run_killed_before_best_pt_is_made_finishes_it_on_resume(records, text
     assert best["epoch"] == 2 and all(torch.equal(v, last["model"][k]) for k, v in best["model"].items())
 
 
-def test_resume_after_ctrl_c_keeps_the_validated_best_pt(records, text_dir, tmp_path, monkeypatch):
+def test_resume_after_ctrl_c_keeps_the_validated_best_pt(records, text_dir, tmp_path, monkeypatch,
+                                                         sigint_default):
     """Ctrl-C mid-epoch writes last.pt with the previous (best) validation beside newer
     weights; --resume must not take those unvalidated weights for best.pt."""
     real = T.train_step
@@ -539,6 +540,16 @@ def test_a_broken_tensorboard_install_does_not_stop_training(records, text_dir, 
             "created directly)") in (tmp_path / "bad" / "train.log").read_text()
 
 
+@pytest.fixture
+def sigint_default():
+    """Ctrl-C as in a terminal, even where the suite runs with SIGINT ignored (`pytest &`)."""
+    import signal
+
+    old = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, old)
+
+
 def _ctrl_c_on_call(real, calls: set, twice: set = frozenset()):
     """train_step that presses Ctrl-C (a real SIGINT to this process) on the given calls,
     after the optimiser step but before the loop counts it (the worst moment for a resume);
@@ -560,7 +571,7 @@ def _ctrl_c_on_call(real, calls: set, twice: set = frozenset()):
 
 
 def test_ctrl_c_stops_at_a_step_boundary_and_resumes_exactly(records, text_dir, tmp_path,
-                                                              monkeypatch):
+                                                              monkeypatch, sigint_default):
     """Ctrl-C lands in step 3 after its optimiser step: last.pt is written after the step,
     and the resumed run ends with the weights, optimiser state and losses of an uninterrupted one."""
     real = T.train_step
@@ -583,7 +594,8 @@ def test_ctrl_c_stops_at_a_step_boundary_and_resumes_exactly(records, text_dir, 
     assert la == lb
 
 
-def test_a_second_ctrl_c_stops_mid_step_without_writing(records, text_dir, tmp_path, monkeypatch):
+def test_a_second_ctrl_c_stops_mid_step_without_writing(records, text_dir, tmp_path, monkeypatch,
+                                                        sigint_default):
     """Ctrl-C twice inside one step: it stops at once, and last.pt stays the epoch end's
     (a mid-step state would not resume exactly)."""
     monkeypatch.setattr(T, "train_step", _ctrl_c_on_call(T.train_step, {7}, {7}))
