@@ -229,3 +229,72 @@ def test_joint_basis_over_the_used_vertices_is_the_full_sum_bit_for_bit(models):
         model = body.BodyModel(np.zeros((700, 3)), dirs, None, jreg, None, np.arange(-1, 51),
                                None)
         assert model._joint_basis()[1].tobytes() == full(jreg, dirs).tobytes()
+
+
+# ---------------------------------------------------------------- edges a wrong version passed (body)
+def _arrays(models, gender="male"):
+    return dict(body.read_model_arrays(body.find_model_file(models, gender)))
+
+
+def test_tiny_rotations_match_smplx(models, one_thread):  # noqa: F811
+    """Joint rotations of 1e-5..1e-3 rad (where sin(t)/t and (1 - cos t)/t^2 must not be
+    floored): still smplx's joints to 1e-5 m."""
+    path = body.find_model_file(models, "female")
+    model, layer = body.load_model(path), body.smplx_layer(path, "female")
+    rng = np.random.default_rng(5)
+    poses, trans, betas = random_motion(rng, 24)
+    poses *= 10.0 ** rng.uniform(-5, -3, size=(24, 1)) / np.abs(poses).max()
+    joints = body.joints_from_poses(model, poses, trans, betas)
+    ref, _ = body.joints_smplx(layer, poses, trans, betas)
+    assert np.abs(joints - ref).max() < 1e-5
+
+
+def test_more_betas_than_shape_directions_use_the_first_ones(models, tmp_path, one_thread):  # noqa: F811
+    """A model with 10 shape directions and AMASS's 16 betas: as smplx, the first 10 count."""
+    arrays = _arrays(models)
+    arrays["shapedirs"] = arrays["shapedirs"][:, :, :10]
+    np.savez(tmp_path / "ten.npz", **arrays)
+    model, layer = body.load_model(tmp_path / "ten.npz"), body.smplx_layer(tmp_path / "ten.npz", "male")
+    poses, trans, betas = random_motion(np.random.default_rng(6), 12)
+    joints, heels = body.joints_and_heels(model, poses, trans, betas)
+    ref_j, ref_h = body.joints_smplx(layer, poses, trans, betas)
+    assert np.abs(joints - ref_j).max() < 1e-5 and np.abs(heels - ref_h).max() < 1e-5
+
+
+def test_uint32_root_parent_is_read_as_minus_one(models, tmp_path):
+    """Some releases store the root's parent as uint32 max: parents[0] is -1 all the same,
+    and the joints are those of the model stored with -1."""
+    arrays = _arrays(models)
+    kt = np.asarray(arrays["kintree_table"]).astype(np.int64)
+    kt[0, 0] = 2 ** 32 - 1
+    arrays["kintree_table"] = kt.astype(np.uint32)
+    np.savez(tmp_path / "u32.npz", **arrays)
+    m = body.load_model(tmp_path / "u32.npz")
+    assert m.parents[0] == -1 and np.array_equal(m.parents[1:], SMPLH_PARENTS[1:])
+    ref = body.load_model(body.find_model_file(models, "male"))
+    poses, trans, betas = random_motion(np.random.default_rng(7), 8)
+    assert np.array_equal(body.joints_from_poses(m, poses, trans, betas),
+                          body.joints_from_poses(ref, poses, trans, betas))
+
+
+@pytest.mark.parametrize("joint, parent", [(5, 5), (9, -3)])
+def test_kintree_with_a_self_or_negative_parent_is_refused(models, tmp_path, joint, parent):
+    arrays = _arrays(models)
+    kt = np.asarray(arrays["kintree_table"]).astype(np.int64)
+    kt[0, joint] = parent
+    arrays["kintree_table"] = kt
+    np.savez(tmp_path / "bad.npz", **arrays)
+    with pytest.raises(InputError, match="topological order"):
+        body.load_model(tmp_path / "bad.npz")
+
+
+def test_heels_from_a_model_loaded_without_posedirs_match_smplx(models, one_thread):  # noqa: F811
+    """load_model(posedirs=False) defers the pose blend shapes; the heels need them, so the
+    first joints_and_heels loads them: smplx's heel vertices all the same."""
+    path = body.find_model_file(models, "neutral")
+    lean = body.load_model(path, posedirs=False)
+    assert lean.posedirs is None
+    poses, trans, betas = random_motion(np.random.default_rng(9), 16)
+    joints, heels = body.joints_and_heels(lean, poses, trans, betas)
+    ref_j, ref_h = body.joints_smplx(body.smplx_layer(path, "neutral"), poses, trans, betas)
+    assert np.abs(joints - ref_j).max() < 1e-5 and np.abs(heels - ref_h).max() < 1e-5

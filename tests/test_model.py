@@ -385,3 +385,99 @@ def test_cpu_dropout_drops_at_rate_p_and_scales_the_rest():
                           for _ in range(400)], dtype=torch.float64)
     se = (0.5 / 65536 + (p / 1_000_000) ** 0.5) / 400 ** 0.5  # threshold draw + Bernoulli
     assert abs(rates.mean().item() - p) < 4 * se < 0.5 * (0.5 / 65536)
+
+
+# ---------------------------------------------------------------- edges a wrong version passed (temos)
+def test_sinusoidal_table_is_the_transformer_formula():
+    """PE(p, 2i) = sin(p / 10000^(2i/d)), PE(p, 2i+1) = cos(p / 10000^(2i/d))."""
+    n, d = 7, 8
+    pe = M.sinusoidal_table(n, d)
+    want = torch.tensor([[(math.sin if c % 2 == 0 else math.cos)(p / 10000 ** ((c - c % 2) / d))
+                          for c in range(d)] for p in range(n)])
+    assert pe.shape == (n, d)
+    torch.testing.assert_close(pe, want, atol=1e-6, rtol=0)
+    assert pe[0].tolist() == [0.0, 1.0] * 4  # position 0: sin 0, cos 0
+
+
+def test_draw_scales_noise_by_the_standard_deviation():
+    """mu + fact * exp(logvar / 2) * eps: logvar ln 4 is sigma 2."""
+    mu = torch.tensor([[1.0, -1.0]])
+    logvar = torch.tensor([[math.log(4.0), 0.0]])
+    eps = torch.tensor([[0.5, 2.0]])
+    z = M.Temos._draw(mu, logvar, fact=0.5, eps=eps)
+    torch.testing.assert_close(z, torch.tensor([[1.0 + 0.5 * 2 * 0.5, -1.0 + 0.5 * 1 * 2.0]]))
+
+
+def test_forward_draws_each_latent_from_its_own_distribution():
+    """Each branch's latent is its own mu + sigma * eps, eps standard-normal draws from the
+    generator: (z - mu) / exp(logvar / 2) of the two branches are the generator's two
+    draws (in either order)."""
+    fast, _ = pair()
+    fast.eval()
+    batch = make_batch()
+    out = fast(batch, generator=torch.Generator().manual_seed(11))
+    g = torch.Generator().manual_seed(11)
+    shape = out["mu_text"].shape
+    draws = [torch.randn(shape, generator=g), torch.randn(shape, generator=g)]
+    eps = [(out[f"z_{b}"] - out[f"mu_{b}"]) / torch.exp(out[f"logvar_{b}"] / 2) for b in ("text", "motion")]
+    ok = lambda a, b: torch.allclose(a, b, atol=1e-4, rtol=1e-4)  # noqa: E731
+    assert (ok(eps[0], draws[0]) and ok(eps[1], draws[1])) or (ok(eps[0], draws[1]) and ok(eps[1], draws[0]))
+
+
+def _plain_out(B=3, D=8, T=4):
+    """A plain-TEMOS forward output with known distributions: text N(1, 4), motion N(2, 1)."""
+    z = torch.zeros(B, D)
+    return {"feats_text": torch.zeros(B, T, 64), "feats_motion": torch.zeros(B, T, 64),
+            "contacts_text": None, "contacts_motion": None,
+            "mu_text": torch.ones(B, D), "logvar_text": torch.full((B, D), math.log(4.0)),
+            "mu_motion": torch.full((B, D), 2.0), "logvar_motion": torch.zeros(B, D),
+            "z_text": z, "z_motion": z}
+
+
+def test_kl_terms_are_per_dimension_means_of_the_right_pairs():
+    """By hand, per dimension (TEMOS averages over the latent dims and the batch):
+    KL(N(1,4)||N(0,1)) = (4 + 1 - 1 - ln 4) / 2; KL(N(2,1)||N(0,1)) = (1 + 4 - 1) / 2 = 2;
+    KL(text||motion) = (4 + 1 - 1 - ln 4) / 2; KL(motion||text) = (1/4 + 1/4 - 1 + ln 4) / 2."""
+    B, T = 3, 4
+    batch = {"feats": torch.zeros(B, T, 64), "mask": torch.ones(B, T, dtype=torch.bool),
+             "contacts": torch.zeros(B, T, 4)}
+    L = M.temos_losses(_plain_out(B, 8, T), batch, contact_loss=None,
+                       feature_mean=torch.zeros(64), feature_std=torch.ones(64))
+    ln4 = math.log(4.0)
+    assert L["kl_text"].item() == pytest.approx((4 - ln4) / 2, rel=1e-5)
+    assert L["kl_motion"].item() == pytest.approx(2.0, rel=1e-5)
+    assert L["kl_text_motion"].item() == pytest.approx((4 - ln4) / 2, rel=1e-5)
+    assert L["kl_motion_text"].item() == pytest.approx((0.5 - 1 + ln4) / 2, rel=1e-5)
+
+
+def test_total_weighs_bce_and_velocity_terms_with_their_own_weights():
+    L = {"recon_text": 1.0, "recon_motion": 2.0, "kl_text": 10.0, "kl_motion": 20.0,
+         "kl_text_motion": 30.0, "kl_motion_text": 40.0, "latent": 100.0,
+         "bce_text": 1000.0, "bce_motion": 2000.0, "vel_text": 1e4, "vel_motion": 2e4}
+    L = {k: torch.tensor(v, dtype=torch.float64) for k, v in L.items()}
+    loss = ContactLoss("t", bce_weight=2.0, velocity_weight=3.0)
+    want = 3.0 + 1e-5 * 100.0 + 1e-5 * 100.0 + 2.0 * 3000.0 + 3.0 * 3e4
+    assert M.weighted_total(L, loss).item() == pytest.approx(want, rel=1e-12)
+
+
+def test_distribution_tokens_are_never_masked_even_for_a_one_token_text():
+    """The text encoder equals the stock nn.TransformerEncoder run on [mu_token,
+    logvar_token, x_1..x_L] + positions with only the padded TEXT tokens masked, also for
+    texts of 1 and 2 tokens."""
+    fast, ref = pair()
+    fast.eval(), ref.eval()
+    B, L, H = 3, 5, 24
+    g = torch.Generator().manual_seed(4)
+    hidden = torch.randn(B, L, H, generator=g)
+    tmask = torch.arange(L)[None] < torch.tensor([1, 2, 5])[:, None]
+    mu, logvar = fast.encode_text(hidden, tmask)
+    with torch.no_grad():
+        x = ref.text_embed(hidden)
+        enc = ref.text_encoder
+        tokens = torch.stack((enc.mu_token, enc.logvar_token)).expand(B, 2, -1)
+        seq = torch.cat((tokens, x), 1).transpose(0, 1)  # (S, B, D)
+        seq = seq + M.sinusoidal_table(L + 2, seq.shape[-1])[:, None, :]
+        pad = torch.cat((torch.zeros(B, 2, dtype=torch.bool), ~tmask), 1)
+        out = enc.transformer(seq, src_key_padding_mask=pad)
+    torch.testing.assert_close(mu, out[0], atol=1e-5, rtol=1e-5)
+    torch.testing.assert_close(logvar, out[1], atol=1e-5, rtol=1e-5)

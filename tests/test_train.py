@@ -9,6 +9,7 @@ import json
 import math
 import os
 from dataclasses import dataclass, field
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -18,8 +19,10 @@ from contactprep import data as D
 from contactprep import features as F
 from contactprep import train as T
 from contactprep.io import InputError
+from contactprep.model import temos as M
 from contactprep.skeletons import MMM_JOINTS
 from mmm_body import STANDING as REST
+from test_model import REPORT, SMALL, make_batch
 
 torch.set_num_threads(1)
 
@@ -779,3 +782,164 @@ def test_unreadable_checkpoint_error_gives_no_unsafe_advice(tmp_path):
     msg = str(info.value)
     assert str(bad) in msg and "not a checkpoint written by contactprep train" in msg
     assert "weights_only` set to `False`" not in msg and "\n" not in msg
+
+
+# ---------------------------------------------------------------- edges a wrong version passed (data)
+def _rec(rid, n100, split, rng, **attrs):
+    j, c = make_motion("stand", n100, rng)
+    return Rec(rid, j, c, ["a person stands"], {"split": split, **attrs})
+
+
+def test_length_filter_keeps_exactly_max_frames():
+    """500 frames at 12.5 fps is inside TEMOS's 10..500: 4000 frames at 100 Hz subsample
+    (every 8th from frame 0) to ceil(4000 / 8) = 500, kept; 4001 to 501, too long."""
+    rng = np.random.default_rng(0)
+    recs = {"a": _rec("a", 4000, "train", rng), "b": _rec("b", 4001, "train", rng)}
+    data = D.load_motions(recs, manifest={})
+    assert [(it.id, it.n_frames) for it in data.splits["train"]] == [("a", 500)]
+    assert data.skipped["too_long"] == 1 and data.skipped["too_short"] == 0
+
+
+def test_length_filter_only_for_the_filtered_splits():
+    """A 40-frame (100 Hz) test motion is 5 frames at 12.5 fps: the length filter applies
+    only to ``filter_splits`` (train/val), so the test split keeps it, train drops it."""
+    rng = np.random.default_rng(1)
+    recs = {"t": _rec("t", 40, "test", rng), "r": _rec("r", 40, "train", rng)}
+    data = D.load_motions(recs, splits=("train", "test"), manifest={})
+    assert [it.id for it in data.splits["test"]] == ["t"]
+    assert data.splits["test"][0].n_frames == 5
+    assert data.splits["train"] == [] and data.skipped["too_short"] == 1
+
+
+def test_keep_discarded_keeps_the_labellers_discards():
+    rng = np.random.default_rng(2)
+    recs = {"d": _rec("d", 200, "train", rng, discard=True), "k": _rec("k", 200, "train", rng)}
+    assert [it.id for it in D.load_motions(recs, manifest={}).splits["train"]] == ["k"]
+    kept = D.load_motions(recs, manifest={}, keep_discarded=True)
+    assert [it.id for it in kept.splits["train"]] == ["d", "k"]
+    assert kept.skipped["discarded"] == 0
+
+
+def test_feature_stats_of_a_single_frame_is_mean_the_frame_std_one():
+    """One frame never varies: std 1 in every dimension (no NaN), mean the frame itself."""
+    f = torch.arange(F.N_FEATURES, dtype=torch.float32)[None]
+    mean, std = D.feature_stats([D.MotionItem("a", "train", f, torch.zeros(1, 4), ["x"])])
+    assert torch.equal(std, torch.ones(F.N_FEATURES)) and torch.equal(mean, f[0])
+
+
+def test_text_constant_bce_weights_texts_by_their_frames():
+    """Text "a": 2 frames, channel 0 mean 1/2; text "b": 6 frames, channel 0 mean 1/6; the
+    other channels constant (entropy ~0). Per-frame mean: (2 H(1/2) + 6 H(1/6)) / 4 / 8."""
+    a = torch.tensor([[1, 1, 0, 1], [0, 1, 0, 1]], dtype=torch.float32)
+    b = torch.zeros(6, 4)
+    b[0, 0] = 1.0
+    items = [D.MotionItem("1", "val", torch.zeros(2, 64), a, ["a"]),
+             D.MotionItem("2", "val", torch.zeros(6, 64), b, ["b"])]
+    h = lambda p: -(p * math.log(p) + (1 - p) * math.log(1 - p))  # noqa: E731
+    want = (2 * h(0.5) + 6 * h(1 / 6)) / 4 / 8
+    assert D.text_constant_bce(items) == pytest.approx(want, abs=1e-4)
+
+
+def test_bucketed_batches_come_in_shuffled_order():
+    """Distinct lengths 0..63, batches of 4, one bucket: each batch is 4 consecutive lengths
+    (sorted bucket cut in order), and the batches themselves are shuffled: over three
+    epochs the batch order is never the sorted one (chance 1/16! each)."""
+    s = D.BucketBatchSampler(np.arange(64), 4, seed=0)
+    for epoch in range(3):
+        s.set_epoch(epoch)
+        batches = [[i for i, _ in b] for b in s]
+        firsts = [b[0] for b in batches]
+        assert all(b == list(range(b[0], b[0] + 4)) for b in batches)
+        assert sorted(firsts) == list(range(0, 64, 4)) and firsts != sorted(firsts)
+
+
+def test_ranks_take_every_rth_element_of_a_global_batch():
+    """Lengths 0..7 (index = length), 2 ranks of 2, unshuffled: the global batches are
+    [0, 1, 2, 3] and [4, 5, 6, 7]; rank r takes elements r, r + 2: rank 0 [0, 2], [4, 6],
+    rank 1 [1, 3], [5, 7] (interleaved, so both ranks see similar lengths)."""
+    got = []
+    for r in (0, 1):
+        s = D.BucketBatchSampler(np.arange(8), 2, shuffle=False, num_replicas=2, rank=r)
+        got.append([[i for i, _ in b] for b in s])
+    assert got == [[[0, 2], [4, 6]], [[1, 3], [5, 7]]]
+
+
+def test_unpadded_validation_counts_every_sample_once_and_has_no_empty_batch():
+    """5 validation samples, 2 ranks of 2 (global batches of 4), not padded: global batches
+    [0, 1, 2, 3] and [4]; rank 0 runs [0, 2], [4]; rank 1 runs [1, 3] and one batch fewer
+    (never an empty one)."""
+    got = []
+    for r in (0, 1):
+        s = D.BucketBatchSampler(np.arange(5), 2, shuffle=False, random_text=False,
+                                 num_replicas=2, rank=r, pad_replicas=False)
+        got.append(([[i for i, _ in b] for b in s], s.batches_per_epoch(), len(s)))
+    assert got == [([[0, 2], [4]], 2, 2), ([[1, 3]], 1, 1)]
+
+
+def test_drop_last_drops_incomplete_global_batches():
+    """10 samples, 2 ranks of 2: global batches of 4, 4 and 2; drop_last keeps the two
+    complete ones, so each rank runs 2 batches of 2."""
+    for r in (0, 1):
+        s = D.BucketBatchSampler(np.arange(10), 2, seed=0, num_replicas=2, rank=r, drop_last=True)
+        batches = list(s)
+        assert len(batches) == 2 and all(len(b) == 2 for b in batches)
+
+
+# ---------------------------------------------------------------- edges a wrong version passed (train)
+CPU = torch.device("cpu")
+
+
+def _equal_length_batch(B=4, T_=6):
+    b = make_batch(B=B, T=T_)
+    g = torch.Generator().manual_seed(2)
+    b["mask"] = torch.ones(B, T_, dtype=torch.bool)
+    b["lengths"] = torch.full((B,), T_)
+    b["feats"] = torch.randn(B, T_, 64, generator=g)
+    b["contacts"] = (torch.rand(B, T_, 4, generator=g) > 0.5).float()
+    return b
+
+
+def _rows(b, a, e):
+    return {k: (v[a:e] if (torch.is_tensor(v) or isinstance(v, list)) else v) for k, v in b.items()}
+
+
+def test_validation_is_a_mean_over_samples_whatever_the_batches(monkeypatch):
+    """Equal-length motions, latents = means: validating batches of 3 and 1 gives what one
+    batch of all 4 gives (each batch's terms weighted by its size)."""
+    monkeypatch.setattr(M.Temos, "_draw", staticmethod(
+        lambda mu, logvar, generator=None, fact=1.0, eps=None: mu))
+    torch.manual_seed(0)
+    model = M.build_model(M.TemosConfig(**SMALL))
+    big = _equal_length_batch()
+    whole = T.validate(model, [big], contact_loss=REPORT, device=CPU)
+    split = T.validate(model, [_rows(big, 0, 3), _rows(big, 3, 4)], contact_loss=REPORT, device=CPU)
+    assert set(split) == set(whole)
+    for k in whole:
+        assert abs(split[k] - whole[k]) <= 1e-5 * max(1.0, abs(whole[k])), k
+
+
+def test_metrics_window_reports_means_and_global_throughput():
+    """Two steps with totals 1 and 3, 4 samples a step on each of 2 processes, 2 s per step
+    of which 0.5 s waiting: mean 2, wait share 0.25, 2 * 4 * 2 / 4 s = 4 samples/s."""
+    w = T._Window()
+    w.add({"total": 1.0}, wait_s=0.5, total_s=2.0)
+    w.add({"total": 3.0}, wait_s=0.5, total_s=2.0)
+    r = SimpleNamespace(optimizer=SimpleNamespace(param_groups=[{"lr": 1e-4}]),
+                        cfg=SimpleNamespace(batch_size=4), world=2)
+    rec = w.record(r, T.Progress(epoch=1, step=2))
+    assert rec["total"] == 2.0 and rec["lr"] == 1e-4
+    assert rec["data_wait_share"] == 0.25 and rec["samples_per_s"] == 4.0
+
+
+def test_a_later_validation_that_only_ties_keeps_the_first_best(records, text_dir, tmp_path, monkeypatch):
+    """Every validation totals 1.0: the best is reached at step 0 and never beaten, so
+    best.pt stays the step-0 checkpoint."""
+    def flat(model, loader, **kw):
+        return {"total": 1.0, "recon_text": 1.0, "ape_root_m": 0.0}
+
+    monkeypatch.setattr(T, "validate", flat)
+    run(records, tmp_path / "run", text_dir, epochs=2)
+    best = torch.load(tmp_path / "run" / "best.pt", map_location="cpu", weights_only=False)
+    assert best["step"] == 0
+    vals = [json.loads(ln) for ln in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    assert [v["step"] for v in vals if v["split"] == "val"][0] == 0
