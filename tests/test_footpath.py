@@ -130,3 +130,80 @@ def test_the_floor_is_never_above_what_clean_feet_leaves():
         p = np.clip(p + rng.uniform(-0.3, 0.3, size=p.shape), 0, 1)
         cleaned = cleanup.contact_weighted_speed(cleanup.clean_feet(j, p), p)
         assert (cleanup.slide_floor(j, p) <= cleaned + 1e-6).all()
+
+
+# ---------------------------------------------------------------- edges a wrong version passed (footpath)
+HIP = np.array([[0.0, 1000.0, 0.0]])
+
+
+def test_ground_shift_moves_the_cylinder_axis_by_at_most_shift():
+    # Cylinder of ground radius 50 around the hip, no drop; joint within 100 of it. A point
+    # 300 mm out along x: nearest cylinder point x = 50, then 100 further -> x = 150.
+    q = footpath.project_reach(np.array([[300.0, 1000.0, 0.0]]), HIP, np.array([100.0]), 0.0, shift=50.0)
+    np.testing.assert_allclose(q, [[150.0, 1000.0, 0.0]], atol=1e-9)
+    # Along z at 45 degrees in the ground plane: the same 150 from the axis.
+    d = np.array([1.0, 0.0, 1.0]) / np.sqrt(2)
+    q = footpath.project_reach(HIP + 300.0 * d, HIP, np.array([100.0]), 0.0, shift=50.0)
+    np.testing.assert_allclose(q, HIP + 150.0 * d, atol=1e-9)
+
+
+def test_support_adds_the_shift_only_along_the_ground():
+    z = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, -1.0, 0.0], [0.6, 0.0, 0.8]])
+    h = np.repeat(HIP, 4, axis=0)
+    s = footpath.reach_support(z, h, np.full(4, 100.0), 30.0, shift=50.0)
+    # x: 0 + shift 50 + radius 100; up: 1000 + 100 (the shift is horizontal); down: -(1000 -
+    # 30) + 100; a unit ground direction: 50 + 100.
+    np.testing.assert_allclose(s, [150.0, 1100.0, -870.0, 150.0], atol=1e-9)
+
+
+def test_a_ground_shift_drops_the_ceiling():
+    # Documented: the ceiling is applied only without a ground shift. The origin is 1000 mm
+    # below the hip, within the 1200 mm reach, so with a shift it is inside the set and comes
+    # back as it is although it is above the ceiling (-100); without one it is cut down.
+    x = np.array([[0.0, 0.0, 0.0]])
+    r, c = np.array([1200.0]), np.array([-100.0])
+    np.testing.assert_array_equal(footpath.project_reach(x, HIP, r, 0.0, shift=50.0, ceiling=c), x)
+    assert footpath.project_reach(x, HIP, r, 0.0, ceiling=c)[0, 1] == -100.0
+    z = np.array([[0.0, 1.0, 0.0]])
+    assert footpath.reach_support(z, HIP, r, 0.0, shift=50.0, ceiling=c)[0] == 2200.0
+
+
+def test_gradient_operator_of_one_frame_is_zero():
+    np.testing.assert_array_equal(footpath.gradient_operator(1), np.zeros((1, 1)))
+    lower, upper = footpath.sliding_floor(HIP[None], HIP[None], np.ones((1, 1)), np.full((1, 1), 100.0),
+                                          0.0, scale=800.0, iterations=10)
+    assert lower.tolist() == [0.0] and upper.tolist() == [0.0]
+
+
+def _diagonal_lp(T=30, R=120.0, seed=5):
+    """test_footpath's linear programme with the hip moving along the ground diagonal
+    (x + z)/sqrt(2) instead of x: the sets are balls, so rotating about the vertical changes
+    nothing, and the 1-D LP's optimum is still the least value."""
+    rng = np.random.default_rng(seed)
+    h = np.cumsum(rng.uniform(5.0, 30.0, T))
+    p = rng.uniform(0.0, 1.0, T)
+    G = footpath.gradient_operator(T)
+    A = np.block([[G, -np.eye(T)], [-G, -np.eye(T)]])
+    lp = linprog(np.concatenate([np.zeros(T), p]), A_ub=A, b_ub=np.zeros(2 * T),
+                 bounds=[(a - R, a + R) for a in h] + [(0, None)] * T, method="highs")
+    assert lp.status == 0 and lp.fun > 0
+    hips = np.zeros((1, T, 3))
+    hips[0, :, 0] = hips[0, :, 2] = h / np.sqrt(2)
+    return hips, p, R, lp.fun
+
+
+def test_certified_bound_holds_for_motion_off_the_axes():
+    hips, p, R, opt = _diagonal_lp()
+    lower, upper = footpath.sliding_floor(hips, hips.copy(), p[None], np.full((1, len(p)), R), 0.0,
+                                          scale=800.0, iterations=2000)
+    assert lower[0] <= opt * (1 + 1e-9)   # weak duality: never above the optimum
+    assert upper[0] >= opt * (1 - 1e-9)
+
+
+def test_the_best_dual_objective_is_kept():
+    # The iterations are deterministic, so a longer run passes through every dual point of a
+    # shorter one: the kept best can only grow with the number of iterations.
+    hips, p, R, _ = _diagonal_lp()
+    lows = [footpath.sliding_floor(hips, hips.copy(), p[None], np.full((1, len(p)), R), 0.0,
+                                   scale=800.0, iterations=n)[0][0] for n in range(25, 1001, 25)]
+    assert all(b >= a for a, b in zip(lows, lows[1:])), lows

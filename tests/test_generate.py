@@ -354,3 +354,74 @@ def test_clean_feet_keeps_the_draws_and_cleans_with_their_contacts(tmp_path):
         assert 0 <= c["floor_ratio"] <= min(c["slide_ratio"], c["grounded_floor_ratio"]) + 1e-9
     with pytest.raises(ValueError, match="floor needs clean_feet"):
         G.generate_motions(WalkModel(), ["a person walks"], floor=True, **kw)
+
+
+# ---------------------------------------------------------------- edges a wrong version passed (generate)
+def test_seconds_round_to_the_nearest_frame():
+    # 1.1 s at 12.5 fps is 13.75 frames: 14, not 13; 0.9 s is 11.25: 11.
+    assert G.frames_for(seconds=1.1) == 14
+    assert G.frames_for(seconds=0.9) == 11
+
+
+def test_the_samples_of_one_batch_are_different_draws():
+    res = G.generate_motions(WalkModel(), ["a person walks"], samples=3, frames=6, seed=0,
+                             batch_size=8, progress=False)
+    x = [r["joints"] for r in res]
+    assert not np.array_equal(x[0], x[1]) and not np.array_equal(x[1], x[2])
+    assert not np.array_equal(x[0], x[2])
+    p = [r["contact_prob"] for r in res]
+    assert not np.array_equal(p[0], p[1])
+
+
+class ModeModel(WalkModel, torch.nn.Module):
+    """WalkModel as a module that records whether it was in training mode when sampled."""
+
+    def __init__(self):
+        torch.nn.Module.__init__(self)
+        WalkModel.__init__(self)
+        self.modes = []
+
+    def sample(self, *a, **kw):
+        self.modes.append(self.training)
+        return WalkModel.sample(self, *a, **kw)
+
+
+def test_a_model_left_in_training_mode_is_sampled_in_eval_mode():
+    m = ModeModel().train()
+    G.generate_motions(m, ["a person walks"], samples=2, frames=4, batch_size=1, progress=False)
+    assert m.modes == [False, False]
+
+
+def test_a_nan_clean_up_effect_is_written_as_null(tmp_path):
+    res = G.generate_motions(WalkModel(), ["a person walks"], samples=1, frames=4, progress=False)
+    res[0]["clean_feet"] = {"slide_ratio": float("nan"), "max_bone_change": 0.12345678}
+    G.write_generations(res, tmp_path, animation=False, progress=False)
+
+    def refuse(c):
+        raise AssertionError(f"index.json is not strict JSON: {c}")
+
+    index = json.loads((tmp_path / "index.json").read_text(), parse_constant=refuse)
+    assert index["motions"][0]["clean_feet"] == {"slide_ratio": None, "max_bone_change": 0.123457}
+
+
+def test_a_rerun_removes_only_plain_names_the_index_lists(tmp_path):
+    res = G.generate_motions(WalkModel(), ["a person walks"], samples=1, frames=4, progress=False)
+    G.write_generations(res, tmp_path, animation=False, progress=False)
+    index = json.loads((tmp_path / "index.json").read_text())
+    index["motions"].append({"joints": "elsewhere/mine.npy", "raw_joints": "../mine2.npy"})
+    (tmp_path / "index.json").write_text(json.dumps(index))
+    (tmp_path / "mine.npy").write_bytes(b"user's")
+    (tmp_path / "mine2.npy").write_bytes(b"user's")
+    G.write_generations(res, tmp_path, animation=False, progress=False)
+    assert (tmp_path / "mine.npy").read_bytes() == b"user's"
+    assert (tmp_path / "mine2.npy").read_bytes() == b"user's"
+
+
+def test_a_long_sentence_still_gives_short_file_names(tmp_path):
+    text = "a person walks forward slowly and then " * 10  # 390 characters
+    res = G.generate_motions(WalkModel(), [text], samples=1, frames=4, progress=False)
+    index = G.write_generations(res, tmp_path, animation=False, progress=False)
+    name = index["motions"][0]["joints"]
+    # NNN_sK_ + a slug of at most 40 characters + .joints.npy
+    assert name.startswith("000_s0_a-person-walks-forward") and len(name) <= 7 + 40 + len(".joints.npy")
+    assert (tmp_path / name).is_file()

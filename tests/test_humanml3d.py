@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import copy
 import json
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -427,3 +428,54 @@ def test_a_record_whose_frame_count_no_longer_fits_is_refused(universe, tmp_path
     recs[0]["frames"] += 1  # 56: the file gives 55
     s = _label(universe, tmp_path, recs)
     assert s.labelled == [] and "the file changed, rerun match" in s.errors["000000"]
+
+
+# ---------------------------------------------------------------- edges a wrong version passed (humanml3d)
+def test_only_pose_data_paths_with_a_sub_dataset_and_a_npy_file_are_sources():
+    # <sub-dataset>/<...>.npy is needed: a file straight under pose_data has no sub-dataset.
+    assert H.parse_source("./pose_data/KIT.npy") is None
+    assert H.parse_source("./pose_data/KIT/3/a_poses.npz") is None
+    assert H.parse_source("./pose_data/KIT/3/a_poses.txt") is None
+    assert H.parse_source("./pose_data/KIT/a_poses.npy").candidates == ("KIT/a_poses.npz",)
+
+
+class FakeShards:
+    """open_shards' interface as export uses it: ids, info(id), [id]."""
+
+    def __init__(self, recs):
+        self.recs = recs
+        self.ids = sorted(recs)
+
+    def info(self, rid):
+        return {"dataset": "humanml3d"}
+
+    def __getitem__(self, rid):
+        c = np.asarray(self.recs[rid], dtype=np.float32)
+        return SimpleNamespace(n_frames=len(c), contacts=c)
+
+
+def _export(monkeypatch, tmp_path, recs, vecs):
+    monkeypatch.setattr(shards, "open_shards", lambda d: FakeShards(recs))
+    vdir = tmp_path / "vecs"
+    vdir.mkdir()
+    for rid, rows in vecs.items():
+        np.save(vdir / f"{rid}.npy", np.zeros((rows, 263), np.float32))
+    return H.export(tmp_path / "shards", tmp_path / "out", vdir)
+
+
+def test_a_one_frame_motion_is_an_error_not_an_empty_file(monkeypatch, tmp_path):
+    s = _export(monkeypatch, tmp_path, {"a": [[1, 0, 0, 0]], "b": [[1, 0, 0, 1], [0, 1, 1, 0]]},
+                {"a": 0, "b": 1})
+    assert list(s.errors) == ["a"] and "1 frame(s)" in s.errors["a"]
+    assert s.written == ["b"] and not (tmp_path / "out" / "contacts" / "a.npy").exists()
+    # b: 2 frames -> 1 row, (LMrot, LF, RMrot, RF) = (1, 0, 0, 1) in columns 259..262
+    assert np.load(tmp_path / "out" / "new_joint_vecs" / "b.npy")[0, 259:263].tolist() == [1, 0, 0, 1]
+
+
+def test_a_vector_file_with_a_row_too_many_is_an_error_of_that_motion(monkeypatch, tmp_path):
+    three = [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0]]
+    s = _export(monkeypatch, tmp_path, {"a": three, "b": three}, {"a": 3, "b": 2})
+    assert list(s.errors) == ["a"] and "3 rows" in s.errors["a"] and "expected 2 rows" in s.errors["a"]
+    assert s.vecs_written == ["b"] and not (tmp_path / "out" / "new_joint_vecs" / "a.npy").exists()
+    report = json.loads((tmp_path / "out" / "export_report.json").read_text())
+    assert list(report["errors"]) == ["a"]

@@ -8,6 +8,7 @@ whole file well under a minute on 1-2 CPU threads.
 import json
 import math
 import os
+import socket
 from dataclasses import dataclass, field
 from types import SimpleNamespace
 
@@ -20,6 +21,9 @@ from contactprep import features as F
 from contactprep import train as T
 from contactprep.io import InputError
 from contactprep.model import temos as M
+from contactprep.model import text as TX
+from contactprep.model.checkpoint import Checkpoint
+from contactprep.model.text import DEFAULT_TEXT_ENCODER, FrozenTextEncoder
 from contactprep.skeletons import MMM_JOINTS
 from mmm_body import STANDING as REST
 from test_model import REPORT, SMALL, make_batch
@@ -943,3 +947,96 @@ def test_a_later_validation_that_only_ties_keeps_the_first_best(records, text_di
     assert best["step"] == 0
     vals = [json.loads(ln) for ln in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     assert [v["step"] for v in vals if v["split"] == "val"][0] == 0
+
+
+# ---------------------------------------------------------------- edges a wrong version passed (checkpoint_text)
+REQUIRED = dict(model={}, config={}, feature_mean=torch.zeros(64), feature_std=torch.ones(64),
+                optimizer={}, rng={}, epoch=0, batch_in_epoch=0, step=0, best_val=1.0)
+
+
+# ------------------------------------------------------------------------- checkpoint
+def test_an_older_checkpoint_without_the_defaulted_keys_reads_back_with_defaults():
+    ck = Checkpoint.from_dict(dict(REQUIRED), "old.pt")
+    assert ck.train_config == {} and ck.rng_ranks == [] and ck.val == {} and ck.data == {}
+    assert ck.interrupted is False and ck.format == "contactprep-temos-v1"
+
+
+def test_a_required_key_stored_as_none_is_named_as_missing():
+    with pytest.raises(InputError, match=r"no step\)"):
+        Checkpoint.from_dict(dict(REQUIRED, step=None), "x.pt")
+    with pytest.raises(InputError, match=r"no optimizer, best_val\)"):
+        Checkpoint.from_dict({k: v for k, v in REQUIRED.items() if k not in ("optimizer", "best_val")}, "x.pt")
+
+
+def test_keys_unknown_to_this_version_are_left_out():
+    ck = Checkpoint.from_dict(dict(REQUIRED, some_future_field=3), "new.pt")
+    assert "some_future_field" not in ck.to_dict() and ck.step == 0
+
+
+@pytest.fixture(scope="module")
+def minilm_run(records, tmp_path_factory):  # noqa: F811
+    """A one-step checkpoint trained with the offline default (a name, not a folder)."""
+    out = tmp_path_factory.mktemp("minilm") / "r"
+    run(records, out, DEFAULT_TEXT_ENCODER, max_steps=1)
+    return out / "last.pt"
+
+
+def test_naming_the_checkpoint_s_own_encoder_is_accepted(minilm_run):
+    model, ck = T.load_checkpoint(minilm_run, text_encoder=DEFAULT_TEXT_ENCODER)
+    assert ck["config"]["text_encoder"] == DEFAULT_TEXT_ENCODER and not model.training
+
+
+def test_reference_mode_reaches_the_model(minilm_run):
+    model, _ = T.load_checkpoint(minilm_run, reference=True)
+    assert model.cfg.reference is True and model.text_encoder.reference is True
+    model, _ = T.load_checkpoint(minilm_run)
+    assert model.cfg.reference is False
+
+
+def test_an_encoder_of_another_hidden_size_is_refused_naming_both(minilm_run, tmp_path):
+    ck = torch.load(minilm_run, weights_only=True)
+    ck["config"]["text_hidden"] = 768
+    torch.save(ck, tmp_path / "hidden.pt")
+    with pytest.raises(InputError, match="hidden size 384.*had 768"):
+        T.load_checkpoint(tmp_path / "hidden.pt")
+
+
+# ------------------------------------------------------------------------------- text
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    return tiny_text_encoder(tmp_path_factory.mktemp("tiny_enc"))
+
+
+def test_encode_of_cached_and_new_texts_together_encodes_the_new_ones(tiny):
+    enc = FrozenTextEncoder(tiny)
+    enc.precompute(["a person walks"])
+    hidden, mask = enc.encode(["a person walks", "someone jumps high"])
+    alone, amask = enc.encode_uncached(["someone jumps high"])
+    assert len(enc) == 2
+    n = int(amask[0].sum())
+    assert int(mask[1].sum()) == n and torch.equal(hidden[1, :n], alone[0, :n])
+
+
+def test_a_released_encoder_reloads_for_a_new_text(tiny):
+    enc = FrozenTextEncoder(tiny)
+    want, _ = enc.encode_uncached(["a person sits down"])
+    enc.release()
+    got, _ = enc.encode(["a person sits down"])
+    assert enc.lm is not None and torch.equal(got[0], want[0])
+
+
+@pytest.mark.parametrize("var", ["HF_HUB_OFFLINE", "TRANSFORMERS_OFFLINE"])
+def test_either_offline_variable_skips_the_hub_probe(monkeypatch, var):
+    class Conn:
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *a):
+            return False
+
+    monkeypatch.setattr(socket, "create_connection", lambda *a, **kw: Conn())  # the hub answers
+    monkeypatch.delenv("HF_HUB_OFFLINE", raising=False)
+    monkeypatch.delenv("TRANSFORMERS_OFFLINE", raising=False)
+    assert TX._hub_reachable() is True
+    monkeypatch.setenv(var, "1")
+    assert TX._hub_reachable() is False
