@@ -220,10 +220,11 @@ def test_annotations_utf8_read(tmp_path):
     assert kitml.read_annotations(path) == ["café", "naïve"]
 
 
-def test_meta_count_must_match_annotations(tmp_path):
-    kitml.write_motion(tmp_path, "00001", _joints(4), ["one", "two"], {"nb_annotations": 3})
+@pytest.mark.parametrize("count, read", [(3, "read_motion"), (1, "read_texts")])  # more, fewer
+def test_meta_count_must_match_annotations(tmp_path, count, read):
+    kitml.write_motion(tmp_path, "00001", _joints(4), ["one", "two"], {"nb_annotations": count})
     msg = _raises(tmp_path / "00001_meta.json",
-                  lambda p: kitml.read_motion(tmp_path, "00001"), "nb_annotations is 3")
+                  lambda p: getattr(kitml, read)(tmp_path, "00001"), f"nb_annotations is {count}")
     assert "2 description(s)" in msg
 
 
@@ -401,13 +402,6 @@ def test_both_paths_round_through_float64_like_loadtxt(tmp_path, monkeypatch, fa
 
 
 # ---------------------------------------------------------------- edges a wrong version passed
-def test_meta_counting_fewer_descriptions_than_the_list_is_refused(tmp_path):
-    kitml.write_motion(tmp_path, "00001", _joints(4), ["one", "two"], {"nb_annotations": 1})
-    msg = _raises(tmp_path / "00001_meta.json",
-                  lambda p: kitml.read_texts(tmp_path, "00001"), "nb_annotations is 1")
-    assert "2 description(s)" in msg
-
-
 def test_count_refuses_a_short_row_after_the_first(tmp_path):
     rows = _rows(6)
     rows[3] = rows[3][:-1]  # 63 cells, numbers only
