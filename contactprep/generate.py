@@ -270,7 +270,7 @@ def write_generations(results: list[dict], out_dir, *, animation=True, fps=MODEL
     # The previous run's files that this one did not rewrite (fewer samples, no --clean-feet,
     # no animation) would sit under the same names as this run's: a raw_joints.npy from
     # another draw beside the new joints.npy. Only files its index.json lists are removed.
-    for name in previous - _files_of_index(out / "index.json"):
+    for name in previous - _listed_files(entries):
         (out / name).unlink(missing_ok=True)
     return index
 
@@ -285,7 +285,12 @@ def _files_of_index(path: Path) -> set:
         motions = json.loads(path.read_text("utf-8")).get("motions") or []
     except (OSError, ValueError, AttributeError):
         return set()
-    return {Path(m[k]).name for m in motions if isinstance(m, dict) for k in _FILE_KEYS
+    return _listed_files(motions)
+
+
+def _listed_files(motions) -> set:
+    """The plain file names (no folder, nothing outside) of index.json's motion entries."""
+    return {m[k] for m in motions if isinstance(m, dict) for k in _FILE_KEYS
             if isinstance(m.get(k), str) and Path(m[k]).name == m[k]}
 
 

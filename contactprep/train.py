@@ -103,8 +103,7 @@ class TrainConfig:
     def __post_init__(self):
         object.__setattr__(self, "out_dir", Path(self.out_dir))
         # refused here, before a run folder is made, not by the optimiser after it
-        if not (math.isfinite(self.contact_weight) and self.contact_weight >= 0):
-            raise ValueError(f"contact_weight must be a finite number >= 0, got {self.contact_weight!r}")
+        _check_contact_weight(self.contact_weight)
         if not (math.isfinite(self.lr) and self.lr > 0):
             raise ValueError(f"lr must be a finite number > 0, got {self.lr!r}")
 
@@ -318,14 +317,18 @@ def validate(model, loader, *, contact_loss, device, seed=0, world=1) -> dict:
 # --------------------------------------------------------------------------------------
 # The contact loss of a run
 # --------------------------------------------------------------------------------------
+def _check_contact_weight(scale) -> None:
+    if not (math.isfinite(scale) and scale >= 0):  # (NaN would pass a "< 0" test)
+        raise ValueError(f"contact_weight must be a finite number >= 0, got {scale!r}")
+
+
 def resolve_contact_loss(contact_loss, scale, train_items, resumed=None) -> ContactLoss | None:
     """The run's ContactLoss: a preset spec (``contact_loss_from_spec``) or a ContactLoss,
     its weights multiplied by ``scale`` (``--contact-weight``); None (plain TEMOS, no contact
     head) when that leaves no weight. A loss in the "reference" unit gets its reference speed from ``train_items``
     (contact_loss.reference_foot_speed), or, when resuming, from the checkpoint's loss
     (``resumed``, its config dict) so the run goes on with the same number."""
-    if not (math.isfinite(scale) and scale >= 0):
-        raise ValueError(f"contact_weight must be a finite number >= 0, got {scale!r}")
+    _check_contact_weight(scale)
     if isinstance(contact_loss, str):
         loss = contact_loss_from_spec(contact_loss, scale=scale)
     elif isinstance(contact_loss, ContactLoss):
@@ -619,8 +622,8 @@ class _CtrlC:
     Signals reach the main thread only; elsewhere, or where SIGINT is ignored, this does
     nothing."""
 
-    def __init__(self, say, world: int):
-        self.say, self.world, self.pressed, self._old = say, world, False, None
+    def __init__(self, say, world: int, device: torch.device):
+        self.say, self.world, self.device, self.pressed, self._old = say, world, device, False, None
 
     def __enter__(self):
         # (a process started to ignore SIGINT, as nohup and `cmd &` do, keeps ignoring it)
@@ -644,7 +647,7 @@ class _CtrlC:
         every rank must stop at the same step, or the checkpoint's gather waits forever)."""
         pressed = self.pressed
         if self.world > 1:
-            flag = torch.tensor([float(pressed)], device="cuda" if dist.get_backend() == "nccl" else "cpu")
+            flag = torch.tensor([float(pressed)], device=self.device)
             dist.all_reduce(flag, op=dist.ReduceOp.MAX)
             pressed = bool(flag.item())
         if pressed:
@@ -764,7 +767,7 @@ def run(cfg: TrainConfig, shards, manifest=None) -> dict:
     metrics = _open_metrics(cfg, None if resumed is None else progress.step, main, say)
 
     r = _Run(cfg, rank, world, device, say, model, net, optimizer, contact_loss, model_record,
-             data, sampler, loader, val_loader, metrics, _CtrlC(say, world))
+             data, sampler, loader, val_loader, metrics, _CtrlC(say, world, device))
     val, interrupted = _loop(r, progress)
     if world > 1 and dist.is_initialized():
         dist.barrier()
