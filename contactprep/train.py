@@ -696,7 +696,7 @@ def _loop(r: _Run, p: Progress) -> tuple[dict, bool]:
     bar = tqdm(total=total_steps if cfg.max_steps is None else min(cfg.max_steps, total_steps),
                initial=p.step, desc="train", unit="step", dynamic_ncols=True,
                disable=True if (cfg.quiet or r.rank != 0) else None)
-    window, val, interrupted = _Window(), {}, False
+    window, val, interrupted, saved_step = _Window(), {}, False, None
     r.net.train()
     try:
         with r.ctrl_c:
@@ -711,12 +711,16 @@ def _loop(r: _Run, p: Progress) -> tuple[dict, bool]:
                     p.epoch, p.batch_in_epoch = p.epoch + 1, 0
                 val, best = _validate_and_log(r, p)
                 _save(r, p, cfg.last_path, val)
+                saved_step = p.step
                 if best and r.rank == 0:  # the same checkpoint: best.pt is last.pt's bytes
                     copy_checkpoint(cfg.last_path, cfg.best_path)
     except _Stop:  # at a step boundary: last.pt resumes exactly
         interrupted = True
-        r.say(f"interrupted at epoch {p.epoch}, step {p.step}: writing {cfg.last_path}")
-        _save(r, p, cfg.last_path, val, interrupted=True)
+        if saved_step == p.step:  # pressed during validation: the epoch's last.pt is this state
+            r.say(f"interrupted at epoch {p.epoch}, step {p.step}: {cfg.last_path} is written")
+        else:
+            r.say(f"interrupted at epoch {p.epoch}, step {p.step}: writing {cfg.last_path}")
+            _save(r, p, cfg.last_path, val, interrupted=True)
     except KeyboardInterrupt:  # the second Ctrl-C, mid-step: nothing exact to write
         interrupted = True
         r.say(f"stopped mid-step at step {p.step}; {cfg.last_path} is left as the last epoch "

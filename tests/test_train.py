@@ -612,6 +612,33 @@ def test_a_second_ctrl_c_stops_mid_step_without_writing(records, text_dir, tmp_p
     assert not ck["interrupted"] and ck["step"] == 5 and ck["epoch"] == 1
 
 
+def test_ctrl_c_during_validation_keeps_the_epoch_s_last_pt(records, text_dir, tmp_path,
+                                                           monkeypatch, sigint_default):
+    """Ctrl-C while epoch 1 is validated: the run stops there, and last.pt is written once,
+    by the epoch (validated, not marked interrupted), not a second time for the same state."""
+    import signal
+
+    real_validate, real_save, saves = T._validate_and_log, T._save, []
+
+    def validate(r, p):
+        out = real_validate(r, p)
+        if p.step == 5:
+            os.kill(os.getpid(), signal.SIGINT)
+        return out
+
+    def save(r, p, path, val, interrupted=False):
+        saves.append((path.name, p.step, interrupted))
+        return real_save(r, p, path, val, interrupted=interrupted)
+
+    monkeypatch.setattr(T, "_validate_and_log", validate)
+    monkeypatch.setattr(T, "_save", save)
+    s = run(records, tmp_path / "i", text_dir, max_steps=9, seed=4)  # epochs of 5 steps
+    assert s["interrupted"] and s["steps"] == 5
+    assert [x for x in saves if x[0] == "last.pt"] == [("last.pt", 5, False)]
+    ck = torch.load(tmp_path / "i" / "last.pt", weights_only=True)
+    assert not ck["interrupted"] and ck["step"] == 5 and ck["epoch"] == 1
+
+
 def test_cli_train_from_a_shard_folder(records, text_dir, tmp_path):
     from click.testing import CliRunner
 
