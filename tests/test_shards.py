@@ -19,6 +19,9 @@ from contactprep.io import InputError
 from contactprep.io import shard_reader
 from contactprep.io.shard_index import scan_shard
 from contactprep.io import shards as S
+from contactprep.io import shard_codec as C
+import math
+from contactprep.io import shard_schema as SS
 
 CONFIG = {"preset": "humor", "heel": "ankle", "contact_speed_thresh": 0.005}
 
@@ -633,3 +636,411 @@ def test_scan_refuses_a_frame_count_its_arrays_do_not_have(tmp_path):
     path = _damaged(tmp_path, _edit_attrs("n_frames", lambda a: a.__setitem__("n_frames", 8)))
     with pytest.raises(InputError, match="00001/mmm_joints has shape"):
         scan_shard(path)
+
+
+# ---------------------------------------------------------------- edges a wrong version passed (shard codec)
+def test_a_long_plane_s_entropy_comes_from_every_16th_byte():
+    """65536 bytes: the first 4096 zero, then byte i = (i // 16) % 256. Every 16th byte is
+    then 256 zeros followed by 0..255 fifteen times over, so counts are 271 for 0 and 15 for
+    each of the 255 others, out of 4096 samples. Catches sampling the first 16th of the
+    plane (all zeros: 0 bits) and dividing the counts by the plane's size, not the sample's."""
+    n = 1 << 16
+    plane = np.zeros(n, np.uint8)
+    i = np.arange(4096, n)
+    plane[4096:] = (i // 16) % 256
+    p0, p = 271 / 4096, 15 / 4096
+    want = -(p0 * np.log2(p0) + 255 * p * np.log2(p))  # about 7.82 bits
+    assert C.plane_bits(plane) == pytest.approx(want, abs=1e-9)
+    assert 7.8 < want < 7.85
+
+
+def test_each_plane_of_a_chunk_is_coded_by_its_own_entropy():
+    """Two shuffled planes of 16384 bytes: plane 0 is i % 64 (6 bits: deflated, its period
+    makes it tiny), plane 1 is i % 256 (8 bits: stored, 16384 bytes plus block headers).
+    Catches deciding every plane from plane 0 (both deflated: far under 16384 bytes) and
+    estimating the entropy across planes instead of along one (both stored: over 32768)."""
+    n = 1 << 14
+    i = np.arange(n)
+    raw = np.concatenate([i % 64, i % 256]).astype(np.uint8).tobytes()
+    assert C.plane_bits(np.frombuffer(raw[n:], np.uint8)) == pytest.approx(8.0)
+    out = C.deflate_planes(raw, 2)
+    assert zlib.decompress(out) == raw
+    assert n < len(out) < n + 512
+
+
+def test_float_chunks_are_the_plane_coder_s_stream_of_the_shuffled_chunk():
+    """A float32 array's chunk is deflate_planes of HDF5's byte shuffle of it (byte k of
+    every value, k = 0..3, one plane after the other); contacts (uint8) are plain zlib.
+    Catches the float/int branches swapped (floats through whole-chunk zlib)."""
+    rng = np.random.default_rng(0)
+    arr = rng.normal(size=(100, 4)).astype(np.float32)
+    enc = C.encode_array(arr)
+    b = arr.view(np.uint8).reshape(-1, 4)           # 400 values x 4 bytes (little-endian)
+    shuffled = b"".join(b[:, k].tobytes() for k in range(4))
+    assert enc.chunk == (100, 4) and enc.dtype == "<f4"
+    assert enc.chunks == [(0, C.deflate_planes(shuffled, 4))]
+    contacts = (rng.random((100, 4)) < 0.5).astype(np.uint8)
+    (start, z), = C.encode_array(contacts).chunks
+    assert start == 0 and zlib.decompress(z) == contacts.tobytes()
+
+
+def test_an_edge_chunk_one_frame_short_is_padded_to_a_full_chunk():
+    """4095 frames of uint8 (one byte: shuffling changes nothing): chunk 2 holds frames 2048-4094 (2047 of them) and one zero frame of
+    padding, so it decodes to 2048 frames like every chunk. Catches padding only chunks
+    shorter than CHUNK_FRAMES - 1."""
+    t = 2 * C.CHUNK_FRAMES - 1
+    arr = (np.arange(t * 4) % 251 + 1).astype(np.uint8).reshape(t, 4)  # no zero byte
+    enc = C.encode_array(arr)
+    assert [s for s, _ in enc.chunks] == [0, 2048]
+    last = np.frombuffer(zlib.decompress(enc.chunks[1][1]), np.uint8).reshape(2048, 4)
+    np.testing.assert_array_equal(last[:2047], arr[2048:])
+    np.testing.assert_array_equal(last[2047], [0, 0, 0, 0])
+
+
+# ---------------------------------------------------------------- edges a wrong version passed (shard reader)
+def _fds(path):
+    """This process's file descriptors open on ``path``."""
+    target = os.path.realpath(path)
+    out = []
+    for fd in os.listdir("/proc/self/fd"):
+        try:
+            if os.readlink(f"/proc/self/fd/{fd}") == target:
+                out.append(fd)
+        except OSError:
+            pass
+    return out
+
+
+def _set(d, entries):
+    """A ShardSet over ``entries`` (name -> entry) without open_shards' size check."""
+    return S.ShardSet(d, S.ShardIndex.from_entries(CONFIG, entries))
+
+
+def test_a_version_2_humanml3d_group_reads_joints_contacts_and_heights(tmp_path):
+    """A version-2 record group holding ``joints`` (a HumanML3D record) reads back with
+    mmm_joints None and each array under its own name. Catches contacts and foot heights
+    swapped in that branch."""
+    t = 4
+    joints = np.arange(t * 22 * 3, dtype=np.float32).reshape(t, 22, 3)
+    contacts = np.array([[1, 0, 0, 1]] * t, np.uint8)
+    heights = np.full((t, 4), 0.25, np.float32)
+    attrs = {"amass_path": "a.npz", "amass_fps": 20.0, "amass_frames": t, "n_frames": t,
+             "floor_height": 0.0, "discard": False, "split": "train", "gtest": False,
+             "status": "matched", "dataset": "humanml3d", "mirrored": False,
+             "source_path": "x.npz", "start_frame": 0, "end_frame": t, "trim_frames": 0,
+             "step": 5, "fps": 20, "body_model": "smplh"}
+    with h5py.File(tmp_path / "shard-00000.h5", "w") as f:
+        f.attrs["schema"] = "contactprep-shards"
+        f.attrs["schema_version"] = np.int64(2)
+        f.attrs.create("config", json.dumps(CONFIG), dtype=S._STR)
+        f.attrs["n_records"] = np.int64(1)
+        g = f.create_group("000007")
+        g["joints"], g["contacts"], g["foot_heights"] = joints, contacts, heights
+        g.create_dataset("texts", data=np.array([], dtype=object), dtype=S._STR)
+        for k, v in attrs.items():
+            g.attrs[k] = v
+    ss = S.ShardSet(tmp_path, S.ShardIndex.scan(tmp_path))
+    got = ss["000007"]
+    assert got.mmm_joints is None and got.dataset == "humanml3d" and got.n_frames == 4
+    np.testing.assert_array_equal(got.joints, joints)
+    assert got.contacts.dtype == np.uint8 and got.contacts.tolist() == [[1, 0, 0, 1]] * 4
+    assert got.foot_heights.tolist() == [[0.25] * 4] * 4
+    assert got.texts == [] and got.attrs == attrs
+
+
+def test_an_id_the_index_lists_but_the_shard_lacks_is_an_input_error(tmp_path, records):
+    """Catches the KeyError escaping, which a Mapping's caller reads as "no such id"."""
+    entry = S.write_shard_file(tmp_path / "shard-00000.h5", records[:2], CONFIG)
+    entry["records"]["00099"] = dict(entry["records"]["00000"])
+    ss = _set(tmp_path, {"shard-00000.h5": entry})
+    assert "00099" in ss
+    with pytest.raises(InputError, match=r"shard-00000\.h5.*id 00099 is listed in index\.json "
+                                         r"but not in the shard"):
+        ss["00099"]
+
+
+def test_a_record_s_unparseable_texts_are_an_input_error_naming_the_shard(tmp_path, records):
+    """A record whose texts are not JSON: InputError 'cannot read id ...: shard corrupt'
+    naming the file, not a raw JSONDecodeError (a ValueError); other records still read."""
+    path = tmp_path / "shard-00000.h5"
+    entry = S.write_shard_file(path, records[:3], CONFIG)
+    with h5py.File(path, "r+") as f:
+        f["texts"][1] = "[not json"
+    ss = _set(tmp_path, {"shard-00000.h5": entry})
+    with pytest.raises(InputError, match=r"shard-00000\.h5.*cannot read id 00001: shard corrupt"):
+        ss["00001"]
+    assert ss["00002"].texts == records[2].texts
+
+
+def _one_per_shard(tmp_path, recs):
+    entries = {f"shard-{i:05d}.h5": S.write_shard_file(tmp_path / f"shard-{i:05d}.h5", [r], CONFIG)
+               for i, r in enumerate(recs)}
+    return _set(tmp_path, entries)
+
+
+def test_the_handle_cache_keeps_the_most_recently_read_shards(tmp_path, records, monkeypatch):
+    """Two cached handles; reading shards 0, 1, 0, 2 evicts 1 (least recently read), and a
+    handle it evicts is closed, even one still referenced elsewhere (dropping the cache's
+    reference alone closes it only when no other is left). Catches a first-in-first-out
+    cache (evicts 0) and evicted handles left open."""
+    monkeypatch.setattr(shard_reader, "MAX_OPEN_FILES", 2)
+    ss = _one_per_shard(tmp_path, records[:3])
+    opened = []
+    real = shard_reader.open_shard_file
+    monkeypatch.setattr(shard_reader, "open_shard_file",
+                        lambda path: opened.append(path.name) or real(path))
+    ss["00000"], ss["00001"]
+    kept = ss._handles["shard-00001.h5"][0]
+    for rid in ("00000", "00002", "00000"):
+        ss[rid]
+    assert opened == ["shard-00000.h5", "shard-00001.h5", "shard-00002.h5"]
+    assert list(ss._handles) == ["shard-00002.h5", "shard-00000.h5"]
+    assert not kept and _fds(tmp_path / "shard-00001.h5") == []  # h5py: False once closed
+    assert len(_fds(tmp_path / "shard-00000.h5")) == 1
+    ss.close()
+
+
+def test_close_closes_every_handle_and_a_later_read_reopens(tmp_path, records):
+    """Catches close() leaving the files open (seen through a reference kept to a handle:
+    without one, dropping the cache closes them anyway), and close() keeping the closed
+    handles cached (the next read would fail as a 'corrupt' shard)."""
+    ss = _one_per_shard(tmp_path, records[:2])
+    ss["00000"], ss["00001"]
+    kept = [f for f, _ in ss._handles.values()]
+    assert all(_fds(tmp_path / f"shard-0000{i}.h5") for i in (0, 1))
+    ss.close()
+    assert not any(kept) and not any(_fds(tmp_path / f"shard-0000{i}.h5") for i in (0, 1))
+    np.testing.assert_array_equal(ss["00001"].foot_heights, records[1].foot_heights)
+    ss.close()
+
+
+def test_a_shard_whose_record_table_is_refused_is_closed(tmp_path, records):
+    """A version-3 file without foot_heights: InputError, and no descriptor left on it while
+    the caller keeps the error (its traceback holds the handle, so only close() frees it)."""
+    path = tmp_path / "shard-00000.h5"
+    entry = S.write_shard_file(path, records[:2], CONFIG)
+    with h5py.File(path, "r+") as f:
+        del f["foot_heights"]
+    ss = _set(tmp_path, {"shard-00000.h5": entry})
+    with pytest.raises(InputError, match="corrupt shard") as err:
+        ss["00000"]
+    assert _fds(path) == [] and ss._handles == {} and err.value
+
+
+def test_a_forked_child_opens_its_own_handles(tmp_path, records, monkeypatch):
+    """HDF5 handles must not cross a fork: a child reading a shard its parent has open
+    opens it again. Catches the child reusing the parent's cached handle."""
+    ss = _one_per_shard(tmp_path, records[:1])
+    opened = []
+    real = shard_reader.open_shard_file
+    monkeypatch.setattr(shard_reader, "open_shard_file",
+                        lambda path: opened.append(path.name) or real(path))
+    ss["00000"]
+    pid = os.fork()
+    if pid == 0:  # the child: exit status 0 only when it opened the file itself
+        ok = False
+        try:
+            ok = ss["00000"].n_frames == 1 and opened == ["shard-00000.h5"] * 2
+        except BaseException:
+            pass
+        os._exit(0 if ok else 1)
+    _, status = os.waitpid(pid, 0)
+    assert os.WEXITSTATUS(status) == 0
+    assert opened == ["shard-00000.h5"]  # the parent kept its handle
+    ss.close()
+
+
+def test_ids_are_sorted_across_shards_whose_ids_interleave(tmp_path, records):
+    """A scanned folder (no index.json) lists ids shard by shard; ``ids`` is sorted anyway.
+    Catches ids in index order."""
+    S.write_shard(tmp_path / "shard-00000.h5", [records[0], records[2]], CONFIG, update_index=False)
+    S.write_shard(tmp_path / "shard-00001.h5", [records[1]], CONFIG, update_index=False)
+    ss = S.open_shards(tmp_path)
+    assert ss.ids == ["00000", "00001", "00002"] and list(ss) == ss.ids
+
+
+def test_a_file_given_as_the_shard_folder_is_not_found(tmp_path, records):
+    S.write_shard(tmp_path / "shard-00000.h5", records[:1], CONFIG)
+    with pytest.raises(InputError, match="shard folder not found"):
+        S.open_shards(tmp_path / "shard-00000.h5")
+
+
+# ---------------------------------------------------------------- edges a wrong version passed (shard schema)
+H3D_ATTRS = dict(dataset="humanml3d", mirrored=False, source_path="x.npz", start_frame=0,
+                 end_frame=5, trim_frames=0, step=5, fps=20, body_model="smplh")
+
+
+def _rec(rid="00001", t=5, **changes):
+    """A valid 5-frame KIT-ML record with some fields replaced (``attrs`` merged)."""
+    r = make_record(1, t, np.random.default_rng(0))
+    attrs = dict(r.attrs, **changes.pop("attrs", {}))
+    fields = dict(id=rid, mmm_joints=r.mmm_joints, contacts=r.contacts,
+                  foot_heights=r.foot_heights, texts=r.texts, attrs=attrs)
+    fields.update(changes)
+    return S.ShardRecord(**fields)
+
+
+def test_shard_numbers_have_five_digits_or_more():
+    """Catches a pattern accepting four digits (shard-0012.h5)."""
+    assert SS.parse_shard_name("shard-0012.h5") is None
+    assert SS.parse_shard_name("shard-p1of2-0012.h5") is None
+    assert SS.parse_shard_name("shard-123456.h5") == (None, 123456, False)
+
+
+def test_shard_files_lists_files_only_sorted_by_name(tmp_path):
+    """Catches a folder named like a shard being listed, and directory order kept."""
+    names = [f"shard-{n:05d}.h5" for n in (10, 2, 31, 7, 1, 25, 3, 12)] + ["shard-p1of2-00000.h5"]
+    for name in names:
+        (tmp_path / name).write_bytes(b"")
+    (tmp_path / "shard-00004.h5").mkdir()
+    assert [p.name for p in SS.shard_files(tmp_path)] == [
+        "shard-00001.h5", "shard-00002.h5", "shard-00003.h5", "shard-00007.h5", "shard-00010.h5",
+        "shard-00012.h5", "shard-00025.h5", "shard-00031.h5", "shard-p1of2-00000.h5"]
+
+
+NAN = float("nan")
+
+
+@pytest.mark.parametrize("rec, message", [
+    (lambda: _rec(rid=""), r"record id '' must be a non-empty string"),
+    (lambda: _rec(rid=".."), r"record id '\.\.' must be"),
+    (lambda: _rec(rid=".hidden"), r"record id '\.hidden' must be"),
+    (lambda: _rec(t=0, attrs={"n_frames": 0, "amass_frames": 0}),
+     r"00001: mmm_joints must be \(T, 21, 3\) with T >= 1, got \(0, 21, 3\)"),
+    (lambda: _rec(foot_heights=np.zeros((5, 3), np.float32)),
+     r"contacts \(5, 4\) and foot_heights \(5, 3\) must both be \(5, 4\)"),
+    (lambda: _rec(contacts=np.full((5, 4), 0.5)), r"00001: contacts must be 0/1"),
+    (lambda: _rec(contacts=np.full((5, 4), 256)), r"00001: contacts must be 0/1"),
+    (lambda: _rec(foot_heights=np.where(np.eye(5, 4) > 0, np.nan, 0.1)),
+     r"00001: mmm_joints and foot_heights must be finite"),
+    (lambda: _rec(texts=["fine", b"bytes"]), r"00001: texts must be strings"),
+    (lambda: _rec(attrs={"floor_height": NAN}), r"00001: attrs \['floor_height'\] are not finite"),
+    (lambda: _rec(attrs={"amass_path": "KIT/\ud800.npz"}),
+     r"'00001': attr 'amass_path' is not valid Unicode \(a lone surrogate at character 4\)"),
+    (lambda: _rec(rid="x\udc80"), r"id is not valid Unicode \(a lone surrogate at character 1\)"),
+    (lambda: _rec(attrs={"n_frames": 6}), r"00001: attrs n_frames=6 but the arrays have 5 frames"),
+], ids=["empty id", "dot-dot id", "dot id", "no frames", "heights shape", "contacts 0.5",
+        "contacts 256", "nan heights", "bytes text", "nan attr", "surrogate attr",
+        "surrogate id", "n_frames too large"])
+def test_check_record_refuses(rec, message):
+    """Each catches one dropped or loosened check of check_record (the writer would store
+    the record, or fail on the whole shard instead of naming the motion)."""
+    with pytest.raises(ValueError, match=message):
+        SS.check_record(rec())
+
+
+def test_a_humanml3d_record_needs_its_own_attributes():
+    """A HumanML3D record without ``fps`` is refused; with all of them it is accepted (and
+    a KIT-ML record needs none of them). Catches REQUIRED_ATTRS alone being checked."""
+    joints = np.zeros((5, 22, 3), np.float32)
+    r = _rec(mmm_joints=None, joints=joints, attrs=H3D_ATTRS)
+    assert SS.check_record(r).joints.shape == (5, 22, 3)
+    del r.attrs["fps"]
+    with pytest.raises(ValueError, match=r"00001: attrs lack \['fps'\]"):
+        SS.check_record(r)
+
+
+def test_plain_value_converts_numpy_and_bytes():
+    """np.float32 -> float, bytes -> str (UTF-8), np.bool_ -> bool before int. Catches
+    np.float32 refused and bytes stored as their repr "b'...'"."""
+    got = SS.check_record(_rec(attrs={"a": np.float32(1.5), "b": "caf\u00e9".encode(),
+                                      "c": np.bool_(False), "d": np.uint16(7)})).attrs
+    assert [(got[k], type(got[k])) for k in "abcd"] == [(1.5, float), ("caf\u00e9", str),
+                                                       (False, bool), (7, int)]
+
+
+def test_config_json_is_sorted_and_strict():
+    """Catches keys written in the given order (the same configuration, other bytes) and
+    NaN written as the non-JSON token NaN."""
+    assert SS.config_json({"b": 1, "a": "\u00e9"}) == '{"a": "\u00e9", "b": 1}'
+    with pytest.raises(ValueError, match="config must be a JSON-serialisable dict"):
+        SS.config_json({"thresh": math.nan})
+
+
+def _header_file(path, schema, version):
+    with h5py.File(path, "w") as f:
+        if schema is not None:
+            f.attrs["schema"] = schema
+        f.attrs["schema_version"] = np.int64(version)
+    return path
+
+
+def _open_fds(path):
+    target = os.path.realpath(path)
+    return [fd for fd in os.listdir("/proc/self/fd")
+            if os.path.realpath(f"/proc/self/fd/{fd}") == target]
+
+
+@pytest.mark.parametrize("schema, version, message", [
+    ("another-format", 3, r"not a contactprep-shards file \(schema attribute 'another-format'\)"),
+    (None, 3, r"not a contactprep-shards file \(schema attribute None\)"),
+    ("contactprep-shards", 4, r"shard schema version 4; this contactprep reads "
+                              r"versions 1, 2, 3"),
+    ("contactprep-shards", 0, r"shard schema version 0;"),
+])
+def test_open_shard_file_refuses_other_headers_and_closes_them(tmp_path, schema, version, message):
+    """Catches the schema attribute not checked, a version above 3 accepted, and the refused
+    file left open (while the caller keeps the error, its traceback holds the handle)."""
+    path = _header_file(tmp_path / "x.h5", schema, version)
+    with pytest.raises(InputError, match=message) as err:
+        SS.open_shard_file(path)
+    assert _open_fds(path) == [] and err.value
+
+
+def test_open_shard_file_accepts_a_fixed_length_bytes_schema(tmp_path):
+    """Other writers (MATLAB, h5py with np.bytes_) store the schema as fixed-length bytes."""
+    path = _header_file(tmp_path / "x.h5", np.bytes_(b"contactprep-shards"), 3)
+    f = SS.open_shard_file(path)
+    assert SS.is_columnar(f)
+    f.close()
+
+
+def _table_edit(tmp_path, edit):
+    """A version-3 file of records of 6, 7 and 8 frames (offsets 0, 6, 13, 21), edited."""
+    recs = [make_record(i, 6 + i, np.random.default_rng(i)) for i in range(3)]
+    path = tmp_path / "shard-00000.h5"
+    S.write_shard_file(path, recs, CONFIG)
+    with h5py.File(path, "r+") as f:
+        assert f["offsets"][()].tolist() == [0, 6, 13, 21]
+        edit(f)
+    return path
+
+
+def _replace(name, data):
+    def edit(f):
+        del f[name]
+        f.create_dataset(name, data=data)
+    return edit
+
+
+@pytest.mark.parametrize("edit", [
+    _replace("offsets", np.array([1, 6, 13, 21], np.int64)),
+    _replace("offsets", np.array([0, 6, 6, 21], np.int64)),
+    _replace("offsets", np.array([0, 13, 6, 21], np.int64)),
+    _replace("texts", np.array(["[]", "[]"], dtype=S._STR)),
+    _replace("ids", np.array(["00000", "00000", "00002"], dtype=S._STR)),
+], ids=["first offset 1", "empty record", "offsets decrease", "texts short", "duplicate id"])
+def test_a_record_table_that_does_not_fit_is_refused(tmp_path, edit):
+    """Catches each of Columns' checks dropped or loosened (offsets not from 0, records of
+    no frames, a short texts column, an id twice)."""
+    with h5py.File(_table_edit(tmp_path, edit), "r") as f:
+        with pytest.raises(ValueError, match=r"its record table .* do not fit its 21 frames "
+                                             r"of mmm_joints"):
+            SS.Columns(f)
+
+
+def test_read_attrs_gives_plain_python_values(tmp_path):
+    """HDF5 attributes as h5py returns them (numpy scalars, fixed-length bytes, str) come back
+    as int, float, bool and str. Catches numpy scalars and bytes kept."""
+    with h5py.File(tmp_path / "a.h5", "w") as f:
+        f.attrs["n"] = np.int64(7)
+        f.attrs["x"] = np.float64(0.5)
+        f.attrs["b"] = np.bool_(True)
+        f.attrs["s"] = np.bytes_(b"matched")
+        f.attrs["u"] = "caf\u00e9"
+        got = SS.read_attrs(f.attrs)
+    assert got == {"n": 7, "x": 0.5, "b": True, "s": "matched", "u": "caf\u00e9"}
+    assert {k: type(v) for k, v in got.items()} == {"n": int, "x": float, "b": bool,
+                                                   "s": str, "u": str}
+    z = SS.read_attrs({"z": np.array(3)})["z"]  # a 0-d array (not what h5py gives)
+    assert z == 3 and type(z) is int
