@@ -2,7 +2,9 @@
 
 The pelvis height is the plan's nominal height lowered wherever a planted foot would
 otherwise be out of reach (so legs straighten at heel strike and the pelvis dips in double
-support); swinging feet are pulled into reach. Local rotations are converted to axis-angle in
+support); it follows that limit at a bounded vertical speed, coming down before a strike
+rather than dropping on its frame, so the motion is continuous at every frame rate; swinging
+feet are pulled into reach. Local rotations are converted to axis-angle in
 the AMASS SMPL+H layout ``(T, 156)`` (hands: a fixed relaxed curl), ``trans`` = planned
 pelvis position minus the shaped rest pelvis joint. Forward kinematics of the written poses
 (:func:`contactprep.body.joints_from_poses`, equal to smplx) reproduces the planned feet.
@@ -21,6 +23,13 @@ from contactprep.synth.legs import Skeleton, leg_ik, shaped_skeleton
 from contactprep.synth.rotations import facing, ground_dirs, keyframes, minjerk, rot, rotvec
 
 BLOCK = 10000  # frames synthesised at once (bounded memory for long sequences)
+# A foot's reach limit starts at its strike and ends at its lift: followed as it is, it
+# moves the pelvis ~10 cm in one frame. The pelvis follows it at up to V_PELVIS instead,
+# seeing it up to H_PELVIS ahead and behind (V_PELVIS x H_PELVIS is above any such step),
+# on a grid of absolute times, so no frame rate enters.
+V_PELVIS = 0.5   # m/s
+H_PELVIS = 0.3   # s
+GRID_PELVIS = 0.01  # s
 _LEGS = ((1, 4, 7), (2, 5, 8))  # hip, knee, ankle joints of the left and right leg
 
 
@@ -47,6 +56,33 @@ def _pelvis_limit(sk: Skeleton, plan: Plan, times, feet=None, pel=None) -> np.nd
         z = feet[s].ankle[:, 2] + reach - c[:, 2]
         lim = np.where(feet[s].stance, np.minimum(lim, z), lim)
     return lim
+
+
+def _followed_limit(sk: Skeleton, plan: Plan, tau) -> np.ndarray:
+    """The reach limit as a pelvis moving at most V_PELVIS up or down can follow it, ``(T,)``:
+    ``min over |s| <= H_PELVIS of limit(tau + s) + V_PELVIS |s|``, taken over a grid of
+    GRID_PELVIS (linear between its points) and over every strike and lift, where the limit
+    is tightest in a notch narrower than the grid."""
+    lo, hi = tau.min() - H_PELVIS, tau.max() + H_PELVIS
+    # two points more each side: a grid point never misses a neighbour to rounding
+    k0, k1 = int(np.floor(lo / GRID_PELVIS)) - 2, int(np.ceil(hi / GRID_PELVIS)) + 2
+    grid = np.arange(k0, k1 + 1) * GRID_PELVIS
+    lim = np.minimum(_pelvis_limit(sk, plan, grid), 1e3)  # no planted foot: no limit
+    env = lim.copy()
+    for j in range(1, int(round(H_PELVIS / GRID_PELVIS)) + 1):
+        step = V_PELVIS * j * GRID_PELVIS
+        env[:-j] = np.minimum(env[:-j], lim[j:] + step)
+        env[j:] = np.minimum(env[j:], lim[:-j] + step)
+    out = np.interp(tau, grid, env)
+    # just inside each stance's ends (1e-6 s), where the exact limit is
+    ends = np.array([t for foot in plan.feet for st in foot for t in (st.t_on + 1e-6, st.t_off - 1e-6)])
+    ends = ends[(ends > lo) & (ends < hi)]
+    if len(ends):
+        at = _pelvis_limit(sk, plan, ends)
+        gap = np.abs(tau[:, None] - ends[None, :])
+        cone = np.where(gap <= H_PELVIS, at[None, :] + V_PELVIS * gap, np.inf).min(axis=1)
+        out = np.minimum(out, cone)
+    return out
 
 
 def _kick_path(sk, side, hip, phi, u, height) -> np.ndarray:
@@ -86,7 +122,9 @@ def _synthesize(sk: Skeleton, plan: Plan, t, hand_pose):
     feet = [eval_foot(sk, s, plan.feet[s], tau) for s in (0, 1)]
     pel = plan.pelvis(tau, lambda times: _pelvis_limit(sk, plan, times))
     g0 = _root_rotation(pel)
-    z = np.minimum(pel.z, _pelvis_limit(sk, plan, tau, feet, pel))
+    # the followed limit, and the exact one where the grid's interpolation is above it (mm)
+    z = np.minimum(pel.z, np.minimum(_followed_limit(sk, plan, tau),
+                                     _pelvis_limit(sk, plan, tau, feet, pel)))
     pelvis_pos = np.concatenate([pel.xy, z[:, None]], axis=-1)
     n = len(t)
     local = np.broadcast_to(np.eye(3), (n, N_SMPL_BODY, 3, 3)).copy()
