@@ -103,8 +103,9 @@ def run_demo(out_dir=DEFAULT_OUT, *, motions=None, epochs=None, quick=False, see
     (Markdown text), ``metrics`` (path of metrics.md), ``metrics_json``, ``figure`` (PNG of
     labelled contacts), ``animation`` (GIF/MP4 of a generated motion), ``checkpoint``,
     ``generated_figure`` (PNG of the generated motion's predicted contacts), ``glb`` (3-D
-    view of 6 frames of it, or None when trimesh is missing), ``clean_feet_figure`` (PNG of
-    its feet before and after foot clean-up, or None without predicted contacts),
+    view of 7 evenly spaced frames of it, or None when trimesh is missing),
+    ``clean_feet_figure`` (PNG of its feet before and after foot clean-up, or None without
+    predicted contacts),
     ``seconds`` (total),
     ``results`` (evaluate's full result dict).
     """

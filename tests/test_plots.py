@@ -11,6 +11,11 @@ from contactprep.cli.plot_contacts import command as plot_cli
 from contactprep.io import InputError
 from contactprep.skeletons import (FOOT_JOINTS, FOOT_LABELS, FOOT_MMM_INDICES,
                                    MMM_UNITS_PER_METRE)
+import json
+import struct
+from matplotlib.colors import to_hex
+from matplotlib.markers import MarkerStyle
+from contactprep.cleanup import clean_feet
 
 
 def make_record(ident="00007", T=120, seed=0, texts=("a person walks forward", "someone walks")):
@@ -359,3 +364,235 @@ def test_plot_contacts_refuses_options_that_would_do_nothing(tmp_path):
                         (["--seed", "3"], "--seed without --grid")):
         r = CliRunner().invoke(main, base + extra)
         assert r.exit_code == 2 and "would do nothing" in r.output and says in r.output, r.output
+
+
+# ---------------------------------------------------------------- edges a wrong version passed (plots)
+RED, BLUE = "#d62728", "#1f77b4"
+U = 480.0 / 0.75  # MMM units per metre (640)
+
+# Five frames at 20 fps; per-joint contact shares 60 / 40 / 20 / 80 %.
+HEIGHTS = np.array([[0.00, 0.10, 0.20, 0.40],
+                    [0.01, 0.11, 0.21, 0.30],
+                    [0.02, 0.12, 0.22, 0.20],
+                    [0.03, 0.13, 0.23, 0.10],
+                    [0.04, 0.14, 0.24, 0.00]])
+CONTACTS = np.array([[1, 0, 0, 1],
+                     [1, 1, 0, 1],
+                     [1, 1, 0, 1],
+                     [0, 0, 0, 1],
+                     [0, 0, 1, 0]], dtype=np.uint8)
+
+
+def _record(dataset=None):
+    attrs = {"fps": 20.0} if dataset is None else {"fps": 20.0, "dataset": dataset}
+    return types.SimpleNamespace(id="00042", contacts=CONTACTS, foot_heights=HEIGHTS,
+                                 texts=["a person walks"], attrs=attrs)
+
+
+@pytest.fixture
+def drawn(monkeypatch):
+    """The figures plot_contacts builds, kept instead of saved (nothing is written)."""
+    figs = []
+
+    def keep(fig, out_path, fmt, dpi):
+        figs.append(fig)
+        return out_path
+
+    monkeypatch.setattr(plots, "_save_figure", keep)
+    return figs
+
+
+def _colours(collection):
+    return [to_hex(c) for c in collection.get_facecolors()]
+
+
+def _hand_colours(k):
+    return [RED if c else BLUE for c in CONTACTS[:, k]]
+
+
+# ------------------------------------------------------------------------ Figure 4
+def test_each_panel_draws_its_own_joint_red_in_contact_with_its_share_and_label(drawn, tmp_path):
+    """Catches: colours swapped, contacts a frame late, a panel coloured by another joint's
+    contacts, joint labels permuted, the share printed as "not in contact"."""
+    plots.plot_contacts(_record(), tmp_path / "f.png")
+    (cell,) = drawn[0].subfigs
+    axes = cell.axes
+    assert len(axes) == 4
+    labels = ["left heel\n(LMrot)", "right heel\n(RMrot)", "left toe\n(LF)", "right toe\n(RF)"]
+    shares = ["60% in contact", "40% in contact", "20% in contact", "80% in contact"]
+    for k, ax in enumerate(axes):
+        (dots,) = ax.collections
+        np.testing.assert_allclose(dots.get_offsets(), np.c_[np.arange(5) * 0.05, HEIGHTS[:, k]])
+        assert _colours(dots) == _hand_colours(k)
+        assert ax.get_ylabel() == labels[k]
+        assert [t.get_text() for t in ax.texts] == [shares[k]]
+
+
+def test_a_grid_s_titles_lead_with_the_id_a_single_figure_s_do_not(drawn, tmp_path):
+    """Catches the id left out of a grid cell's title (the way to find the motion again)."""
+    plots.plot_contacts([_record(), _record()], tmp_path / "g.png")
+    plots.plot_contacts(_record(), tmp_path / "f.png")
+    grid, single = drawn
+    assert [c.get_suptitle() for c in grid.subfigs[:2]] == ["00042: \u201ca person walks\u201d"] * 2
+    assert single.subfigs[0].get_suptitle() == "\u201ca person walks\u201d"
+
+
+def test_the_height_axis_shows_every_sample_with_a_band_above(drawn, tmp_path):
+    """Catches a y range that cuts the top samples off (lo - 4 %, hi + 25 % of the span)."""
+    plots.plot_contacts(_record(), tmp_path / "f.png")
+    # heights span 0 .. 0.40 m: (0 - 0.016, 0.40 + 0.10)
+    for ax in drawn[0].subfigs[0].axes:
+        assert ax.get_ylim() == pytest.approx((-0.016, 0.5))
+
+
+def test_overlay_marks_each_joint_with_the_legend_s_marker_and_labels(drawn, tmp_path):
+    """Catches: one marker for all joints, MMM labels in a HumanML3D legend, heights
+    rescaled in the overlay panel."""
+    plots.plot_contacts(_record("humanml3d"), tmp_path / "f.svg", layout="overlay")
+    (ax,) = drawn[0].subfigs[0].axes
+    assert len(ax.collections) == 4
+    for k, (dots, m) in enumerate(zip(ax.collections, "os^v")):
+        np.testing.assert_allclose(dots.get_offsets()[:, 1], HEIGHTS[:, k])
+        assert _colours(dots) == _hand_colours(k)
+        style = MarkerStyle(m)
+        np.testing.assert_allclose(dots.get_paths()[0].vertices,
+                                   style.get_path().transformed(style.get_transform()).vertices)
+    (legend,) = drawn[0].legends
+    shapes = {t.get_text(): h.get_marker() for t, h in zip(legend.get_texts(), legend.legend_handles)}
+    assert {k: shapes[k] for k in ("left ankle", "right ankle", "left toe", "right toe")} == \
+        {"left ankle": "o", "right ankle": "s", "left toe": "^", "right toe": "v"}
+    assert "left heel" not in shapes
+
+
+def test_motion_plot_data_times_follow_the_given_fps():
+    """Catches times computed at the toolkit's 12.5 fps whatever the motion's rate."""
+    d = plots.motion_plot_data(standing_joints(T=4), None, fps=20)
+    np.testing.assert_allclose(d["times"], [0.0, 0.05, 0.10, 0.15])
+    assert d["fps"] == 20.0
+
+
+# --------------------------------------------------------------------- clean-up figure
+def test_clean_feet_figure_at_25_fps_with_a_lowered_cleaned_motion():
+    """Speeds at the given fps, the raw floor for both columns, each column's own
+    contact-weighted speed (summed over the joints) and the figure's threshold for colours.
+    Raw: walking 15 mm a frame along z; cleaned: the same pose standing, 64 mm lower."""
+    raw = standing_joints(T=10)
+    cleaned = standing_joints(T=10, walk_mm_per_frame=0.0)
+    cleaned[:, :, 1] -= 64.0
+    p = np.tile([0.9, 0.4, 0.6, 0.2], (10, 1))
+    fig = plots.clean_feet_figure(raw, p, cleaned_mm=cleaned, fps=25, threshold=0.3)
+    h_before, h_after, v_before, v_after = fig.axes
+    # foot y: heels 30 mm, toes 20 mm -> floor 20 mm
+    before = np.array([10.0, 10.0, 0.0, 0.0]) / U
+    after = np.array([30 - 64 - 20, 30 - 64 - 20, 20 - 64 - 20, 20 - 64 - 20]) / U
+    speed = 15.0 * 25 / U  # 0.5859375 m/s
+    colours = [RED, RED, RED, BLUE]  # 0.9, 0.4, 0.6 >= 0.3 > 0.2
+    for ax, values in ((h_before, before), (h_after, after), (v_before, [speed] * 4),
+                       (v_after, [0.0] * 4)):
+        assert len(ax.collections) == 4
+        for k, dots in enumerate(ax.collections):
+            np.testing.assert_allclose(dots.get_offsets(), np.c_[np.arange(10) * 0.04, np.full(10, values[k])],
+                                       atol=1e-12)
+            assert set(_colours(dots)) == {colours[k]}
+    # (0.9 + 0.4 + 0.6 + 0.2) * 0.5859375 = 1.23046875
+    assert [t.get_text() for t in v_before.texts] == ["contact-weighted speed 1.230 m/s"]
+    assert [t.get_text() for t in v_after.texts] == ["contact-weighted speed 0.000 m/s"]
+    assert v_before.get_xlabel().endswith("25 fps")
+
+
+def test_clean_feet_figure_cleans_with_its_threshold():
+    """Catches the figure's own clean-up run at the default 0.5 instead of ``threshold``."""
+    from test_cleanup import sliding_motion
+
+    j, p = sliding_motion(T=30)
+    strict = clean_feet(j, p, threshold=0.95)
+    assert not np.allclose(strict, clean_feet(j, p))  # the threshold matters here
+    fig = plots.clean_feet_figure(j, p, threshold=0.95)
+    _, floor = plots.foot_heights_from_joints(j)
+    for k, dots in enumerate(fig.axes[1].collections):
+        np.testing.assert_allclose(dots.get_offsets()[:, 1], strict[:, (14, 19, 15, 20)[k], 1] / U - floor)
+
+
+# ------------------------------------------------------------------------------- GLB
+def _read_glb(path):
+    """(JSON document, {mesh name: (N, 3) float32 POSITION}) from a GLB's two chunks."""
+    b = path.read_bytes()
+    magic, version, length = struct.unpack_from("<4sII", b, 0)
+    assert (magic, version, length) == (b"glTF", 2, len(b))
+    n, kind = struct.unpack_from("<I4s", b, 12)
+    assert kind == b"JSON"
+    doc = json.loads(b[20:20 + n])
+    m, kind = struct.unpack_from("<I4s", b, 20 + n)
+    assert kind == b"BIN\x00"
+    blob = b[28 + n:28 + n + m]
+    assert all(set(node) <= {"name", "mesh"} for node in doc["nodes"])  # no transforms
+    pos = {}
+    for mesh in doc["meshes"]:
+        (prim,) = mesh["primitives"]
+        acc = doc["accessors"][prim["attributes"]["POSITION"]]
+        assert (acc["componentType"], acc["type"]) == (5126, "VEC3")
+        start = doc["bufferViews"][acc["bufferView"]].get("byteOffset", 0) + acc.get("byteOffset", 0)
+        pos[mesh["name"]] = np.frombuffer(blob, "<f4", count=3 * acc["count"], offset=start).reshape(-1, 3)
+    return doc, pos
+
+
+def _centre(v):
+    # an icosphere is symmetric about each axis plane through its centre
+    return (v.min(axis=0) + v.max(axis=0)) / 2
+
+
+def test_glb_feet_sit_on_their_joints_in_metres_coloured_per_frame(tmp_path):
+    """Catches: millimetres / 1000 instead of MMM units / 640, spheres on the SMPL foot
+    indices, the spread by frame number instead of strip position or along z, contacts
+    taken a frame early, floats cast to bool (0.3 -> contact), 0.5 not a contact, the grey
+    of the bones getting lighter along the strip."""
+    pytest.importorskip("trimesh", reason="GLB export is the optional [glb] extra")
+    j = standing_joints(T=30)  # walks 15 mm a frame along z
+    c = np.zeros((30, 4))
+    c[0] = [0.5, 0.3, 0.49, 0.0]   # frame 0: left heel only (0.5 is contact)
+    c[9] = [1.0, 1.0, 1.0, 1.0]    # frame 9, not drawn
+    c[10] = [0.0, 0.0, 0.0, 0.8]   # frame 10: right toe only
+    c[20] = [0.0, 0.0, 0.7, 0.0]   # frame 20: left toe only
+    doc, pos = _read_glb(plots.export_glb(j, c, tmp_path / "v.glb", frames="0:30:10", spread=1.0))
+    assert [n["name"] for n in doc["nodes"]] == [
+        "frame00000_bones", "frame00000_feet_contact", "frame00000_feet_free",
+        "frame00010_bones", "frame00010_feet_contact", "frame00010_feet_free",
+        "frame00020_bones", "frame00020_feet_contact", "frame00020_feet_free", "floor"]
+    # joint (mm) of the one contact sphere + strip position n * 1 m along x
+    expected = {"frame00000_feet_contact": np.array([-100, 30, -50]) / U,             # LMrot 14
+                "frame00010_feet_contact": np.array([100, 20, 120 + 150]) / U + [1, 0, 0],  # RF 20
+                "frame00020_feet_contact": np.array([-100, 20, 120 + 300]) / U + [2, 0, 0]}  # LF 15
+    for name, centre in expected.items():
+        np.testing.assert_allclose(_centre(pos[name]), centre, atol=1e-6)
+        assert np.ptp(pos[name], axis=0).max() <= 2 * 0.035 + 1e-6   # one sphere of radius 35 mm
+    # free spheres of frame 10: LMrot, RMrot, LF; three equal spheres, so the vertex mean
+    # is the mean of their centres: (-100 + 100 - 100, 30 + 30 + 20, 100 + 100 + 270) / 3
+    np.testing.assert_allclose(pos["frame00010_feet_free"].mean(axis=0),
+                               np.array([-100, 80, 470]) / 3 / U + [1, 0, 0], atol=1e-6)
+    red = [doc["materials"][m["primitives"][0]["material"]]["pbrMetallicRoughness"]["baseColorFactor"]
+           for m in doc["meshes"] if m["name"].endswith("_contact")]
+    np.testing.assert_allclose(red, [[0xD6 / 255, 0x27 / 255, 0x28 / 255, 1.0]] * 3)
+    # bones grey, darker along the strip: 170, 170 - 110 / 2, 170 - 110
+    grey = [doc["materials"][m["primitives"][0]["material"]]["pbrMetallicRoughness"]["baseColorFactor"]
+            for m in doc["meshes"] if m["name"].endswith("_bones")]
+    np.testing.assert_allclose(grey, [[g / 255] * 3 + [1.0] for g in (170, 115, 60)])
+
+
+def test_glb_floor_is_the_lowest_foot_joint_of_the_whole_motion(tmp_path):
+    """Catches the floor put at the lowest point of the frames drawn, not of the motion."""
+    pytest.importorskip("trimesh", reason="GLB export is the optional [glb] extra")
+    j = standing_joints(T=30).astype(np.float64)
+    j[25, 15, 1] = -64.0  # the left toe dips on frame 25, which is not drawn
+    _, pos = _read_glb(plots.export_glb(j, None, tmp_path / "v.glb", frames="0:21:10"))
+    np.testing.assert_allclose(pos["floor"][:, 1], -0.1, atol=1e-7)
+    assert "frame00000_feet_contact" not in pos and len(pos) == 3 * 2 + 1
+
+
+def test_glb_takes_exactly_max_glb_frames(tmp_path, monkeypatch):
+    """Catches "at most MAX_GLB_FRAMES" (200) turned into "fewer than"."""
+    pytest.importorskip("trimesh", reason="GLB export is the optional [glb] extra")
+    monkeypatch.setattr(plots, "MAX_GLB_FRAMES", 3)  # the limit as the code reads it, but quick
+    doc, _ = _read_glb(plots.export_glb(standing_joints(T=3), None, tmp_path / "v.glb", frames=":"))
+    assert len(doc["nodes"]) == 3 * 2 + 1   # bones and free feet per frame, one floor
+    with pytest.raises(ValueError, match="4 frames selected.*at most 3"):
+        plots.export_glb(standing_joints(T=4), None, tmp_path / "w.glb", frames=":")
