@@ -12,6 +12,13 @@ from test_model import SMALL, FakeText, make_batch  # noqa: E402
 from contactprep import train as T  # noqa: E402
 from contactprep.model import temos as M  # noqa: E402
 from contactprep.model.contact_loss import contact_loss_preset  # noqa: E402
+import io
+import random
+import warnings
+from contextlib import nullcontext
+import numpy as np
+import torch.distributed as dist
+from contactprep import runtime as R
 
 LOSS = contact_loss_preset("normalised", reference_speed=0.5)
 CPU = torch.device("cpu")
@@ -96,3 +103,127 @@ def test_micro_batches_give_the_whole_batch_loss_and_gradient(monkeypatch):
                 assert g_split[n] is None, n
             else:
                 torch.testing.assert_close(g_split[n], g_whole[n], rtol=1e-5, atol=1e-8, msg=n)
+
+
+# ---------------------------------------------------------------- edges a wrong version passed (runtime)
+def test_auto_is_cuda_exactly_when_cuda_is_available(monkeypatch):
+    """'auto' follows torch.cuda.is_available (not always the CPU); 'cuda' without CUDA is
+    an error, not a device that fails later."""
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    assert R.resolve_device("auto") == torch.device("cuda")
+    assert R.resolve_device("cuda:1") == torch.device("cuda", 1)
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    assert R.resolve_device("auto") == torch.device("cpu")
+    with pytest.raises(ValueError, match="no CUDA device"):
+        R.resolve_device("cuda")
+
+
+def test_autocast_is_bf16_on_cuda_by_default_and_on_the_cpu_when_asked():
+    """bf16=None: autocast on CUDA only; True turns it on on the CPU (in bfloat16, not
+    float16), False turns it off on CUDA too."""
+    cpu = torch.device("cpu")
+    assert isinstance(R.autocast(cpu), nullcontext)
+    assert isinstance(R.autocast(cpu, False), nullcontext)
+    a = torch.ones(4, 4)
+    with R.autocast(cpu, True):
+        assert torch.mm(a, a).dtype == torch.bfloat16
+    with warnings.catch_warnings():  # a host without CUDA warns that it disables it
+        warnings.simplefilter("ignore")
+        assert isinstance(R.autocast(torch.device("cuda"), False), nullcontext)
+        on = R.autocast(torch.device("cuda"))
+    assert isinstance(on, torch.autocast) and on.device == "cuda"
+    assert on.fast_dtype == torch.bfloat16
+
+
+@pytest.fixture
+def fake_group(monkeypatch):
+    """torch.distributed and CUDA device selection recorded instead of done."""
+    calls = {"init": [], "set_device": []}
+    monkeypatch.setattr(dist, "is_initialized", lambda: bool(calls["init"]))
+    monkeypatch.setattr(dist, "init_process_group", lambda backend: calls["init"].append(backend))
+    monkeypatch.setattr(torch.cuda, "set_device", lambda d: calls["set_device"].append(d))
+    return calls
+
+
+def test_a_second_node_s_rank_is_global_and_its_device_local(monkeypatch, fake_group):
+    """Under torchrun on the second of two 2-GPU nodes (RANK 3, LOCAL_RANK 1): the rank is
+    3 and the device cuda:1 (not the other way round); the group is joined once (NCCL on
+    CUDA), not again when it already exists."""
+    monkeypatch.setenv("WORLD_SIZE", "4")
+    monkeypatch.setenv("RANK", "3")
+    monkeypatch.setenv("LOCAL_RANK", "1")
+    assert R.setup_distributed(torch.device("cuda")) == (3, 4, torch.device("cuda", 1))
+    assert fake_group["set_device"] == [torch.device("cuda", 1)]
+    assert fake_group["init"] == ["nccl"]
+    assert R.setup_distributed(torch.device("cpu")) == (3, 4, torch.device("cpu"))
+    assert fake_group["init"] == ["nccl"]  # already initialised: not joined twice
+
+
+def test_one_process_is_rank_0_of_1_without_a_group(monkeypatch, fake_group):
+    monkeypatch.delenv("WORLD_SIZE", raising=False)
+    assert R.setup_distributed(torch.device("cpu")) == (0, 1, torch.device("cpu"))
+    monkeypatch.setenv("WORLD_SIZE", "2")
+    monkeypatch.setenv("RANK", "1")
+    monkeypatch.delenv("LOCAL_RANK", raising=False)
+    assert R.setup_distributed(torch.device("cpu")) == (1, 2, torch.device("cpu"))
+    assert fake_group["init"] == ["gloo"]
+
+
+def test_seed_everything_seeds_all_three_and_takes_seeds_beyond_32_bits():
+    """Each library's own generator seeded alike gives the same draws; NumPy's legacy seed
+    takes 32 bits, so 2**32 + 5 seeds it as 5 (instead of a ValueError)."""
+    R.seed_everything(2**32 + 5)
+    assert random.random() == random.Random(2**32 + 5).random()
+    assert np.random.random() == np.random.RandomState(5).random_sample()
+    assert torch.equal(torch.rand(3), torch.rand(3, generator=torch.Generator().manual_seed(2**32 + 5)))
+
+
+def _draws():
+    return (random.gauss(0, 1), random.random(), float(np.random.standard_normal()),
+            float(np.random.random()), torch.rand(3))
+
+
+def test_rng_state_comes_back_exactly_through_a_weights_only_load():
+    """A state taken mid-stream (a Gaussian cached by Python's and NumPy's generators, NumPy
+    part-way through its key) and read back with torch.load(weights_only=True) restores
+    every next draw: the cached Gaussians and NumPy's position included."""
+    R.seed_everything(11)
+    random.gauss(0, 1)           # leaves Python's second Gaussian cached
+    np.random.standard_normal()  # leaves NumPy's second Gaussian cached
+    np.random.random()
+    buf = io.BytesIO()
+    torch.save(R.rng_state(), buf)
+    want = _draws()
+    _draws()
+    buf.seek(0)
+    R.set_rng_state(torch.load(buf, weights_only=True))
+    got = _draws()
+    assert got[:4] == want[:4] and torch.equal(got[4], want[4])
+
+
+def test_a_gpu_checkpoint_s_rng_resumes_on_a_cpu_host(monkeypatch):
+    """CUDA states are restored only where CUDA is available: a checkpoint from a GPU run
+    resumes on a CPU-only host."""
+    def refuse(states):
+        raise RuntimeError("no CUDA here")
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    monkeypatch.setattr(torch.cuda, "set_rng_state_all", refuse)
+    state = R.rng_state()
+    state["cuda"] = [torch.zeros(16, dtype=torch.uint8)]
+    R.set_rng_state(state)
+    assert torch.equal(torch.get_rng_state(), state["torch"])
+
+
+def test_gather_rng_states_returns_what_every_rank_sent(monkeypatch):
+    """Several ranks: the collective's list, in rank order (not this rank's state copied)."""
+    sent = []
+
+    def all_gather_object(out, obj):
+        sent.append(obj)
+        out[:] = [{"rank": r} for r in range(len(out))]
+
+    monkeypatch.setattr(dist, "all_gather_object", all_gather_object)
+    assert R.gather_rng_states(3) == [{"rank": 0}, {"rank": 1}, {"rank": 2}]
+    assert len(sent) == 1 and set(sent[0]) == {"torch", "cuda", "numpy", "python"}
+    assert len(R.gather_rng_states(1)) == 1 and len(sent) == 1  # one process: no collective

@@ -7,6 +7,9 @@ import pytest
 from contactprep import body, synth
 from contactprep.io import InputError
 from contactprep.skeletons import SMPLH_HEEL_VERTICES, SMPLH_PARENTS
+from smplx.joint_names import SMPLH_JOINT_NAMES
+from smplx.vertex_ids import vertex_ids
+from contactprep import skeletons as K
 
 GENDERS = ("male", "female", "neutral")
 
@@ -298,3 +301,85 @@ def test_heels_from_a_model_loaded_without_posedirs_match_smplx(models, one_thre
     joints, heels = body.joints_and_heels(lean, poses, trans, betas)
     ref_j, ref_h = body.joints_smplx(body.smplx_layer(path, "neutral"), poses, trans, betas)
     assert np.abs(joints - ref_j).max() < 1e-5 and np.abs(heels - ref_h).max() < 1e-5
+
+
+# ---------------------------------------------------------------- edges a wrong version passed (skeletons)
+# TEMOS, temos/info/joints.py (MIT).
+TEMOS_MMM_JOINTS = ["root", "BP", "BT", "BLN", "BUN", "LS", "LE", "LW", "RS", "RE", "RW", "LH",
+                    "LK", "LA", "LMrot", "LF", "RH", "RK", "RA", "RMrot", "RF"]
+TEMOS_MMM2SMPLH = {"root": "pelvis", "BP": "spine1", "BT": "spine3", "BLN": "neck", "BUN": "head",
+                   "LS": "left_shoulder", "LE": "left_elbow", "LW": "left_wrist",
+                   "RS": "right_shoulder", "RE": "right_elbow", "RW": "right_wrist",
+                   "LH": "left_hip", "LK": "left_knee", "LA": "left_ankle", "LMrot": "left_heel",
+                   "LF": "left_foot",
+                   "RH": "right_hip", "RK": "right_knee", "RA": "right_ankle", "RMrot": "right_heel",
+                   "RF": "right_foot"}
+TEMOS_MMM_TREE = [[0, 1, 2, 3, 4], [3, 5, 6, 7], [3, 8, 9, 10], [0, 11, 12, 13, 14, 15],
+                  [0, 16, 17, 18, 19, 20]]
+TEMOS_MMM_FEET = ["LMrot", "RMrot", "LF", "RF"]
+TEMOS_SMPL_FEET = ["left_ankle", "right_ankle", "left_foot", "right_foot"]
+
+# The SMPL body tree by name (child: parent), and the fingers: <side>_<finger>1 hangs from
+# the wrist of its side, <finger>2 from <finger>1, <finger>3 from <finger>2.
+BODY_PARENT = {
+    "left_hip": "pelvis", "right_hip": "pelvis", "spine1": "pelvis",
+    "left_knee": "left_hip", "right_knee": "right_hip", "spine2": "spine1",
+    "left_ankle": "left_knee", "right_ankle": "right_knee", "spine3": "spine2",
+    "left_foot": "left_ankle", "right_foot": "right_ankle",
+    "neck": "spine3", "left_collar": "spine3", "right_collar": "spine3", "head": "neck",
+    "left_shoulder": "left_collar", "right_shoulder": "right_collar",
+    "left_elbow": "left_shoulder", "right_elbow": "right_shoulder",
+    "left_wrist": "left_elbow", "right_wrist": "right_elbow",
+}
+
+
+def _parent_name(name):
+    if name in BODY_PARENT:
+        return BODY_PARENT[name]
+    side, finger = name.split("_")
+    k = int(finger[-1])
+    return f"{side}_wrist" if k == 1 else f"{side}_{finger[:-1]}{k - 1}"
+
+
+def test_smpl_body_joints_are_smplx_s_first_22():
+    assert K.SMPL_JOINTS == tuple(SMPLH_JOINT_NAMES[:K.N_SMPL_BODY]) and K.N_SMPL_BODY == 22
+
+
+def test_smplh_parents_follow_the_joint_names():
+    """Every one of the 52 parents is the anatomical parent named above (a leg joint under
+    the other leg, a hand under the other wrist: a wrong entry)."""
+    names = SMPLH_JOINT_NAMES[:K.N_SMPLH_JOINTS]
+    want = [-1] + [names.index(_parent_name(n)) for n in names[1:]]
+    assert K.SMPLH_PARENTS.tolist() == want
+
+
+def test_heel_vertices_are_smplx_s_left_and_right_heel():
+    assert K.SMPLH_HEEL_VERTICES == (vertex_ids["smplh"]["LHeel"], vertex_ids["smplh"]["RHeel"])
+
+
+def test_mmm_joints_come_from_temos_s_smplh_joints():
+    """The joint order and the SMPL-H -> MMM correspondence are TEMOS's: the torso joint BT
+    is spine3, the heels (LMrot, RMrot) are heel vertices, not ankles, LF is the left foot."""
+    assert list(K.MMM_JOINTS) == TEMOS_MMM_JOINTS and K.N_MMM == 21
+    assert K.MMM_FROM_SMPL == TEMOS_MMM2SMPLH
+
+
+def test_mmm_bones_are_temos_s_kinematic_tree_and_the_foot_triangles():
+    """The bones drawn: each chain of TEMOS's kinematic tree joint to joint, plus ankle-toe
+    on each foot (the triangle ankle-heel-toe); each bone once."""
+    chains = {(c[i], c[i + 1]) for c in TEMOS_MMM_TREE for i in range(len(c) - 1)}
+    idx = TEMOS_MMM_JOINTS.index
+    triangles = {(idx("LA"), idx("LF")), (idx("RA"), idx("RF"))}
+    assert len(K.MMM_BONES) == len(set(K.MMM_BONES)) == 22
+    assert set(K.MMM_BONES) == chains | triangles
+
+
+def test_the_four_contact_channels_are_temos_s_feet_on_both_skeletons():
+    """FOOT_JOINTS and its MMM indices are TEMOS's MMM feet; the SMPL joints HuMoR labels
+    are TEMOS's SMPL feet (ankles and toe bases), in the same left/right, heel/toe order,
+    and the plot labels say the same."""
+    assert list(K.FOOT_JOINTS) == TEMOS_MMM_FEET
+    assert [TEMOS_MMM_JOINTS[i] for i in K.FOOT_MMM_INDICES] == TEMOS_MMM_FEET
+    assert [SMPLH_JOINT_NAMES[i] for i in K.FOOT_SMPL_INDICES] == TEMOS_SMPL_FEET
+    assert K.FOOT_LABELS == ("left heel", "right heel", "left toe", "right toe")
+    assert K.SMPL_FOOT_LABELS == ("left ankle", "right ankle", "left toe", "right toe")

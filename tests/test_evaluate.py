@@ -11,6 +11,7 @@ import torch
 from contactprep import evaluate as E
 from contactprep.io import InputError
 from contactprep.skeletons import MMM_JOINTS
+from contactprep.io.temos_samples import folder_layout, read_sample, replace_sample_folder, write_sample_folder
 
 # Standing MMM body (mm, y up) whose heading is 0 (right side at +x): rebuilt motions keep
 # its world orientation, so trajectories compare in world coordinates.
@@ -626,3 +627,66 @@ def test_compare_counts_come_from_each_side():
     b["n_sequences"], b["n_cwv"] = 5, 4
     t = E.compare_tables(a, b)
     assert "| | n_sequences | 2 | 5 | |" in t and "| | n_cwv | 2 | 4 | |" in t
+
+
+# ---------------------------------------------------------------- edges a wrong version passed (temos_samples)
+def _refused(path, match):
+    with pytest.raises(InputError, match=match) as info:
+        read_sample(path)
+    assert info.value.path == str(path)
+
+
+@pytest.mark.filterwarnings("error::RuntimeWarning")
+def test_samples_that_are_not_two_or_more_frames_of_finite_float32_numbers_are_refused(tmp_path):
+    """A boolean array is not numbers; one frame is too few for the metrics (at least 2);
+    1e39 is finite in float64 but Inf once read as float32, as TEMOS reads it (refused, with
+    no numpy overflow warning printed before the message); a zero-byte file (a killed write)
+    is unreadable, not a crash; a missing file is called missing."""
+    p = tmp_path / "00001.npy"
+    np.save(p, np.zeros((5, 21, 3), bool))
+    _refused(p, "dtype bool, expected numbers")
+    np.save(p, np.zeros((1, 21, 3), np.float32))
+    _refused(p, r"1 frame\(s\); the metrics need at least 2")
+    big = np.zeros((3, 21, 3))
+    big[1, 4, 2] = 1e39
+    np.save(p, big)
+    _refused(p, "NaN or Inf")
+    p.write_bytes(b"")
+    _refused(p, "cannot read the sample as a .npy array")
+    _refused(tmp_path / "00002.npy", "sample file is missing")
+    np.save(p, np.arange(2 * 21 * 3, dtype=np.int16).reshape(2, 21, 3))  # integers are numbers
+    assert read_sample(p).dtype == np.float32 and read_sample(p)[1, 20, 2] == 125
+
+
+def test_folder_layout_refuses_both_layouts_and_neither(tmp_path):
+    """One ``<id>_0.npy`` beside ``<id>.npy`` is already two layouts; a folder with neither
+    for the first id is an error naming both names (not the one-sample layout, 0)."""
+    one = np.zeros((2, 21, 3), np.float32)
+    np.save(tmp_path / "00001.npy", one)
+    assert folder_layout(tmp_path, ["00001"]) == 0
+    np.save(tmp_path / "00001_0.npy", one)
+    with pytest.raises(InputError, match="both 00001.npy and 00001_0.npy"):
+        folder_layout(tmp_path, ["00001"])
+    with pytest.raises(InputError, match=r"00002\.npy: sample file is missing \(nor is there "
+                                         r"00002_0\.npy\)"):
+        folder_layout(tmp_path, ["00002", "00001"])
+
+
+def test_written_samples_are_float32_files(tmp_path):
+    """TEMOS's sample.py saves float32: the files themselves are float32, not float64 that
+    only our reader casts."""
+    paths = write_sample_folder(tmp_path, {"00001": [np.ones((3, 21, 3), np.float64)] * 2})
+    assert [p.name for p in paths] == ["00001_0.npy", "00001_1.npy"]
+    assert all(np.load(p).dtype == np.float32 for p in paths)
+
+
+def test_a_rerun_from_one_sample_to_several_leaves_one_layout(tmp_path):
+    """A one-sample run (``<id>.npy``) and then a 3-sample run into the same folder: the
+    first run's ``<id>.npy`` is removed too, or the folder would hold both layouts."""
+    folder = tmp_path / "s"
+    one = np.zeros((2, 21, 3), np.float32)
+    replace_sample_folder(folder, {"00001": [one]}, marker="samples.json")
+    (folder / "samples.json").write_text("{}")
+    replace_sample_folder(folder, {"00001": [one] * 3}, marker="samples.json")
+    assert sorted(p.name for p in folder.glob("*.npy")) == [f"00001_{k}.npy" for k in range(3)]
+    assert folder_layout(folder, ["00001"]) == 3

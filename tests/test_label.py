@@ -29,6 +29,7 @@ import fcntl
 import socket
 import threading
 from contactprep.io import locks as L
+import multiprocessing
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -968,3 +969,180 @@ def test_a_holder_whose_record_is_unreadable_is_another_process(tmp_path):
             L.FileLock(path).acquire()
         assert str(err.value) == f"{path} is held by another process"
         assert err.value.holder == {}
+
+
+# ---------------------------------------------------------------- edges a wrong version passed (label_pool)
+def _step(m, settings):
+    """0 is slow (still running when 1 kills its worker), 1 dies, 2 raises when asked."""
+    if m["id"] == 0:
+        time.sleep(0.5)
+    if m["id"] == 1:
+        os._exit(3)  # what the OOM killer does to a worker
+    if m["id"] == 2 and settings == "raise":
+        raise ValueError("task 2 failed")
+    return m["id"] * 10
+
+
+def _tasks(n):
+    return [{"id": i, "amass_path": f"x/{i}.npz"} for i in range(n)]
+
+
+def test_a_crash_blames_only_the_killer_and_keeps_the_order_past_the_window():
+    """40 tasks, 2 workers: the window holds 16, so 24 wait when task 1 kills its worker
+    while the parent waits on the slow task 0. Every task comes back once, in order; only
+    task 1 is reported, through ``died``. Catches: the suspects' loop falling through to new
+    tasks between two reruns (out of order), the pool not rebuilt after the crash (task 0
+    blamed), the default message used instead of ``died``."""
+    died = []
+    got = list(label_pool.results_pool(_tasks(40), None, 2, _step,
+                                       died=lambda m: died.append(m["id"]) or ("died", m["id"])))
+    assert [m["id"] for m, _ in got] == list(range(40))
+    assert [r for _, r in got] == [0, ("died", 1)] + [10 * i for i in range(2, 40)]
+    assert died == [1]
+
+
+def test_a_task_s_exception_during_the_reruns_reaches_the_caller():
+    """An exception raised by a task is not a dead worker: after a crash, the rerun of task 2
+    raises its ValueError to the caller instead of reporting it as died (catching every
+    exception around the reruns)."""
+    seen = []
+    with pytest.raises(ValueError, match="task 2 failed"):
+        for m, r in label_pool.results_pool(_tasks(6), "raise", 2, _step):
+            seen.append((m["id"], r[0] if isinstance(r, tuple) else r))
+    assert seen == [(0, 0), (1, "error")]
+
+
+def _logged(m, settings):
+    with open(Path(settings) / "calls", "a") as fh:
+        fh.write(f"{m}\n")
+    if m == 0:
+        raise ValueError("task 0 failed")
+    return m
+
+
+def test_a_task_that_raises_is_not_run_again(tmp_path):
+    """An exception in a task stops the results there: it is not taken for a crash, which
+    would rebuild the pool and run the task (and the others in flight) a second time."""
+    with pytest.raises(ValueError, match="task 0 failed"):
+        list(label_pool.results_pool([0, 1, 2, 3], str(tmp_path), 2, _logged))
+    calls = (tmp_path / "calls").read_text().split()
+    assert calls.count("0") == 1 and all(calls.count(c) == 1 for c in calls)
+
+
+def _nap(m, settings):
+    time.sleep(0.3)
+    return m
+
+
+def test_closing_the_results_early_stops_the_workers():
+    """label closes the generator when it stops early (Ctrl-C, an error): the pool is shut
+    down then and there, no worker process is left running (the ``finally`` dropped)."""
+    before = set(multiprocessing.active_children())
+    results = label_pool.results_pool(list(range(8)), None, 2, _nap)
+    assert next(results) == (0, 0)
+    assert len(set(multiprocessing.active_children()) - before) == 2
+    results.close()
+    assert set(multiprocessing.active_children()) - before == set()
+
+
+ORPHAN = """
+import os, sys, time
+from pathlib import Path
+from contactprep import label_pool
+
+def wait(m, folder):
+    (Path(folder) / str(os.getpid())).touch()
+    time.sleep(60)
+
+if __name__ == "__main__":
+    for _ in label_pool.results_pool([0, 1], sys.argv[1], 2, wait):
+        pass
+"""
+
+
+def _pid_alive(pid):
+    try:
+        return (Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def test_workers_leave_when_the_parent_is_killed_while_they_wait(tmp_path):
+    """Workers busy with a long task (or idle on the task queue) when their parent is
+    SIGKILLed exit within a moment (the watchdog thread of ``_init_worker``): without it, or
+    with a watchdog that only returns, they would outlive the parent."""
+    proc = subprocess.Popen([sys.executable, "-c", ORPHAN, str(tmp_path)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    workers = []
+    try:
+        deadline = time.monotonic() + 30
+        while len(workers) < 2 and time.monotonic() < deadline and proc.poll() is None:
+            workers = [int(p.name) for p in tmp_path.iterdir()]
+            time.sleep(0.02)
+        assert len(workers) == 2, "the workers did not start"
+        proc.kill()
+        proc.wait(timeout=30)
+        deadline = time.monotonic() + 5
+        while any(_pid_alive(w) for w in workers) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not any(_pid_alive(w) for w in workers), "workers outlived their parent"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        for w in workers:
+            if _pid_alive(w):
+                os.kill(w, 9)
+
+
+def _parent_alive(m, settings):
+    return label_pool.parent_alive()
+
+
+def test_parent_alive_is_true_in_a_worker_of_a_live_parent():
+    """parent_alive compares the worker's parent pid with the one it was given (not its own
+    pid: a worker would then take itself for an orphan and quit before writing its shard,
+    which label's motion-by-motion fallback hides)."""
+    assert label_pool.parent_alive()  # outside a pool
+    assert [r for _, r in label_pool.results_pool([0, 1], None, 2, _parent_alive)] == [True, True]
+
+
+class _FakeTorch:
+    threads = None
+
+    def set_num_threads(self, n):
+        self.threads = n
+
+
+def _threads(m, settings):
+    from threadpoolctl import threadpool_info
+
+    return (sys.modules["torch"].threads,
+            [i["num_threads"] for i in threadpool_info() if i["user_api"] == "blas"])
+
+
+def test_a_worker_runs_one_blas_and_one_torch_thread(monkeypatch):
+    """Workers are the parallelism: each sets torch's threads (when torch is loaded) and
+    BLAS's to 1, whatever the parent had (here 2 BLAS threads, inherited by the fork)."""
+    from threadpoolctl import threadpool_limits
+
+    monkeypatch.setitem(sys.modules, "torch", _FakeTorch())
+    monkeypatch.setattr(label_pool, "start_method", lambda: "fork")  # the fake lives here only
+    with threadpool_limits(2, user_api="blas"):
+        (_, (torch_threads, blas)), = label_pool.results_pool([0], None, 1, _threads)
+    assert torch_threads == 1
+    assert blas and set(blas) == {1}
+
+
+def test_another_thread_means_spawn_even_before_tqdm_is_imported(monkeypatch):
+    """Without tqdm's monitor module loaded, every other thread still counts (not: no
+    monitor class, so no thread counts)."""
+    monkeypatch.delitem(sys.modules, "torch", raising=False)
+    monkeypatch.delitem(sys.modules, "tqdm._monitor", raising=False)
+    stop = threading.Event()
+    other = threading.Thread(target=stop.wait)
+    other.start()
+    try:
+        assert label_pool.start_method() == "spawn"
+    finally:
+        stop.set()
+        other.join()

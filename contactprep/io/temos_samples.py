@@ -40,7 +40,8 @@ def read_sample(path) -> np.ndarray:
         raise InputError(path, f"sample has dtype {arr.dtype}, expected numbers")
     if len(arr) < 2:
         raise InputError(path, f"sample has {len(arr)} frame(s); the metrics need at least 2")
-    out = arr.astype(np.float32)
+    with np.errstate(over="ignore"):  # beyond float32 is refused just below, not warned about
+        out = arr.astype(np.float32)
     if not np.isfinite(out).all():
         raise InputError(path, "sample holds NaN or Inf (or values beyond float32)")
     return out
