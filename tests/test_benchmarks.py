@@ -158,3 +158,9 @@ def test_train_small_quick_against_itself():
     for tree in ("this", "against"):
         assert re.search(rf"^  {tree} +.*: median +[0-9.]+ s wall", out, re.M), out
     assert "same checkpoints: yes" in out and re.search(r"^train_small_s=[0-9.]+$", out, re.M)
+
+
+def test_synth_speed_quick():
+    out = run_script("synth_speed.py", "--quick")
+    assert re.search(r"^this \(.*\): median [0-9,]+ frames/s \(min [0-9,]+, max [0-9,]+\)$", out, re.M), out
+    assert re.search(r"^synth_frames_per_s=[0-9]+$", out, re.M)
