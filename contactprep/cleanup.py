@@ -119,8 +119,8 @@ class FootCleanup:
     ``(start, stop)`` frame ranges (stop exclusive). ``blend_frames``: the fade length used.
     ``pelvis_drop`` (T,) >= 0: how far the root and everything above the legs came straight
     down on each frame (joint units). ``soft``: the try kept used the soft rules (step 7 of
-    the module docstring); ``kept_raw``: no try slid less than the raw motion, which came
-    back unchanged (no segments, weights 0).
+    the module docstring); ``kept_raw``: every try slid more than the raw motion, which came
+    back unchanged (no segments, weights 0); a tie keeps the try.
     """
 
     joints: np.ndarray

@@ -351,6 +351,9 @@ def test_no_predicted_contact_returns_the_motion_unchanged():
     res = cleanup.clean_feet_details(j32, np.full((len(j), 4), 0.21))
     np.testing.assert_allclose(res.weights, (0.21 - 0.2) / 0.3)
     assert np.array_equal(cleanup.clean_feet(j32, np.full((len(j), 4), 0.49), soft_threshold=None), j32)
+    # nothing pinned: the try equals the raw motion, a tie, which keeps the try (kept_raw
+    # means every try slid more)
+    assert cleanup.clean_feet_details(j32, np.full((len(j), 4), 0.19)).kept_raw is False
 
 
 def test_unreachable_pin_extends_the_leg_towards_it_without_nan():
@@ -730,3 +733,293 @@ def test_straight_leg_along_x_bends_perpendicular():
     assert np.linalg.norm(k[0]) == pytest.approx(300.0, rel=1e-12)
     assert np.linalg.norm(a[0] - k[0]) == pytest.approx(300.0, rel=1e-12)
     assert k[0, 0] == pytest.approx(250.0) and np.hypot(k[0, 1], k[0, 2]) == pytest.approx(np.sqrt(300**2 - 250**2))
+
+
+# ---------------------------------------------------------------- edges a wrong version passed (cleanup, round 2)
+LEG = 2 * np.hypot(400.0, 90.0)          # thigh + shin of bent_pose: 820.5 mm
+
+
+def line(T):
+    return np.stack([np.arange(T) * 5.0, np.zeros(T), np.zeros(T)], axis=1)
+
+
+# ----------------------------------------------------------------- soft shoulders
+
+def test_N02_shoulder_after_a_segment_starts_on_its_first_free_frame():
+    p = np.array([0.05, 0.9, 0.9, 0.35, 0.44, 0.05])
+    soft, runs = cleanup._shoulders(p, ((1, 3),), 0.5, 0.2)
+    np.testing.assert_allclose(soft, [0, 0, 0, 0.5, 0.8, 0])   # (0.35 - 0.2) / 0.3, (0.44 - 0.2) / 0.3
+    assert runs == ()
+
+
+def test_N05_soft_shoulder_before_a_segment_outweighs_a_weaker_fade():
+    pos = line(12)
+    soft = np.zeros(12)
+    soft[3], soft[4] = 0.8, 0.5          # the two frames before segment 5..8
+    off, w = cleanup.hold_corrections(pos, ((5, 8),), 0, soft=soft, margin=0)
+    np.testing.assert_allclose(w, [0, 0, 0, 0.8, 0.5, 1, 1, 1, 0, 0, 0, 0])
+    pin = np.array([30.0, 0, 0])         # median of x = 25, 30, 35
+    np.testing.assert_allclose((pos + off)[3], 0.8 * pin + 0.2 * pos[3])
+    np.testing.assert_allclose((pos + off)[4], 0.5 * pin + 0.5 * pos[4])
+
+
+def test_N06_a_segments_shoulder_stops_at_the_next_segment():
+    pos = line(16)
+    soft = np.zeros(16)
+    soft[12] = 0.6                       # after the second segment only
+    off, w = cleanup.hold_corrections(pos, ((2, 5), (8, 11)), 0, soft=soft, margin=0)
+    assert w[12] == pytest.approx(0.6)
+    pin2 = np.array([45.0, 0, 0])        # median of x = 40, 45, 50
+    np.testing.assert_allclose((pos + off)[12], 0.6 * pin2 + 0.4 * pos[12])
+
+
+def test_N08_hold_corrections_reach_counts_only_the_segments_frames():
+    pos = line(10)
+    centres = np.zeros((10, 3))
+    centres[:, 1] = 800.0
+    radii = np.full(10, 820.0)           # disc of radius 182.2 around x = 0 at y = 0
+    centres[0, 0] = 2000.0               # frame 0 (outside the segment) is far away
+    off, w = cleanup.hold_corrections(pos, ((3, 6),), 0, reach=(centres, radii))
+    np.testing.assert_allclose((pos + off)[3:6], np.broadcast_to([20.0, 0, 0], (3, 3)))  # median, in reach
+
+
+# ----------------------------------------------------------------- input checks
+
+def test_N09_non_finite_probabilities_are_refused():
+    j, p = sliding_motion(T=10, seg=(2, 6))
+    for bad in (np.nan, np.inf):
+        q = p.copy()
+        q[4, 1] = bad
+        with pytest.raises(ValueError, match="finite"):
+            cleanup.clean_feet(j, q)
+
+
+def test_N10_fps_must_be_positive():
+    j, p = sliding_motion(T=10, seg=(2, 6))
+    for fps in (0.0, np.nan):
+        with pytest.raises(ValueError, match="fps"):
+            cleanup.clean_feet(j, p, fps=fps)
+
+
+def test_N12_nan_max_drop_is_refused():
+    j, p = sliding_motion(T=10, seg=(2, 6))
+    with pytest.raises(ValueError, match="max_drop"):
+        cleanup.clean_feet(j, p, max_drop=np.nan)
+
+
+def test_N13_margin_0_holds_only_the_segment():
+    j, p = sliding_motion()
+    res = cleanup.clean_feet_details(j, p, blend_frames=3, margin=0)
+    np.testing.assert_array_equal(res.weights[8:22, 0], 1.0)
+    np.testing.assert_allclose(res.weights[4:8, 0], [0, *FADE3[::-1]])
+    np.testing.assert_allclose(res.weights[22:26, 0], [*FADE3, 0])
+
+
+def test_N28_foot_speed_of_one_frame_is_zero():
+    j, _ = sliding_motion(T=1, seg=(0, 1))
+    assert cleanup.foot_speeds(j).tolist() == [[0.0] * 4]
+
+
+# ----------------------------------------------------------------- pins
+
+def test_N14_segments_that_only_touch_are_not_paired():
+    T = 12
+    heel = line(T)
+    toe = heel + [0.0, 0.0, 100.0]
+    hp, tp = cleanup.foot_pins(heel, toe, ((0, 6),), ((6, 12),))
+    np.testing.assert_allclose(hp[0], [12.5, 0, 0])     # median of x = 0..25
+    np.testing.assert_allclose(tp[0], [42.5, 0, 100])   # median of x = 30..55
+
+
+def test_N15_a_shared_stance_pair_is_the_nearest_rigid_pair():
+    # Heel over frames 0-9 (median x 4.5), toe over 5-14 (median x 9.5), foot 100 mm along z:
+    # the least-squares rigid pair straddles the midpoint x = 7.
+    T = 15
+    heel = np.stack([np.arange(T, dtype=float), np.zeros(T), np.zeros(T)], axis=1)
+    toe = heel + [0.0, 0.0, 100.0]
+    hp, tp = cleanup.foot_pins(heel, toe, ((0, 10),), ((5, 15),))
+    np.testing.assert_allclose(hp[0], [7.0, 0, 0], atol=1e-12)
+    np.testing.assert_allclose(tp[0], [7.0, 0, 100.0], atol=1e-12)
+
+
+def test_N16_a_stance_is_moved_into_reach_as_one_rigid_foot():
+    # Heel held on frames 0-5, toe on 3-8 (shared 3-5), foot standing still 100 mm long
+    # along z. The hip centre for the toe runs off along +x on frames 6-8: only the toe's
+    # own frames need the pins moved, but heel and toe move together.
+    T = 9
+    heel = np.zeros((T, 3))
+    toe = heel + [0.0, 0.0, 100.0]
+    hc = np.zeros((T, 3))
+    hc[:, 1] = 800.0
+    tc = hc + [0.0, 0.0, 100.0]
+    tc[6:, 0] = 300.0                      # toe must come within 182.2 mm of x = 300
+    radii = np.full(T, 820.0)
+    hp, tp = cleanup.foot_pins(heel, toe, ((0, 6),), ((3, 9),), (hc, tc, radii))
+    np.testing.assert_allclose(tp[0] - hp[0], [0.0, 0.0, 100.0], atol=1e-9)   # rigid
+    disc = np.sqrt(820.0 ** 2 - 800.0 ** 2)
+    assert hp[0][0] == pytest.approx(300.0 - disc, rel=1e-9)  # the least move: to the disc's edge
+    assert hp[0][1] == 0.0 and hp[0][2] == pytest.approx(0.0, abs=1e-9)
+
+
+def test_N18_frames_at_exactly_the_threshold_count_for_the_pin():
+    # The left heel alone is held over frames 8-21; p is 0.5 (contact) on 8-14, 0.9 on 15-21:
+    # every frame of the segment is a contact frame, the pin is their median.
+    j, p = sliding_motion()
+    p[:, 2] = 0.0
+    p[8:15, 0] = 0.5
+    res = cleanup.clean_feet_details(j, p, blend_frames=2)
+    heel = res.joints[8:22, 14]
+    np.testing.assert_allclose(heel, np.broadcast_to(np.median(j[8:22, 14], axis=0), heel.shape), atol=1e-9)
+
+
+def test_N23_a_foot_held_at_heel_and_toe_turns_to_its_pins():
+    # The raw left foot yaws +-15 degrees about its ankle while heel and toe are both held:
+    # both stay on their pins, so the foot turns to them on every held frame.
+    j, p = sliding_motion(slide=0.0)
+    T = len(j)
+    for t in range(T):
+        a = np.radians(15.0) * np.sin(0.7 * t)
+        c, s = np.cos(a), np.sin(a)
+        rot = np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+        for k in (14, 15):
+            j[t, k] = j[t, 13] + rot @ (j[t, k] - j[t, 13])
+    res = cleanup.clean_feet_details(j, p, blend_frames=3)
+    for k in (14, 15):
+        np.testing.assert_allclose(res.joints[7:23, k], np.broadcast_to(res.joints[15, k], (16, 3)), atol=1e-6)
+
+
+# ----------------------------------------------------------------- pelvis
+
+def test_N19_drop_to_reach_is_zero_for_a_target_already_in_reach():
+    hip = np.array([[0.0, 880.0, 0.0], [0.0, 880.0, 0.0]])
+    target = np.array([[0.0, 80.0, 0.0], [600.0, 80.0, 0.0]])
+    got = cleanup.drop_to_reach(hip, target, np.array([820.0, 820.0]))
+    assert got[0] == 0.0                                          # 800 mm below, reach 820
+    assert got[1] == pytest.approx(800.0 - np.sqrt(820.0 ** 2 - 600.0 ** 2))
+
+
+def test_N20_smooth_above_extends_a_drop_at_the_first_frame_flat():
+    x = np.zeros(12)
+    x[0] = 5.0
+    y = cleanup.smooth_above(x, 3)
+    # running max 5 on frames 0..3 (and before the motion, by its first value): frame t sees
+    # the kernel's weights for offsets j with t + j <= 3
+    k = 0.5 * (1 + np.cos(np.pi * np.arange(-3, 4) / 4))
+    k /= k.sum()
+    want = np.array([5 * k[:7 - t].sum() if t < 7 else 0.0 for t in range(12)])
+    np.testing.assert_allclose(y, want, atol=1e-12)
+    assert y[1] == pytest.approx(5 * (1 - k[6]))
+
+
+def test_N21_the_pelvis_comes_down_for_the_leg_that_needs_it_most():
+    # As test_out_of_reach_foot_is_reached_by_lowering_the_pelvis, and the right heel is
+    # also held on frames 14-16 (in easy reach): the left leg's need still sets the drop.
+    j, p = sliding_motion(body_step=18.0, slide=0.0)
+    for t in range(len(j)):
+        j[t, 12] = 0.5 * (j[t, 11] + j[t, 13]) + [0, 0, 5.0]
+    p[14:17, 1] = 0.9
+    res = cleanup.clean_feet_details(j, p, blend_frames=3)
+    assert res.pelvis_drop.max() > 0 and not res.unreachable.any()
+    out = res.joints
+    reach = np.linalg.norm(j[:, 12] - j[:, 11], axis=1) + np.linalg.norm(j[:, 13] - j[:, 12], axis=1)
+    need = cleanup.drop_to_reach(j[8:22, 11], out[8:22, 13], reach[8:22] * (1 - 1e-6))
+    assert (res.pelvis_drop[8:22] >= need - 1e-9).all()
+
+
+def test_N22_max_drop_none_lowers_the_pelvis_past_the_cap():
+    # The hip runs 760 mm past a foot held 20 frames: the 10 % cap leaves it out of reach
+    # (test_unreachable_pin_extends_the_leg_towards_it_without_nan); without a cap it reaches.
+    j, p = sliding_motion(T=30, body_step=40.0, slide=0.0, seg=(5, 25))
+    res = cleanup.clean_feet_details(j, p, blend_frames=2, max_drop=None)
+    assert not res.unreachable.any()
+    assert res.pelvis_drop.max() > 0.1 * LEG
+
+
+# ----------------------------------------------------------------- effect and floor
+
+def test_N29_slide_ratio_does_not_depend_on_the_frame_rate():
+    body = np.repeat(bent_pose()[None], 30, axis=0)
+    t = np.arange(30, dtype=np.float64)[:, None]
+    raw, slow = body.copy(), body.copy()
+    raw[..., 0] += 12.0 * t
+    slow[..., 0] += 3.0 * t
+    p = np.full((30, 4), 0.9)
+    assert cleanup.cleanup_effect(raw, slow, p, fps=25.0)["slide_ratio"] == pytest.approx(0.25, abs=1e-12)
+
+
+R_HEEL = LEG + np.hypot(50.0, 50.0)      # thigh + shin + ankle-heel
+
+
+def test_N30_floor_ratio_does_not_depend_on_the_frame_rate():
+    # Hips 3000 mm apart, the heel weighted: it moves at least 3000 - 2 R of its 3000 mm.
+    D = 3000.0
+    j = _two_frame_glide(D)
+    p = np.zeros((2, 4))
+    p[:, 0] = 1.0
+    eff = cleanup.cleanup_effect(j, j, p, fps=25.0, floor=True)
+    assert eff["floor_ratio"] == pytest.approx((D - 2 * R_HEEL) / D, rel=1e-3)
+
+
+def test_N31_max_shift_is_a_fraction_of_the_leg():
+    # Each hip may also move 0.1 leg (82 mm) along the ground: the heel's balls come 2 x 82
+    # mm closer, floor = 2 (D - 2 (R + 0.1 leg)) 12.5 / 2.
+    D = 3000.0
+    j = _two_frame_glide(D)
+    p = np.zeros((2, 4))
+    p[:, 0] = 1.0
+    got = cleanup.slide_floor(j, p, max_shift=0.1)
+    assert got[0] == pytest.approx((D - 2 * (R_HEEL + 0.1 * LEG)) * 12.5, rel=1e-3)
+
+
+def test_N33_reachable_pin_meets_two_discs_that_one_projection_misses():
+    centres = np.array([[0.0, 800.0, 0.0], [300.0, 800.0, 0.0]])
+    radii = np.full(2, np.hypot(800.0, 200.0))      # discs of radius 200 at y = 0
+    moved = cleanup.reachable_pin(np.array([150.0, 0.0, 300.0]), centres, radii)
+    assert moved[1] == 0.0
+    for c in centres:
+        assert np.hypot(moved[0] - c[0], moved[2] - c[2]) <= 200.0 * (1 + 1e-6)
+
+
+# ----------------------------------------------------------------- ik
+
+@pytest.mark.parametrize("along", [2, 0])
+def test_K11_a_foot_turned_right_round_keeps_its_ankle_above(along):
+    # Targets swap heel and toe: a half turn about the vertical, the ankle stays 50 mm up
+    # and 30 mm towards the (new) toe.
+    fwd = np.zeros(3)
+    fwd[along] = 1.0
+    heel = np.zeros((1, 3))
+    toe = 100.0 * fwd[None]
+    ankle = (30.0 * fwd + [0.0, 50.0, 0.0])[None]
+    a, h, t = place_foot(ankle, heel, toe, toe, heel, np.ones(1), np.ones(1))
+    np.testing.assert_allclose(h, toe, atol=1e-9)
+    np.testing.assert_allclose(t, heel, atol=1e-9)
+    np.testing.assert_allclose(a[0], 70.0 * fwd + [0.0, 50.0, 0.0], atol=1e-9)
+
+
+def test_K12_only_the_hints_direction_across_the_leg_matters():
+    hip = np.zeros((1, 3))
+    knee = np.array([[10.0, -300.0, 0.0]])       # 10 mm bend along x: under a tenth of the thigh
+    ankle = np.array([[0.0, -600.0, 0.0]])
+    target = np.array([[0.0, -500.0, 0.0]])
+    k1 = two_bone_ik(hip, knee, ankle, target, pole_hint=np.array([[0.0, 0.0, 1.0]]))[0]
+    k2 = two_bone_ik(hip, knee, ankle, target, pole_hint=np.array([[0.0, -5.0, 1.0]]))[0]
+    np.testing.assert_allclose(k2, k1, atol=1e-9)
+    l1 = np.hypot(10.0, 300.0)
+    # bend = raw offset (10, 0, 0) + (0.1 l1 - 10) * z; knee at 250 down the axis, r across it
+    bend = np.array([10.0, 0.0, 0.1 * l1 - 10.0])
+    r = np.sqrt(l1 ** 2 - 250.0 ** 2)
+    np.testing.assert_allclose(k1[0], [0.0, -250.0, 0.0] + r * bend / np.linalg.norm(bend), atol=1e-9)
+
+
+def test_K15_pins_closer_than_the_ankle_triangle_folds_keep_the_ankle_bones():
+    # Ankle 5 mm above the line beyond the heel: sides 60.2 and 160.1 mm, so the heel-toe side
+    # cannot be shorter than 99.88 mm; the pins are 95 mm apart (within MAX_FOOT_STRETCH).
+    d = lambda x, y: float(np.linalg.norm(x - y))  # noqa: E731
+    heel, toe = np.array([[0.0, 0.0, 0.0]]), np.array([[0.0, 0.0, 100.0]])
+    ankle = np.array([[0.0, 5.0, -60.0]])
+    a, h, t = place_foot(ankle, heel, toe, heel, heel + [0.0, 0.0, 95.0], np.array([1e9]), np.array([1e9]),
+                         both_held=np.array([1.0]))
+    assert d(h, a) == pytest.approx(np.hypot(5.0, 60.0), rel=1e-9)
+    assert d(a, t) == pytest.approx(np.hypot(5.0, 160.0), rel=1e-9)
+    assert d(h, t) == pytest.approx(np.hypot(5.0, 160.0) - np.hypot(5.0, 60.0), rel=1e-8)
