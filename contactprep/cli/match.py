@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import click
+from click.core import ParameterSource
 
 from contactprep.cli._options import KITML_HELP, cannot_write, input_folder, need_kitml
 from contactprep.io import InputError
@@ -50,7 +51,8 @@ def command(dataset, kitml_dir, amass_dir, index_file, manifest, ids_file, out,
     else:
         given = [f for f, v in (("--kitml", kitml_dir), ("--manifest", manifest),
                                 ("--ids", ids_file)) if v]
-        if length_tolerance:
+        source = click.get_current_context().get_parameter_source("length_tolerance")
+        if source is not ParameterSource.DEFAULT:  # given, even as 0
             given.append("--length-tolerance")
         if given:
             raise click.UsageError(f"{', '.join(given)}: not used with --dataset humanml3d "
