@@ -1,24 +1,24 @@
 """The accelerator path, exercised on the CPU: CUDA's bf16 autocast step, and device placement
 (every tensor a step makes follows its inputs' device)."""
+import io
+import random
 import sys
+import warnings
+from contextlib import nullcontext
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
+import torch.distributed as dist
 
 sys.path.insert(0, str(Path(__file__).parent))
 from test_model import SMALL, FakeText, make_batch  # noqa: E402
 
+from contactprep import runtime as R  # noqa: E402
 from contactprep import train as T  # noqa: E402
 from contactprep.model import temos as M  # noqa: E402
 from contactprep.model.contact_loss import contact_loss_preset  # noqa: E402
-import io
-import random
-import warnings
-from contextlib import nullcontext
-import numpy as np
-import torch.distributed as dist
-from contactprep import runtime as R
 
 LOSS = contact_loss_preset("normalised", reference_speed=0.5)
 CPU = torch.device("cpu")

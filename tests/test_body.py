@@ -3,13 +3,14 @@ import pickle
 
 import numpy as np
 import pytest
-
-from contactprep import body, synth
-from contactprep.io import InputError
-from contactprep.skeletons import SMPLH_HEEL_VERTICES, SMPLH_PARENTS
 from smplx.joint_names import SMPLH_JOINT_NAMES
 from smplx.vertex_ids import vertex_ids
+
+from contactprep import body
 from contactprep import skeletons as K
+from contactprep import synth
+from contactprep.io import InputError
+from contactprep.skeletons import SMPLH_HEEL_VERTICES, SMPLH_PARENTS
 
 GENDERS = ("male", "female", "neutral")
 

@@ -5,6 +5,7 @@ import shutil
 import subprocess
 import sys
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -13,7 +14,6 @@ from click.testing import CliRunner
 from contactprep.cli import main
 from contactprep.io import amass, kitml
 from contactprep.match import STATUSES
-from types import SimpleNamespace
 
 STAGES = ["synth", "match", "label", "train", "evaluate", "generate", "plot-contacts", "demo"]
 T = 40
@@ -454,10 +454,10 @@ def test_generate_split_passes_the_protocol(gen_setup, tmp_path):
 # ----------------------------------------------------------------------- plot-contacts
 @pytest.fixture
 def plot_setup(monkeypatch, tmp_path):
+    from test_plots import make_record, standing_joints
+
     import contactprep
     from contactprep import plots
-
-    from test_plots import make_record, standing_joints
 
     records = {f"{i:05d}": make_record(ident=f"{i:05d}", seed=i) for i in range(3)}
     monkeypatch.setitem(vars(contactprep), "open_shards", lambda path: records)

@@ -2,16 +2,15 @@
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
+import torch
 from click.testing import CliRunner
 
-from contactprep.cli.demo import command as demo_cli
-from contactprep.demo import MARKER, prepare_folder, settings_for
-from contactprep.io import InputError
-import numpy as np
-import torch
 from contactprep import demo, evaluate, generate, plots, train
-from contactprep.demo import _Demo
+from contactprep.cli.demo import command as demo_cli
+from contactprep.demo import MARKER, _Demo, prepare_folder, settings_for
+from contactprep.io import InputError
 from test_plots import make_record, standing_joints
 
 STAGES = ("synth", "match", "label", "train", "evaluate", "plot-contacts", "generate")

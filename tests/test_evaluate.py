@@ -10,8 +10,9 @@ import torch
 
 from contactprep import evaluate as E
 from contactprep.io import InputError
+from contactprep.io.temos_samples import (folder_layout, read_sample, replace_sample_folder,
+                                          write_sample_folder)
 from contactprep.skeletons import MMM_JOINTS
-from contactprep.io.temos_samples import folder_layout, read_sample, replace_sample_folder, write_sample_folder
 
 # Standing MMM body (mm, y up) whose heading is 0 (right side at +x): rebuilt motions keep
 # its world orientation, so trajectories compare in world coordinates.

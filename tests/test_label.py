@@ -3,14 +3,18 @@ import atexit
 import contextlib
 import copy
 import dataclasses
+import fcntl
 import json
+import multiprocessing
 import os
 import random
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 from fractions import Fraction
 from pathlib import Path
@@ -23,13 +27,9 @@ from contactprep import body, label, label_pool, match, open_shards, synth
 from contactprep.cli import main
 from contactprep.contacts import HUMOR, METRIC, PRESETS, detect_contacts
 from contactprep.io import amass, kitml
+from contactprep.io import locks as L
 from contactprep.io import shards as S
 from contactprep.manifest import load_manifest
-import fcntl
-import socket
-import threading
-from contactprep.io import locks as L
-import multiprocessing
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -738,6 +738,19 @@ def test_cli_fails_when_nothing_could_be_labelled(tmp_path):
     assert len(rep) == 3 and all(x["status"] == "error" for x in rep.values())
 
 
+@contextlib.contextmanager
+def _another_thread():
+    """A second thread of this process, waiting, while the block runs."""
+    stop = threading.Event()
+    other = threading.Thread(target=stop.wait)
+    other.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        other.join()
+
+
 def test_workers_fork_beside_tqdms_monitor_not_beside_other_threads(monkeypatch):
     """label_pool.start_method forks where no other thread could hold a lock at the fork.
     tqdm's monitor thread (started by any bar, a disabled one too, so by match_all before
@@ -751,14 +764,8 @@ def test_workers_fork_beside_tqdms_monitor_not_beside_other_threads(monkeypatch)
     try:
         assert any(t.name == "tqdm_monitor" for t in threading.enumerate())
         assert label_pool.start_method() == "fork"
-        stop = threading.Event()
-        other = threading.Thread(target=stop.wait)
-        other.start()
-        try:
+        with _another_thread():
             assert label_pool.start_method() == "spawn"
-        finally:
-            stop.set()
-            other.join()
         assert label_pool.start_method() == "fork"
         monkeypatch.setitem(sys.modules, "torch", object())
         assert label_pool.start_method() == "spawn"
@@ -1138,11 +1145,5 @@ def test_another_thread_means_spawn_even_before_tqdm_is_imported(monkeypatch):
     monitor class, so no thread counts)."""
     monkeypatch.delitem(sys.modules, "torch", raising=False)
     monkeypatch.delitem(sys.modules, "tqdm._monitor", raising=False)
-    stop = threading.Event()
-    other = threading.Thread(target=stop.wait)
-    other.start()
-    try:
+    with _another_thread():
         assert label_pool.start_method() == "spawn"
-    finally:
-        stop.set()
-        other.join()

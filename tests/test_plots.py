@@ -1,21 +1,20 @@
 """Figure 4 (contact plots) and the GLB export: plotted arrays are the shard's; files written."""
+import json
+import struct
 import sys
 import types
 
 import numpy as np
 import pytest
 from click.testing import CliRunner
-
-from contactprep import plots
-from contactprep.cli.plot_contacts import command as plot_cli
-from contactprep.io import InputError
-from contactprep.skeletons import (FOOT_JOINTS, FOOT_LABELS, FOOT_MMM_INDICES,
-                                   MMM_UNITS_PER_METRE)
-import json
-import struct
 from matplotlib.colors import to_hex
 from matplotlib.markers import MarkerStyle
+
+from contactprep import plots
 from contactprep.cleanup import clean_feet
+from contactprep.cli.plot_contacts import command as plot_cli
+from contactprep.io import InputError
+from contactprep.skeletons import FOOT_JOINTS, FOOT_LABELS, FOOT_MMM_INDICES, MMM_UNITS_PER_METRE
 
 
 def make_record(ident="00007", T=120, seed=0, texts=("a person walks forward", "someone walks")):

@@ -1,5 +1,6 @@
 """HDF5 shards: round trip, schema, determinism, index speed, damage detection, locks."""
 import json
+import math
 import os
 import pickle
 import subprocess
@@ -7,21 +8,19 @@ import sys
 import textwrap
 import time
 import zlib
-
-import h5py
 from pathlib import Path
 
+import h5py
 import numpy as np
 import pytest
 
 from contactprep import open_shards, skeletons
 from contactprep.io import InputError
-from contactprep.io import shard_reader
-from contactprep.io.shard_index import scan_shard
-from contactprep.io import shards as S
 from contactprep.io import shard_codec as C
-import math
+from contactprep.io import shard_reader
 from contactprep.io import shard_schema as SS
+from contactprep.io import shards as S
+from contactprep.io.shard_index import scan_shard
 
 CONFIG = {"preset": "humor", "heel": "ankle", "contact_speed_thresh": 0.005}
 

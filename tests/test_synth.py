@@ -1,20 +1,18 @@
 """The synthetic universe: layouts, smplx parity, planted feet, faults, determinism, CLI."""
 import json
 import zipfile
+from collections import Counter
 
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from scipy.spatial.transform import Rotation
 
 from contactprep import body, synth
 from contactprep.cli import main
-from contactprep.io import amass, kitml
+from contactprep.io import InputError, amass, kitml
 from contactprep.manifest import load_manifest
-from contactprep.skeletons import FOOT_SMPL_INDICES, SMPLH_PARENTS
-from collections import Counter
-from scipy.spatial.transform import Rotation
-from contactprep.io import InputError
-from contactprep.skeletons import MMM_JOINTS, SMPLH_HEEL_VERTICES
+from contactprep.skeletons import FOOT_SMPL_INDICES, MMM_JOINTS, SMPLH_HEEL_VERTICES, SMPLH_PARENTS
 from contactprep.synth import gaits, motion, rotations
 from contactprep.synth.legs import shaped_skeleton
 from contactprep.synth.texts import describe
