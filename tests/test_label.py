@@ -198,8 +198,8 @@ SCORED_MOTIONS = 12
 # last-bit difference of another numpy build flipping a frame at a threshold, while a
 # one-frame shift moves two channels or more by >= 1.4e-3 and a heel/toe threshold step by >= 1e-3
 # (both asserted or tried), so a wrong pipeline cannot stay inside it.
-LABEL_F1 = {"humor": [0.9823, 0.9793, 0.9745, 0.9724],
-            "metric": [0.9814, 0.9781, 0.9757, 0.9740]}
+LABEL_F1 = {"humor": [0.9823, 0.9793, 0.9744, 0.9722],
+            "metric": [0.9814, 0.9781, 0.9758, 0.9741]}
 F1_MARGIN = 5e-4
 
 

@@ -503,6 +503,19 @@ def test_jump_lands_forward_by_its_distance():
             assert np.dot(joints[-1, j] - joints[0, j], fwd[0]) == pytest.approx(info["distance"], abs=1e-4)
 
 
+def test_the_jump_s_flight_is_ballistic():
+    """In flight (no foot in contact) the pelvis falls at g: its second difference over frames
+    is -9.81 m/s^2 x dt^2 (a pelvis held to a planted foot's reach limit, which the gaits
+    follow at a bounded speed, would fly flatter)."""
+    fps = 100.0
+    for seed in (0, 1):
+        _, c, _, _, trans = _fk("jump", fps, 4.0, seed)
+        air = np.flatnonzero(~c.any(axis=1))
+        assert len(air) > 20 and np.all(np.diff(air) == 1)
+        dd = np.diff(trans[air, 2], 2)
+        np.testing.assert_allclose(dd, -9.81 / fps ** 2, rtol=0, atol=1e-9)
+
+
 def test_kick_uses_the_leg_its_info_names():
     """The kicking foot (info['side']) leaves the ground; the other one stays planted."""
     for seed in range(3):

@@ -75,7 +75,9 @@ class Plan:
     pelvis height keeping the planted feet within reach (the jump plans its flight with it);
     ``upper(t, pelvis)`` -> ``{joint: (T, 3, 3)}`` local rotations of spine, head and arms;
     ``time_map(t)``: the plan's time at motion time ``t`` (walking backwards plays a walk in
-    reverse); ``info``: the facts the descriptions use (speed, turn angle, ...).
+    reverse); ``info``: the facts the descriptions use (speed, turn angle, ...);
+    ``follow_limit``: the pelvis comes down to the reach limit at a bounded speed (False where
+    ``pelvis`` plans its height against ``limit_at`` itself, as the jump's ballistic flight).
     """
 
     feet: list                         # [left, right] lists of Stance
@@ -84,6 +86,7 @@ class Plan:
     info: dict
     time_map: Optional[Callable] = None
     kick: Optional[Kick] = None
+    follow_limit: bool = True
 
 
 def upper_body(t, *, arm_l=0.0, arm_r=0.0, down=np.radians(76), elbow_l=0.2, elbow_r=0.2,
@@ -383,7 +386,7 @@ def _jump_plan(rng, sk, seconds) -> Plan:
         return upper_body(t, arm_l=swing, arm_r=swing, elbow_l=0.3, elbow_r=0.3,
                           lean=0.5 * pel.lean)
 
-    return Plan(feet, pelvis, upper, info={"distance": dist})
+    return Plan(feet, pelvis, upper, info={"distance": dist}, follow_limit=False)
 
 
 def _kick_plan(rng, sk, seconds) -> Plan:

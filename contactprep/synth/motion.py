@@ -123,8 +123,9 @@ def _synthesize(sk: Skeleton, plan: Plan, t, hand_pose):
     pel = plan.pelvis(tau, lambda times: _pelvis_limit(sk, plan, times))
     g0 = _root_rotation(pel)
     # the followed limit, and the exact one where the grid's interpolation is above it (mm)
-    z = np.minimum(pel.z, np.minimum(_followed_limit(sk, plan, tau),
-                                     _pelvis_limit(sk, plan, tau, feet, pel)))
+    z = np.minimum(pel.z, _pelvis_limit(sk, plan, tau, feet, pel))
+    if plan.follow_limit:
+        z = np.minimum(z, _followed_limit(sk, plan, tau))
     pelvis_pos = np.concatenate([pel.xy, z[:, None]], axis=-1)
     n = len(t)
     local = np.broadcast_to(np.eye(3), (n, N_SMPL_BODY, 3, 3)).copy()
