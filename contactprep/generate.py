@@ -39,11 +39,14 @@ def frames_for(frames=None, seconds=None, fps=MODEL_FPS, max_frames=None) -> int
     ``max_frames`` (the model's positional-encoding table) when given."""
     if frames is not None and seconds is not None:
         raise ValueError("give frames or seconds, not both")
+    given = None if frames is not None or seconds is None else float(seconds)
     if frames is None:
-        seconds = DEFAULT_SECONDS if seconds is None else float(seconds)
-        frames = int(round(seconds * fps))
+        frames = int(round((DEFAULT_SECONDS if given is None else given) * fps))
     frames = int(frames)
     if frames < 2:
+        if given is not None:  # say it in the unit the user gave
+            raise ValueError(f"{given:g} s is {frames} frame(s) at {fps:g} fps; need at least 2 "
+                             f"({2 / fps:g} s)")
         raise ValueError(f"need at least 2 frames, got {frames}")
     if max_frames is not None and frames > max_frames:
         raise ValueError(f"{frames} frames ({frames / fps:g} s) is more than the model's "

@@ -39,8 +39,12 @@ def test_frames_for():
     assert G.frames_for(frames=7) == 7
     with pytest.raises(ValueError):
         G.frames_for(frames=7, seconds=1)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"need at least 2 frames, got 1"):
         G.frames_for(frames=1)
+    # --seconds too short is said in seconds: 0.05 s is round(0.625) = 1 frame; 2 are 0.16 s
+    with pytest.raises(ValueError, match=r"^0.05 s is 1 frame\(s\) at 12.5 fps; need at least 2 \(0.16 s\)$"):
+        G.frames_for(seconds=0.05)
+    assert G.frames_for(seconds=0.16) == 2
     assert G.frames_for(frames=5000, max_frames=5000) == 5000
     with pytest.raises(ValueError, match=r"5001 frames \(400.08 s\) is more than the model's 5000"):
         G.frames_for(frames=5001, max_frames=5000)
