@@ -39,7 +39,7 @@ def frames_for(frames=None, seconds=None, fps=MODEL_FPS, max_frames=None) -> int
     ``max_frames`` (the model's positional-encoding table) when given."""
     if frames is not None and seconds is not None:
         raise ValueError("give frames or seconds, not both")
-    given = None if frames is not None or seconds is None else float(seconds)
+    given = None if seconds is None else float(seconds)  # (frames is None then)
     if frames is None:
         frames = int(round((DEFAULT_SECONDS if given is None else given) * fps))
     frames = int(frames)

@@ -1067,13 +1067,6 @@ if __name__ == "__main__":
 """
 
 
-def _pid_alive(pid):
-    try:
-        return (Path("/proc") / str(pid) / "stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
-
-
 def test_workers_leave_when_the_parent_is_killed_while_they_wait(tmp_path):
     """Workers busy with a long task (or idle on the task queue) when their parent is
     SIGKILLed exit within a moment (the watchdog thread of ``_init_worker``): without it, or
@@ -1090,14 +1083,14 @@ def test_workers_leave_when_the_parent_is_killed_while_they_wait(tmp_path):
         proc.kill()
         proc.wait(timeout=30)
         deadline = time.monotonic() + 5
-        while any(_pid_alive(w) for w in workers) and time.monotonic() < deadline:
+        while any(_alive(w) for w in workers) and time.monotonic() < deadline:
             time.sleep(0.05)
-        assert not any(_pid_alive(w) for w in workers), "workers outlived their parent"
+        assert not any(_alive(w) for w in workers), "workers outlived their parent"
     finally:
         if proc.poll() is None:
             proc.kill()
         for w in workers:
-            if _pid_alive(w):
+            if _alive(w):
                 os.kill(w, 9)
 
 

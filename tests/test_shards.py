@@ -964,12 +964,6 @@ def _header_file(path, schema, version):
     return path
 
 
-def _open_fds(path):
-    target = os.path.realpath(path)
-    return [fd for fd in os.listdir("/proc/self/fd")
-            if os.path.realpath(f"/proc/self/fd/{fd}") == target]
-
-
 @pytest.mark.parametrize("schema, version, message", [
     ("another-format", 3, r"not a contactprep-shards file \(schema attribute 'another-format'\)"),
     (None, 3, r"not a contactprep-shards file \(schema attribute None\)"),
@@ -983,7 +977,7 @@ def test_open_shard_file_refuses_other_headers_and_closes_them(tmp_path, schema,
     path = _header_file(tmp_path / "x.h5", schema, version)
     with pytest.raises(InputError, match=message) as err:
         SS.open_shard_file(path)
-    assert _open_fds(path) == [] and err.value
+    assert _fds(path) == [] and err.value
 
 
 def test_open_shard_file_accepts_a_fixed_length_bytes_schema(tmp_path):

@@ -291,7 +291,8 @@ def open_shard_file(path: Path) -> h5py.File:
         if schema != SCHEMA:
             raise InputError(path, f"not a {SCHEMA} file (schema attribute {schema!r})")
         if version is None or int(version) not in SCHEMA_VERSIONS:
-            shown = "missing" if version is None else getattr(version, "item", lambda: version)()
+            shown = ("missing" if version is None else  # 4, not numpy 2's np.int64(4)
+                     version.item() if isinstance(version, np.generic) else version)
             raise InputError(path, f"shard schema version {shown}; this contactprep reads "
                                    f"versions {', '.join(map(str, SCHEMA_VERSIONS))}")
     except InputError:

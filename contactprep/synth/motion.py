@@ -122,7 +122,8 @@ def _synthesize(sk: Skeleton, plan: Plan, t, hand_pose):
     feet = [eval_foot(sk, s, plan.feet[s], tau) for s in (0, 1)]
     pel = plan.pelvis(tau, lambda times: _pelvis_limit(sk, plan, times))
     g0 = _root_rotation(pel)
-    # the followed limit, and the exact one where the grid's interpolation is above it (mm)
+    # the exact limit, and where the plan follows it, the followed one (the exact one still
+    # rules by a few mm where the grid's interpolation is above it)
     z = np.minimum(pel.z, _pelvis_limit(sk, plan, tau, feet, pel))
     if plan.follow_limit:
         z = np.minimum(z, _followed_limit(sk, plan, tau))
