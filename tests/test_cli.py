@@ -539,6 +539,12 @@ def test_synth_and_demo_quiet_reach_the_library(monkeypatch, tmp_path):
     assert made.kw["progress"] is True and (made.kw["n_motions"], made.kw["seed"]) == (2, 3)
     assert made.kw["with_faults"] is True
     assert "wrote 2 motions (0 with faults)" in r.output and "expected match statuses: matched 2" in r.output
+    made.calls.clear()
+    r = invoke("synth", "--out", tmp_path / "u", "--motions", "0")  # an empty universe
+    assert r.exit_code == 2 and "--motions" in r.output and "--with-faults" in r.output, r.output
+    assert not made.calls
+    assert invoke("synth", "--out", tmp_path / "u", "--motions", "0", "--with-faults").exit_code == 0
+    assert (made.kw["n_motions"], made.kw["with_faults"]) == (0, True)
 
     ran = Recorder()
     monkeypatch.setattr(demo, "run_demo", ran)

@@ -377,6 +377,13 @@ def test_about_thirty_percent_cmu_and_always_some():
         assert sum(m.fps == 120.0 for m in small3) >= 1
 
 
+def test_synth_refuses_an_empty_universe(tmp_path):
+    """0 clean motions is only for the faults alone; without them nothing is written."""
+    with pytest.raises(ValueError, match="empty universe"):
+        synth.make_universe(tmp_path / "u", n_motions=0, progress=False)
+    assert not (tmp_path / "u").exists()
+
+
 def test_synth_refuses_a_linked_folder_of_its_own(tmp_path):
     """A linked amass/ (e.g. to a real AMASS download) is refused with InputError, its files
     untouched."""

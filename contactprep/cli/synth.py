@@ -12,7 +12,8 @@ from contactprep.io import InputError
               help="Folder to write body_models/, amass/, kitml/ and truth/ into (a universe "
                    "already there is replaced).")
 @click.option("--motions", default=24, type=click.IntRange(min=0),
-              help="Number of clean motions (ids from the bundled manifest).")
+              help="Number of clean motions (ids from the bundled manifest); 0 only with "
+                   "--with-faults.")
 @click.option("--seed", default=0, type=click.IntRange(min=0), help="Same seed, same data.")
 @click.option("--with-faults", is_flag=True,
               help="Add one motion per fault real downloads have: AMASS file missing, frame "
@@ -32,6 +33,9 @@ def command(out_dir, motions, seed, with_faults, quiet):
     """
     from contactprep.synth import make_universe
 
+    if motions == 0 and not with_faults:
+        raise click.BadParameter("0 makes an empty universe; give --with-faults for the faults "
+                                 "alone, or 1 or more", param_hint="--motions")
     try:
         summary = make_universe(out_dir, n_motions=motions, seed=seed, with_faults=with_faults,
                                 progress=not quiet)

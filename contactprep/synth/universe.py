@@ -275,7 +275,7 @@ def make_universe(out_dir, n_motions: int = 24, seed: int = 0, with_faults: bool
     docstring).
 
     ``n_motions`` clean motions (matched by ``contactprep match``), plus one motion per fault
-    in FAULTS when ``with_faults``. Same arguments -> the same data: every file synth writes
+    in FAULTS when ``with_faults`` (0 clean motions only with the faults). Same arguments -> the same data: every file synth writes
     itself is byte-identical, the AMASS npz (``io.amass.write_sequence``) equal array by array.
     A previous universe in ``out_dir`` is replaced; a non-empty folder that holds none is
     refused (InputError). Returns a summary dict: ``out``, ``n_motions``, ``n_faults``,
@@ -284,6 +284,8 @@ def make_universe(out_dir, n_motions: int = 24, seed: int = 0, with_faults: bool
     """
     if n_motions < 0:
         raise ValueError(f"n_motions must be >= 0, got {n_motions}")
+    if n_motions == 0 and not with_faults:  # 0 is only for a universe of the faults alone
+        raise ValueError("n_motions=0 without with_faults makes an empty universe")
     if seed < 0:  # numpy's seed sequences take non-negative entropy only
         raise ValueError(f"seed must be >= 0, got {seed}")
     start = time.perf_counter()
