@@ -82,7 +82,7 @@ def test_walkthrough_runs_in_order(tmp_path, monkeypatch):
     assert sorted(shards) == sorted(k for k, v in expected.items() if v == "matched")
     assert Path("audit.png").stat().st_size > 0
     for run in ("contact", "plain"):
-        assert Path(f"runs/{run}/best.pt").is_file()
+        assert Path(f"runs/{run}/best.pt").is_file() and Path(f"runs/{run}/last.pt").is_file()
         metrics = json.loads(Path(f"eval/{run}/metrics.json").read_text())
         assert "APE_root" in json.dumps(metrics)
     # TEMOS-format samples of the split, scored from the folder: evaluate's own numbers.
@@ -93,6 +93,11 @@ def test_walkthrough_runs_in_order(tmp_path, monkeypatch):
         assert folder[row]["CWV"] == direct[row]["CWV"]
     index = json.loads(Path("generated/index.json").read_text())
     assert index, "generate wrote no index entries"
+    cleaned = json.loads(Path("cleaned/index.json").read_text())["motions"]
+    assert len(cleaned) == 2 and all(Path("cleaned", m["raw_joints"]).is_file() for m in cleaned)
+    for m in cleaned:  # the clean-up's figures the README quotes, the floor among them
+        effect = m["clean_feet"]
+        assert 0 <= effect["floor_ratio"] <= effect["slide_ratio"] + 1e-6 and effect["bone_change"] < 0.02
 
     # The README's Python API block runs as written, here, on what the walkthrough made.
     import numpy as np

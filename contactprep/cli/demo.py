@@ -27,7 +27,7 @@ def command(out_dir, motions, epochs, quick, seed, quiet):
     synthetic data, from nothing, on the CPU.
 
     Prints each step, its time and where its output is, then the metrics table and the
-    paths of the contact figure and the animation. The default settings take about 1.5
+    paths of the contact figure and the animation. The default settings take about 2
     minutes on 2 CPU cores (--quick: about 20 s). The model is tiny and briefly trained:
     it shows that the pipeline works, not what a real run reaches.
     """
