@@ -58,7 +58,7 @@ def main():
       contactprep label --matches matches.jsonl --kitml KIT-ML --amass AMASS \\
                         --body-models BODY_MODELS --out shards/
       contactprep train --shards shards/ --out runs/contact
-      contactprep evaluate --checkpoint runs/contact/best.pt --shards shards/
+      contactprep evaluate --checkpoint runs/contact/last.pt --shards shards/
     Try it all on synthetic data first:  contactprep demo
 
     \b

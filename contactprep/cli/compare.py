@@ -15,8 +15,8 @@ def command(run_a, run_b):
     with B - A for every metric, and the settings in which they differ.
 
     \b
-    contactprep evaluate --checkpoint runs/plain/best.pt --shards shards --out eval/plain
-    contactprep evaluate --checkpoint runs/contact/best.pt --shards shards --out eval/contact
+    contactprep evaluate --checkpoint runs/plain/last.pt --shards shards --out eval/plain
+    contactprep evaluate --checkpoint runs/contact/last.pt --shards shards --out eval/contact
     contactprep compare eval/plain eval/contact
     """
     from contactprep import evaluate as ev

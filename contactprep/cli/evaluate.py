@@ -68,7 +68,7 @@ def command(checkpoint, shards, motion_dirs, kitml, ids_file, split, protocol, s
     frame (x 80) and row (iii) 1000 times smaller (x 0.08).
 
     \b
-    contactprep evaluate --checkpoint runs/contact/best.pt --shards shards
+    contactprep evaluate --checkpoint runs/contact/last.pt --shards shards
     contactprep evaluate --motions temos/samples/gtest_multi --kitml data/kitml --out eval/temos
     """
     from pathlib import Path

@@ -69,7 +69,7 @@ def command(texts, checkpoint, texts_file, samples, fact, frames, seconds, out_d
     evaluate` scores with the same --samples, --seed, --fact and --protocol).
 
     \b
-    contactprep generate "A person walks forward" --checkpoint runs/contact/best.pt
+    contactprep generate "A person walks forward" --checkpoint runs/contact/last.pt
     contactprep generate --split gtest --shards shards --samples 10 --checkpoint C --out S
     """
     from contactprep import generate as gen
