@@ -65,7 +65,9 @@ Why the default is built this way:
    TEMOS's protocol): 0.67 / 0.83 / 1.06, travel 0.80 against plain's 1.15; rerun
    2026-12-22 (the dropout masks of that day draw other numbers): 0.62 / 0.81 / 1.07, the
    in-place kinds' CWV 0.44x (their gliding cut from 0.56 to 0.24 m) and the walks' and
-   runs' 0.78x at travel 0.79x.
+   runs' 0.78x at travel 0.79x. Rerun on the gaits of 2026-12-24 (the pelvis no longer
+   drops at each strike; BENCHMARKS.md, Round 17): 0.61 / 0.84 / 1.22, so at that budget
+   the root's AVE is 22 % over plain's.
 5. What CWV sees. It weighs the generated feet by the *reference's* labels, so it falls
    where generated feet are slow in the reference's stance frames. The synthetic gaits start
    in step, but speed and cadence vary and the text seldom names them, so a generated walk
