@@ -540,9 +540,6 @@ def test_synth_and_demo_quiet_reach_the_library(monkeypatch, tmp_path):
     assert made.kw["with_faults"] is True
     assert "wrote 2 motions (0 with faults)" in r.output and "expected match statuses: matched 2" in r.output
     made.calls.clear()
-    r = invoke("synth", "--out", tmp_path / "u", "--motions", "0")  # an empty universe
-    assert r.exit_code == 2 and "--motions" in r.output and "--with-faults" in r.output, r.output
-    assert not made.calls
     assert invoke("synth", "--out", tmp_path / "u", "--motions", "0", "--with-faults").exit_code == 0
     assert (made.kw["n_motions"], made.kw["with_faults"]) == (0, True)
 
@@ -553,6 +550,20 @@ def test_synth_and_demo_quiet_reach_the_library(monkeypatch, tmp_path):
     ran.calls.clear()
     assert invoke("demo", "--out", tmp_path / "d", "--quick", "--seed", "2").exit_code == 0
     assert ran.kw["progress"] is True and ran.kw["quick"] is True and ran.kw["seed"] == 2
+
+
+def test_synth_refuses_a_motion_count_before_touching_out(tmp_path):
+    """--motions 0 without --with-faults (an empty universe) and more motions than the
+    manifest holds are usage errors naming --motions, and the universe already in --out is
+    kept (it was cleared before the manifest was asked, and the second was a traceback)."""
+    u = tmp_path / "u"
+    assert invoke("synth", "--out", u, "--motions", "2", "--quiet").exit_code == 0
+    before = (u / "truth" / "expected.json").read_bytes()
+    for n, says in (("0", "--with-faults"), ("5000", "usable ones")):
+        r = invoke("synth", "--out", u, "--motions", n, "--quiet")
+        assert r.exit_code == 2 and "--motions" in r.output and says in r.output, r.output
+        assert (u / "truth" / "expected.json").read_bytes() == before
+        assert len(list((u / "kitml").glob("*_fke.csv"))) == 2
 
 
 # ----------------------------------------------------------------- the console script

@@ -379,7 +379,7 @@ def test_about_thirty_percent_cmu_and_always_some():
 
 def test_synth_refuses_an_empty_universe(tmp_path):
     """0 clean motions is only for the faults alone; without them nothing is written."""
-    with pytest.raises(ValueError, match="empty universe"):
+    with pytest.raises(synth.MotionCountError, match="empty universe"):
         synth.make_universe(tmp_path / "u", n_motions=0, progress=False)
     assert not (tmp_path / "u").exists()
 

@@ -31,14 +31,13 @@ def command(out_dir, motions, seed, with_faults, quiet):
       OUT/truth/XXXXX.npz (ground-truth contacts), OUT/truth/expected.json
     How the motions are made: the docstring of contactprep.synth.
     """
-    from contactprep.synth import make_universe
+    from contactprep.synth import MotionCountError, make_universe
 
-    if motions == 0 and not with_faults:
-        raise click.BadParameter("0 makes an empty universe; give --with-faults for the faults "
-                                 "alone, or 1 or more", param_hint="--motions")
     try:
         summary = make_universe(out_dir, n_motions=motions, seed=seed, with_faults=with_faults,
                                 progress=not quiet)
+    except MotionCountError as err:  # refused before anything is written
+        raise click.BadParameter(str(err), param_hint="--motions") from None
     except InputError as err:
         raise click.ClickException(str(err)) from None
     except OSError as err:

@@ -39,10 +39,10 @@ from contactprep.synth.body_model import (HEEL_BACK, N_FACES, N_VERTS, SOLE_Y, b
 from contactprep.synth.faults import FAULT_STATUS, FAULTS, LENGTH_OFFSET, NOT_IN_MANIFEST_ID
 from contactprep.synth.gaits import KINDS
 from contactprep.synth.motion import make_sequence, random_betas
-from contactprep.synth.universe import (FPS, GENDER_P, SECONDS, choose_motions, make_universe,
-                                        mmm_from_fk)
+from contactprep.synth.universe import (FPS, GENDER_P, SECONDS, MotionCountError, choose_motions,
+                                        make_universe, mmm_from_fk)
 
 __all__ = ["HEEL_BACK", "N_FACES", "N_VERTS", "SOLE_Y", "body_model_arrays", "make_body_model",
            "rest_skeleton", "synthetic_model", "FAULT_STATUS", "FAULTS", "LENGTH_OFFSET",
            "NOT_IN_MANIFEST_ID", "KINDS", "make_sequence", "random_betas", "FPS", "GENDER_P",
-           "SECONDS", "choose_motions", "make_universe", "mmm_from_fk"]
+           "SECONDS", "MotionCountError", "choose_motions", "make_universe", "mmm_from_fk"]

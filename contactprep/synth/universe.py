@@ -49,6 +49,11 @@ GENDER_P = (("male", 0.45), ("female", 0.45), ("neutral", 0.10))
 _N_TEXTS_P = ((1, 0.45), (2, 0.35), (3, 0.20))  # annotations per motion
 
 
+class MotionCountError(ValueError):
+    """A number of clean motions no universe can have (negative, 0 without the faults, or
+    more of a split than the manifest holds); raised before anything is written."""
+
+
 @dataclass
 class Motion:
     """One motion of the universe, as :func:`choose_motions` picks it."""
@@ -89,8 +94,8 @@ def _clean_entries(manifest, usable, n_motions, rng) -> list:
                      key=lambda e: e.kitml_id)
         n_cmu = min(len(cmu), n_cmus[split])
         if count - n_cmu > len(kit):
-            raise ValueError(f"n_motions={n_motions} needs {count} {split} motions; the manifest "
-                             f"has {len(kit) + len(cmu)} usable ones")
+            raise MotionCountError(f"n_motions={n_motions} needs {count} {split} motions; the "
+                                   f"manifest has {len(kit) + len(cmu)} usable ones")
         picks = [cmu[i] for i in rng.choice(len(cmu), n_cmu, replace=False)]
         picks += [kit[i] for i in rng.choice(len(kit), count - n_cmu, replace=False)]
         chosen += picks
@@ -275,22 +280,24 @@ def make_universe(out_dir, n_motions: int = 24, seed: int = 0, with_faults: bool
     docstring).
 
     ``n_motions`` clean motions (matched by ``contactprep match``), plus one motion per fault
-    in FAULTS when ``with_faults`` (0 clean motions only with the faults). Same arguments -> the same data: every file synth writes
-    itself is byte-identical, the AMASS npz (``io.amass.write_sequence``) equal array by array.
-    A previous universe in ``out_dir`` is replaced; a non-empty folder that holds none is
-    refused (InputError). Returns a summary dict: ``out``, ``n_motions``, ``n_faults``,
-    ``ids``, ``frames`` (AMASS
-    frames written), ``seconds``, ``status_counts`` (what match will report), ``elapsed_s``.
+    in FAULTS when ``with_faults`` (0 clean motions only with the faults). Same arguments -> the
+    same data: every file synth writes itself is byte-identical, the AMASS npz
+    (``io.amass.write_sequence``) equal array by array. A previous universe in ``out_dir`` is
+    replaced; a non-empty folder that holds none is refused (InputError); a count no universe
+    can have (MotionCountError) is refused before anything there is touched. Returns a summary
+    dict: ``out``, ``n_motions``, ``n_faults``, ``ids``, ``frames`` (AMASS frames written),
+    ``seconds``, ``status_counts`` (what match will report), ``elapsed_s``.
     """
     if n_motions < 0:
-        raise ValueError(f"n_motions must be >= 0, got {n_motions}")
+        raise MotionCountError(f"n_motions must be >= 0, got {n_motions}")
     if n_motions == 0 and not with_faults:  # 0 is only for a universe of the faults alone
-        raise ValueError("n_motions=0 without with_faults makes an empty universe")
+        raise MotionCountError("0 clean motions without the faults (--with-faults) make an "
+                               "empty universe")
     if seed < 0:  # numpy's seed sequences take non-negative entropy only
         raise ValueError(f"seed must be >= 0, got {seed}")
     start = time.perf_counter()
+    motions = choose_motions(load_manifest(), n_motions, seed, with_faults)  # may refuse
     out = _prepare_out(Path(out_dir))
-    motions = choose_motions(load_manifest(), n_motions, seed, with_faults)
     models = _write_body_models(out, seed)
     for sub in FPS:
         (out / "amass" / sub).mkdir(parents=True, exist_ok=True)
