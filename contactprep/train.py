@@ -38,7 +38,7 @@ import torch.distributed as dist
 
 from contactprep.data import (BucketBatchSampler, Collate, MotionData, MotionDataset,
                               channel_mean_bce, feature_stats, load_motions,
-                              refuse_unused_manifest, to_device)
+                              refuse_unused_manifest, text_constant_bce, to_device)
 from contactprep.features import features_to_joints
 from contactprep.io import InputError, atomic_output
 from contactprep.model.checkpoint import (CHECKPOINT_FORMAT, Checkpoint, atomic_torch_save,
@@ -544,8 +544,37 @@ def _bce_baseline(val_items, contact_loss, say) -> float:
         return math.nan
     bce = channel_mean_bce(val_items)
     if val_items:
-        say(f"val contact BCE of predicting each channel's mean (the bar for bce_*): {bce:.4f}")
+        say(f"val contact BCE of predicting each channel's mean (the bar for bce_*): {bce:.4f}; "
+            f"each description's own channel means (the bar for timing): "
+            f"{text_constant_bce(val_items):.4f}")
     return bce
+
+
+def contact_head_verdict(val: dict, channel_bar: float, text_bar: float) -> str:
+    """One line on what the contact head has learned, from a validation's ``bce_text`` and
+    ``bce_motion`` (nats) against two bars of the same val motions: ``channel_bar``
+    (data.channel_mean_bce: each channel's mean, knowing nothing) and ``text_bar``
+    (data.text_constant_bce: each description's own channel means, which a head that knows
+    what the motion is but not when its feet land can reach at best). The text branch decides:
+    it is what ``generate`` samples. "" without the terms or the bars."""
+    bce_t, bce_m = val.get("bce_text", math.nan), val.get("bce_motion", math.nan)
+    if not all(math.isfinite(x) for x in (bce_t, bce_m, channel_bar, text_bar)):
+        return ""
+    if bce_t < text_bar:
+        verdict = ("below both bars: it follows when the feet land, so generated contacts can "
+                   "drive generate --clean-feet")
+    elif bce_t < channel_bar:
+        verdict = ("between the bars: it tells motions apart (standing from walking) but shows "
+                   "no sense of when their feet land, so generated contacts stay near-constant "
+                   "and generate --clean-feet has little to hold; more optimiser steps may help")
+    else:
+        verdict = ("no better than each channel's mean: it has learned nothing a clean-up can "
+                   "use on these motions, either too few optimiser steps or, where its training "
+                   "bce_text is far lower, fitted to the training motions alone (metrics.jsonl "
+                   "has both)")
+    return (f"contact head, val bce_text {bce_t:.4f} (bce_motion {bce_m:.4f}) against the bars "
+            f"{channel_bar:.4f} (channel means) and {text_bar:.4f} (each description's means): "
+            f"{verdict}")
 
 
 def _open_metrics(cfg: TrainConfig, resumed_step: int | None, main: bool, say) -> MetricsLog:
@@ -742,7 +771,9 @@ def run(cfg: TrainConfig, shards, manifest=None) -> dict:
     refused (ValueError) when every record carries its own, as label's shards do.
     Returns a summary dict: steps, epochs_done, best_val, last_val, interrupted, out_dir /
     last / best paths, n_train, n_val, config, ``model`` (the trained Temos, train mode) and
-    ``bce_baseline`` (data.channel_mean_bce of the val split; NaN without a contact head)."""
+    ``bce_baseline`` (data.channel_mean_bce of the val split; NaN without a contact head) and
+    ``contact_head`` (:func:`contact_head_verdict` of the last validation; "" without a contact
+    head or val data)."""
     if manifest is not None:
         refuse_unused_manifest(shards)
     rank, world, device = setup_distributed(resolve_device(str(cfg.device)))
@@ -773,6 +804,9 @@ def run(cfg: TrainConfig, shards, manifest=None) -> dict:
     r = _Run(cfg, rank, world, device, say, model, net, optimizer, contact_loss, model_record,
              data, sampler, loader, val_loader, metrics, _CtrlC(say, world, device))
     val, interrupted = _loop(r, progress)
+    verdict = contact_head_verdict(val, bce_baseline, text_constant_bce(data.motions.splits["val"]))
+    if verdict:
+        say(verdict)
     if world > 1 and dist.is_initialized():
         dist.barrier()
     return {"steps": progress.step, "epochs_done": progress.epoch, "best_val": progress.best_val,
@@ -780,7 +814,7 @@ def run(cfg: TrainConfig, shards, manifest=None) -> dict:
             "last": str(cfg.last_path),
             "best": str(cfg.best_path) if cfg.best_path.exists() else None,
             "n_train": len(data.train_set), "n_val": len(data.val_set), "config": model_record,
-            "model": model, "bce_baseline": bce_baseline}
+            "model": model, "bce_baseline": bce_baseline, "contact_head": verdict}
 
 
 def train(shards, out_dir, *, manifest=None, **settings) -> dict:
@@ -790,5 +824,6 @@ def train(shards, out_dir, *, manifest=None, **settings) -> dict:
 
 
 __all__ = ["TrainConfig", "Progress", "run", "train", "train_step", "validate", "load_checkpoint",
+           "contact_head_verdict",
            "ape_root_m", "resolve_device", "resolve_contact_loss", "describe_contact_loss",
            "rng_state", "set_rng_state", "seed_everything", "atomic_torch_save", "CHECKPOINT_FORMAT"]

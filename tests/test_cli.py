@@ -292,7 +292,8 @@ def train_setup(monkeypatch, tmp_path):
     import contactprep.train as T
     from contactprep.cli import train as cli_train
 
-    rec = Recorder(result={"steps": 7, "epochs_done": 1, "best_val": 0.5, "interrupted": False})
+    rec = Recorder(result={"steps": 7, "epochs_done": 1, "best_val": 0.5, "interrupted": False,
+                           "contact_head": "contact head, val bce_text 0.3 ...: between the bars"})
     monkeypatch.setattr(T, "run", rec)
     opened = []
     monkeypatch.setattr(cli_train, "_open_source", lambda path: opened.append(path) or {})
@@ -312,6 +313,17 @@ def test_train_options_reach_the_config(train_setup, tmp_path):
     assert cfg.model_config == {"latent_dim": 24, "ff_size": 48, "num_layers": 2, "num_heads": 3,
                                 "dropout": 0.25}
     assert "7 steps, 1 epochs done; best val total 0.5; checkpoints in" in r.output
+
+
+def test_train_says_what_the_contact_head_learned_when_quiet(train_setup):
+    # Without --quiet the run's own log lines (stderr) carry the verdict; with it, the summary.
+    rec, _, args = train_setup
+    verdict = rec.result["contact_head"]
+    assert verdict in invoke(*args, "--quiet").output
+    assert verdict not in invoke(*args).output
+    rec.result["contact_head"] = ""  # plain TEMOS: no line
+    out = invoke(*args, "--quiet").output
+    assert out.count("\n") == 1 and "epochs done" in out
 
 
 def test_train_defaults_are_the_documented_ones(train_setup):

@@ -735,6 +735,24 @@ def test_it_learns(text_dir, tmp_path):
     for branch in ("motion", "text"):
         f1 = _frame_f1(s["model"], walking, branch)
         assert (f1 >= 0.95).all(), (branch, f1)
+    assert s["contact_head"].startswith(f"contact head, val bce_text {last['bce_text']:.4f}")
+    assert "below both bars: it follows when the feet land" in s["contact_head"]
+
+
+def test_contact_head_verdict_reads_the_text_branch_against_both_bars():
+    say = T.contact_head_verdict
+    line = say({"bce_text": 0.25, "bce_motion": 0.5}, 0.4, 0.3)
+    assert line.startswith("contact head, val bce_text 0.2500 (bce_motion 0.5000) against the "
+                           "bars 0.4000 (channel means) and 0.3000 (each description's means): "
+                           "below both bars")
+    # Only the text branch decides (generation samples it); each boundary belongs above.
+    assert "between the bars" in say({"bce_text": 0.3, "bce_motion": 0.1}, 0.4, 0.3)
+    assert "between the bars" in say({"bce_text": 0.39, "bce_motion": 0.1}, 0.4, 0.3)
+    assert "no better than each channel's mean" in say({"bce_text": 0.4, "bce_motion": 0.1}, 0.4, 0.3)
+    assert "no better than each channel's mean" in say({"bce_text": 0.7, "bce_motion": 0.7}, 0.4, 0.3)
+    # No contact head (no terms), no val motions (NaN bars): nothing to say.
+    assert say({"total": 1.0}, 0.4, 0.3) == "" and say({}, math.nan, math.nan) == ""
+    assert say({"bce_text": 0.2, "bce_motion": 0.2}, math.nan, math.nan) == ""
 
 
 def test_text_constant_bce_is_the_per_text_entropy():
@@ -778,7 +796,12 @@ def test_it_learns_on_synth_shards(tmp_path):
     assert last["recon_text"] < 0.75 * first["recon_text"]
     baseline = res["bce_baseline"]
     assert baseline == pytest.approx(D.channel_mean_bce(D.load_motions(shards_dir).splits["val"]))
-    assert f"{baseline:.4f}" in (tmp_path / "run" / "train.log").read_text()
+    log = (tmp_path / "run" / "train.log").read_text()
+    assert f"{baseline:.4f}" in log
+    text_bar = D.text_constant_bce(D.load_motions(shards_dir).splits["val"])
+    assert f"each description's own channel means (the bar for timing): {text_bar:.4f}" in log
+    assert res["contact_head"] and log.rstrip().endswith(res["contact_head"])
+    assert f"val bce_text {last['bce_text']:.4f}" in res["contact_head"]
     # Measured over 3 seeds: 0.12-0.14 below the bar for both branches.
     assert last["bce_text"] < baseline - 0.06 and last["bce_motion"] < baseline - 0.06
 

@@ -116,6 +116,8 @@ def command(shards_dir, out_dir, epochs, max_steps, batch_size, lr, contact_loss
     best = f"best val total {best:.5g}; " if math.isfinite(best) else ""
     click.echo(f"{summary['steps']} steps, {summary['epochs_done']} epochs done; {best}"
                f"checkpoints in {out_dir}")
+    if quiet and summary["contact_head"]:  # otherwise the log lines have shown it
+        click.echo(summary["contact_head"])
     if summary["interrupted"]:
         click.echo(f"interrupted: resume with  contactprep train --shards {shards_dir} "
                    f"--out {out_dir} --resume")
