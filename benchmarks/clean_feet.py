@@ -35,6 +35,16 @@ certified lower bound on the ``cws`` of any clean-up that keeps the hips' ground
 ``cws``), and ``grounded``: the same with the feet also kept at or below their stance
 heights (``ceiling=True``), the bound for clean-ups that do not lift a foot to keep it in
 reach. Where ``floor`` is above 0.2, no such clean-up reaches the issue's mark on that motion.
+
+``--branches CKPT --shards S``: where a model's sliding comes from. For every train and val
+motion of the shards that travels (root path over 1 m), the same two floors of the model's
+motion branch (the decoder fed the motion encoder's mean: a reconstruction) and of its text
+branch (a draw, as ``generate`` makes, seeded per motion), each weighed by its own predicted
+contacts, with the distance each covers. Where the reconstructions of training motions are as
+far from a clean-up's reach as the text samples, the decoder cannot make the steps at all;
+the text's averaging over gaits is not the cause.
+
+    python benchmarks/clean_feet.py --branches RUN/last.pt --shards SHARDS
 """
 from __future__ import annotations
 
@@ -148,14 +158,72 @@ def generated(folder):
     return rows
 
 
+def _floors(joints, probs):
+    """(floor, grounded floor) of one motion over its own raw contact-weighted speed."""
+    from contactprep.cleanup import contact_weighted_speed, slide_floor
+
+    raw = contact_weighted_speed(joints, probs, FPS).sum()
+    if raw <= 0:
+        return float("nan"), float("nan")
+    return tuple(float(slide_floor(joints, probs, fps=FPS, ceiling=c).sum() / raw) for c in (False, True))
+
+
+def branches(checkpoint, shards, min_travel_m=1.0):
+    """Per travelling train/val motion: distance covered and both floors of the motion branch
+    (mean latent) and the text branch (one draw), as rows of dicts."""
+    import torch
+
+    from contactprep.data import load_motions
+    from contactprep.features import features_to_joints
+    from contactprep.model.checkpoint import load_checkpoint
+
+    model, _ = load_checkpoint(checkpoint)
+    model.eval()
+    if not model.cfg.n_contacts:
+        raise SystemExit(f"{checkpoint}: a plain TEMOS model (no contact head) predicts no contacts")
+    data = load_motions(shards, splits=("train", "val"))
+    path = lambda j: float(np.linalg.norm(np.diff(j[:, 0, [0, 2]], axis=0), axis=-1).sum() / MM_PER_M)  # noqa: E731
+    rows = []
+    for split, items in data.splits.items():
+        for i, it in enumerate(items):
+            truth = features_to_joints(it.feats).numpy().astype(np.float64)
+            if path(truth) < min_travel_m:
+                continue
+            T, mask = it.n_frames, torch.ones(1, it.n_frames, dtype=torch.bool)
+            with torch.no_grad():
+                mu, _ = model.encode_motion(((it.feats - model.feature_mean) / model.feature_std)[None], mask)
+                feats, logits = model.decode(mu, mask)
+                rec = (features_to_joints(feats * model.feature_std + model.feature_mean)[0],
+                       torch.sigmoid(logits[0]))
+                gen = torch.Generator().manual_seed(i)
+                feats, logits = model.sample([it.texts[0]], [T], generator=gen)
+                txt = (features_to_joints(feats)[0], torch.sigmoid(logits[0]))
+            row = {"split": split, "id": it.id, "description": it.texts[0], "travel": path(truth)}
+            for name, (j, p) in (("motion", rec), ("text", txt)):
+                j, p = j.numpy().astype(np.float64), p.numpy().astype(np.float64)
+                row[name] = {"travel": path(j), "floors": _floors(j, p), "contact": float(np.mean(p >= 0.5))}
+            rows.append(row)
+            print(f"{split:<5} {it.id:<8} {it.texts[0][:30]:<30} {row['travel']:4.1f} m | " + " | ".join(
+                f"{b} {row[b]['travel']:4.1f} m floor {row[b]['floors'][0]:5.2f} grounded "
+                f"{row[b]['floors'][1]:5.2f} p>=0.5 {row[b]['contact']:4.0%}" for b in ("motion", "text")),
+                flush=True)
+    return rows
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--motions", type=int, default=40)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--generated", help="folder written by generate --clean-feet")
+    ap.add_argument("--branches", metavar="CKPT", help="checkpoint whose two branches to compare")
+    ap.add_argument("--shards", help="with --branches: the shards it was trained on")
     args = ap.parse_args(argv)
     if args.generated:
         return generated(args.generated)
+    if args.branches:
+        if not args.shards:
+            ap.error("--branches needs --shards")
+        return branches(args.branches, args.shards)
     rows = {k: [] for k in KINDS}
     for i in range(args.motions):
         kind = KINDS[i % len(KINDS)]

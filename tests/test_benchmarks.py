@@ -164,3 +164,35 @@ def test_synth_speed_quick():
     out = run_script("synth_speed.py", "--quick")
     assert re.search(r"^this \(.*\): median [0-9,]+ frames/s \(min [0-9,]+, max [0-9,]+\)$", out, re.M), out
     assert re.search(r"^synth_frames_per_s=[0-9]+$", out, re.M)
+
+
+def test_clean_feet_branches_reads_both_branches_of_a_trained_model(tmp_path):
+    """``clean_feet.py --branches``: a row per travelling train/val motion (walks here, about 1 m/s
+    for 2-3 s; standing and jumping in place are skipped), each branch with its distance and
+    its two floors, the floor never above the grounded one (that bound only narrows the
+    clean-ups), both within [0, 1]; the text draws seeded, so a rerun repeats them; a model
+    with no contact head is refused by name."""
+    import importlib.util
+
+    from test_train import make_records, run, tiny_text_encoder
+
+    spec = importlib.util.spec_from_file_location("clean_feet_bench", ROOT / "benchmarks" / "clean_feet.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    recs = make_records(4, seed=4, min_frames=200, max_frames=300)
+    text = tiny_text_encoder(tmp_path / "text")
+    run(recs, tmp_path / "c", text, max_steps=2)
+    rows = bench.branches(tmp_path / "c" / "last.pt", recs)
+    travelling = [r for r in recs.values() if r.texts[0] in ("a person walks forward", "a person walks backwards")]
+    assert sorted(r["id"] for r in rows) == sorted(r.id for r in travelling)
+    for row in rows:
+        assert row["travel"] >= 1.0 and {row["split"]} <= {"train", "val"}
+        for b in ("motion", "text"):
+            floor, grounded = row[b]["floors"]
+            assert 0.0 <= floor <= grounded + 1e-9 <= 1.0 + 1e-9, (row["id"], b, floor, grounded)
+            assert row[b]["travel"] >= 0 and 0 <= row[b]["contact"] <= 1
+    again = bench.branches(tmp_path / "c" / "last.pt", recs)
+    assert [(r["description"], r["text"]) for r in again] == [(r["description"], r["text"]) for r in rows]
+    run(recs, tmp_path / "p", text, max_steps=1, contact_weight=0.0)
+    with pytest.raises(SystemExit, match="no contact head"):
+        bench.branches(tmp_path / "p" / "last.pt", recs)
