@@ -39,8 +39,8 @@ reach. Where ``floor`` is above 0.2, no such clean-up reaches the issue's mark o
 ``--branches CKPT --shards S``: where a model's sliding comes from. For every train and val
 motion of the shards that travels (root path over 1 m), the same two floors of the model's
 motion branch (the decoder fed the motion encoder's mean: a reconstruction) and of its text
-branch (a draw, as ``generate`` makes, seeded per motion), each weighed by its own predicted
-contacts, with the distance each covers. Where the reconstructions of training motions are as
+branch (one draw, seeded by the motion's id), each weighed by its own predicted contacts,
+with the distance each covers. Where the reconstructions of training motions are as
 far from a clean-up's reach as the text samples, the decoder cannot make the steps at all;
 the text's averaging over gaits is not the cause.
 
@@ -159,7 +159,8 @@ def generated(folder):
 
 
 def _floors(joints, probs):
-    """(floor, grounded floor) of one motion over its own raw contact-weighted speed."""
+    """(floor, grounded floor) of one motion, each over its raw contact-weighted speed:
+    joints (T, 21, 3) MMM mm, probs (T, 4) -> two floats (nan where nothing is weighed)."""
     from contactprep.cleanup import contact_weighted_speed, slide_floor
 
     raw = contact_weighted_speed(joints, probs, FPS).sum()
@@ -168,11 +169,40 @@ def _floors(joints, probs):
     return tuple(float(slide_floor(joints, probs, fps=FPS, ceiling=c).sum() / raw) for c in (False, True))
 
 
-def branches(checkpoint, shards, min_travel_m=1.0):
-    """Per travelling train/val motion: distance covered and both floors of the motion branch
-    (mean latent) and the text branch (one draw), as rows of dicts."""
+def _path_m(joints):
+    """Length of the root's ground path: (T, 21, 3) MMM mm -> metres (MMM units / 1000)."""
+    return float(np.linalg.norm(np.diff(joints[:, 0, [0, 2]], axis=0), axis=-1).sum() / MM_PER_M)
+
+
+def branch_motions(model, item):
+    """One motion through both branches of ``model`` (contact head on): the decoder fed the
+    motion encoder's mean, and one text draw seeded by the motion's id (crc32), as numpy
+    ``(joints (T, 21, 3) MMM mm, contact probabilities (T, 4))`` per branch: a dict with keys
+    "motion" and "text"."""
+    import zlib
+
     import torch
 
+    from contactprep.features import features_to_joints
+
+    T = item.n_frames
+    mask = torch.ones(1, T, dtype=torch.bool)
+    with torch.no_grad():
+        mu, _ = model.encode_motion(((item.feats - model.feature_mean) / model.feature_std)[None], mask)
+        feats, logits = model.decode(mu, mask)
+        out = {"motion": (features_to_joints(feats * model.feature_std + model.feature_mean)[0],
+                          torch.sigmoid(logits[0]))}
+        gen = torch.Generator().manual_seed(zlib.crc32(item.id.encode()))
+        feats, logits = model.sample([item.texts[0]], [T], generator=gen)  # de-normalised
+        out["text"] = (features_to_joints(feats)[0], torch.sigmoid(logits[0]))
+    return {k: (j.numpy().astype(np.float64), p.numpy().astype(np.float64)) for k, (j, p) in out.items()}
+
+
+def branches(checkpoint, shards, min_travel_m=1.0):
+    """Per train/val motion of ``shards`` whose root travels ``min_travel_m`` or more: a dict
+    with split, id, description, travel (m) and, per branch ("motion", "text", as
+    :func:`branch_motions`), its travel, ``floors`` (:func:`_floors`) and ``contact`` (the
+    share of frame-channel pairs at p >= 0.5); printed as it goes."""
     from contactprep.data import load_motions
     from contactprep.features import features_to_joints
     from contactprep.model.checkpoint import load_checkpoint
@@ -182,28 +212,17 @@ def branches(checkpoint, shards, min_travel_m=1.0):
     if not model.cfg.n_contacts:
         raise SystemExit(f"{checkpoint}: a plain TEMOS model (no contact head) predicts no contacts")
     data = load_motions(shards, splits=("train", "val"))
-    path = lambda j: float(np.linalg.norm(np.diff(j[:, 0, [0, 2]], axis=0), axis=-1).sum() / MM_PER_M)  # noqa: E731
     rows = []
     for split, items in data.splits.items():
-        for i, it in enumerate(items):
-            truth = features_to_joints(it.feats).numpy().astype(np.float64)
-            if path(truth) < min_travel_m:
+        for it in items:
+            travel = _path_m(features_to_joints(it.feats).numpy().astype(np.float64))
+            if travel < min_travel_m:
                 continue
-            T, mask = it.n_frames, torch.ones(1, it.n_frames, dtype=torch.bool)
-            with torch.no_grad():
-                mu, _ = model.encode_motion(((it.feats - model.feature_mean) / model.feature_std)[None], mask)
-                feats, logits = model.decode(mu, mask)
-                rec = (features_to_joints(feats * model.feature_std + model.feature_mean)[0],
-                       torch.sigmoid(logits[0]))
-                gen = torch.Generator().manual_seed(i)
-                feats, logits = model.sample([it.texts[0]], [T], generator=gen)
-                txt = (features_to_joints(feats)[0], torch.sigmoid(logits[0]))
-            row = {"split": split, "id": it.id, "description": it.texts[0], "travel": path(truth)}
-            for name, (j, p) in (("motion", rec), ("text", txt)):
-                j, p = j.numpy().astype(np.float64), p.numpy().astype(np.float64)
-                row[name] = {"travel": path(j), "floors": _floors(j, p), "contact": float(np.mean(p >= 0.5))}
+            row = {"split": split, "id": it.id, "description": it.texts[0], "travel": travel}
+            for name, (j, p) in branch_motions(model, it).items():
+                row[name] = {"travel": _path_m(j), "floors": _floors(j, p), "contact": float(np.mean(p >= 0.5))}
             rows.append(row)
-            print(f"{split:<5} {it.id:<8} {it.texts[0][:30]:<30} {row['travel']:4.1f} m | " + " | ".join(
+            print(f"{split:<5} {it.id:<8} {it.texts[0][:30]:<30} {travel:4.1f} m | " + " | ".join(
                 f"{b} {row[b]['travel']:4.1f} m floor {row[b]['floors'][0]:5.2f} grounded "
                 f"{row[b]['floors'][1]:5.2f} p>=0.5 {row[b]['contact']:4.0%}" for b in ("motion", "text")),
                 flush=True)

@@ -551,30 +551,36 @@ def _bce_baseline(val_items, contact_loss, say) -> float:
 
 
 def contact_head_verdict(val: dict, channel_bar: float, text_bar: float) -> str:
-    """One line on what the contact head has learned, from a validation's ``bce_text`` and
-    ``bce_motion`` (nats) against two bars of the same val motions: ``channel_bar``
-    (data.channel_mean_bce: each channel's mean, knowing nothing) and ``text_bar``
-    (data.text_constant_bce: each description's own channel means, which a head that knows
-    what the motion is but not when its feet land can reach at best). The text branch decides:
-    it is what ``generate`` samples. "" without the terms or the bars."""
-    bce_t, bce_m = val.get("bce_text", math.nan), val.get("bce_motion", math.nan)
-    if not all(math.isfinite(x) for x in (bce_t, bce_m, channel_bar, text_bar)):
+    """One line on what the contact head has learned: a validation's ``bce_text`` (nats; the
+    text branch decides, it is what ``generate`` samples; ``bce_motion`` is shown beside it)
+    against two bars of the same val motions. ``channel_bar`` (data.channel_mean_bce): each
+    channel's mean over all of them. ``text_bar`` (data.text_constant_bce): for each
+    description, its motions' own channel means, the best prediction that is constant over a
+    motion's frames (fitted on the val labels; with one motion per description, each
+    motion's own contact shares). Below it, the head's contacts change with the frames, as
+    steps do; between the two, it tells motions apart no better than a constant per motion.
+    ``validate`` weighs batches by their size and the bars weigh every frame alike: the same
+    where validation is one batch, close otherwise. "" without ``bce_text`` or the bars (no
+    contact head, no val motions)."""
+    bce_t, bce_m = val.get("bce_text"), val.get("bce_motion", math.nan)
+    if bce_t is None or not (math.isfinite(channel_bar) and math.isfinite(text_bar)):
         return ""
+    head = (f"contact head, last val bce_text {bce_t:.4f} (bce_motion {bce_m:.4f}) against the "
+            f"bars {channel_bar:.4f} (each channel's mean) and {text_bar:.4f} (each "
+            f"description's own means): ")
+    if not math.isfinite(bce_t):
+        return head + "not a number: the training diverged"
     if bce_t < text_bar:
-        verdict = ("below both bars: it follows when the feet land, so generated contacts can "
-                   "drive generate --clean-feet")
-    elif bce_t < channel_bar:
-        verdict = ("between the bars: it tells motions apart (standing from walking) but shows "
-                   "no sense of when their feet land, so generated contacts stay near-constant "
-                   "and generate --clean-feet has little to hold; more optimiser steps may help")
-    else:
-        verdict = ("no better than each channel's mean: it has learned nothing a clean-up can "
-                   "use on these motions, either too few optimiser steps or, where its training "
-                   "bce_text is far lower, fitted to the training motions alone (metrics.jsonl "
-                   "has both)")
-    return (f"contact head, val bce_text {bce_t:.4f} (bce_motion {bce_m:.4f}) against the bars "
-            f"{channel_bar:.4f} (channel means) and {text_bar:.4f} (each description's means): "
-            f"{verdict}")
+        return head + ("below both: its contacts change with the frames, as steps do, which "
+                       "is what generate --clean-feet holds")
+    if bce_t < channel_bar:
+        return head + ("between them: it tells motions apart (standing from walking) no better "
+                       "than a constant per motion, so its generated contacts may not follow "
+                       "the steps and generate --clean-feet has little to hold; more optimiser "
+                       "steps may help")
+    return head + ("not below the channel means: too few optimiser steps, or, where the "
+                   "training bce_text in metrics.jsonl is far lower, a head fitted to the "
+                   "training motions (try best.pt)")
 
 
 def _open_metrics(cfg: TrainConfig, resumed_step: int | None, main: bool, say) -> MetricsLog:
@@ -804,7 +810,9 @@ def run(cfg: TrainConfig, shards, manifest=None) -> dict:
     r = _Run(cfg, rank, world, device, say, model, net, optimizer, contact_loss, model_record,
              data, sampler, loader, val_loader, metrics, _CtrlC(say, world, device))
     val, interrupted = _loop(r, progress)
-    verdict = contact_head_verdict(val, bce_baseline, text_constant_bce(data.motions.splits["val"]))
+    # A resumed run with no epoch left to train validates nothing: its last.pt's validation.
+    last_val = val or (resumed.val if resumed is not None else {})
+    verdict = contact_head_verdict(last_val, bce_baseline, text_constant_bce(data.motions.splits["val"]))
     if verdict:
         say(verdict)
     if world > 1 and dist.is_initialized():

@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -170,8 +171,10 @@ def test_clean_feet_branches_reads_both_branches_of_a_trained_model(tmp_path):
     """``clean_feet.py --branches``: a row per travelling train/val motion (walks here, about 1 m/s
     for 2-3 s; standing and jumping in place are skipped), each branch with its distance and
     its two floors, the floor never above the grounded one (that bound only narrows the
-    clean-ups), both within [0, 1]; the text draws seeded, so a rerun repeats them; a model
-    with no contact head is refused by name."""
+    clean-ups), both within [0, 1]; the text draws seeded, so a rerun repeats them; one
+    motion's rows equal what the model and ``cleanup`` give here directly (the reconstruction
+    de-normalised, the draw seeded by the id: a swap of the branches shows in their
+    distances); a model with no contact head is refused by name."""
     import importlib.util
 
     from test_train import make_records, run, tiny_text_encoder
@@ -193,6 +196,34 @@ def test_clean_feet_branches_reads_both_branches_of_a_trained_model(tmp_path):
             assert row[b]["travel"] >= 0 and 0 <= row[b]["contact"] <= 1
     again = bench.branches(tmp_path / "c" / "last.pt", recs)
     assert [(r["description"], r["text"]) for r in again] == [(r["description"], r["text"]) for r in rows]
+    # One motion rebuilt here: the reconstruction de-normalised, the draw seeded by its id.
+    import zlib
+
+    import torch
+
+    from contactprep import cleanup
+    from contactprep.data import load_motions
+    from contactprep.features import features_to_joints
+    from contactprep.model.checkpoint import load_checkpoint
+
+    model, _ = load_checkpoint(tmp_path / "c" / "last.pt")
+    item = next(it for its in load_motions(recs).splits.values() for it in its if it.id == rows[0]["id"])
+    mask = torch.ones(1, item.n_frames, dtype=torch.bool)
+    with torch.no_grad():
+        mu, _ = model.encode_motion(((item.feats - model.feature_mean) / model.feature_std)[None], mask)
+        f, c = model.decode(mu, mask)
+        rec = features_to_joints(f * model.feature_std + model.feature_mean)[0], torch.sigmoid(c[0])
+        f, c = model.sample([item.texts[0]], [item.n_frames],
+                            generator=torch.Generator().manual_seed(zlib.crc32(item.id.encode())))
+        txt = features_to_joints(f)[0], torch.sigmoid(c[0])
+    for name, (j, pr) in (("motion", rec), ("text", txt)):
+        j, pr = j.numpy().astype(np.float64), pr.numpy().astype(np.float64)
+        raw = cleanup.contact_weighted_speed(j, pr, 12.5).sum()
+        want = tuple(cleanup.slide_floor(j, pr, fps=12.5, ceiling=g).sum() / raw for g in (False, True))
+        assert rows[0][name]["floors"] == pytest.approx(want, rel=1e-9, abs=1e-12), name
+        assert rows[0][name]["contact"] == float(np.mean(pr >= 0.5))
+        assert rows[0][name]["travel"] == pytest.approx(
+            np.linalg.norm(np.diff(j[:, 0, [0, 2]], axis=0), axis=-1).sum() / 1000, rel=1e-12)
     run(recs, tmp_path / "p", text, max_steps=1, contact_weight=0.0)
     with pytest.raises(SystemExit, match="no contact head"):
         bench.branches(tmp_path / "p" / "last.pt", recs)

@@ -293,7 +293,7 @@ def train_setup(monkeypatch, tmp_path):
     from contactprep.cli import train as cli_train
 
     rec = Recorder(result={"steps": 7, "epochs_done": 1, "best_val": 0.5, "interrupted": False,
-                           "contact_head": "contact head, val bce_text 0.3 ...: between the bars"})
+                           "contact_head": "contact head, last val bce_text 0.3 ...: between them"})
     monkeypatch.setattr(T, "run", rec)
     opened = []
     monkeypatch.setattr(cli_train, "_open_source", lambda path: opened.append(path) or {})

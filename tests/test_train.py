@@ -425,7 +425,9 @@ def test_a_run_killed_before_best_pt_is_made_finishes_it_on_resume(records, text
     assert last["epoch"] == 2 and last["val"]["total"] == last["best_val"]
     assert torch.load(tmp_path / "r" / "best.pt", weights_only=True)["epoch"] == 1  # behind
     monkeypatch.setattr(T, "copy_checkpoint", C.copy_checkpoint)
-    run(records, tmp_path / "r", text_dir, epochs=2, seed=3, resume=True)  # nothing left to train
+    s = run(records, tmp_path / "r", text_dir, epochs=2, seed=3, resume=True)  # nothing left to train
+    # Nothing validated this time: the verdict reads last.pt's validation.
+    assert f"last val bce_text {last['val']['bce_text']:.4f}" in s["contact_head"]
     best = torch.load(tmp_path / "r" / "best.pt", weights_only=True)
     assert best["epoch"] == 2 and all(torch.equal(v, last["model"][k]) for k, v in best["model"].items())
 
@@ -735,21 +737,25 @@ def test_it_learns(text_dir, tmp_path):
     for branch in ("motion", "text"):
         f1 = _frame_f1(s["model"], walking, branch)
         assert (f1 >= 0.95).all(), (branch, f1)
-    assert s["contact_head"].startswith(f"contact head, val bce_text {last['bce_text']:.4f}")
-    assert "below both bars: it follows when the feet land" in s["contact_head"]
+    assert s["contact_head"].startswith(f"contact head, last val bce_text {last['bce_text']:.4f}")
+    assert ": below both: its contacts change with the frames" in s["contact_head"]
 
 
 def test_contact_head_verdict_reads_the_text_branch_against_both_bars():
     say = T.contact_head_verdict
     line = say({"bce_text": 0.25, "bce_motion": 0.5}, 0.4, 0.3)
-    assert line.startswith("contact head, val bce_text 0.2500 (bce_motion 0.5000) against the "
-                           "bars 0.4000 (channel means) and 0.3000 (each description's means): "
-                           "below both bars")
+    assert line.startswith("contact head, last val bce_text 0.2500 (bce_motion 0.5000) against the "
+                           "bars 0.4000 (each channel's mean) and 0.3000 (each description's own "
+                           "means): below both")
     # Only the text branch decides (generation samples it); each boundary belongs above.
-    assert "between the bars" in say({"bce_text": 0.3, "bce_motion": 0.1}, 0.4, 0.3)
-    assert "between the bars" in say({"bce_text": 0.39, "bce_motion": 0.1}, 0.4, 0.3)
-    assert "no better than each channel's mean" in say({"bce_text": 0.4, "bce_motion": 0.1}, 0.4, 0.3)
-    assert "no better than each channel's mean" in say({"bce_text": 0.7, "bce_motion": 0.7}, 0.4, 0.3)
+    assert ": between them" in say({"bce_text": 0.3, "bce_motion": 0.1}, 0.4, 0.3)
+    assert ": between them" in say({"bce_text": 0.39, "bce_motion": 0.1}, 0.4, 0.3)
+    assert ": not below the channel means" in say({"bce_text": 0.4, "bce_motion": 0.1}, 0.4, 0.3)
+    assert ": not below the channel means" in say({"bce_text": 0.7, "bce_motion": 0.7}, 0.4, 0.3)
+    # A diverged run says so, whatever the motion branch shows.
+    assert say({"bce_text": math.nan, "bce_motion": 0.1}, 0.4, 0.3).endswith(
+        "not a number: the training diverged")
+    assert ": below both" in say({"bce_text": 0.2, "bce_motion": math.inf}, 0.4, 0.3)
     # No contact head (no terms), no val motions (NaN bars): nothing to say.
     assert say({"total": 1.0}, 0.4, 0.3) == "" and say({}, math.nan, math.nan) == ""
     assert say({"bce_text": 0.2, "bce_motion": 0.2}, math.nan, math.nan) == ""
@@ -801,7 +807,7 @@ def test_it_learns_on_synth_shards(tmp_path):
     text_bar = D.text_constant_bce(D.load_motions(shards_dir).splits["val"])
     assert f"each description's own channel means (the bar for timing): {text_bar:.4f}" in log
     assert res["contact_head"] and log.rstrip().endswith(res["contact_head"])
-    assert f"val bce_text {last['bce_text']:.4f}" in res["contact_head"]
+    assert f"last val bce_text {last['bce_text']:.4f}" in res["contact_head"]
     # Measured over 3 seeds: 0.12-0.14 below the bar for both branches.
     assert last["bce_text"] < baseline - 0.06 and last["bce_motion"] < baseline - 0.06
 
