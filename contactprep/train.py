@@ -545,7 +545,7 @@ def _bce_baseline(val_items, contact_loss, say) -> float:
     bce = channel_mean_bce(val_items)
     if val_items:
         say(f"val contact BCE of predicting each channel's mean (the bar for bce_*): {bce:.4f}; "
-            f"each description's own channel means (the bar for timing): "
+            f"each description's own channel means (the best constant per motion): "
             f"{text_constant_bce(val_items):.4f}")
     return bce
 

@@ -805,7 +805,7 @@ def test_it_learns_on_synth_shards(tmp_path):
     log = (tmp_path / "run" / "train.log").read_text()
     assert f"{baseline:.4f}" in log
     text_bar = D.text_constant_bce(D.load_motions(shards_dir).splits["val"])
-    assert f"each description's own channel means (the bar for timing): {text_bar:.4f}" in log
+    assert f"each description's own channel means (the best constant per motion): {text_bar:.4f}" in log
     assert res["contact_head"] and log.rstrip().endswith(res["contact_head"])
     assert f"last val bce_text {last['bce_text']:.4f}" in res["contact_head"]
     # Measured over 3 seeds: 0.12-0.14 below the bar for both branches.
