@@ -88,7 +88,9 @@ def command(shards_dir, out_dir, epochs, max_steps, batch_size, lr, contact_loss
     Validates every epoch (every loss term, APE of the root joint in metres), keeps
     best.pt and last.pt (written atomically; Ctrl-C finishes its step and writes last.pt;
     twice stops at once) and logs metrics.jsonl. --resume continues weights, optimiser,
-    RNG and data position exactly.
+    RNG and data position exactly. It ends by saying where the contact head's val BCE sits
+    against two bars: each channel's mean, and each description's own means (the best
+    constant per motion); below both, its contacts follow the frames.
     """
     from contactprep.manifest import load_manifest
     from contactprep.model.text import TextEncoderError
