@@ -538,16 +538,17 @@ def _describe_model(model, contact_loss, device, world: int) -> str:
             f"contact head {head}, device {device}{', %d processes' % world if world > 1 else ''}")
 
 
-def _bce_baseline(val_items, contact_loss, say) -> float:
-    """The val BCE of predicting each contact channel's mean (NaN without a contact head)."""
+def _bce_bars(val_items, contact_loss, say) -> tuple[float, float]:
+    """The val BCE of predicting each contact channel's mean, and of each description's own
+    channel means (data.channel_mean_bce, data.text_constant_bce); NaN without a contact head
+    or val motions."""
     if contact_loss is None:
-        return math.nan
-    bce = channel_mean_bce(val_items)
+        return math.nan, math.nan
+    bars = channel_mean_bce(val_items), text_constant_bce(val_items)
     if val_items:
-        say(f"val contact BCE of predicting each channel's mean (the bar for bce_*): {bce:.4f}; "
-            f"each description's own channel means (the best constant per motion): "
-            f"{text_constant_bce(val_items):.4f}")
-    return bce
+        say(f"val contact BCE of predicting each channel's mean (the bar for bce_*): {bars[0]:.4f}; "
+            f"each description's own channel means (the best constant per motion): {bars[1]:.4f}")
+    return bars
 
 
 def contact_head_verdict(val: dict, channel_bar: float, text_bar: float) -> str:
@@ -803,7 +804,7 @@ def run(cfg: TrainConfig, shards, manifest=None) -> dict:
     net = model if world == 1 else torch.nn.parallel.DistributedDataParallel(
         model, device_ids=[device.index] if device.type == "cuda" else None)
     say(_describe_model(model, contact_loss, device, world))
-    bce_baseline = _bce_baseline(data.motions.splits["val"], contact_loss, say)
+    bce_baseline, text_bar = _bce_bars(data.motions.splits["val"], contact_loss, say)
     sampler, loader, val_loader = _loaders(cfg, data, text, rank, world, device)
     metrics = _open_metrics(cfg, None if resumed is None else progress.step, main, say)
 
@@ -812,7 +813,7 @@ def run(cfg: TrainConfig, shards, manifest=None) -> dict:
     val, interrupted = _loop(r, progress)
     # A resumed run with no epoch left to train validates nothing: its last.pt's validation.
     last_val = val or (resumed.val if resumed is not None else {})
-    verdict = contact_head_verdict(last_val, bce_baseline, text_constant_bce(data.motions.splits["val"]))
+    verdict = contact_head_verdict(last_val, bce_baseline, text_bar)
     if verdict:
         say(verdict)
     if world > 1 and dist.is_initialized():
