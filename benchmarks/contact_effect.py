@@ -95,21 +95,18 @@ def parse_config(spec: str):
         raise SystemExit(str(err)) from None
 
 
-def contact_f1(model, items, mean, std) -> float:
-    """F1 of the motion branch's contacts (decoded from the motion encoder's mean) on items."""
+def contact_f1(model, items) -> float:
+    """F1 of the motion branch's contacts (``Temos.reconstruct``: decoded from the motion
+    encoder's mean) on items."""
     import torch
 
     tp = fp = fn = 0
-    with torch.no_grad():
-        for it in items:
-            x = ((it.feats - mean) / std)[None].float()
-            mask = torch.ones(1, x.shape[1], dtype=torch.bool)
-            mu, _ = model.encode_motion(x, mask)
-            _, logits = model.decode(mu, mask)
-            pred, truth = torch.sigmoid(logits[0]) >= 0.5, it.contacts.bool()
-            tp += int((pred & truth).sum())
-            fp += int((pred & ~truth).sum())
-            fn += int((~pred & truth).sum())
+    for it in items:
+        _, logits = model.reconstruct(it.feats[None])
+        pred, truth = torch.sigmoid(logits[0]) >= 0.5, it.contacts.bool()
+        tp += int((pred & truth).sum())
+        fp += int((pred & ~truth).sum())
+        fn += int((~pred & truth).sum())
     return 2 * tp / max(2 * tp + fp + fn, 1)
 
 
@@ -241,9 +238,8 @@ def one_run(shards: str, out: str, spec: str, seed: int, epochs: int, model_cfg:
                                                seed=seed, progress=False, clean_feet=True)
         row["cwv_clean"] = statistics.fmean(cleaned["ii"]["CWV"])
         row["ape_clean"] = cleaned["ii"]["APE_root"]
-        model, ckpt = train.load_checkpoint(res["last"])
-        val = load_motions(shards).splits["val"]
-        row["f1"] = contact_f1(model, val, ckpt["feature_mean"], ckpt["feature_std"])
+        model, _ = train.load_checkpoint(res["last"])
+        row["f1"] = contact_f1(model, load_motions(shards).splits["val"])
         row.update(generated_contact_figures(model, seed))
     return row
 

@@ -232,6 +232,28 @@ def test_sample_api():
         fast.sample(["a"], [3, 4])
 
 
+def test_reconstruct_is_the_motion_branch_from_its_mean_de_normalised():
+    fast, _ = pair()
+    mean, std = torch.arange(64.0), torch.full((64,), 2.0)
+    fast.set_normalisation(mean, std)
+    batch = make_batch()
+    feats, mask = batch["feats"] * std + mean, batch["mask"]  # de-normalised input
+    fast.train()
+    out, logits = fast.reconstruct(feats, mask)
+    assert fast.training  # mode restored
+    fast.eval()
+    mu, _ = fast.encode_motion(batch["feats"] * mask[..., None], mask)
+    raw, raw_logits = fast.decode(mu, mask)
+    m = mask[..., None]
+    assert torch.allclose(out, (raw * 2.0 + mean) * m, atol=1e-4)
+    assert torch.allclose(logits, raw_logits * m, atol=1e-5) and (out[1, 3:] == 0).all()
+    # No mask: every frame; a motion alone gives what it gives in a batch.
+    one, _ = fast.reconstruct(feats[:1])
+    assert torch.allclose(one, out[:1], atol=1e-4)
+    with pytest.raises(ValueError, match=r"\(B, T, 64\)"):
+        fast.reconstruct(feats[0])
+
+
 # ---------------------------------------------------------------------------- text encoder
 @pytest.fixture(scope="module")
 def minilm():

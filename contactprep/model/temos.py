@@ -605,6 +605,31 @@ class Temos(nn.Module):
             self.train(was_training)
         return feats, logits
 
+    @torch.no_grad()
+    def reconstruct(self, feats, mask=None):
+        """The motion branch, as a diagnostic: de-normalised features (B, T, 64), mask (B, T)
+        (None: every frame) -> the decoder fed the motion encoder's mean, as ``sample``
+        returns it: (feats (B, T, 64) de-normalised, contact_logits (B, T, 4) or None), padded
+        frames 0. What the decoder makes of a motion it is given, beside what it makes of
+        the text alone."""
+        dev = self.feature_mean.device
+        feats = torch.as_tensor(feats, dtype=torch.float32, device=dev)
+        if feats.ndim != 3 or feats.shape[-1] != self.cfg.nfeats:
+            raise ValueError(f"feats must be (B, T, {self.cfg.nfeats}), got shape {tuple(feats.shape)}")
+        if mask is None:
+            mask = torch.ones(feats.shape[:2], dtype=torch.bool, device=dev)
+        was_training = self.training
+        self.eval()
+        try:
+            mu, _ = self.encode_motion((feats - self.feature_mean) / self.feature_std, mask)
+            out, logits = self.decode(mu, mask)
+            m = mask[..., None].float()
+            out = (out.float() * self.feature_std + self.feature_mean) * m
+            logits = logits.float() * m if logits is not None else None
+        finally:
+            self.train(was_training)
+        return out, logits
+
 
 # --------------------------------------------------------------------------------------
 # Losses
