@@ -26,6 +26,7 @@ Printed per kind and overall (means over motions):
     python benchmarks/clean_feet.py              # 40 motions, a few seconds
     python benchmarks/clean_feet.py --motions 10
     python benchmarks/clean_feet.py --generated G  # files `contactprep generate --clean-feet --out G` wrote
+    python benchmarks/clean_feet.py --generated G --fit  # and the fitted clean-up beside it
 
 ``--generated``: per generated motion (``NAME.raw_joints.npy`` and ``NAME.contacts.npy``),
 ``cws`` and ``bone`` as above, ``moved`` and the pelvis drop (no ground truth, so no APE),
@@ -35,6 +36,10 @@ certified lower bound on the ``cws`` of any clean-up that keeps the hips' ground
 ``cws``), and ``grounded``: the same with the feet also kept at or below their stance
 heights (``ceiling=True``), the bound for clean-ups that do not lift a foot to keep it in
 reach. Where ``floor`` is above 0.2, no such clean-up reaches the issue's mark on that motion.
+With ``--fit`` also, per motion, ``footfit.fit_clean``'s ``cws`` and ``bone``, the jerk (mean
+|second difference| of all joints, mm a frame^2) of the raw, pinned and fitted motions and the
+fit's seconds; then the median and range of both clean-ups' ``cws`` over the folder, how many
+reach 0.2, and the fit's total and per-motion time.
 
 ``--branches CKPT --shards S``: where a model's sliding comes from. For every train and val
 motion of the shards that travels (root path over 1 m), the same two floors of the model's
@@ -131,9 +136,16 @@ def measure(truth, raw, probs):
     }
 
 
-def generated(folder):
+def _jerk(joints):
+    """Mean |second difference| of all joints (mm a frame^2): how much a motion jerks."""
+    return float(np.linalg.norm(joints[2:] - 2 * joints[1:-1] + joints[:-2], axis=-1).mean())
+
+
+def generated(folder, fit=False):
     """cws, floor, bone, moved, pelvis drop and grounded floor of every motion in a
-    ``generate --clean-feet`` folder."""
+    ``generate --clean-feet`` folder; with ``fit`` also the fitted clean-up's
+    (``footfit.fit_clean``) cws, bone change, jerk beside the raw and pinned motions' and its
+    seconds, then a summary of both over the folder."""
     from pathlib import Path
 
     from contactprep.cleanup import clean_feet_details, cleanup_effect, contact_weighted_speed, slide_floor
@@ -151,10 +163,27 @@ def generated(folder):
         moved = np.linalg.norm(clean - raw, axis=-1).mean()
         rows.append((f.name[:-len(".raw_joints.npy")], ratio, floor, bone, moved, res.pelvis_drop.max(),
                      grounded))
-        print(f"{rows[-1][0]:<40} cws {ratio:6.3f}  floor {floor:6.3f}  grounded {grounded:6.3f}  "
-              f"bone {bone:6.2%}  "
-              f"moved {moved:6.1f} mm  drop max {rows[-1][5]:5.1f} mm  "
-              f"p>=0.5 on {np.mean(probs >= 0.5):4.0%} of frames")
+        line = (f"{rows[-1][0]:<40} cws {ratio:6.3f}  floor {floor:6.3f}  grounded {grounded:6.3f}  "
+                f"bone {bone:6.2%}  moved {moved:6.1f} mm  drop max {rows[-1][5]:5.1f} mm  "
+                f"p>=0.5 on {np.mean(probs >= 0.5):4.0%} of frames")
+        if fit:
+            from contactprep.footfit import fit_clean
+
+            t0 = time.perf_counter()
+            fitted = fit_clean(raw, probs, fps=FPS)
+            seconds = time.perf_counter() - t0
+            fx = cleanup_effect(raw, fitted, probs, FPS)
+            rows[-1] += (fx["slide_ratio"], fx["bone_change"], _jerk(raw), _jerk(clean), _jerk(fitted), seconds)
+            line += (f"  | fit cws {fx['slide_ratio']:6.3f}  bone {fx['bone_change']:6.2%}  jerk raw/pin/fit "
+                     f"{rows[-1][9]:4.1f}/{rows[-1][10]:4.1f}/{rows[-1][11]:4.1f}  {seconds:4.1f} s")
+        print(line)
+    if fit and rows:
+        pin, fitted = np.array([r[1] for r in rows]), np.array([r[7] for r in rows])
+        seconds = np.array([r[12] for r in rows])
+        print(f"{len(rows)} motions: cws pinned median {np.median(pin):.3f} ({pin.min():.3f}-{pin.max():.3f}), "
+              f"fitted {np.median(fitted):.3f} ({fitted.min():.3f}-{fitted.max():.3f}); fitted <= 0.2 on "
+              f"{int((fitted <= 0.2).sum())}, pinned on {int((pin <= 0.2).sum())}; fit: {seconds.sum():.1f} s "
+              f"in all, median {np.median(seconds):.2f} s ({seconds.min():.2f}-{seconds.max():.2f}) a motion")
     return rows
 
 
@@ -176,9 +205,9 @@ def _path_m(joints):
 
 def branch_motions(model, item):
     """One motion through both branches of ``model`` (contact head on): the decoder fed the
-    motion encoder's mean, and one text draw seeded by the motion's id (crc32), as numpy
-    ``(joints (T, 21, 3) MMM mm, contact probabilities (T, 4))`` per branch: a dict with keys
-    "motion" and "text"."""
+    motion encoder's mean (``Temos.reconstruct``), and one text draw seeded by the motion's
+    id (crc32), as numpy ``(joints (T, 21, 3) MMM mm, contact probabilities (T, 4))`` per
+    branch: a dict with keys "motion" and "text"."""
     import zlib
 
     import torch
@@ -186,12 +215,9 @@ def branch_motions(model, item):
     from contactprep.features import features_to_joints
 
     T = item.n_frames
-    mask = torch.ones(1, T, dtype=torch.bool)
     with torch.no_grad():
-        mu, _ = model.encode_motion(((item.feats - model.feature_mean) / model.feature_std)[None], mask)
-        feats, logits = model.decode(mu, mask)
-        out = {"motion": (features_to_joints(feats * model.feature_std + model.feature_mean)[0],
-                          torch.sigmoid(logits[0]))}
+        feats, logits = model.reconstruct(item.feats[None])  # de-normalised
+        out = {"motion": (features_to_joints(feats)[0], torch.sigmoid(logits[0]))}
         gen = torch.Generator().manual_seed(zlib.crc32(item.id.encode()))
         feats, logits = model.sample([item.texts[0]], [T], generator=gen)  # de-normalised
         out["text"] = (features_to_joints(feats)[0], torch.sigmoid(logits[0]))
@@ -234,11 +260,15 @@ def main(argv=None):
     ap.add_argument("--motions", type=int, default=40)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--generated", help="folder written by generate --clean-feet")
+    ap.add_argument("--fit", action="store_true",
+                    help="with --generated: the fitted clean-up (footfit.fit_clean) beside the pinned one")
     ap.add_argument("--branches", metavar="CKPT", help="checkpoint whose two branches to compare")
     ap.add_argument("--shards", help="with --branches: the shards it was trained on")
     args = ap.parse_args(argv)
+    if args.fit and not args.generated:
+        ap.error("--fit goes with --generated")
     if args.generated:
-        return generated(args.generated)
+        return generated(args.generated, fit=args.fit)
     if args.branches:
         if not args.shards:
             ap.error("--branches needs --shards")

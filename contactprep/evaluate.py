@@ -159,7 +159,7 @@ def sample_split(model, eval_set: dict, *, split="gtest", samples=10, fact=1.0, 
     description ``description_index`` picks ("temos") or the first ("first"), and noise from
     ``sample_noise`` (models without ``cfg.latent_dim`` draw from one generator seeded with
     ``seed``); its 12.5 fps joints, with ``clean_feet`` first cleaned with its own predicted
-    contacts (``cleanup.clean_feet``), are upsampled to 100 Hz with TEMOS's blend. Returns {"samples": {id: [N (T', 21, 3) float32]}, "mean":
+    contacts (``clean_with_contacts``: ``clean_feet`` True or "pin", or "fit"), are upsampled to 100 Hz with TEMOS's blend. Returns {"samples": {id: [N (T', 21, 3) float32]}, "mean":
     {id: array} or None, "texts": {id: [N texts]}, "single": {id: array} or None,
     "single_texts": {id: text} or None}, T' = (ceil(T / 8) - 1) * 8 + 1.
 
@@ -174,6 +174,7 @@ def sample_split(model, eval_set: dict, *, split="gtest", samples=10, fact=1.0, 
 
     if samples < 1:
         raise ValueError("samples must be >= 1")
+    method = clean_method(clean_feet)
     ids = eval_set["ids"]
     n_seq = len(ids)
     if n_seq == 0:
@@ -209,8 +210,9 @@ def sample_split(model, eval_set: dict, *, split="gtest", samples=10, fact=1.0, 
                                           generator=gen, noise=eps)
             for b, i in enumerate(idx):
                 j = joints[b, : frames[i]].numpy().astype(np.float32)
-                if clean_feet:
-                    j = clean_with_contacts(j, None if probs is None else probs[b, : frames[i]].numpy())
+                if method:
+                    j = clean_with_contacts(j, None if probs is None else probs[b, : frames[i]].numpy(),
+                                            method)
                 step = eval_set["steps"][i]
                 out[ids[i]] = feat.upsample(j, MODEL_FPS, MODEL_FPS * step).astype(np.float32)
             bar.update(1)
@@ -227,12 +229,35 @@ def sample_split(model, eval_set: dict, *, split="gtest", samples=10, fact=1.0, 
             "single_texts": {ids[i]: text(i, 0, 1) for i in redraw} if redraw else None}
 
 
-def clean_with_contacts(joints, contact_prob):
-    """``cleanup.clean_feet`` of one generated motion (n, 21, 3) with its (n, 4) predicted
-    contacts; a model without a contact head (plain TEMOS) has none to clean with."""
+# The clean-ups ``clean_feet`` may name: "pin" (``cleanup.clean_feet``, True means it) and
+# "fit" (``footfit.fit_clean``: slower, less sliding where a model steps).
+CLEAN_METHODS = ("pin", "fit")
+
+
+def clean_method(clean_feet):
+    """A ``clean_feet`` argument (False/None: none, True: "pin", or a name of CLEAN_METHODS)
+    -> None or the method's name; ValueError for anything else."""
+    if clean_feet is None or clean_feet is False:
+        return None
+    if clean_feet is True:
+        return "pin"
+    if isinstance(clean_feet, str) and clean_feet in CLEAN_METHODS:
+        return clean_feet
+    raise ValueError(f"clean_feet must be True, False or one of {', '.join(CLEAN_METHODS)}; "
+                     f"got {clean_feet!r}")
+
+
+def clean_with_contacts(joints, contact_prob, method="pin"):
+    """The clean-up ``method`` ("pin": ``cleanup.clean_feet``; "fit": ``footfit.fit_clean``)
+    of one generated motion (n, 21, 3) with its (n, 4) predicted contacts; a model without a
+    contact head (plain TEMOS) has none to clean with."""
     if contact_prob is None:
         raise ValueError("clean-feet needs the model's predicted contacts, and this checkpoint "
                          "has no contact head (trained with --contact-weight 0)")
+    if clean_method(method) == "fit":
+        from . import footfit
+
+        return footfit.fit_clean(joints, contact_prob)
     return cleanup.clean_feet(joints, contact_prob)
 
 
@@ -299,7 +324,8 @@ def evaluate_checkpoint(checkpoint, shards, *, split="gtest", samples=10, fact=1
     full result: rows, counts, ids, the checkpoint path and the configuration (the protocol
     included). ``labelled_only``: only motions with contact labels (the report's Tables 2-3);
     ``protocol``: "temos" (default) or "contactprep" (module docstring); ``clean_feet``: score
-    the motions after ``cleanup.clean_feet`` with their own predicted contacts."""
+    the motions after a clean-up with their own predicted contacts (True or "pin":
+    ``cleanup.clean_feet``; "fit": ``footfit.fit_clean``)."""
     proto = get_protocol(protocol)
     model, ckpt, eval_set, shards_desc = load_split_model(
         checkpoint, shards, split=split, device=device, max_frames=max_frames,
@@ -313,7 +339,8 @@ def evaluate_checkpoint(checkpoint, shards, *, split="gtest", samples=10, fact=1
         "protocol": proto.name, "protocol_settings": _protocol_config(proto),
         "split": split, "samples": samples, "fact": fact, "mean": mean, "batch_size": batch_size,
         "seed": seed, "device": str(device), "fps": MODEL_FPS, "units": "m, m/s",
-        "labelled_only": bool(labelled_only), "clean_feet": bool(clean_feet),
+        "labelled_only": bool(labelled_only), "clean_feet": clean_method(clean_feet) is not None,
+        **({"clean_feet_method": clean_method(clean_feet)} if clean_feet else {}),
         "feature_layout": feat.FEATURE_LAYOUT, "cwv_columns": list(CWV_COLUMNS),
         "model_config": _jsonable(ckpt.get("config", {})),
         "checkpoint_epoch": _jsonable(ckpt.get("epoch")), "checkpoint_step": _jsonable(ckpt.get("step")),
@@ -437,7 +464,8 @@ def markdown_tables(res: Mapping) -> str:
                   f"{cfg.get('samples')} sample(s) per text"
                   + (f", fact {cfg.get('fact')}, seed {cfg.get('seed')}" if "seed" in cfg else "")
                   + f"; protocol {cfg.get('protocol', DEFAULT_PROTOCOL)}"
-                  + (", feet cleaned" if cfg.get("clean_feet") else "") + ".", ""]
+                  + (", feet cleaned" if cfg.get("clean_feet") else "")
+                  + (" (fitted)" if cfg.get("clean_feet_method") == "fit" else "") + ".", ""]
     for block, title in (("APE", "Average Positional Error (m)"), ("AVE", "Average Variance Error (m)")):
         keys = [f"{block}_root", f"{block}_traj", f"{block}_mean_pose", f"{block}_mean_joints"]
         lines += [f"| {title} | " + " | ".join(METRIC_COLUMNS) + " |",
@@ -514,13 +542,22 @@ def compare_tables(a: Mapping, b: Mapping, name_a="A", name_b="B") -> str:
     # Settings that make two tables incomparable (or explain a difference): shown when they differ.
     conf_a, conf_b = a.get("configuration") or {}, b.get("configuration") or {}
     for key in COMPARE_SETTINGS:
-        va, vb = conf_a.get(key, "-"), conf_b.get(key, "-")
+        va, vb = (_setting(c, key) for c in (conf_a, conf_b))
         if va != vb:
             lines.append(f"| | {key} (differs) | {va} | {vb} | |")
     return "\n".join(lines) + "\n"
 
 
-COMPARE_SETTINGS = ("protocol", "split", "samples", "fact", "mean", "seed", "labelled_only", "clean_feet")
+COMPARE_SETTINGS = ("protocol", "split", "samples", "fact", "mean", "seed", "labelled_only", "clean_feet",
+                    "clean_feet_method")
+
+
+def _setting(conf, key):
+    """A configuration's setting for ``compare_tables``; files from before the fitted
+    clean-up cleaned by pinning."""
+    if key == "clean_feet_method" and key not in conf:
+        return "pin" if conf.get("clean_feet") else "-"
+    return conf.get(key, "-")
 
 
 __all__ = [
@@ -530,6 +567,6 @@ __all__ = [
     "contact_weighted_velocity_per_sequence", "cwv_report_units", "protocol_results",
     "score_samples", "load_eval_set", "record_has_labels", "sample_split", "evaluate_model",
     "evaluate_checkpoint", "evaluate_motions", "split_keyids",
-    "sample_joints", "sample_noise", "markdown_tables", "write_results", "read_results",
+    "sample_joints", "sample_noise", "clean_method", "clean_with_contacts", "CLEAN_METHODS", "markdown_tables", "write_results", "read_results",
     "compare_tables",
 ]

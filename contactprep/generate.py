@@ -61,14 +61,14 @@ def generate_motions(model, texts, *, samples=3, frames=62, fact=1.0, mean=False
 
     Returns one dict per (text, sample), text-major: ``text``, ``text_index``, ``sample``,
     ``joints`` (frames, 21, 3) float32 mm y up, ``contact_prob`` (frames, 4) float32 or None.
-    With ``clean_feet`` the joints are cleaned with their own predicted contacts
-    (``cleanup.clean_feet``) and the motion as drawn is kept as ``raw_joints``; the draws
+    With ``clean_feet`` (True or "pin": ``cleanup.clean_feet``; "fit": ``footfit.fit_clean``)
+    the joints are cleaned with their own predicted contacts and the motion as drawn is kept as ``raw_joints``; the draws
     themselves do not change (same seed, same raw motions), and ``clean_feet`` holds
     ``cleanup.cleanup_effect``: contact-weighted foot speed cleaned / raw, largest bone change
     (with ``floor`` also ``floor_ratio`` and ``grounded_floor_ratio``: ``cleanup.slide_floor``
     without and with its ceiling, over the raw speed).
     """
-    from .evaluate import clean_with_contacts
+    from .evaluate import clean_method, clean_with_contacts
 
     from tqdm import tqdm
 
@@ -77,7 +77,8 @@ def generate_motions(model, texts, *, samples=3, frames=62, fact=1.0, mean=False
         raise ValueError("no text to generate from")
     if samples < 1 or batch_size < 1:
         raise ValueError("samples and batch_size must be >= 1")
-    if floor and not clean_feet:
+    method = clean_method(clean_feet)
+    if floor and not method:
         raise ValueError("the floor is the clean-up's: floor needs clean_feet")
     pairs = [(ti, k) for ti in range(len(texts)) for k in range(samples)]
     from .runtime import resolve_device
@@ -101,9 +102,9 @@ def generate_motions(model, texts, *, samples=3, frames=62, fact=1.0, mean=False
                 "joints": feat.as_numpy(joints[b, :frames]),
                 "contact_prob": None if probs is None else feat.as_numpy(probs[b, :frames]),
             }
-            if clean_feet:
+            if method:
                 item["raw_joints"] = item["joints"]
-                item["joints"] = clean_with_contacts(item["joints"], item["contact_prob"])
+                item["joints"] = clean_with_contacts(item["joints"], item["contact_prob"], method)
                 item["clean_feet"] = cleanup.cleanup_effect(item["raw_joints"], item["joints"],
                                                             item["contact_prob"], floor=floor)
             out.append(item)
@@ -314,6 +315,7 @@ def generate_from_checkpoint(checkpoint, texts, out_dir, *, samples=3, frames=No
                              fact=1.0, seed=0, batch_size=32, device="cpu", animation=True,
                              progress=True, clean_feet=False, floor=False) -> dict:
     """Load a checkpoint, generate, write the files; returns the index dict."""
+    from .evaluate import clean_method
     from .model.checkpoint import load_checkpoint
     from .runtime import resolve_device
 
@@ -325,7 +327,8 @@ def generate_from_checkpoint(checkpoint, texts, out_dir, *, samples=3, frames=No
                                batch_size=batch_size, device=device, progress=progress,
                                clean_feet=clean_feet, floor=floor)
     config = {"samples": samples, "frames": n, "fact": fact, "seed": seed, "batch_size": batch_size,
-              "clean_feet": bool(clean_feet), "floor": bool(floor)}
+              "clean_feet": clean_method(clean_feet) is not None, "floor": bool(floor),
+              **({"clean_feet_method": clean_method(clean_feet)} if clean_feet else {})}
     return write_generations(results, out_dir, animation=animation, fps=fps,
                              checkpoint=Path(checkpoint).resolve(), config=config, progress=progress)
 
@@ -344,7 +347,7 @@ def generate_split_samples(checkpoint, shards, out_dir, *, split="gtest", sample
     ``samples.json`` (the descriptions used and the settings). A rerun into the same folder
     replaces the run before, files included; a folder of ``.npy`` files without samples.json is
     refused. Returns samples.json's dict."""
-    from .evaluate import get_protocol, load_split_model, sample_split
+    from .evaluate import clean_method, get_protocol, load_split_model, sample_split
     from .io.temos_samples import replace_sample_folder
 
     proto = get_protocol(protocol)
@@ -358,7 +361,8 @@ def generate_split_samples(checkpoint, shards, out_dir, *, split="gtest", sample
         tmp.write_text("".join(f"{kid}\n" for kid in eval_set["ids"]), encoding="utf-8")
     info = {"checkpoint": str(Path(checkpoint).resolve()), "shards": shards_desc, "split": split,
             "samples": samples, "fact": fact, "seed": seed, "batch_size": batch_size,
-            "protocol": proto.name, "clean_feet": bool(clean_feet), "fps": KITML_FPS,
+            "protocol": proto.name, "clean_feet": clean_method(clean_feet) is not None,
+            **({"clean_feet_method": clean_method(clean_feet)} if clean_feet else {}), "fps": KITML_FPS,
             "units": "MMM millimetres, y up", "ids": eval_set["ids"], "texts": drawn["texts"]}
     with atomic_output(out / "samples.json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
         json.dump(info, fh, indent=1)

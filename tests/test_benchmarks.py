@@ -227,3 +227,34 @@ def test_clean_feet_branches_reads_both_branches_of_a_trained_model(tmp_path):
     run(recs, tmp_path / "p", text, max_steps=1, contact_weight=0.0)
     with pytest.raises(SystemExit, match="no contact head"):
         bench.branches(tmp_path / "p" / "last.pt", recs)
+
+
+def test_clean_feet_generated_fit_prints_both_clean_ups_and_a_summary(tmp_path):
+    """``clean_feet.py --generated G --fit``: each motion's line has the fitted clean-up's cws
+    as ``footfit.fit_clean`` gives it here, and the last line sums up both clean-ups."""
+    import numpy as np
+
+    from contactprep.cleanup import cleanup_effect
+    from contactprep.footfit import fit_clean
+    from test_cleanup import sliding_motion
+
+    want = {}
+    for name, slide in (("a", 6.0), ("b", 3.0)):
+        j, p = sliding_motion(slide=slide)
+        np.save(tmp_path / f"{name}.raw_joints.npy", j.astype(np.float32))
+        np.save(tmp_path / f"{name}.contacts.npy", p.astype(np.float32))
+        j, p = j.astype(np.float32).astype(np.float64), p.astype(np.float32)
+        want[name] = cleanup_effect(j, fit_clean(j, p), p, 12.5)["slide_ratio"]
+    out = run_script("clean_feet.py", "--generated", str(tmp_path), "--fit")
+    lines = out.strip().splitlines()
+    for name, ratio in want.items():
+        line = next(ln for ln in lines if ln.startswith(name + " "))
+        assert f"| fit cws {ratio:6.3f}" in line, line
+    m = re.match(r"^2 motions: cws pinned median [0-9.]+ \([0-9.]+-[0-9.]+\), fitted ([0-9.]+) "
+                 r"\(([0-9.]+)-([0-9.]+)\); fitted <= 0.2 on ([0-2]), pinned on [0-2]; fit: [0-9.]+ s "
+                 r"in all, median [0-9.]+ s \([0-9.]+-[0-9.]+\) a motion$", lines[-1])
+    assert m, lines[-1]
+    got = [float(g) for g in m.groups()[:3]]
+    assert got == [round(float(np.median(list(want.values()))), 3), round(min(want.values()), 3),
+                   round(max(want.values()), 3)]
+    assert int(m.group(4)) == sum(r <= 0.2 for r in want.values())

@@ -392,6 +392,13 @@ def test_evaluate_checkpoint_options_and_default_out(eval_setup, tmp_path):
     assert kw["progress"] is False and kw["split"] == "test" and kw["protocol"] == "contactprep"
     assert written[-1] == (tmp_path / "run" / "eval-test-f3-labelled-contactprep-clean").resolve()
     assert "TABLES" in r.output and "wrote M.md and M.json" in r.output
+    ck.calls.clear()
+    r = invoke(*base, "--clean-feet", "--fit", "--quiet")
+    assert r.exit_code == 0, r.output
+    assert ck.kw["clean_feet"] == "fit"
+    assert written[-1] == (tmp_path / "run" / "eval-gtest-f1-clean-fit").resolve()
+    r = invoke(*base, "--fit")
+    assert r.exit_code == 2 and "--fit is a way to clean the feet" in r.output
 
 
 def test_evaluate_motions_refusals_and_protocol(eval_setup, tmp_path):

@@ -562,6 +562,29 @@ def test_clean_feet_scores_the_cleaned_motions(tiny_run, monkeypatch):
     refs, cons = E._eval_references(eval_set)
     direct = E.score_samples(drawn["samples"], refs, cons)
     assert {k: res["ii"][k] for k in E.METRIC_KEYS} == {k: direct["ii"][k] for k in E.METRIC_KEYS}
+    assert res["configuration"]["clean_feet_method"] == "pin"
+
+
+def test_the_fitted_clean_up_is_scored_as_its_own(tiny_run, monkeypatch):
+    """clean_feet="fit" runs footfit.fit_clean on every sample, is recorded as such, and
+    compare_tables tells it from the pinned clean-up (files from before the fit: pinned)."""
+    from contactprep import footfit
+
+    ckpt, shards = tiny_run / "run" / "best.pt", tiny_run / "shards"
+    seen = []
+    monkeypatch.setattr(footfit, "fit_clean", lambda j, p: seen.append(len(j)) or np.asarray(j) + 1.0)
+    res = E.evaluate_checkpoint(ckpt, shards, samples=2, seed=1, progress=False, clean_feet="fit")
+    assert sorted(seen) == sorted([19, 20, 21] * 2)
+    conf = res["configuration"]
+    assert conf["clean_feet"] is True and conf["clean_feet_method"] == "fit"
+    assert "feet cleaned (fitted)." in E.markdown_tables(res)
+    pinned = {**res, "configuration": {**conf, "clean_feet_method": "pin"}}
+    before = {**res, "configuration": {k: v for k, v in conf.items() if k != "clean_feet_method"}}
+    assert "| | clean_feet_method (differs) | pin | fit | |" in E.compare_tables(pinned, res)
+    assert "clean_feet_method" not in E.compare_tables(before, pinned)  # both pinned
+    assert "| | clean_feet_method (differs) | pin | fit | |" in E.compare_tables(before, res)
+    with pytest.raises(ValueError, match="clean_feet must be"):
+        E.clean_method("yes")
 
 
 # ---------------------------------------------------------------- edges a wrong version passed

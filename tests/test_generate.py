@@ -8,6 +8,7 @@ import torch
 
 from contactprep import features as F
 from contactprep import generate as G
+from contactprep.footfit import fit_clean
 
 
 class WalkModel:
@@ -306,6 +307,20 @@ def test_generate_cli_end_to_end(tmp_path):
             assert f"foot sliding {c['slide_ratio']:.2f}x the raw motion's, floor " \
                    f"{c['floor_ratio']:.2f}x ({c['grounded_floor_ratio']:.2f}x keeping the " \
                    f"feet down); bones" in ln, ln
+    # --fit: the same draws, cleaned by footfit.fit_clean, recorded as such
+    r9 = CliRunner().invoke(main, args + ["--out", str(tmp_path / "f"), "--no-animation",
+                                          "--clean-feet", "--fit"])
+    assert r9.exit_code == 0, r9.output
+    index_f = json.loads((tmp_path / "f" / "index.json").read_text())
+    assert index_f["config"]["clean_feet"] is True and index_f["config"]["clean_feet_method"] == "fit"
+    assert index_c["config"]["clean_feet_method"] == "pin"
+    for mc, mf in zip(index_c["motions"], index_f["motions"]):
+        raw = np.load(tmp_path / "f" / mf["raw_joints"])
+        np.testing.assert_array_equal(raw, np.load(tmp_path / "c" / mc["raw_joints"]))
+        np.testing.assert_array_equal(np.load(tmp_path / "f" / mf["joints"]),
+                                      fit_clean(raw, np.load(tmp_path / "f" / mf["contacts"])))
+    r10 = CliRunner().invoke(main, args + ["--out", str(tmp_path / "e"), "--fit"])
+    assert r10.exit_code == 2 and "--fit is a way to clean the feet" in r10.output
     for bad in (["--floor"], ["--floor", "--clean-feet", "--split", "gtest"]):
         r6 = CliRunner().invoke(main, args + ["--out", str(tmp_path / "e"), *bad])
         assert r6.exit_code == 2 and "--floor goes with --clean-feet and TEXTS" in r6.output
@@ -358,6 +373,15 @@ def test_clean_feet_keeps_the_draws_and_cleans_with_their_contacts(tmp_path):
         assert 0 <= c["floor_ratio"] <= min(c["slide_ratio"], c["grounded_floor_ratio"]) + 1e-9
     with pytest.raises(ValueError, match="floor needs clean_feet"):
         G.generate_motions(WalkModel(), ["a person walks"], floor=True, **kw)
+    # "fit": the same draws through footfit.fit_clean; "pin" is True's clean-up
+    fitted = G.generate_motions(WalkModel(), ["a person walks"], clean_feet="fit", **kw)
+    pinned = G.generate_motions(WalkModel(), ["a person walks"], clean_feet="pin", **kw)
+    for a, b, c in zip(clean, fitted, pinned):
+        np.testing.assert_array_equal(b["raw_joints"], a["raw_joints"])
+        np.testing.assert_array_equal(b["joints"], fit_clean(a["raw_joints"], a["contact_prob"]))
+        np.testing.assert_array_equal(c["joints"], a["joints"])
+    with pytest.raises(ValueError, match="clean_feet must be True, False or one of pin, fit"):
+        G.generate_motions(WalkModel(), ["a person walks"], clean_feet="median", **kw)
 
 
 # ---------------------------------------------------------------- edges a wrong version passed (generate)

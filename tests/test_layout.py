@@ -7,7 +7,8 @@ from pathlib import Path
 PACKAGE = Path(__file__).resolve().parents[1] / "contactprep"
 # Bottom first: a room may import the rooms before it (and the package root's __version__).
 LAYERS = ["skeletons", "io", "ik", "footpath", "manifest", "humanml3d", "body", "contacts", "match",
-          "label_pool", "label_motion", "label", "features", "cleanup", "metrics", "runtime",
+          "label_pool", "label_motion", "label", "features", "cleanup", "footfit", "metrics",
+          "runtime",
           "model", "data", "train", "evaluate", "generate", "plots", "synth", "demo", "cli",
           "__main__"]
 

@@ -43,6 +43,12 @@ def _make_out(out_dir) -> None:
                    "NAME.raw_joints.npy the motion as drawn; each motion's line says how "
                    "much its feet still slide (contact-weighted foot speed, cleaned / raw) and "
                    "the largest change of a bone's median length.")
+@click.option("--fit", is_flag=True,
+              help="With --clean-feet: fit every frame's foot placement at once, each foot a "
+                   "rigid body, to the least contact-weighted foot speed the legs' reach "
+                   "allows (`contactprep.footfit`; the pinned clean-up is kept where it slides "
+                   "less). About 2 s a 5 s motion on one CPU core; on models that step it "
+                   "leaves about half the pinned clean-up's sliding on runs.")
 @click.option("--floor", is_flag=True,
               help="With --clean-feet: also each motion's floor, a certified lower bound on the "
                    "sliding (cleaned / raw) that any clean-up keeping the hips' ground path, the "
@@ -61,7 +67,7 @@ def _make_out(out_dir) -> None:
                    "contactprep: the first), as `contactprep evaluate --protocol` does.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def command(texts, checkpoint, texts_file, samples, fact, frames, seconds, out_dir, seed,
-            batch_size, device, no_animation, clean_feet, floor, split, shards, protocol, quiet):
+            batch_size, device, no_animation, clean_feet, fit, floor, split, shards, protocol, quiet):
     """Generate motions for each TEXT: joints (T, 21, 3) MMM mm y up .npy, contact
     probabilities (T, 4) .npy and an animation (MP4 with ffmpeg, GIF otherwise) with the feet
     coloured by predicted contact; index.json lists the files. With --split and --shards:
@@ -74,6 +80,10 @@ def command(texts, checkpoint, texts_file, samples, fact, frames, seconds, out_d
     """
     from contactprep import generate as gen
 
+    if fit and not clean_feet:
+        raise click.UsageError("--fit is a way to clean the feet: it goes with --clean-feet")
+    if clean_feet and fit:
+        clean_feet = "fit"
     if floor and (not clean_feet or split is not None):
         raise click.UsageError("--floor goes with --clean-feet and TEXTS (not --split)")
     given = click.get_current_context().get_parameter_source("protocol")

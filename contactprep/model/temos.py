@@ -597,13 +597,16 @@ class Temos(nn.Module):
             z = mu if mean else self._draw(mu, logvar, generator, fact, eps=noise)
             lengths = torch.as_tensor(list(lengths), device=dev)
             mask = torch.arange(int(lengths.max()), device=dev)[None, :] < lengths[:, None]
-            feats, logits = self.decode(z, mask)
-            m = mask[..., None].float()
-            feats = (feats.float() * self.feature_std + self.feature_mean) * m
-            logits = logits.float() * m if logits is not None else None
+            return self._decode_out(z, mask)
         finally:
             self.train(was_training)
-        return feats, logits
+
+    def _decode_out(self, z, mask):
+        """``decode`` as ``sample`` returns it: features de-normalised, padded frames 0."""
+        feats, logits = self.decode(z, mask)
+        m = mask[..., None].float()
+        feats = (feats.float() * self.feature_std + self.feature_mean) * m
+        return feats, (logits.float() * m if logits is not None else None)
 
     @torch.no_grad()
     def reconstruct(self, feats, mask=None):
@@ -622,13 +625,9 @@ class Temos(nn.Module):
         self.eval()
         try:
             mu, _ = self.encode_motion((feats - self.feature_mean) / self.feature_std, mask)
-            out, logits = self.decode(mu, mask)
-            m = mask[..., None].float()
-            out = (out.float() * self.feature_std + self.feature_mean) * m
-            logits = logits.float() * m if logits is not None else None
+            return self._decode_out(mu, mask)
         finally:
             self.train(was_training)
-        return out, logits
 
 
 # --------------------------------------------------------------------------------------

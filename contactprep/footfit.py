@@ -1,0 +1,251 @@
+"""Foot clean-up by fitting: every frame's foot placement chosen at once, by minimising the
+contact-weighted foot speed itself, each foot moved as one rigid body.
+
+:func:`cleanup.clean_feet` pins each predicted stance at one place chosen by rule (the median
+of its raw contact frames, moved into the legs' reach) and fades in and out of it. Where a
+generated model steps, that leaves several times what the legs' reach allows
+(``cleanup.slide_floor``): the pin is chosen before the reach of every held frame is known,
+and the fades cut a run's short swings. :func:`fit_feet` solves for the whole motion instead.
+
+Variables, per leg and frame: an ankle offset ``d`` (3) and a rotation ``r`` (3, axis-angle)
+of the raw heel and toe about the ankle; per frame a pelvis drop ``u`` in ``[0, max_drop]``.
+Lengths are in units of L, the legs' median thigh + shin (``max_drop`` as
+``cleanup.MAX_DROP``: 0.1 L), and time in frames, so the problem is the same step for step
+whatever the joints' units or the frame rate. The joints they give:
+
+- hip' = hip - u up (the root and everything above the legs come down with it);
+- ankle = hip' + (raw ankle + d - hip') min(1, reach / |raw ankle + d - hip'|): the leg's
+  reach (thigh + shin of that frame) is a hard constraint, not a penalty;
+- heel, toe = ankle + R(r) (raw joint - raw ankle): the foot is rigid, its bones exact;
+- the knee by two-bone IK (``ik.two_bone_ik``) with the frame's own thigh and shin.
+
+Objective, a sum of terms without units (each over a scale of the raw motion itself); x the
+four foot joints, s their speeds (central differences, sqrt(|v|^2 + eps^2), eps = ``EPS`` = 3e-4
+L a frame), w the contact probabilities where they are >= 0.2 (``SOFT_THRESHOLD``) and 0 below,
+where the head says swing:
+
+    sum_c mean_t w s / (the same of the raw motion)        the contact-weighted foot speed
+    + smooth (sum_j mean_t |D2(x_j - x_raw,j)|^2 + 100 mean_t |D2 u|^2) / A_raw
+        the corrections' second differences over a raw foot joint's mean squared one: no
+        jumps, and no pull on frames nobody moves (the drop weighs more: it moves the
+        whole upper body)
+    + 10 mean_tc relu(s - s_max)^2 / s_max^2
+        no foot faster than the raw motion's fastest (a swing is not whipped to win stance
+        frames)
+    + 10 mean_tc (relu(y - y_hi)^2 + relu(y_lo - y)^2) / (0.1 L)^2
+        each foot joint between its lowest raw height and its grounded ceiling
+        (``slide_floor``'s: the higher of its raw height and its highest on a frame at
+        p >= 0.5)
+    + 0.1 mean |d|^2 / L^2        ties broken towards the raw motion
+
+``smooth`` = 0.01 (``SMOOTH``): on the stepping models of BENCHMARKS.md ("Round 19") the
+fitted feet then accelerate about as much as the raw ones, and no more than
+:func:`cleanup.clean_feet`'s. Adam, ``STEPS`` steps from a start (the raw motion, d = r = u = 0,
+or a clean-up's placement), deterministic on CPU (float64). The problem is not convex (the
+reach's sphere, the rotations), so a start matters: from the raw motion, a stance the legs
+can hold only with the pelvis down may end in a foot that slides at half the body's pace,
+where the pinned clean-up holds it; from the pinned placement it does not.
+
+What it keeps: every bone's length on every frame (the thigh and shin by IK, the foot rigid);
+the root's ground path (x, z); every joint that nothing asks to move, bit for bit (written as
+raw + corrections that are exactly 0 there, so their gradient is exactly 0 and they stay).
+What it does not: hold a stance at one exact place (a contact frame's speed is small, not 0),
+nor keep the pinned clean-up's segments and fades. :func:`fit_clean` is the clean-up that
+``generate --clean-feet --fit`` and ``evaluate --clean-feet --fit`` run: the pinned clean-up,
+the fit started from it, and of the two the one that slides less (the pinned clean-up itself
+returns the raw motion where it would slide more). It costs about 2 s a 5 s motion on one CPU
+core, against milliseconds for :func:`cleanup.clean_feet`, which stays the default.
+"""
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from .cleanup import (CONTACT_THRESHOLD, LEGS, MAX_DROP, SOFT_THRESHOLD, _leg_reach, clean_feet,
+                      contact_weighted_speed)
+from .ik import _UP, two_bone_ik
+from .skeletons import MODEL_FPS, N_MMM
+
+SMOOTH = 0.01
+# The pelvis drop's second differences weigh this much more than a foot joint's: the drop
+# moves the whole upper body, where a jerk shows most.
+DROP_SMOOTH = 100.0
+STEPS = 800
+# |v| is taken as sqrt(|v|^2 + EPS^2), EPS in legs a frame (3 mm/s at 12.5 fps for a 0.8 m
+# leg): smooth at 0, far below any visible slide; of 1e-4, 3e-4 and 1e-3 the one that left
+# the least on stepping motions (BENCHMARKS.md, "Round 19").
+EPS = 3e-4
+# Adam's step sizes, per step: ankle offsets and pelvis drop in units of L, rotations in radians.
+LR_OFFSET, LR_DROP, LR_ROTATION = 0.006, 0.002, 0.01
+
+_LEG_JOINTS = ("knee", "ankle", "heel", "toe")
+
+
+def _rotate(r, v):
+    """Rodrigues: axis-angle ``r`` (..., 3) applied to ``v`` (..., 3); exact identity at r = 0."""
+    theta = torch.sqrt((r * r).sum(-1, keepdim=True) + 1e-24)
+    k = r / theta
+    c, s = torch.cos(theta), torch.sin(theta)
+    return v * c + torch.cross(k, v, dim=-1) * s + k * (k * v).sum(-1, keepdim=True) * (1 - c)
+
+
+def _gradient(x):
+    """np.gradient along dim -2 (frames): central differences, one-sided at the ends."""
+    return torch.cat([x[..., 1:2, :] - x[..., :1, :], (x[..., 2:, :] - x[..., :-2, :]) / 2,
+                      x[..., -1:, :] - x[..., -2:-1, :]], dim=-2)
+
+
+def _second(x):
+    return x[..., 2:, :] - 2 * x[..., 1:-1, :] + x[..., :-2, :]
+
+
+def _start(raw, start, L, cap):
+    """The variables (d, r, u) in units of L that put the rigid feet where ``start`` (a clean-up
+    of ``raw`` that moves the legs and lowers everything above them, as ``clean_feet`` does)
+    has its ankles, turned by the smallest rotation from the raw heel->toe direction to
+    ``start``'s; legs ``start`` left alone start at 0 exactly."""
+    T = len(raw)
+    d, r = np.zeros((2, T, 3)), np.zeros((2, T, 3))
+    u = np.clip((raw[:, 0, 1] - start[:, 0, 1]) / L, 0.0, cap)
+    for side, leg in enumerate(LEGS):
+        same = np.all(start[:, [leg[k] for k in _LEG_JOINTS]] == raw[:, [leg[k] for k in _LEG_JOINTS]],
+                      axis=(1, 2))
+        d[side] = (start[:, leg["ankle"]] - raw[:, leg["ankle"]]) / L
+        a = raw[:, leg["toe"]] - raw[:, leg["heel"]]
+        b = start[:, leg["toe"]] - start[:, leg["heel"]]
+        a, b = (x / np.maximum(np.linalg.norm(x, axis=-1, keepdims=True), 1e-12) for x in (a, b))
+        axis = np.cross(a, b)
+        sin, cos = np.linalg.norm(axis, axis=-1, keepdims=True), np.sum(a * b, axis=-1, keepdims=True)
+        r[side] = axis / np.maximum(sin, 1e-12) * np.arctan2(sin, cos)
+        d[side][same], r[side][same] = 0.0, 0.0
+    return d, r, u
+
+
+def fit_feet(joints_mm, contact_prob, *, max_drop=MAX_DROP, smooth=SMOOTH, steps=STEPS,
+             floor_p=SOFT_THRESHOLD, start=None) -> np.ndarray:
+    """The fitted clean-up of one motion (module docstring): (T, 21, 3) MMM joints, y up, with
+    (T, 4) contact probabilities in FOOT_JOINTS order -> (T, 21, 3) float64. ``max_drop``: the
+    pelvis drop's cap, a fraction of L; ``smooth``, ``steps``: the docstring's; ``floor_p``:
+    probabilities below it weigh 0; ``start``: a clean-up of the same motion (as
+    ``cleanup.clean_feet`` returns it) whose ankles, foot directions and pelvis drop the fit
+    starts from (None: the raw motion). A motion of fewer than 3 frames, or with no probability
+    at or above ``floor_p``, comes back unchanged. ValueError names a wrong shape, a
+    non-finite value or a bad setting."""
+    raw = np.asarray(joints_mm, dtype=np.float64)
+    p = np.asarray(contact_prob, dtype=np.float64)
+    if raw.ndim != 3 or raw.shape[1:] != (N_MMM, 3):
+        raise ValueError(f"joints must be (T, {N_MMM}, 3), got shape {raw.shape}")
+    if p.shape != (len(raw), 4):
+        raise ValueError(f"contact_prob must be ({len(raw)}, 4), got shape {p.shape}")
+    if not (np.isfinite(raw).all() and np.isfinite(p).all()):
+        raise ValueError("joints and contact_prob must be finite")
+    if start is not None and np.shape(start) != raw.shape:
+        raise ValueError(f"start must be shaped as the joints, {raw.shape}; got {np.shape(start)}")
+    if not (smooth >= 0 and int(steps) == steps and steps >= 0 and max_drop >= 0):
+        raise ValueError(f"need smooth >= 0, steps a whole number >= 0 and max_drop >= 0; got "
+                         f"{smooth}, {steps}, {max_drop}")
+    T = len(raw)
+    if T < 3 or steps == 0 or not (p >= floor_p).any():
+        return raw.copy()
+
+    # Everything is solved in units of the legs' median thigh + shin (L), per frame: the
+    # same problem, step for step, whatever the joints' units or the frame rate.
+    _, reach = _leg_reach(raw)
+    L = float(np.median(reach))
+    legs = {k: torch.tensor(np.stack([raw[:, leg[k]] for leg in LEGS]) / L) for k in
+            ("hip", "ankle", "heel", "toe")}  # (2, T, 3)
+    foot_raw = torch.stack([legs["heel"], legs["toe"]], dim=1)  # (2 legs, 2 joints, T, 3)
+    offsets = foot_raw - legs["ankle"][:, None]
+    reach_t = torch.tensor(reach.T / L)[..., None]  # (2, T, 1)
+    prob = torch.tensor(np.stack([[p[:, leg["heel_channel"]], p[:, leg["toe_channel"]]]
+                                  for leg in LEGS]))  # (2, 2, T)
+    prob = prob * (prob >= floor_p)  # below it the head says "swing": no pull
+    height = foot_raw[..., 1]
+    stance_top = torch.where(prob >= CONTACT_THRESHOLD, height,
+                             torch.full_like(height, -np.inf)).amax(-1, keepdim=True)
+    y_hi, y_lo = torch.maximum(height, stance_top), height.amin(-1, keepdim=True)
+    eps = EPS
+    speed_raw = torch.sqrt(_gradient(foot_raw).pow(2).sum(-1) + eps ** 2)
+    s_raw, s_max = float((prob * speed_raw).mean(-1).sum()), float(speed_raw.max())
+    acc_ref = max(float(_second(foot_raw).pow(2).sum(-1).mean()), eps ** 2)  # per joint
+    if not s_raw > 0:
+        return raw.copy()
+    up = torch.tensor(_UP)
+
+    cap = max_drop
+    if start is None:
+        d, r, u = np.zeros((2, T, 3)), np.zeros((2, T, 3)), np.zeros(T)
+    else:
+        d, r, u = _start(raw, np.asarray(start, dtype=np.float64), L, cap)
+    d, r, u = (torch.tensor(x, requires_grad=True) for x in (d, r, u))
+
+    def place():
+        # Written as raw + corrections, each exactly 0 where nothing moved: a joint nobody
+        # moves stays bit for bit, so its gradient is exactly 0 too (Adam would turn a
+        # rounding-sized gradient into a full step).
+        v = legs["ankle"] + d - (legs["hip"] - u[None, :, None] * up)
+        n = torch.sqrt(v.pow(2).sum(-1, keepdim=True) + 1e-24)
+        shift = d + v * (torch.clamp(reach_t / n, max=1.0) - 1.0)  # onto the reach's sphere
+        turn = _rotate(r[:, None], offsets) - offsets
+        return legs["ankle"] + shift, foot_raw + shift[:, None] + turn
+
+    opt = torch.optim.Adam([{"params": [d], "lr": LR_OFFSET}, {"params": [r], "lr": LR_ROTATION},
+                            {"params": [u], "lr": LR_DROP}])
+    # Cosine decay to 0: Adam at a constant rate would end hopping about the optimum by a
+    # step's size (mm); decayed, the last steps are fine ones.
+    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda k: 0.5 * (1 + np.cos(np.pi * k / steps)))
+    for _ in range(int(steps)):
+        _, feet = place()
+        speed = torch.sqrt(_gradient(feet).pow(2).sum(-1) + eps ** 2)
+        y = feet[..., 1]
+        loss = ((prob * speed).mean(-1).sum() / s_raw
+                + smooth * (_second(feet - foot_raw).pow(2).sum(-1).mean(-1).sum()
+                            + DROP_SMOOTH * _second(u[:, None]).pow(2).mean()) / acc_ref
+                + 10 * (torch.relu(speed - s_max) / s_max).pow(2).mean()
+                + 10 * (torch.relu(y - y_hi).pow(2) + torch.relu(y_lo - y).pow(2)).mean() / 0.1 ** 2
+                + 0.1 * d.pow(2).sum(-1).mean())
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        sched.step()
+        with torch.no_grad():
+            u.clamp_(0.0, cap)
+
+    with torch.no_grad():
+        ankle, feet = place()
+    ankle, feet, drop = ankle.numpy() * L, feet.numpy() * L, u.detach().numpy() * L
+    moved = (d.detach().abs().sum(-1) + r.detach().abs().sum(-1)).numpy() > 0  # (2, T)
+    out = raw.copy()
+    upper = [i for i in range(N_MMM) if i not in {leg[k] for leg in LEGS for k in _LEG_JOINTS}]
+    out[:, upper] -= drop[:, None, None] * _UP
+    for side, leg in enumerate(LEGS):
+        g = np.flatnonzero(moved[side] | (drop > 0))
+        if not len(g):
+            continue
+        down = drop[g, None] * _UP  # the raw leg lowered with its hip: same lengths and bend
+        hip, knee, ank = (raw[g, leg[k]] - down for k in ("hip", "knee", "ankle"))
+        target = ankle[side, g]  # where nothing moved the foot: its raw ankle (within reach)
+        new_knee, new_ankle, _ = two_bone_ik(hip, knee, ank, target,
+                                             pole_hint=raw[g, leg["toe"]] - raw[g, leg["heel"]])
+        shift = new_ankle - target  # ~0: the ankle was placed within reach
+        out[g, leg["knee"]], out[g, leg["ankle"]] = new_knee, new_ankle
+        out[g, leg["heel"]], out[g, leg["toe"]] = feet[side, 0, g] + shift, feet[side, 1, g] + shift
+    return out
+
+
+def fit_clean(joints_mm, contact_prob, *, fps=MODEL_FPS, max_drop=MAX_DROP, smooth=SMOOTH,
+              steps=STEPS) -> np.ndarray:
+    """:func:`cleanup.clean_feet` (which keeps the raw motion where it would slide more), then
+    :func:`fit_feet` started from its placement; of the two, the one with the lower
+    contact-weighted foot speed (:func:`cleanup.contact_weighted_speed`, every probability
+    weighing). (T, 21, 3) in the input's float dtype (integers: float64)."""
+    j = np.asarray(joints_mm)
+    pinned = clean_feet(j, contact_prob, fps=fps, max_drop=max_drop)
+    fitted = fit_feet(j, contact_prob, max_drop=max_drop, smooth=smooth, steps=steps, start=pinned)
+    slide = [float(contact_weighted_speed(m, contact_prob, fps).sum()) for m in (pinned, fitted)]
+    if slide[1] < slide[0]:
+        return fitted.astype(pinned.dtype, copy=False)
+    return pinned
+
+
+__all__ = ["fit_feet", "fit_clean", "SMOOTH", "STEPS", "EPS", "DROP_SMOOTH"]

@@ -1,0 +1,156 @@
+"""The fitted foot clean-up (contactprep.footfit) on constructed motions with known answers."""
+import numpy as np
+import pytest
+import torch
+
+from contactprep import cleanup, footfit
+
+from test_cleanup import LEFT_LEG, RIGHT_LEG, UPPER, bent_pose, bone_lengths, sliding_motion
+
+torch.set_num_threads(1)
+
+HEEL_TOE_LEFT = [0, 2]  # FOOT_JOINTS channels of the left heel and toe
+
+
+def weighted(j, p):
+    """The objective's own slide: p below 0.2 weighs 0 (the fit leaves those frames alone)."""
+    return cleanup.contact_weighted_speed(j, np.where(p >= 0.2, p, 0.0)).sum()
+
+
+@pytest.fixture(scope="module")
+def slid():
+    j, p = sliding_motion()
+    return j, p, footfit.fit_feet(j, p)
+
+
+def test_a_sliding_planted_foot_is_held(slid):
+    j, p, out = slid
+    raw_speed = cleanup.foot_speeds(j)[9:21][:, HEEL_TOE_LEFT]
+    speed = cleanup.foot_speeds(out)[9:21][:, HEEL_TOE_LEFT]  # interior of the stance
+    assert raw_speed.min() > 120  # 6 mm a frame at 12.5 fps, and the height's wobble
+    assert speed.max() < 0.1 * raw_speed.min()
+    assert weighted(out, p) < 0.1 * weighted(j, p)
+    # Held where it stood: within the raw stance's spread, not dragged off to one end.
+    for joint in (14, 15):
+        lo, hi = j[8:22, joint, 0].min(), j[8:22, joint, 0].max()
+        assert lo < np.median(out[8:22, joint, 0]) < hi
+
+
+def test_what_nothing_asks_to_move_is_untouched_bit_for_bit(slid):
+    j, p, out = slid
+    # The right foot's p (0.1) is below 0.2: a swing, never pulled; the stance is in reach,
+    # so the pelvis stays up and the upper body (root and hips included) is the raw one.
+    np.testing.assert_array_equal(out[:, RIGHT_LEG], j[:, RIGHT_LEG])
+    np.testing.assert_array_equal(out[:, UPPER], j[:, UPPER])
+    assert not np.array_equal(out[:, LEFT_LEG], j[:, LEFT_LEG])
+
+
+def test_every_bone_keeps_its_length_on_every_frame():
+    j, p = sliding_motion()
+    rng = np.random.default_rng(3)
+    j[:, LEFT_LEG] += rng.normal(0, 4.0, size=(len(j), 4, 3))  # per-frame lengths vary
+    out = footfit.fit_feet(j, p)
+    assert not np.allclose(out[:, LEFT_LEG], j[:, LEFT_LEG], atol=1.0)
+    np.testing.assert_allclose(bone_lengths(out), bone_lengths(j), rtol=1e-9)
+
+
+def far_stance(T=20, step=40.0):
+    """The body moves ``step`` mm a frame along +z with both feet; the left foot is predicted
+    planted throughout (p 0.9): 0.76 m of travel, beyond what the leg reaches from a fixed
+    foot, so holding it asks the pelvis down."""
+    j = np.repeat(bent_pose()[None], T, axis=0)
+    j[:, :, 2] += step * np.arange(T, dtype=np.float64)[:, None]
+    p = np.full((T, 4), 0.05)
+    p[:, HEEL_TOE_LEFT] = 0.9
+    return j, p
+
+
+def test_a_stance_out_of_reach_lowers_the_pelvis_within_its_cap_and_keeps_the_path():
+    j, p = far_stance()
+    pinned = cleanup.clean_feet(j, p)
+    out = footfit.fit_feet(j, p, start=pinned)
+    drop = j[:, 0, 1] - out[:, 0, 1]
+    hips, reach = cleanup._leg_reach(j, short=0.0)
+    L = np.median(reach)
+    assert drop.max() > 0.02 * L and drop.min() >= 0 and drop.max() <= cleanup.MAX_DROP * L + 1e-9
+    # Everything above the legs comes straight down, rigidly: the root's ground path is kept.
+    np.testing.assert_array_equal(out[:, UPPER][..., [0, 2]], j[:, UPPER][..., [0, 2]])
+    np.testing.assert_allclose(out[:, UPPER, 1], j[:, UPPER, 1] - drop[:, None], rtol=0, atol=1e-9)
+    # The ankle stays within thigh + shin of the lowered hip; the bones keep their lengths.
+    for hip, ankle, side in ((11, 13, 0), (16, 18, 1)):
+        assert (np.linalg.norm(out[:, ankle] - out[:, hip], axis=-1) <= reach[:, side] * (1 + 1e-9)).all()
+    np.testing.assert_allclose(bone_lengths(out), bone_lengths(j), rtol=1e-9)
+    assert weighted(out, p) < 0.5 * weighted(j, p)
+    # From the raw motion the fit ends in a foot sliding at about half the body's pace (the
+    # module docstring); fit_clean starts from the pinned placement and keeps the better.
+    from_raw = footfit.fit_feet(j, p)
+    assert weighted(from_raw, p) > 0.4 * weighted(j, p)
+    best = footfit.fit_clean(j, p)
+    assert weighted(best, p) <= min(weighted(pinned, p), weighted(out, p)) * (1 + 1e-12)
+
+
+def test_the_feet_stay_between_their_lowest_raw_height_and_their_stance_ceiling():
+    j, p = far_stance()
+    out = footfit.fit_feet(j, p)
+    for joint in (14, 15, 19, 20):
+        assert out[:, joint, 1].min() >= j[:, joint, 1].min() - 0.01 * 800  # 1 % of a leg
+        assert out[:, joint, 1].max() <= j[:, joint, 1].max() + 0.01 * 800
+
+
+def test_no_contact_short_motions_and_no_steps_come_back_unchanged():
+    j, p = sliding_motion()
+    low = np.minimum(p, 0.19)  # every frame a swing
+    for out in (footfit.fit_feet(j, low), footfit.fit_feet(j, p, steps=0)):
+        np.testing.assert_array_equal(out, j)
+    np.testing.assert_array_equal(footfit.fit_feet(j[:2], p[:2]), j[:2])
+
+
+def test_the_same_problem_in_metres_gives_the_same_motion_and_reruns_are_identical(slid):
+    j, p, out = slid
+    np.testing.assert_array_equal(footfit.fit_feet(j, p), out)  # deterministic
+    metres = footfit.fit_feet(j / 1000.0, p) * 1000.0
+    np.testing.assert_allclose(metres, out, rtol=0, atol=0.05)  # 50 um on a 0.8 m leg
+
+
+def test_fit_clean_keeps_the_least_sliding_of_fit_and_pin(monkeypatch):
+    j, p = sliding_motion()
+    j32 = j.astype(np.float32)
+    slide = lambda x: cleanup.contact_weighted_speed(x, p).sum()  # noqa: E731
+    got = footfit.fit_clean(j32, p)
+    assert got.dtype == np.float32
+    pinned = cleanup.clean_feet(j32, p)
+    fitted = footfit.fit_feet(j32, p, start=pinned).astype(np.float32)
+    assert slide(fitted) < slide(pinned)  # here the fit wins
+    np.testing.assert_array_equal(got, fitted)
+    # A fit that slides more than the pinned clean-up is not kept.
+    monkeypatch.setattr(footfit, "fit_feet", lambda raw, prob, **kw: np.asarray(raw, np.float64) + 3.0
+                        * np.where(np.arange(len(raw)) % 2, 1.0, -1.0)[:, None, None])
+    np.testing.assert_array_equal(footfit.fit_clean(j32, p), pinned)
+
+
+def test_bad_input_is_refused_naming_the_problem():
+    j, p = sliding_motion()
+    with pytest.raises(ValueError, match=r"joints must be \(T, 21, 3\)"):
+        footfit.fit_feet(j[:, :20], p)
+    with pytest.raises(ValueError, match=r"contact_prob must be \(30, 4\)"):
+        footfit.fit_feet(j, p[:, :3])
+    bad = j.copy()
+    bad[3, 0, 0] = np.nan
+    with pytest.raises(ValueError, match="finite"):
+        footfit.fit_feet(bad, p)
+    with pytest.raises(ValueError, match="steps a whole number"):
+        footfit.fit_feet(j, p, steps=-1)
+    with pytest.raises(ValueError, match=r"start must be shaped as the joints, \(30, 21, 3\)"):
+        footfit.fit_feet(j, p, start=j[:5])
+
+
+def test_the_objective_is_contact_weighted_speed_so_a_wider_stance_is_held_as_well():
+    """Both feet planted the whole motion while the body sways in place: held, bones kept."""
+    T = 24
+    j = np.repeat(bent_pose()[None], T, axis=0)
+    t = np.arange(T, dtype=np.float64)
+    j[:, :, 0] += 15.0 * np.sin(2 * np.pi * t / 12)[:, None]  # everything sways 15 mm
+    p = np.full((T, 4), 0.95)
+    out = footfit.fit_feet(j, p)
+    assert weighted(out, p) < 0.05 * weighted(j, p)
+    np.testing.assert_allclose(bone_lengths(out), bone_lengths(j), rtol=1e-9)
