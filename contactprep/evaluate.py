@@ -235,14 +235,13 @@ CLEAN_METHODS = ("pin", "fit")
 
 
 def clean_method(clean_feet):
-    """A ``clean_feet`` argument (False/None: none, True: "pin", or a name of CLEAN_METHODS)
-    -> None or the method's name; ValueError for anything else."""
-    if clean_feet is None or clean_feet is False:
-        return None
-    if clean_feet is True:
-        return "pin"
-    if isinstance(clean_feet, str) and clean_feet in CLEAN_METHODS:
-        return clean_feet
+    """A ``clean_feet`` argument (False/None/0: none, True/1: "pin", or a name of
+    CLEAN_METHODS) -> None or the method's name; ValueError for anything else."""
+    if isinstance(clean_feet, str):
+        if clean_feet in CLEAN_METHODS:
+            return clean_feet
+    elif clean_feet is None or isinstance(clean_feet, (bool, np.bool_, int, np.integer)):
+        return "pin" if clean_feet else None
     raise ValueError(f"clean_feet must be True, False or one of {', '.join(CLEAN_METHODS)}; "
                      f"got {clean_feet!r}")
 

@@ -15,7 +15,8 @@ whatever the joints' units or the frame rate. The joints they give:
 
 - hip' = hip - u up (the root and everything above the legs come down with it);
 - ankle = hip' + (raw ankle + d - hip') min(1, reach / |raw ankle + d - hip'|): the leg's
-  reach (thigh + shin of that frame) is a hard constraint, not a penalty;
+  reach (thigh + shin of that frame, or the raw hip-ankle distance where a straight leg
+  rounds longer) is a hard constraint, not a penalty;
 - heel, toe = ankle + R(r) (raw joint - raw ankle): the foot is rigid, its bones exact;
 - the knee by two-bone IK (``ik.two_bone_ik``) with the frame's own thigh and shin.
 
@@ -32,29 +33,37 @@ where the head says swing:
     + 10 mean_tc relu(s - s_max)^2 / s_max^2
         no foot faster than the raw motion's fastest (a swing is not whipped to win stance
         frames)
-    + 10 mean_tc (relu(y - y_hi)^2 + relu(y_lo - y)^2) / (0.1 L)^2
+    + BAND mean_tc (relu(y - y_hi)^2 + relu(y_lo - y)^2) / (0.1 L)^2,  BAND = 10
         each foot joint between its lowest raw height and its grounded ceiling
         (``slide_floor``'s: the higher of its raw height and its highest on a frame at
-        p >= 0.5)
+        p >= 0.5); soft: on the stepping samples no foot ends more than 6 mm above it
     + 0.1 mean |d|^2 / L^2        ties broken towards the raw motion
 
 ``smooth`` = 0.01 (``SMOOTH``): on the stepping models of BENCHMARKS.md ("Round 19") the
-fitted feet then accelerate about as much as the raw ones, and no more than
-:func:`cleanup.clean_feet`'s. Adam, ``STEPS`` steps from a start (the raw motion, d = r = u = 0,
-or a clean-up's placement), deterministic on CPU (float64). The problem is not convex (the
-reach's sphere, the rotations), so a start matters: from the raw motion, a stance the legs
-can hold only with the pelvis down may end in a foot that slides at half the body's pace,
-where the pinned clean-up holds it; from the pinned placement it does not.
+fitted motions then jerk (mean |second difference| of all joints) about as much as the pinned
+clean-up's, at or below it on most; without the term the pelvis drop jumps its whole cap in
+a frame. Adam, ``STEPS`` steps with a cosine decay from a start (the raw motion, d = r = u =
+0, or a clean-up's placement), deterministic on CPU (float64). The problem is not convex (the
+reach's sphere, the rotations), so a start matters: from the raw motion, a stance the legs can
+hold only with the pelvis down may end in a foot that slides at half the body's pace where
+the pinned clean-up holds it. Started from the pinned placement it usually ends below it, but
+not always (a pinned foot that moves faster than the speed cap allows is slowed into
+sliding): :func:`fit_clean` therefore keeps the better of the two.
 
 What it keeps: every bone's length on every frame (the thigh and shin by IK, the foot rigid);
-the root's ground path (x, z); every joint that nothing asks to move, bit for bit (written as
-raw + corrections that are exactly 0 there, so their gradient is exactly 0 and they stay).
-What it does not: hold a stance at one exact place (a contact frame's speed is small, not 0),
-nor keep the pinned clean-up's segments and fades. :func:`fit_clean` is the clean-up that
-``generate --clean-feet --fit`` and ``evaluate --clean-feet --fit`` run: the pinned clean-up,
-the fit started from it, and of the two the one that slides less (the pinned clean-up itself
-returns the raw motion where it would slide more). It costs about 2 s a 5 s motion on one CPU
-core, against milliseconds for :func:`cleanup.clean_feet`, which stays the default.
+the root's ground path (x, z). A leg with no probability at or above 0.2 and no pelvis drop
+comes back bit for bit (the placement is written as raw + corrections that are exactly 0
+there, so their gradient is exactly 0 and they stay); and so does the whole motion where no
+foot has one. What it does not: hold a stance at one exact place (a contact frame's speed is
+small, not 0); keep swing frames near a stance as they were (the corrections fade out
+smoothly rather than within the pinned clean-up's three frames: on eight stepping samples the
+foot joints moved 87 mm on average on frames below 0.2, the pinned clean-up's 82 mm); keep the
+pelvis up far from the stances that need it down (the drop is smooth, not a pull back to 0).
+:func:`fit_clean` is the clean-up that ``generate --clean-feet --fit`` and ``evaluate
+--clean-feet --fit`` run: the pinned clean-up, the fit started from it, and of the two the one
+that slides less (the pinned clean-up itself returns the raw motion where it would slide
+more). It costs about 2 s a 5 s motion on one CPU core, against milliseconds for
+:func:`cleanup.clean_feet`, which stays the default.
 """
 from __future__ import annotations
 
@@ -71,6 +80,9 @@ SMOOTH = 0.01
 # moves the whole upper body, where a jerk shows most.
 DROP_SMOOTH = 100.0
 STEPS = 800
+# The height band's weight: 100 or 1000 keep the feet nearer their ceilings (within 1.1 and
+# 0.1 mm on the stepping samples, against 6 mm) but leave more sliding (BENCHMARKS.md "Round 19").
+BAND = 10.0
 # |v| is taken as sqrt(|v|^2 + EPS^2), EPS in legs a frame (3 mm/s at 12.5 fps for a 0.8 m
 # leg): smooth at 0, far below any visible slide; of 1e-4, 3e-4 and 1e-3 the one that left
 # the least on stepping motions (BENCHMARKS.md, "Round 19").
@@ -125,7 +137,7 @@ def fit_feet(joints_mm, contact_prob, *, max_drop=MAX_DROP, smooth=SMOOTH, steps
              floor_p=SOFT_THRESHOLD, start=None) -> np.ndarray:
     """The fitted clean-up of one motion (module docstring): (T, 21, 3) MMM joints, y up, with
     (T, 4) contact probabilities in FOOT_JOINTS order -> (T, 21, 3) float64. ``max_drop``: the
-    pelvis drop's cap, a fraction of L; ``smooth``, ``steps``: the docstring's; ``floor_p``:
+    pelvis drop's cap, a fraction of L (None: none); ``smooth``, ``steps``: the docstring's; ``floor_p``:
     probabilities below it weigh 0; ``start``: a clean-up of the same motion (as
     ``cleanup.clean_feet`` returns it) whose ankles, foot directions and pelvis drop the fit
     starts from (None: the raw motion). A motion of fewer than 3 frames, or with no probability
@@ -139,19 +151,25 @@ def fit_feet(joints_mm, contact_prob, *, max_drop=MAX_DROP, smooth=SMOOTH, steps
         raise ValueError(f"contact_prob must be ({len(raw)}, 4), got shape {p.shape}")
     if not (np.isfinite(raw).all() and np.isfinite(p).all()):
         raise ValueError("joints and contact_prob must be finite")
-    if start is not None and np.shape(start) != raw.shape:
-        raise ValueError(f"start must be shaped as the joints, {raw.shape}; got {np.shape(start)}")
-    if not (smooth >= 0 and int(steps) == steps and steps >= 0 and max_drop >= 0):
-        raise ValueError(f"need smooth >= 0, steps a whole number >= 0 and max_drop >= 0; got "
-                         f"{smooth}, {steps}, {max_drop}")
+    if start is not None and (np.shape(start) != raw.shape or not np.isfinite(start).all()):
+        raise ValueError(f"start must be finite and shaped as the joints, {raw.shape}; got "
+                         f"shape {np.shape(start)}")
+    if not (smooth >= 0 and int(steps) == steps and steps >= 0
+            and (max_drop is None or max_drop >= 0)):
+        raise ValueError(f"need smooth >= 0, steps a whole number >= 0 and max_drop >= 0 or None; "
+                         f"got {smooth}, {steps}, {max_drop}")
     T = len(raw)
     if T < 3 or steps == 0 or not (p >= floor_p).any():
         return raw.copy()
 
     # Everything is solved in units of the legs' median thigh + shin (L), per frame: the
     # same problem, step for step, whatever the joints' units or the frame rate.
-    _, reach = _leg_reach(raw)
+    hips, reach = _leg_reach(raw, short=0.0)
     L = float(np.median(reach))
+    # Never short of where the raw ankle is (a straight leg, to rounding): the clamp must not
+    # move a foot nobody asked to move.
+    ankles = np.stack([raw[:, leg["ankle"]] for leg in LEGS], axis=1)
+    reach = np.maximum(reach, np.linalg.norm(ankles - hips, axis=-1))
     legs = {k: torch.tensor(np.stack([raw[:, leg[k]] for leg in LEGS]) / L) for k in
             ("hip", "ankle", "heel", "toe")}  # (2, T, 3)
     foot_raw = torch.stack([legs["heel"], legs["toe"]], dim=1)  # (2 legs, 2 joints, T, 3)
@@ -172,7 +190,7 @@ def fit_feet(joints_mm, contact_prob, *, max_drop=MAX_DROP, smooth=SMOOTH, steps
         return raw.copy()
     up = torch.tensor(_UP)
 
-    cap = max_drop
+    cap = np.inf if max_drop is None else max_drop
     if start is None:
         d, r, u = np.zeros((2, T, 3)), np.zeros((2, T, 3)), np.zeros(T)
     else:
@@ -185,31 +203,34 @@ def fit_feet(joints_mm, contact_prob, *, max_drop=MAX_DROP, smooth=SMOOTH, steps
         # rounding-sized gradient into a full step).
         v = legs["ankle"] + d - (legs["hip"] - u[None, :, None] * up)
         n = torch.sqrt(v.pow(2).sum(-1, keepdim=True) + 1e-24)
-        shift = d + v * (torch.clamp(reach_t / n, max=1.0) - 1.0)  # onto the reach's sphere
+        # Onto the reach's sphere where beyond it; exactly 0 within it (and on it, to
+        # rounding: a straight raw leg does not move).
+        shift = d + v * torch.where(n > reach_t * (1 + 1e-9), reach_t / n - 1.0, 0.0)
         turn = _rotate(r[:, None], offsets) - offsets
         return legs["ankle"] + shift, foot_raw + shift[:, None] + turn
 
-    opt = torch.optim.Adam([{"params": [d], "lr": LR_OFFSET}, {"params": [r], "lr": LR_ROTATION},
-                            {"params": [u], "lr": LR_DROP}])
-    # Cosine decay to 0: Adam at a constant rate would end hopping about the optimum by a
-    # step's size (mm); decayed, the last steps are fine ones.
-    sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda k: 0.5 * (1 + np.cos(np.pi * k / steps)))
-    for _ in range(int(steps)):
-        _, feet = place()
-        speed = torch.sqrt(_gradient(feet).pow(2).sum(-1) + eps ** 2)
-        y = feet[..., 1]
-        loss = ((prob * speed).mean(-1).sum() / s_raw
-                + smooth * (_second(feet - foot_raw).pow(2).sum(-1).mean(-1).sum()
-                            + DROP_SMOOTH * _second(u[:, None]).pow(2).mean()) / acc_ref
-                + 10 * (torch.relu(speed - s_max) / s_max).pow(2).mean()
-                + 10 * (torch.relu(y - y_hi).pow(2) + torch.relu(y_lo - y).pow(2)).mean() / 0.1 ** 2
-                + 0.1 * d.pow(2).sum(-1).mean())
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        sched.step()
-        with torch.no_grad():
-            u.clamp_(0.0, cap)
+    with torch.enable_grad():  # also when called under torch.no_grad()
+        opt = torch.optim.Adam([{"params": [d], "lr": LR_OFFSET}, {"params": [r], "lr": LR_ROTATION},
+                                {"params": [u], "lr": LR_DROP}])
+        # Cosine decay to 0: Adam at a constant rate would end hopping about the optimum by a
+        # step's size (mm); decayed, the last steps are fine ones.
+        sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda k: 0.5 * (1 + np.cos(np.pi * k / steps)))
+        for _ in range(int(steps)):
+            _, feet = place()
+            speed = torch.sqrt(_gradient(feet).pow(2).sum(-1) + eps ** 2)
+            y = feet[..., 1]
+            loss = ((prob * speed).mean(-1).sum() / s_raw
+                    + smooth * (_second(feet - foot_raw).pow(2).sum(-1).mean(-1).sum()
+                                + DROP_SMOOTH * _second(u[:, None]).pow(2).mean()) / acc_ref
+                    + 10 * (torch.relu(speed - s_max) / s_max).pow(2).mean()
+                    + BAND * (torch.relu(y - y_hi).pow(2) + torch.relu(y_lo - y).pow(2)).mean() / 0.1 ** 2
+                    + 0.1 * d.pow(2).sum(-1).mean())
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            sched.step()
+            with torch.no_grad():
+                u.clamp_(0.0, cap)
 
     with torch.no_grad():
         ankle, feet = place()
@@ -242,10 +263,9 @@ def fit_clean(joints_mm, contact_prob, *, fps=MODEL_FPS, max_drop=MAX_DROP, smoo
     j = np.asarray(joints_mm)
     pinned = clean_feet(j, contact_prob, fps=fps, max_drop=max_drop)
     fitted = fit_feet(j, contact_prob, max_drop=max_drop, smooth=smooth, steps=steps, start=pinned)
+    fitted = fitted.astype(pinned.dtype, copy=False)  # compared as returned
     slide = [float(contact_weighted_speed(m, contact_prob, fps).sum()) for m in (pinned, fitted)]
-    if slide[1] < slide[0]:
-        return fitted.astype(pinned.dtype, copy=False)
-    return pinned
+    return fitted if slide[1] < slide[0] else pinned
 
 
-__all__ = ["fit_feet", "fit_clean", "SMOOTH", "STEPS", "EPS", "DROP_SMOOTH"]
+__all__ = ["fit_feet", "fit_clean", "SMOOTH", "STEPS", "EPS", "DROP_SMOOTH", "BAND"]

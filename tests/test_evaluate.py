@@ -565,7 +565,7 @@ def test_clean_feet_scores_the_cleaned_motions(tiny_run, monkeypatch):
     assert res["configuration"]["clean_feet_method"] == "pin"
 
 
-def test_the_fitted_clean_up_is_scored_as_its_own(tiny_run, monkeypatch):
+def test_the_fitted_clean_up_is_scored_as_its_own(tiny_run, monkeypatch, tmp_path):
     """clean_feet="fit" runs footfit.fit_clean on every sample, is recorded as such, and
     compare_tables tells it from the pinned clean-up (files from before the fit: pinned)."""
     from contactprep import footfit
@@ -585,6 +585,16 @@ def test_the_fitted_clean_up_is_scored_as_its_own(tiny_run, monkeypatch):
     assert "| | clean_feet_method (differs) | pin | fit | |" in E.compare_tables(before, res)
     with pytest.raises(ValueError, match="clean_feet must be"):
         E.clean_method("yes")
+    assert [E.clean_method(v) for v in (np.True_, 1, 0, None, False)] == ["pin", "pin", None, None, None]
+    # A TEMOS-format sample folder records its clean-up too.
+    import json
+
+    from contactprep import generate as G
+
+    info = G.generate_split_samples(ckpt, shards, tmp_path / "s", samples=1, seed=1, progress=False,
+                                    clean_feet="fit")
+    saved = json.loads((tmp_path / "s" / "samples.json").read_text())
+    assert saved["clean_feet"] is True and saved["clean_feet_method"] == "fit" == info["clean_feet_method"]
 
 
 # ---------------------------------------------------------------- edges a wrong version passed

@@ -81,20 +81,65 @@ def test_a_stance_out_of_reach_lowers_the_pelvis_within_its_cap_and_keeps_the_pa
         assert (np.linalg.norm(out[:, ankle] - out[:, hip], axis=-1) <= reach[:, side] * (1 + 1e-9)).all()
     np.testing.assert_allclose(bone_lengths(out), bone_lengths(j), rtol=1e-9)
     assert weighted(out, p) < 0.5 * weighted(j, p)
-    # From the raw motion the fit ends in a foot sliding at about half the body's pace (the
-    # module docstring); fit_clean starts from the pinned placement and keeps the better.
-    from_raw = footfit.fit_feet(j, p)
-    assert weighted(from_raw, p) > 0.4 * weighted(j, p)
-    best = footfit.fit_clean(j, p)
+    best = footfit.fit_clean(j, p)  # the better of the pinned clean-up and the fit from it
     assert weighted(best, p) <= min(weighted(pinned, p), weighted(out, p)) * (1 + 1e-12)
 
 
-def test_the_feet_stay_between_their_lowest_raw_height_and_their_stance_ceiling():
+def test_the_height_band_pulls_a_lifted_foot_back_down():
     j, p = far_stance()
+    pinned = cleanup.clean_feet(j, p)
+    lift = lambda m: max((m[:, k, 1] - j[:, k, 1].max()).max() for k in (14, 15))  # noqa: E731
+    assert lift(pinned) > 50  # the pinned foot follows its extended leg up
+    assert lift(footfit.fit_feet(j, p, start=pinned)) < 0.7 * lift(pinned)
     out = footfit.fit_feet(j, p)
     for joint in (14, 15, 19, 20):
-        assert out[:, joint, 1].min() >= j[:, joint, 1].min() - 0.01 * 800  # 1 % of a leg
-        assert out[:, joint, 1].max() <= j[:, joint, 1].max() + 0.01 * 800
+        assert out[:, joint, 1].min() >= j[:, joint, 1].min() - 2.0
+        assert out[:, joint, 1].max() <= j[:, joint, 1].max() + 2.0
+
+
+def test_a_straight_leg_nobody_asks_to_move_keeps_its_bits():
+    """A leg straight to rounding starts on its reach's sphere, not outside it."""
+    j, p = sliding_motion()
+    j[:, 17] = (j[:, 16] + j[:, 18]) / 2  # right knee on the hip-ankle line
+    out = footfit.fit_feet(j, p)
+    np.testing.assert_array_equal(out[:, RIGHT_LEG], j[:, RIGHT_LEG])
+    np.testing.assert_array_equal(out[:, UPPER], j[:, UPPER])
+
+
+def test_the_rotation_and_the_start_from_a_clean_up():
+    r = torch.tensor([[0.0, np.pi / 2, 0.0]], dtype=torch.float64)
+    v = torch.tensor([[1.0, 0.0, 0.0]], dtype=torch.float64)
+    np.testing.assert_allclose(footfit._rotate(r, v).numpy(), [[0.0, 0.0, -1.0]], atol=1e-12)
+    np.testing.assert_array_equal(footfit._rotate(torch.zeros_like(r), v).numpy(), v.numpy())
+    # A stance whose raw foot turns about the vertical (0.03 rad a frame) while it slides: the
+    # pinned foot keeps one direction, so the start has to turn the raw foot into it.
+    j, p = sliding_motion()
+    yaw = 0.03 * np.clip(np.arange(len(j)) - 8, 0, None)
+    c, s_ = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+    for k in (14, 15):
+        off = j[:, k] - j[:, 13]
+        j[:, k, 0], j[:, k, 2] = (j[:, 13, 0] + c[:, 0] * off[:, 0] + s_[:, 0] * off[:, 2],
+                                  j[:, 13, 2] - s_[:, 0] * off[:, 0] + c[:, 0] * off[:, 2])
+    pinned = cleanup.clean_feet(j, p)
+    L = float(np.median(cleanup._leg_reach(j, short=0.0)[1]))
+    d, rot, u = footfit._start(j, pinned, L, cleanup.MAX_DROP)
+    np.testing.assert_allclose(u * L, j[:, 0, 1] - pinned[:, 0, 1], atol=1e-9)  # the pelvis drop
+    np.testing.assert_allclose(j[:, 13] + d[0] * L, pinned[:, 13], atol=1e-9)   # the left ankle
+    # The raw heel->toe direction turned by the start's rotation is the pinned one.
+    raw_dir = torch.tensor(j[:, 15] - j[:, 14])
+    turned = footfit._rotate(torch.tensor(rot[0]), raw_dir).numpy()
+    want = pinned[:, 15] - pinned[:, 14]
+    np.testing.assert_allclose(turned / np.linalg.norm(turned, axis=-1, keepdims=True),
+                               want / np.linalg.norm(want, axis=-1, keepdims=True), atol=1e-9)
+    assert np.abs(rot[0]).max() > 0.1  # it did have to turn
+    untouched = np.all(pinned[:, RIGHT_LEG] == j[:, RIGHT_LEG], axis=(1, 2))
+    assert untouched.any() and not d[1][untouched].any() and not rot[1][untouched].any()
+
+
+def test_a_call_under_no_grad_gives_the_same_motion(slid):
+    j, p, out = slid
+    with torch.no_grad():
+        np.testing.assert_array_equal(footfit.fit_feet(j, p), out)
 
 
 def test_no_contact_short_motions_and_no_steps_come_back_unchanged():
@@ -140,8 +185,10 @@ def test_bad_input_is_refused_naming_the_problem():
         footfit.fit_feet(bad, p)
     with pytest.raises(ValueError, match="steps a whole number"):
         footfit.fit_feet(j, p, steps=-1)
-    with pytest.raises(ValueError, match=r"start must be shaped as the joints, \(30, 21, 3\)"):
+    with pytest.raises(ValueError, match=r"start must be finite and shaped as the joints, \(30, 21, 3\)"):
         footfit.fit_feet(j, p, start=j[:5])
+    with pytest.raises(ValueError, match="start must be finite"):
+        footfit.fit_feet(j, p, start=bad)
 
 
 def test_the_objective_is_contact_weighted_speed_so_a_wider_stance_is_held_as_well():

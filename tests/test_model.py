@@ -252,6 +252,9 @@ def test_reconstruct_is_the_motion_branch_from_its_mean_de_normalised():
     assert torch.allclose(one, out[:1], atol=1e-4)
     with pytest.raises(ValueError, match=r"\(B, T, 64\)"):
         fast.reconstruct(feats[0])
+    np.testing.assert_array_equal(fast.reconstruct(feats, mask.numpy())[0].numpy(), out.numpy())
+    with pytest.raises(ValueError, match=r"mask must be \(5, 17\)"):
+        fast.reconstruct(feats, mask[:, :3])
 
 
 # ---------------------------------------------------------------------------- text encoder

@@ -621,6 +621,9 @@ class Temos(nn.Module):
             raise ValueError(f"feats must be (B, T, {self.cfg.nfeats}), got shape {tuple(feats.shape)}")
         if mask is None:
             mask = torch.ones(feats.shape[:2], dtype=torch.bool, device=dev)
+        mask = torch.as_tensor(mask, dtype=torch.bool, device=dev)
+        if tuple(mask.shape) != tuple(feats.shape[:2]):
+            raise ValueError(f"mask must be {tuple(feats.shape[:2])}, got shape {tuple(mask.shape)}")
         was_training = self.training
         self.eval()
         try:
