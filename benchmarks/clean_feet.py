@@ -39,7 +39,9 @@ reach. Where ``floor`` is above 0.2, no such clean-up reaches the issue's mark o
 With ``--fit`` also, per motion, ``footfit.fit_clean``'s ``cws`` and ``bone``, the jerk (mean
 |second difference| of all joints, mm a frame^2) of the raw, pinned and fitted motions and the
 fit's seconds; then the median and range of both clean-ups' ``cws`` over the folder, how many
-reach 0.2, and the fit's total and per-motion time.
+reach 0.2, and the fit's total and per-motion time; last, the same fits solved together
+(``fit_clean_many``, as ``generate`` and ``evaluate`` run them): their time, the speed-up over
+one at a time, and the largest difference from the one-at-a-time motions.
 
 ``--branches CKPT --shards S``: where a model's sliding comes from. For every train and val
 motion of the shards that travels (root path over 1 m), the same two floors of the model's
@@ -184,6 +186,19 @@ def generated(folder, fit=False):
               f"fitted {np.median(fitted):.3f} ({fitted.min():.3f}-{fitted.max():.3f}); fitted <= 0.2 on "
               f"{int((fitted <= 0.2).sum())}, pinned on {int((pin <= 0.2).sum())}; fit: {seconds.sum():.1f} s "
               f"in all, median {np.median(seconds):.2f} s ({seconds.min():.2f}-{seconds.max():.2f}) a motion")
+        # The same fits solved together (what generate and evaluate run), timed right after.
+        from contactprep.footfit import fit_clean, fit_clean_many
+
+        files = sorted(Path(folder).glob("*.raw_joints.npy"))
+        raws = [np.load(f).astype(np.float64) for f in files]
+        probs = [np.load(str(f).replace(".raw_joints.npy", ".contacts.npy")) for f in files]
+        t0 = time.perf_counter()
+        together = fit_clean_many(raws, probs, fps=FPS)
+        t_together = time.perf_counter() - t0
+        alone = [fit_clean(r, p, fps=FPS) for r, p in zip(raws, probs)]
+        diff = max(float(np.abs(a - b).max()) for a, b in zip(alone, together))
+        print(f"solved together (fit_clean_many): {t_together:.1f} s, {seconds.sum() / t_together:.1f}x "
+              f"faster than one at a time; the same motions to {diff:.2g} mm")
     return rows
 
 

@@ -159,7 +159,9 @@ def sample_split(model, eval_set: dict, *, split="gtest", samples=10, fact=1.0, 
     description ``description_index`` picks ("temos") or the first ("first"), and noise from
     ``sample_noise`` (models without ``cfg.latent_dim`` draw from one generator seeded with
     ``seed``); its 12.5 fps joints, with ``clean_feet`` first cleaned with its own predicted
-    contacts (``clean_with_contacts``: ``clean_feet`` True or "pin", or "fit"), are upsampled to 100 Hz with TEMOS's blend. Returns {"samples": {id: [N (T', 21, 3) float32]}, "mean":
+    contacts (``clean_many_with_contacts``, all drawn motions at once: ``clean_feet`` True or
+    "pin", or "fit"), are upsampled to 100 Hz with TEMOS's blend. Returns {"samples": {id: [N
+    (T', 21, 3) float32]}, "mean":
     {id: array} or None, "texts": {id: [N texts]}, "single": {id: array} or None,
     "single_texts": {id: text} or None}, T' = (ceil(T / 8) - 1) * 8 + 1.
 
@@ -201,7 +203,7 @@ def sample_split(model, eval_set: dict, *, split="gtest", samples=10, fact=1.0, 
                unit="batch", disable=not progress or not sys.stderr.isatty())
 
     def run(k, n_samples=samples):  # k None: the distribution mean
-        out = {}
+        out = {}  # id -> (12.5 fps joints, contact probabilities or None)
         for idx in batches:
             eps = None if (k is None or noise is None) else noise[k][torch.as_tensor(idx)]
             joints, probs = sample_joints(model, [text(i, k or 0, 1 if k is None else n_samples)
@@ -209,20 +211,30 @@ def sample_split(model, eval_set: dict, *, split="gtest", samples=10, fact=1.0, 
                                           [frames[i] for i in idx], fact=fact, mean=k is None,
                                           generator=gen, noise=eps)
             for b, i in enumerate(idx):
-                j = joints[b, : frames[i]].numpy().astype(np.float32)
-                if method:
-                    j = clean_with_contacts(j, None if probs is None else probs[b, : frames[i]].numpy(),
-                                            method)
-                step = eval_set["steps"][i]
-                out[ids[i]] = feat.upsample(j, MODEL_FPS, MODEL_FPS * step).astype(np.float32)
+                out[ids[i]] = (joints[b, : frames[i]].numpy().astype(np.float32),
+                               None if probs is None else probs[b, : frames[i]].numpy())
             bar.update(1)
         return out
 
-    per_k = [run(k) for k in range(samples)]
-    mean_set = run(None) if mean else None
+    drawn = [run(k) for k in range(samples)]
+    if mean:
+        drawn.append(run(None))
     # The whole one-sample run, in the same batches, so it is the --samples 1 run bit for bit.
-    single = run(0, 1) if redraw else None
+    if redraw:
+        drawn.append(run(0, 1))
     bar.close()
+    if method:  # every drawn motion at once: the fit solves motions of one length together
+        keys = [(n, kid) for n, run_ in enumerate(drawn) for kid in run_]
+        cleaned = clean_many_with_contacts([drawn[n][kid][0] for n, kid in keys],
+                                           [drawn[n][kid][1] for n, kid in keys], method)
+        for (n, kid), j in zip(keys, cleaned):
+            drawn[n][kid] = (j, None)
+    steps = dict(zip(ids, eval_set["steps"]))
+    drawn = [{kid: feat.upsample(j, MODEL_FPS, MODEL_FPS * steps[kid]).astype(np.float32)
+              for kid, (j, _) in run_.items()} for run_ in drawn]
+    per_k = drawn[:samples]
+    mean_set = drawn[samples] if mean else None
+    single = drawn[-1] if redraw else None
     return {"samples": {kid: [p[kid] for p in per_k] for kid in ids}, "mean": mean_set,
             "texts": {kid: [text(i, k) for k in range(samples)] for i, kid in enumerate(ids)},
             "single": single,
@@ -258,6 +270,19 @@ def clean_with_contacts(joints, contact_prob, method="pin"):
 
         return footfit.fit_clean(joints, contact_prob)
     return cleanup.clean_feet(joints, contact_prob)
+
+
+def clean_many_with_contacts(joints, contact_probs, method="pin") -> list:
+    """``clean_with_contacts`` of many motions (lists of (n_i, 21, 3) and (n_i, 4)); the fit
+    (``footfit.fit_clean_many``) solves those of one length together, several times faster
+    than one at a time, with the same results."""
+    if any(p is None for p in contact_probs):
+        clean_with_contacts(joints[0], None)  # the error a model without a contact head gets
+    if clean_method(method) == "fit":
+        from . import footfit
+
+        return footfit.fit_clean_many(joints, contact_probs)
+    return [cleanup.clean_feet(j, p) for j, p in zip(joints, contact_probs)]
 
 
 def _eval_references(eval_set: dict) -> tuple[dict, dict]:
@@ -566,6 +591,7 @@ __all__ = [
     "contact_weighted_velocity_per_sequence", "cwv_report_units", "protocol_results",
     "score_samples", "load_eval_set", "record_has_labels", "sample_split", "evaluate_model",
     "evaluate_checkpoint", "evaluate_motions", "split_keyids",
-    "sample_joints", "sample_noise", "clean_method", "clean_with_contacts", "CLEAN_METHODS", "markdown_tables", "write_results", "read_results",
+    "sample_joints", "sample_noise", "clean_method", "clean_with_contacts", "clean_many_with_contacts",
+    "CLEAN_METHODS", "markdown_tables", "write_results", "read_results",
     "compare_tables",
 ]

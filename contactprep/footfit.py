@@ -62,8 +62,12 @@ pelvis up far from the stances that need it down (the drop is smooth, not a pull
 :func:`fit_clean` is the clean-up that ``generate --clean-feet --fit`` and ``evaluate
 --clean-feet --fit`` run: the pinned clean-up, the fit started from it, and of the two the one
 that slides less (the pinned clean-up itself returns the raw motion where it would slide
-more). It costs about 2 s a 5 s motion on one CPU core, against milliseconds for
-:func:`cleanup.clean_feet`, which stays the default.
+more). It costs about 2 s a 5 s motion alone on one CPU core, against milliseconds for
+:func:`cleanup.clean_feet`, which stays the default; :func:`fit_many` and
+:func:`fit_clean_many` (what ``generate`` and ``evaluate`` call) solve the motions of one
+length together, one Adam run for up to ``BATCH`` of them, each motion's loss its own: the
+same motions to rounding, 6-7 times faster for 10 samples of one prompt (BENCHMARKS.md
+"Round 19").
 """
 from __future__ import annotations
 
@@ -89,6 +93,9 @@ BAND = 10.0
 EPS = 3e-4
 # Adam's step sizes, per step: ankle offsets and pelvis drop in units of L, rotations in radians.
 LR_OFFSET, LR_DROP, LR_ROTATION = 0.006, 0.002, 0.01
+
+# Motions of one length solved together at most (fit_many): memory stays a few hundred MB.
+BATCH = 64
 
 _LEG_JOINTS = ("knee", "ankle", "heel", "toe")
 
@@ -133,18 +140,7 @@ def _start(raw, start, L, cap):
     return d, r, u
 
 
-def fit_feet(joints_mm, contact_prob, *, max_drop=MAX_DROP, smooth=SMOOTH, steps=STEPS,
-             floor_p=SOFT_THRESHOLD, start=None) -> np.ndarray:
-    """The fitted clean-up of one motion (module docstring): (T, 21, 3) MMM joints, y up, with
-    (T, 4) contact probabilities in FOOT_JOINTS order -> (T, 21, 3) float64. ``max_drop``: the
-    pelvis drop's cap, a fraction of L (None: none); ``smooth``, ``steps``: the docstring's; ``floor_p``:
-    probabilities below it weigh 0; ``start``: a clean-up of the same motion (as
-    ``cleanup.clean_feet`` returns it) whose ankles, foot directions and pelvis drop the fit
-    starts from (None: the raw motion). A motion of fewer than 3 frames, or with no probability
-    at or above ``floor_p``, comes back unchanged. ValueError names a wrong shape, a
-    non-finite value or a bad setting."""
-    raw = np.asarray(joints_mm, dtype=np.float64)
-    p = np.asarray(contact_prob, dtype=np.float64)
+def _check(raw, p, start, smooth, steps, max_drop):
     if raw.ndim != 3 or raw.shape[1:] != (N_MMM, 3):
         raise ValueError(f"joints must be (T, {N_MMM}, 3), got shape {raw.shape}")
     if p.shape != (len(raw), 4):
@@ -158,10 +154,14 @@ def fit_feet(joints_mm, contact_prob, *, max_drop=MAX_DROP, smooth=SMOOTH, steps
             and (max_drop is None or max_drop >= 0)):
         raise ValueError(f"need smooth >= 0, steps a whole number >= 0 and max_drop >= 0 or None; "
                          f"got {smooth}, {steps}, {max_drop}")
-    T = len(raw)
-    if T < 3 or steps == 0 or not (p >= floor_p).any():
-        return raw.copy()
 
+
+def _problem(raw, p, start, max_drop, floor_p):
+    """One motion's fixed data and starting variables (numpy, units of L), or None where there
+    is nothing to fit (fewer than 3 frames, nothing weighed)."""
+    T = len(raw)
+    if T < 3 or not (p >= floor_p).any():
+        return None
     # Everything is solved in units of the legs' median thigh + shin (L), per frame: the
     # same problem, step for step, whatever the joints' units or the frame rate.
     hips, reach = _leg_reach(raw, short=0.0)
@@ -170,44 +170,53 @@ def fit_feet(joints_mm, contact_prob, *, max_drop=MAX_DROP, smooth=SMOOTH, steps
     # move a foot nobody asked to move.
     ankles = np.stack([raw[:, leg["ankle"]] for leg in LEGS], axis=1)
     reach = np.maximum(reach, np.linalg.norm(ankles - hips, axis=-1))
-    legs = {k: torch.tensor(np.stack([raw[:, leg[k]] for leg in LEGS]) / L) for k in
-            ("hip", "ankle", "heel", "toe")}  # (2, T, 3)
-    foot_raw = torch.stack([legs["heel"], legs["toe"]], dim=1)  # (2 legs, 2 joints, T, 3)
-    offsets = foot_raw - legs["ankle"][:, None]
-    reach_t = torch.tensor(reach.T / L)[..., None]  # (2, T, 1)
-    prob = torch.tensor(np.stack([[p[:, leg["heel_channel"]], p[:, leg["toe_channel"]]]
-                                  for leg in LEGS]))  # (2, 2, T)
-    prob = prob * (prob >= floor_p)  # below it the head says "swing": no pull
-    height = foot_raw[..., 1]
-    stance_top = torch.where(prob >= CONTACT_THRESHOLD, height,
-                             torch.full_like(height, -np.inf)).amax(-1, keepdim=True)
-    y_hi, y_lo = torch.maximum(height, stance_top), height.amin(-1, keepdim=True)
-    eps = EPS
-    speed_raw = torch.sqrt(_gradient(foot_raw).pow(2).sum(-1) + eps ** 2)
-    s_raw, s_max = float((prob * speed_raw).mean(-1).sum()), float(speed_raw.max())
-    acc_ref = max(float(_second(foot_raw).pow(2).sum(-1).mean()), eps ** 2)  # per joint
+    legs = {k: np.stack([raw[:, leg[k]] for leg in LEGS]) / L for k in ("hip", "ankle", "heel", "toe")}
+    foot = np.stack([legs["heel"], legs["toe"]], axis=1)  # (2 legs, 2 joints, T, 3)
+    prob = np.stack([[p[:, leg["heel_channel"]], p[:, leg["toe_channel"]]] for leg in LEGS])
+    prob = prob * (prob >= floor_p)  # (2, 2, T); below floor_p the head says "swing": no pull
+    height = foot[..., 1]
+    stance_top = np.where(prob >= CONTACT_THRESHOLD, height, -np.inf).max(-1, keepdims=True)
+    speed = np.sqrt((np.gradient(foot, axis=-2) ** 2).sum(-1) + EPS ** 2)
+    s_raw = float((prob * speed).mean(-1).sum())
     if not s_raw > 0:
-        return raw.copy()
-    up = torch.tensor(_UP)
-
+        return None
+    second = foot[..., 2:, :] - 2 * foot[..., 1:-1, :] + foot[..., :-2, :]
     cap = np.inf if max_drop is None else max_drop
     if start is None:
         d, r, u = np.zeros((2, T, 3)), np.zeros((2, T, 3)), np.zeros(T)
     else:
         d, r, u = _start(raw, np.asarray(start, dtype=np.float64), L, cap)
-    d, r, u = (torch.tensor(x, requires_grad=True) for x in (d, r, u))
+    return {"L": L, "hip": legs["hip"], "ankle": legs["ankle"], "foot": foot,
+            "offsets": foot - legs["ankle"][:, None], "reach": (reach.T / L)[..., None],
+            "prob": prob, "y_hi": np.maximum(height, stance_top), "y_lo": height.min(-1, keepdims=True),
+            "s_raw": s_raw, "s_max": float(speed.max()),
+            "acc_ref": max(float((second ** 2).sum(-1).mean()), EPS ** 2),  # per joint
+            "cap": cap, "d": d, "r": r, "u": u}
+
+
+def _solve(problems, smooth, steps):
+    """Adam on a batch of problems of one length at once: each motion's loss is its own (the
+    batch's is their sum, and Adam works element by element), so a motion ends as it would
+    alone, to rounding. -> per problem (ankle (2, T, 3), feet (2, 2, T, 3), drop (T,), moved
+    (2, T)), in units of L."""
+    t = {k: torch.tensor(np.stack([q[k] for q in problems])) for k in
+         ("hip", "ankle", "foot", "offsets", "reach", "prob", "y_hi", "y_lo", "s_raw", "s_max",
+          "acc_ref", "cap")}
+    d, r, u = (torch.tensor(np.stack([q[k] for q in problems]), requires_grad=True) for k in "dru")
+    up = torch.tensor(_UP)
+    per = (slice(None),) + (None,) * 3  # a per-motion scalar against (B, 2, 2, T)
 
     def place():
         # Written as raw + corrections, each exactly 0 where nothing moved: a joint nobody
         # moves stays bit for bit, so its gradient is exactly 0 too (Adam would turn a
         # rounding-sized gradient into a full step).
-        v = legs["ankle"] + d - (legs["hip"] - u[None, :, None] * up)
+        v = t["ankle"] + d - (t["hip"] - u[:, None, :, None] * up)
         n = torch.sqrt(v.pow(2).sum(-1, keepdim=True) + 1e-24)
         # Onto the reach's sphere where beyond it; exactly 0 within it (and on it, to
         # rounding: a straight raw leg does not move).
-        shift = d + v * torch.where(n > reach_t * (1 + 1e-9), reach_t / n - 1.0, 0.0)
-        turn = _rotate(r[:, None], offsets) - offsets
-        return legs["ankle"] + shift, foot_raw + shift[:, None] + turn
+        shift = d + v * torch.where(n > t["reach"] * (1 + 1e-9), t["reach"] / n - 1.0, 0.0)
+        turn = _rotate(r[:, :, None], t["offsets"]) - t["offsets"]
+        return t["ankle"] + shift, t["foot"] + shift[:, :, None] + turn
 
     with torch.enable_grad():  # also when called under torch.no_grad()
         opt = torch.optim.Adam([{"params": [d], "lr": LR_OFFSET}, {"params": [r], "lr": LR_ROTATION},
@@ -217,25 +226,34 @@ def fit_feet(joints_mm, contact_prob, *, max_drop=MAX_DROP, smooth=SMOOTH, steps
         sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda k: 0.5 * (1 + np.cos(np.pi * k / steps)))
         for _ in range(int(steps)):
             _, feet = place()
-            speed = torch.sqrt(_gradient(feet).pow(2).sum(-1) + eps ** 2)
+            speed = torch.sqrt(_gradient(feet).pow(2).sum(-1) + EPS ** 2)  # (B, 2, 2, T)
             y = feet[..., 1]
-            loss = ((prob * speed).mean(-1).sum() / s_raw
-                    + smooth * (_second(feet - foot_raw).pow(2).sum(-1).mean(-1).sum()
-                                + DROP_SMOOTH * _second(u[:, None]).pow(2).mean()) / acc_ref
-                    + 10 * (torch.relu(speed - s_max) / s_max).pow(2).mean()
-                    + BAND * (torch.relu(y - y_hi).pow(2) + torch.relu(y_lo - y).pow(2)).mean() / 0.1 ** 2
-                    + 0.1 * d.pow(2).sum(-1).mean())
+            loss = ((t["prob"] * speed).mean(-1).sum((-1, -2)) / t["s_raw"]
+                    + smooth * (_second(feet - t["foot"]).pow(2).sum(-1).mean(-1).sum((-1, -2))
+                                + DROP_SMOOTH * _second(u[..., None]).pow(2).mean((-1, -2))) / t["acc_ref"]
+                    + 10 * (torch.relu(speed - t["s_max"][per]) / t["s_max"][per]).pow(2).mean((-1, -2, -3))
+                    + BAND * (torch.relu(y - t["y_hi"]).pow(2)
+                              + torch.relu(t["y_lo"] - y).pow(2)).mean((-1, -2, -3)) / 0.1 ** 2
+                    + 0.1 * d.pow(2).sum(-1).mean((-1, -2))).sum()
             opt.zero_grad()
             loss.backward()
             opt.step()
             sched.step()
             with torch.no_grad():
-                u.clamp_(0.0, cap)
+                u.copy_(torch.minimum(u.clamp(min=0.0), t["cap"][:, None]))
 
     with torch.no_grad():
         ankle, feet = place()
-    ankle, feet, drop = ankle.numpy() * L, feet.numpy() * L, u.detach().numpy() * L
-    moved = (d.detach().abs().sum(-1) + r.detach().abs().sum(-1)).numpy() > 0  # (2, T)
+    moved = (d.detach().abs().sum(-1) + r.detach().abs().sum(-1)) > 0  # (B, 2, T)
+    return [(ankle[b].numpy(), feet[b].numpy(), u[b].detach().numpy(), moved[b].numpy())
+            for b in range(len(problems))]
+
+
+def _assemble(raw, L, ankle, feet, drop, moved):
+    """The fitted motion (T, 21, 3) from a solution in units of L: everything above the legs
+    lowered by the drop, each leg re-solved by two-bone IK where its foot moved or its hip
+    came down."""
+    ankle, feet, drop = ankle * L, feet * L, drop * L
     out = raw.copy()
     upper = [i for i in range(N_MMM) if i not in {leg[k] for leg in LEGS for k in _LEG_JOINTS}]
     out[:, upper] -= drop[:, None, None] * _UP
@@ -254,18 +272,75 @@ def fit_feet(joints_mm, contact_prob, *, max_drop=MAX_DROP, smooth=SMOOTH, steps
     return out
 
 
+def fit_many(joints, probs, *, starts=None, max_drop=MAX_DROP, smooth=SMOOTH, steps=STEPS,
+             floor_p=SOFT_THRESHOLD, batch=BATCH) -> list:
+    """:func:`fit_feet` of many motions (lists of (T_i, 21, 3) and (T_i, 4); ``starts``: a
+    list of starts or None), motions of one length solved together, ``batch`` at a time:
+    the same motions as one at a time (to rounding), several times faster. -> list of
+    (T_i, 21, 3) float64."""
+    raws = [np.asarray(j, dtype=np.float64) for j in joints]
+    ps = [np.asarray(p, dtype=np.float64) for p in probs]
+    if len(ps) != len(raws) or (starts is not None and len(starts) != len(raws)):
+        raise ValueError(f"{len(raws)} motions but {len(ps)} contact arrays"
+                         + ("" if starts is None else f" and {len(starts)} starts"))
+    starts = [None] * len(raws) if starts is None else list(starts)
+    for raw, p, st in zip(raws, ps, starts):
+        _check(raw, p, st, smooth, steps, max_drop)
+    out = [raw.copy() for raw in raws]
+    if steps == 0:
+        return out
+    problems = {i: _problem(raws[i], ps[i], starts[i], max_drop, floor_p) for i in range(len(raws))}
+    by_length = {}
+    for i, q in problems.items():
+        if q is not None:
+            by_length.setdefault(len(raws[i]), []).append(i)
+    for ids in by_length.values():
+        for k in range(0, len(ids), batch):
+            chunk = ids[k: k + batch]
+            for i, sol in zip(chunk, _solve([problems[i] for i in chunk], smooth, steps)):
+                out[i] = _assemble(raws[i], problems[i]["L"], *sol)
+    return out
+
+
+def fit_feet(joints_mm, contact_prob, *, max_drop=MAX_DROP, smooth=SMOOTH, steps=STEPS,
+             floor_p=SOFT_THRESHOLD, start=None) -> np.ndarray:
+    """The fitted clean-up of one motion (module docstring): (T, 21, 3) MMM joints, y up, with
+    (T, 4) contact probabilities in FOOT_JOINTS order -> (T, 21, 3) float64. ``max_drop``: the
+    pelvis drop's cap, a fraction of L (None: none); ``smooth``, ``steps``: the docstring's;
+    ``floor_p``: probabilities below it weigh 0; ``start``: a clean-up of the same motion (as
+    ``cleanup.clean_feet`` returns it) whose ankles, foot directions and pelvis drop the fit
+    starts from (None: the raw motion). A motion of fewer than 3 frames, or with no probability
+    at or above ``floor_p``, comes back unchanged. ValueError names a wrong shape, a
+    non-finite value or a bad setting."""
+    return fit_many([joints_mm], [contact_prob], starts=None if start is None else [start],
+                    max_drop=max_drop, smooth=smooth, steps=steps, floor_p=floor_p, batch=1)[0]
+
+
+def fit_clean_many(joints, probs, *, fps=MODEL_FPS, max_drop=MAX_DROP, smooth=SMOOTH,
+                   steps=STEPS, batch=BATCH) -> list:
+    """:func:`fit_clean` of many motions (lists as :func:`fit_many`'s), the fits solved
+    together by length: the same results, several times faster."""
+    js = [np.asarray(j) for j in joints]
+    pinned = [clean_feet(j, p, fps=fps, max_drop=max_drop) for j, p in zip(js, probs)]
+    fitted = fit_many(js, probs, starts=pinned, max_drop=max_drop, smooth=smooth, steps=steps,
+                      batch=batch)
+    out = []
+    for pin, fit, p in zip(pinned, fitted, probs):
+        fit = fit.astype(pin.dtype, copy=False)  # compared as returned
+        slide = [float(contact_weighted_speed(m, p, fps).sum()) for m in (pin, fit)]
+        out.append(fit if slide[1] < slide[0] else pin)
+    return out
+
+
 def fit_clean(joints_mm, contact_prob, *, fps=MODEL_FPS, max_drop=MAX_DROP, smooth=SMOOTH,
               steps=STEPS) -> np.ndarray:
     """:func:`cleanup.clean_feet` (which keeps the raw motion where it would slide more), then
     :func:`fit_feet` started from its placement; of the two, the one with the lower
     contact-weighted foot speed (:func:`cleanup.contact_weighted_speed`, every probability
     weighing). (T, 21, 3) in the input's float dtype (integers: float64)."""
-    j = np.asarray(joints_mm)
-    pinned = clean_feet(j, contact_prob, fps=fps, max_drop=max_drop)
-    fitted = fit_feet(j, contact_prob, max_drop=max_drop, smooth=smooth, steps=steps, start=pinned)
-    fitted = fitted.astype(pinned.dtype, copy=False)  # compared as returned
-    slide = [float(contact_weighted_speed(m, contact_prob, fps).sum()) for m in (pinned, fitted)]
-    return fitted if slide[1] < slide[0] else pinned
+    return fit_clean_many([joints_mm], [contact_prob], fps=fps, max_drop=max_drop, smooth=smooth,
+                          steps=steps, batch=1)[0]
 
 
-__all__ = ["fit_feet", "fit_clean", "SMOOTH", "STEPS", "EPS", "DROP_SMOOTH", "BAND"]
+__all__ = ["fit_feet", "fit_clean", "fit_many", "fit_clean_many", "SMOOTH", "STEPS", "EPS",
+           "DROP_SMOOTH", "BAND", "BATCH"]

@@ -68,7 +68,7 @@ def generate_motions(model, texts, *, samples=3, frames=62, fact=1.0, mean=False
     (with ``floor`` also ``floor_ratio`` and ``grounded_floor_ratio``: ``cleanup.slide_floor``
     without and with its ceiling, over the raw speed).
     """
-    from .evaluate import clean_method, clean_with_contacts
+    from .evaluate import clean_many_with_contacts, clean_method
 
     from tqdm import tqdm
 
@@ -102,12 +102,14 @@ def generate_motions(model, texts, *, samples=3, frames=62, fact=1.0, mean=False
                 "joints": feat.as_numpy(joints[b, :frames]),
                 "contact_prob": None if probs is None else feat.as_numpy(probs[b, :frames]),
             }
-            if method:
-                item["raw_joints"] = item["joints"]
-                item["joints"] = clean_with_contacts(item["joints"], item["contact_prob"], method)
-                item["clean_feet"] = cleanup.cleanup_effect(item["raw_joints"], item["joints"],
-                                                            item["contact_prob"], floor=floor)
             out.append(item)
+    if method:  # all at once: the fit solves motions of one length together
+        cleaned = clean_many_with_contacts([m["joints"] for m in out], [m["contact_prob"] for m in out],
+                                           method)
+        for item, joints in zip(out, cleaned):
+            item["raw_joints"], item["joints"] = item["joints"], joints
+            item["clean_feet"] = cleanup.cleanup_effect(item["raw_joints"], item["joints"],
+                                                        item["contact_prob"], floor=floor)
     return out
 
 

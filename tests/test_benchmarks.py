@@ -252,8 +252,11 @@ def test_clean_feet_generated_fit_prints_both_clean_ups_and_a_summary(tmp_path):
         assert f"| fit cws {ratio:6.3f}" in line, line
     m = re.match(r"^2 motions: cws pinned median [0-9.]+ \([0-9.]+-[0-9.]+\), fitted ([0-9.]+) "
                  r"\(([0-9.]+)-([0-9.]+)\); fitted <= 0.2 on ([0-2]), pinned on [0-2]; fit: [0-9.]+ s "
-                 r"in all, median [0-9.]+ s \([0-9.]+-[0-9.]+\) a motion$", lines[-1])
-    assert m, lines[-1]
+                 r"in all, median [0-9.]+ s \([0-9.]+-[0-9.]+\) a motion$", lines[-2])
+    assert m, lines[-2]
+    together = re.match(r"^solved together \(fit_clean_many\): [0-9.]+ s, [0-9.]+x faster than one at a "
+                        r"time; the same motions to ([0-9.e-]+) mm$", lines[-1])
+    assert together and float(together.group(1)) < 0.05, lines[-1]
     got = [float(g) for g in m.groups()[:3]]
     assert got == [round(float(np.median(list(want.values()))), 3), round(min(want.values()), 3),
                    round(max(want.values()), 3)]

@@ -566,13 +566,14 @@ def test_clean_feet_scores_the_cleaned_motions(tiny_run, monkeypatch):
 
 
 def test_the_fitted_clean_up_is_scored_as_its_own(tiny_run, monkeypatch, tmp_path):
-    """clean_feet="fit" runs footfit.fit_clean on every sample, is recorded as such, and
+    """clean_feet="fit" runs footfit.fit_clean_many on every sample at once, is recorded as such, and
     compare_tables tells it from the pinned clean-up (files from before the fit: pinned)."""
     from contactprep import footfit
 
     ckpt, shards = tiny_run / "run" / "best.pt", tiny_run / "shards"
     seen = []
-    monkeypatch.setattr(footfit, "fit_clean", lambda j, p: seen.append(len(j)) or np.asarray(j) + 1.0)
+    monkeypatch.setattr(footfit, "fit_clean_many",
+                        lambda js, ps: [seen.append(len(j)) or np.asarray(j) + 1.0 for j in js])
     res = E.evaluate_checkpoint(ckpt, shards, samples=2, seed=1, progress=False, clean_feet="fit")
     assert sorted(seen) == sorted([19, 20, 21] * 2)
     conf = res["configuration"]

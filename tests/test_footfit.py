@@ -168,9 +168,29 @@ def test_fit_clean_keeps_the_least_sliding_of_fit_and_pin(monkeypatch):
     assert slide(fitted) < slide(pinned)  # here the fit wins
     np.testing.assert_array_equal(got, fitted)
     # A fit that slides more than the pinned clean-up is not kept.
-    monkeypatch.setattr(footfit, "fit_feet", lambda raw, prob, **kw: np.asarray(raw, np.float64) + 3.0
-                        * np.where(np.arange(len(raw)) % 2, 1.0, -1.0)[:, None, None])
+    shaky = lambda raw: np.asarray(raw, np.float64) + 3.0 * np.where(  # noqa: E731
+        np.arange(len(raw)) % 2, 1.0, -1.0)[:, None, None]
+    monkeypatch.setattr(footfit, "fit_many", lambda js, ps, **kw: [shaky(j) for j in js])
     np.testing.assert_array_equal(footfit.fit_clean(j32, p), pinned)
+
+
+def test_many_motions_solved_together_are_the_motions_solved_alone():
+    """fit_many groups motions by length and solves each group in one optimisation: each
+    motion ends as it does alone (to rounding), whatever else is in its batch; motions with
+    nothing to fit, or of another length, come back as fit_feet gives them."""
+    j, p = sliding_motion()
+    k, q = far_stance(T=30)
+    short, sp = sliding_motion(T=20, seg=(5, 15))
+    joints, probs = [j, k, short, j], [p, q, sp, np.minimum(p, 0.1)]
+    together = footfit.fit_many(joints, probs, batch=2)
+    for m, pr, got in zip(joints, probs, together):
+        np.testing.assert_allclose(got, footfit.fit_feet(m, pr), rtol=0, atol=0.05)
+    np.testing.assert_array_equal(together[3], j)
+    cleaned = footfit.fit_clean_many(joints, probs)
+    for m, pr, got in zip(joints, probs, cleaned):
+        np.testing.assert_allclose(got, footfit.fit_clean(m, pr), rtol=0, atol=0.05)
+    with pytest.raises(ValueError, match="2 motions but 1 contact arrays"):
+        footfit.fit_many([j, j], [p])
 
 
 def test_bad_input_is_refused_naming_the_problem():

@@ -8,7 +8,7 @@ import torch
 
 from contactprep import features as F
 from contactprep import generate as G
-from contactprep.footfit import fit_clean
+from contactprep.footfit import fit_clean, fit_clean_many
 
 
 class WalkModel:
@@ -314,11 +314,11 @@ def test_generate_cli_end_to_end(tmp_path):
     index_f = json.loads((tmp_path / "f" / "index.json").read_text())
     assert index_f["config"]["clean_feet"] is True and index_f["config"]["clean_feet_method"] == "fit"
     assert index_c["config"]["clean_feet_method"] == "pin"
-    for mc, mf in zip(index_c["motions"], index_f["motions"]):
-        raw = np.load(tmp_path / "f" / mf["raw_joints"])
+    raws = [np.load(tmp_path / "f" / mf["raw_joints"]) for mf in index_f["motions"]]
+    want = fit_clean_many(raws, [np.load(tmp_path / "f" / mf["contacts"]) for mf in index_f["motions"]])
+    for mc, mf, raw, w in zip(index_c["motions"], index_f["motions"], raws, want):
         np.testing.assert_array_equal(raw, np.load(tmp_path / "c" / mc["raw_joints"]))
-        np.testing.assert_array_equal(np.load(tmp_path / "f" / mf["joints"]),
-                                      fit_clean(raw, np.load(tmp_path / "f" / mf["contacts"])))
+        np.testing.assert_array_equal(np.load(tmp_path / "f" / mf["joints"]), w)
     r10 = CliRunner().invoke(main, args + ["--out", str(tmp_path / "e"), "--fit"])
     assert r10.exit_code == 2 and "--fit is a way to clean the feet" in r10.output
     for bad in (["--floor"], ["--floor", "--clean-feet", "--split", "gtest"]):
@@ -376,9 +376,12 @@ def test_clean_feet_keeps_the_draws_and_cleans_with_their_contacts(tmp_path):
     # "fit": the same draws through footfit.fit_clean; "pin" is True's clean-up
     fitted = G.generate_motions(WalkModel(), ["a person walks"], clean_feet="fit", **kw)
     pinned = G.generate_motions(WalkModel(), ["a person walks"], clean_feet="pin", **kw)
-    for a, b, c in zip(clean, fitted, pinned):
+    want = fit_clean_many([a["raw_joints"] for a in clean], [a["contact_prob"] for a in clean])
+    for a, b, c, w in zip(clean, fitted, pinned, want):
         np.testing.assert_array_equal(b["raw_joints"], a["raw_joints"])
-        np.testing.assert_array_equal(b["joints"], fit_clean(a["raw_joints"], a["contact_prob"]))
+        np.testing.assert_array_equal(b["joints"], w)
+        # one at a time: the same motion, to rounding
+        np.testing.assert_allclose(b["joints"], fit_clean(a["raw_joints"], a["contact_prob"]), atol=0.05)
         np.testing.assert_array_equal(c["joints"], a["joints"])
     with pytest.raises(ValueError, match="clean_feet must be True, False or one of pin, fit"):
         G.generate_motions(WalkModel(), ["a person walks"], clean_feet="median", **kw)
