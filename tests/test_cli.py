@@ -512,6 +512,19 @@ def test_plot_contacts_fps_and_spread_reach_the_drawing(plot_setup, tmp_path):
                "--out", tmp_path / "f.png")
     assert r.exit_code == 0, r.output
     assert cleaned.kw["fps"] == 20.0
+    from contactprep.cleanup import clean_feet
+    from contactprep.footfit import fit_clean
+    from contactprep.plots import load_motion_npy
+
+    joints, probs = load_motion_npy(jp, cp)
+    np.testing.assert_array_equal(cleaned.kw["cleaned_mm"], clean_feet(joints, probs, fps=20.0))
+    cleaned.calls.clear()
+    r = invoke("plot-contacts", "--npy", jp, "--contacts", cp, "--clean-feet", "--fit", "--out",
+               tmp_path / "f.png")
+    assert r.exit_code == 0, r.output
+    np.testing.assert_array_equal(cleaned.kw["cleaned_mm"], fit_clean(joints, probs))
+    r = invoke("plot-contacts", "--npy", jp, "--contacts", cp, "--fit", "--out", tmp_path / "f.png")
+    assert r.exit_code == 2 and "--fit without --clean-feet" in r.output
 
 
 def test_plot_contacts_unwritable_figure_is_a_message(plot_setup, tmp_path):

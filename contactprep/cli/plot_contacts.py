@@ -29,6 +29,9 @@ from contactprep.skeletons import MODEL_FPS
               help="With --npy and --contacts: draw foot heights and speeds before and after "
                    "clean-up (feet pinned where contact is predicted, legs re-solved) side by "
                    "side instead; --glb then shows the cleaned motion.")
+@click.option("--fit", is_flag=True,
+              help="With --clean-feet: the fitted clean-up (`generate --clean-feet --fit`, "
+                   "`contactprep.footfit`), about 2 s a 5 s motion.")
 @click.option("--fps", type=click.FloatRange(min=0, min_open=True),
               help="Frame rate of the plotted frames [default: the shards' own (100 for "
                    "KIT-ML, 20 for HumanML3D), 12.5 for --npy (generated)].")
@@ -46,7 +49,7 @@ from contactprep.skeletons import MODEL_FPS
 @click.option("--spread", type=float, default=0.0, show_default=True,
               help="With --glb: shift each successive frame of a strip by this many metres "
                    "along x (0 = where the motion puts them).")
-def command(shards_dir, ids, grid, seed, npy_path, contacts_path, title, clean_feet, fps, layout,
+def command(shards_dir, ids, grid, seed, npy_path, contacts_path, title, clean_feet, fit, fps, layout,
             out_path, glb_path, frames, spread):
     """Plot foot-joint heights over time coloured by contact (red in contact, blue not).
 
@@ -56,7 +59,7 @@ def command(shards_dir, ids, grid, seed, npy_path, contacts_path, title, clean_f
       contactprep plot-contacts --shards shards/ --grid 9 --seed 1 --out audit.pdf
     From a generated motion (floor = its lowest foot joint sample):
       contactprep plot-contacts --npy gen/joints.npy --contacts gen/contacts.npy
-    The same motion before and after foot clean-up:
+    The same motion before and after foot clean-up (--fit: the fitted one):
       contactprep plot-contacts --npy gen/joints.npy --contacts gen/contacts.npy --clean-feet
     A 3-D view as well:
       contactprep plot-contacts --shards shards/ --id 00017 --glb c.glb --frames 0:200:25
@@ -69,6 +72,8 @@ def command(shards_dir, ids, grid, seed, npy_path, contacts_path, title, clean_f
     unused = [f"--{n} without --{needs}" for n, needs, value in
               (("frames", "glb", glb_path), ("spread", "glb", glb_path), ("seed", "grid", grid))
               if value is None and given(n) is not ParameterSource.DEFAULT]
+    if fit and not clean_feet:
+        unused.append("--fit without --clean-feet")
     if clean_feet and given("layout") is not ParameterSource.DEFAULT:
         unused.append("--layout with --clean-feet (its figure has a layout of its own)")
     if unused:  # said, not silently ignored
@@ -84,7 +89,10 @@ def command(shards_dir, ids, grid, seed, npy_path, contacts_path, title, clean_f
             if clean_feet:
                 if probs is None:
                     raise click.UsageError("--clean-feet needs --contacts (the predicted contacts)")
-                from contactprep.cleanup import clean_feet as clean
+                if fit:
+                    from contactprep.footfit import fit_clean as clean
+                else:
+                    from contactprep.cleanup import clean_feet as clean
 
                 rate = MODEL_FPS if fps is None else fps
                 cleaned = clean(joints, probs, fps=rate)
