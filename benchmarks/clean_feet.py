@@ -152,7 +152,10 @@ def generated(folder, fit=False):
 
     from contactprep.cleanup import clean_feet_details, cleanup_effect, contact_weighted_speed, slide_floor
 
-    rows = []
+    if fit:
+        from contactprep.footfit import fit_clean, fit_clean_many
+
+    rows, motions = [], []  # motions: (raw, probs, fitted one at a time), for the batched fit
     for f in sorted(Path(folder).glob("*.raw_joints.npy")):
         raw = np.load(f).astype(np.float64)
         probs = np.load(str(f).replace(".raw_joints.npy", ".contacts.npy"))
@@ -169,11 +172,10 @@ def generated(folder, fit=False):
                 f"bone {bone:6.2%}  moved {moved:6.1f} mm  drop max {rows[-1][5]:5.1f} mm  "
                 f"p>=0.5 on {np.mean(probs >= 0.5):4.0%} of frames")
         if fit:
-            from contactprep.footfit import fit_clean
-
             t0 = time.perf_counter()
             fitted = fit_clean(raw, probs, fps=FPS)
             seconds = time.perf_counter() - t0
+            motions.append((raw, probs, fitted))
             fx = cleanup_effect(raw, fitted, probs, FPS)
             rows[-1] += (fx["slide_ratio"], fx["bone_change"], _jerk(raw), _jerk(clean), _jerk(fitted), seconds)
             line += (f"  | fit cws {fx['slide_ratio']:6.3f}  bone {fx['bone_change']:6.2%}  jerk raw/pin/fit "
@@ -187,16 +189,10 @@ def generated(folder, fit=False):
               f"{int((fitted <= 0.2).sum())}, pinned on {int((pin <= 0.2).sum())}; fit: {seconds.sum():.1f} s "
               f"in all, median {np.median(seconds):.2f} s ({seconds.min():.2f}-{seconds.max():.2f}) a motion")
         # The same fits solved together (what generate and evaluate run), timed right after.
-        from contactprep.footfit import fit_clean, fit_clean_many
-
-        files = sorted(Path(folder).glob("*.raw_joints.npy"))
-        raws = [np.load(f).astype(np.float64) for f in files]
-        probs = [np.load(str(f).replace(".raw_joints.npy", ".contacts.npy")) for f in files]
         t0 = time.perf_counter()
-        together = fit_clean_many(raws, probs, fps=FPS)
+        together = fit_clean_many([m[0] for m in motions], [m[1] for m in motions], fps=FPS)
         t_together = time.perf_counter() - t0
-        alone = [fit_clean(r, p, fps=FPS) for r, p in zip(raws, probs)]
-        diff = max(float(np.abs(a - b).max()) for a, b in zip(alone, together))
+        diff = max(float(np.abs(m[2] - b).max()) for m, b in zip(motions, together))
         print(f"solved together (fit_clean_many): {t_together:.1f} s, {seconds.sum() / t_together:.1f}x "
               f"faster than one at a time; the same motions to {diff:.2g} mm")
     return rows

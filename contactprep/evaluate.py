@@ -242,7 +242,7 @@ def sample_split(model, eval_set: dict, *, split="gtest", samples=10, fact=1.0, 
 
 
 # The clean-ups ``clean_feet`` may name: "pin" (``cleanup.clean_feet``, True means it) and
-# "fit" (``footfit.fit_clean``: slower, less sliding where a model steps).
+# "fit" (``footfit.fit_clean_many``: slower, less sliding where a model steps).
 CLEAN_METHODS = ("pin", "fit")
 
 
@@ -258,26 +258,21 @@ def clean_method(clean_feet):
                      f"got {clean_feet!r}")
 
 
-def clean_with_contacts(joints, contact_prob, method="pin"):
-    """The clean-up ``method`` ("pin": ``cleanup.clean_feet``; "fit": ``footfit.fit_clean``)
-    of one generated motion (n, 21, 3) with its (n, 4) predicted contacts; a model without a
-    contact head (plain TEMOS) has none to clean with."""
-    if contact_prob is None:
-        raise ValueError("clean-feet needs the model's predicted contacts, and this checkpoint "
-                         "has no contact head (trained with --contact-weight 0)")
-    if clean_method(method) == "fit":
-        from . import footfit
-
-        return footfit.fit_clean(joints, contact_prob)
-    return cleanup.clean_feet(joints, contact_prob)
+def clean_settings(clean_feet) -> dict:
+    """What a run records of its clean-up: ``clean_feet`` (bool), and ``clean_feet_method``
+    where it cleaned (``clean_method``'s name)."""
+    method = clean_method(clean_feet)
+    return {"clean_feet": method is not None, **({"clean_feet_method": method} if method else {})}
 
 
 def clean_many_with_contacts(joints, contact_probs, method="pin") -> list:
-    """``clean_with_contacts`` of many motions (lists of (n_i, 21, 3) and (n_i, 4)); the fit
-    (``footfit.fit_clean_many``) solves those of one length together, several times faster
-    than one at a time, with the same results."""
+    """The clean-up ``method`` ("pin": ``cleanup.clean_feet``; "fit":
+    ``footfit.fit_clean_many``, which solves the motions of one length together) of
+    generated motions (lists of (n_i, 21, 3) and their (n_i, 4) predicted contacts); a model
+    without a contact head (plain TEMOS) has none to clean with."""
     if any(p is None for p in contact_probs):
-        clean_with_contacts(joints[0], None)  # the error a model without a contact head gets
+        raise ValueError("clean-feet needs the model's predicted contacts, and this checkpoint "
+                         "has no contact head (trained with --contact-weight 0)")
     if clean_method(method) == "fit":
         from . import footfit
 
@@ -363,8 +358,7 @@ def evaluate_checkpoint(checkpoint, shards, *, split="gtest", samples=10, fact=1
         "protocol": proto.name, "protocol_settings": _protocol_config(proto),
         "split": split, "samples": samples, "fact": fact, "mean": mean, "batch_size": batch_size,
         "seed": seed, "device": str(device), "fps": MODEL_FPS, "units": "m, m/s",
-        "labelled_only": bool(labelled_only), "clean_feet": clean_method(clean_feet) is not None,
-        **({"clean_feet_method": clean_method(clean_feet)} if clean_feet else {}),
+        "labelled_only": bool(labelled_only), **clean_settings(clean_feet),
         "feature_layout": feat.FEATURE_LAYOUT, "cwv_columns": list(CWV_COLUMNS),
         "model_config": _jsonable(ckpt.get("config", {})),
         "checkpoint_epoch": _jsonable(ckpt.get("epoch")), "checkpoint_step": _jsonable(ckpt.get("step")),
@@ -591,7 +585,7 @@ __all__ = [
     "contact_weighted_velocity_per_sequence", "cwv_report_units", "protocol_results",
     "score_samples", "load_eval_set", "record_has_labels", "sample_split", "evaluate_model",
     "evaluate_checkpoint", "evaluate_motions", "split_keyids",
-    "sample_joints", "sample_noise", "clean_method", "clean_with_contacts", "clean_many_with_contacts",
+    "sample_joints", "sample_noise", "clean_method", "clean_settings", "clean_many_with_contacts",
     "CLEAN_METHODS", "markdown_tables", "write_results", "read_results",
     "compare_tables",
 ]

@@ -317,7 +317,7 @@ def generate_from_checkpoint(checkpoint, texts, out_dir, *, samples=3, frames=No
                              fact=1.0, seed=0, batch_size=32, device="cpu", animation=True,
                              progress=True, clean_feet=False, floor=False) -> dict:
     """Load a checkpoint, generate, write the files; returns the index dict."""
-    from .evaluate import clean_method
+    from .evaluate import clean_settings
     from .model.checkpoint import load_checkpoint
     from .runtime import resolve_device
 
@@ -329,8 +329,7 @@ def generate_from_checkpoint(checkpoint, texts, out_dir, *, samples=3, frames=No
                                batch_size=batch_size, device=device, progress=progress,
                                clean_feet=clean_feet, floor=floor)
     config = {"samples": samples, "frames": n, "fact": fact, "seed": seed, "batch_size": batch_size,
-              "clean_feet": clean_method(clean_feet) is not None, "floor": bool(floor),
-              **({"clean_feet_method": clean_method(clean_feet)} if clean_feet else {})}
+              "floor": bool(floor), **clean_settings(clean_feet)}
     return write_generations(results, out_dir, animation=animation, fps=fps,
                              checkpoint=Path(checkpoint).resolve(), config=config, progress=progress)
 
@@ -349,7 +348,7 @@ def generate_split_samples(checkpoint, shards, out_dir, *, split="gtest", sample
     ``samples.json`` (the descriptions used and the settings). A rerun into the same folder
     replaces the run before, files included; a folder of ``.npy`` files without samples.json is
     refused. Returns samples.json's dict."""
-    from .evaluate import clean_method, get_protocol, load_split_model, sample_split
+    from .evaluate import clean_settings, get_protocol, load_split_model, sample_split
     from .io.temos_samples import replace_sample_folder
 
     proto = get_protocol(protocol)
@@ -363,8 +362,7 @@ def generate_split_samples(checkpoint, shards, out_dir, *, split="gtest", sample
         tmp.write_text("".join(f"{kid}\n" for kid in eval_set["ids"]), encoding="utf-8")
     info = {"checkpoint": str(Path(checkpoint).resolve()), "shards": shards_desc, "split": split,
             "samples": samples, "fact": fact, "seed": seed, "batch_size": batch_size,
-            "protocol": proto.name, "clean_feet": clean_method(clean_feet) is not None,
-            **({"clean_feet_method": clean_method(clean_feet)} if clean_feet else {}), "fps": KITML_FPS,
+            "protocol": proto.name, **clean_settings(clean_feet), "fps": KITML_FPS,
             "units": "MMM millimetres, y up", "ids": eval_set["ids"], "texts": drawn["texts"]}
     with atomic_output(out / "samples.json") as tmp, open(tmp, "w", encoding="utf-8") as fh:
         json.dump(info, fh, indent=1)

@@ -28,3 +28,11 @@ def need_kitml(kitml_dir, why: str) -> None:
     """--kitml is optional only for HumanML3D work: refuse its absence otherwise."""
     if kitml_dir is None:
         raise click.UsageError(f"Missing option '--kitml' ({why}).")
+
+
+def clean_choice(clean_feet: bool, fit: bool):
+    """--clean-feet with --fit: the library's ``clean_feet`` argument (False, True = pinned,
+    or "fit"); --fit alone is refused."""
+    if fit and not clean_feet:
+        raise click.UsageError("--fit is a way to clean the feet: it goes with --clean-feet")
+    return "fit" if fit else clean_feet

@@ -4,7 +4,7 @@ from __future__ import annotations
 import click
 from click.core import ParameterSource
 
-from contactprep.cli._options import device_option
+from contactprep.cli._options import clean_choice, device_option
 from contactprep.io import InputError
 
 PROTOCOL_HELP = (
@@ -81,10 +81,7 @@ def command(checkpoint, shards, motion_dirs, kitml, ids_file, split, protocol, s
     if compare:
         raise click.UsageError(f"--compare is now its own command: contactprep compare "
                                f"{compare[0]} {compare[1]}")
-    if fit and not clean_feet:
-        raise click.UsageError("--fit is a way to clean the feet: it goes with --clean-feet")
-    if clean_feet and fit:
-        clean_feet = "fit"
+    clean_feet = clean_choice(clean_feet, fit)
     ctx = click.get_current_context()
     given = [f"--{name.replace('_', '-')}" for name in ("samples", "fact", "mean", "batch_size", "seed", "device")
              if ctx.get_parameter_source(name) is not ParameterSource.DEFAULT]

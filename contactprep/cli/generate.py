@@ -6,7 +6,7 @@ from pathlib import Path
 import click
 from click.core import ParameterSource
 
-from contactprep.cli._options import cannot_write, device_option
+from contactprep.cli._options import cannot_write, clean_choice, device_option
 from contactprep.io import InputError
 
 
@@ -81,10 +81,7 @@ def command(texts, checkpoint, texts_file, samples, fact, frames, seconds, out_d
     """
     from contactprep import generate as gen
 
-    if fit and not clean_feet:
-        raise click.UsageError("--fit is a way to clean the feet: it goes with --clean-feet")
-    if clean_feet and fit:
-        clean_feet = "fit"
+    clean_feet = clean_choice(clean_feet, fit)
     if floor and (not clean_feet or split is not None):
         raise click.UsageError("--floor goes with --clean-feet and TEXTS (not --split)")
     given = click.get_current_context().get_parameter_source("protocol")
