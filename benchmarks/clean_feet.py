@@ -27,6 +27,7 @@ Printed per kind and overall (means over motions):
     python benchmarks/clean_feet.py --motions 10
     python benchmarks/clean_feet.py --generated G  # files `contactprep generate --clean-feet --out G` wrote
     python benchmarks/clean_feet.py --generated G --fit  # and the fitted clean-up beside it
+    python benchmarks/clean_feet.py --batching --texts 12 --samples 10  # the fit's batches
 
 ``--generated``: per generated motion (``NAME.raw_joints.npy`` and ``NAME.contacts.npy``),
 ``cws`` and ``bone`` as above, ``moved`` and the pelvis drop (no ground truth, so no APE),
@@ -42,6 +43,12 @@ fit's seconds; then the median and range of both clean-ups' ``cws`` over the fol
 reach 0.2, and the fit's total and per-motion time; last, the same fits solved together
 (``fit_clean_many``, as ``generate`` and ``evaluate`` run them): their time, the speed-up over
 one at a time, and the largest difference from the one-at-a-time motions.
+
+``--batching``: the fitted clean-up (``footfit.fit_clean_many``) of ``--texts`` lengths x
+``--samples`` sliding motions (as ``evaluate`` draws its samples at each test motion's
+length), in padded batches sorted by length (this release) beside one batch a length (the
+previous one), side by side ``--repeats`` times: medians, ranges, the ratio and the largest
+difference between the two.
 
 ``--branches CKPT --shards S``: where a model's sliding comes from. For every train and val
 motion of the shards that travels (root path over 1 m), the same two floors of the model's
@@ -66,13 +73,13 @@ SECONDS = 5.0
 MM_PER_M = 1000.0  # the toolkit's metrics read MMM units as millimetres
 
 
-def truth_motion(kind, rng):
+def truth_motion(kind, rng, seconds=SECONDS):
     """(T, 21, 3) MMM joints, floor at y = 0, and (T, 4) ground-truth contacts."""
     from contactprep import synth
     from contactprep.body import joints_and_heels
 
     model = synth.synthetic_model()
-    poses, trans, betas, contacts = synth.make_sequence(kind, FPS, SECONDS, rng, model)
+    poses, trans, betas, contacts = synth.make_sequence(kind, FPS, seconds, rng, model)
     joints, heels = joints_and_heels(model, poses, trans, betas)
     mmm = synth.mmm_from_fk(joints, heels).astype(np.float64)
     mmm[..., 1] -= mmm[:, [14, 15, 19, 20], 1].min()
@@ -266,6 +273,48 @@ def branches(checkpoint, shards, min_travel_m=1.0):
     return rows
 
 
+def batching(texts, samples, seed, repeats):
+    """``footfit.fit_clean_many`` on ``texts`` x ``samples`` sliding motions (each text a length
+    drawn from 25-125 frames, 2-10 s, as ``evaluate`` draws ``samples`` motions at each test
+    motion's length), solved as this release does (sorted by length, padded batches of up to
+    ``BATCH``) beside the previous release's batches (one per length: ``fit_clean_many`` called
+    on each length's motions alone), alternately, ``repeats`` times."""
+    from contactprep.footfit import BATCH, fit_clean_many
+
+    rng = np.random.default_rng(seed)
+    joints, probs = [], []
+    for i in range(texts):
+        T = int(rng.integers(25, 126))
+        for k in range(samples):
+            truth, contacts = truth_motion(KINDS[(i + k) % len(KINDS)], rng, seconds=T / FPS + 0.5)
+            truth, contacts = truth[:T], contacts[:T]
+            joints.append(inject_sliding(truth, contacts, rng))
+            probs.append(predicted(contacts, rng))
+    groups = {}
+    for i, j in enumerate(joints):
+        groups.setdefault(len(j), []).append(i)
+    frames = sum(len(j) for j in joints)
+    print(f"{len(joints)} motions ({texts} lengths x {samples}), {frames} frames; batches of up to {BATCH}")
+    times = {"padded": [], "by length": []}
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        padded = fit_clean_many(joints, probs, fps=FPS)
+        times["padded"].append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        by_length = [None] * len(joints)
+        for ids in groups.values():
+            for i, m in zip(ids, fit_clean_many([joints[i] for i in ids], [probs[i] for i in ids], fps=FPS)):
+                by_length[i] = m
+        times["by length"].append(time.perf_counter() - t0)
+    for name, ts in times.items():
+        print(f"{name:>10}: median {np.median(ts):6.1f} s ({min(ts):.1f}-{max(ts):.1f}), "
+              f"{1000 * np.median(ts) / len(joints):5.0f} ms a motion")
+    diff = max(float(np.abs(a - b).max()) for a, b in zip(padded, by_length))
+    ratio = np.median(times["by length"]) / np.median(times["padded"])
+    print(f"padded batches {ratio:.2f}x faster than one batch a length; the same motions to {diff:.2g} mm")
+    return times
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--motions", type=int, default=40)
@@ -273,6 +322,11 @@ def main(argv=None):
     ap.add_argument("--generated", help="folder written by generate --clean-feet")
     ap.add_argument("--fit", action="store_true",
                     help="with --generated: the fitted clean-up (footfit.fit_clean) beside the pinned one")
+    ap.add_argument("--batching", action="store_true",
+                    help="time the fit's batches on motions of many lengths (--texts x --samples)")
+    ap.add_argument("--texts", type=int, default=12)
+    ap.add_argument("--samples", type=int, default=10)
+    ap.add_argument("--repeats", type=int, default=2)
     ap.add_argument("--branches", metavar="CKPT", help="checkpoint whose two branches to compare")
     ap.add_argument("--shards", help="with --branches: the shards it was trained on")
     args = ap.parse_args(argv)
@@ -280,6 +334,8 @@ def main(argv=None):
         ap.error("--fit goes with --generated")
     if args.generated:
         return generated(args.generated, fit=args.fit)
+    if args.batching:
+        return batching(args.texts, args.samples, args.seed, args.repeats)
     if args.branches:
         if not args.shards:
             ap.error("--branches needs --shards")

@@ -9,7 +9,8 @@ Runs, with the library APIs a notebook would call, in this order:
 5. ``evaluate.evaluate_checkpoint``  APE / AVE / CWV tables -> ``eval/metrics.md``
 6. ``plots.plot_contacts``      the report's Figure 4 for labelled motions -> ``contacts.png``
 7. ``generate.generate_from_checkpoint``  a motion from a sentence, with its animation, and
-   ``plots.plot_clean_feet``: its feet before and after ``cleanup.clean_feet``
+   ``plots.plot_clean_feet``: its feet before and after ``cleanup.clean_feet``, and after
+   ``footfit.fit_clean`` (``generate --clean-feet --fit``'s clean-up)
 
 Everything goes under one folder (default ``contactprep-demo``). A folder that a previous
 demo made (it holds a ``.contactprep-demo`` marker) is cleared first; any other non-empty
@@ -39,7 +40,7 @@ DEFAULT_OUT = "contactprep-demo"
 # Our files inside the demo folder (only these are removed when the demo is rerun).
 OUTPUTS = ("universe", "matches.jsonl", "shards", "run", "eval", "contacts.png",
            "contacts_grid.png", "generated", "generated_contacts.png", "generated_clean_feet.png",
-           "generated.glb")
+           "generated_clean_feet_fit.png", "generated.glb")
 
 # A model small enough to train in minutes on 2 CPU cores (TEMOS's is 256 wide, 6 layers).
 DEMO_MODEL = {"latent_dim": 64, "ff_size": 128, "num_layers": 2, "num_heads": 4, "dropout": 0.1}
@@ -105,7 +106,7 @@ def run_demo(out_dir=DEFAULT_OUT, *, motions=None, epochs=None, quick=False, see
     ``generated_figure`` (PNG of the generated motion's predicted contacts), ``glb`` (3-D
     view of 7 evenly spaced frames of it, or None when trimesh is missing),
     ``clean_feet_figure`` (PNG of its feet before and after foot clean-up, or None without
-    predicted contacts),
+    predicted contacts), ``clean_feet_fit_figure`` (the same after the fitted clean-up),
     ``seconds`` (total),
     ``results`` (evaluate's full result dict).
     """
@@ -141,6 +142,7 @@ class _Demo:
     animation: Path | None = None
     glb: Path | None = None
     clean_figure: Path | None = None
+    fit_figure: Path | None = None
 
     def path(self, name: str) -> Path:
         return self.out / name
@@ -213,7 +215,7 @@ def _plot(d: _Demo):
 def _generate(d: _Demo):
     import numpy as np
 
-    from contactprep import generate, plots
+    from contactprep import footfit, generate, plots
 
     gen_dir, text = d.path("generated"), d.shard_set[d.plotted_id].texts[0]
     index = generate.generate_from_checkpoint(d.checkpoint, [text], gen_dir, samples=1,
@@ -228,6 +230,10 @@ def _generate(d: _Demo):
     if probs is not None:  # clean-up needs the predicted contacts
         d.clean_figure = plots.plot_clean_feet(joints, probs, d.path("generated_clean_feet.png"),
                                                fps=index["fps"], title=text)
+        fitted = footfit.fit_clean(joints, probs, fps=index["fps"])
+        d.fit_figure = plots.plot_clean_feet(joints, probs, d.path("generated_clean_feet_fit.png"),
+                                             cleaned_mm=fitted, fps=index["fps"],
+                                             title=f"{text} (fitted clean-up)")
     try:
         d.glb = plots.export_glb(joints, probs, d.path("generated.glb"),
                                  frames=f"0:{len(joints)}:{max(1, len(joints) // 6)}", spread=0.0)
@@ -258,7 +264,8 @@ def _run(out, s, echo, progress):
             "metrics": str(d.metrics_md), "metrics_json": str(d.metrics_json),
             "figure": str(d.path("contacts.png")), "generated_figure": str(d.path("generated_contacts.png")),
             "animation": _str(d.animation), "checkpoint": str(d.checkpoint), "glb": _str(d.glb),
-            "clean_feet_figure": _str(d.clean_figure), "seconds": total, "results": d.results}
+            "clean_feet_figure": _str(d.clean_figure), "clean_feet_fit_figure": _str(d.fit_figure),
+            "seconds": total, "results": d.results}
 
 
 def _str(path):
@@ -275,6 +282,7 @@ def _print_summary(d: _Demo, table: str, total: float) -> None:
     echo(f"  animation: {d.animation}")
     echo(f"  predicted contacts of the generated motion: {d.path('generated_contacts.png')}")
     echo(f"  feet before/after clean-up: {d.clean_figure or 'skipped (no predicted contacts)'}")
+    echo(f"    and the fitted clean-up:  {d.fit_figure or 'skipped (no predicted contacts)'}")
     echo(f"  metrics:   {d.metrics_md}")
     echo(f"  3-D view:  {d.glb if d.glb else 'skipped (needs: pip install contactprep[glb])'}")
 

@@ -223,7 +223,7 @@ def sample_split(model, eval_set: dict, *, split="gtest", samples=10, fact=1.0, 
     if redraw:
         drawn.append(run(0, 1))
     bar.close()
-    if method:  # every drawn motion at once: the fit solves motions of one length together
+    if method:  # every drawn motion at once: the fit solves many motions together
         keys = [(n, kid) for n, run_ in enumerate(drawn) for kid in run_]
         cleaned = clean_many_with_contacts([drawn[n][kid][0] for n, kid in keys],
                                            [drawn[n][kid][1] for n, kid in keys], method)
@@ -267,7 +267,7 @@ def clean_settings(clean_feet) -> dict:
 
 def clean_many_with_contacts(joints, contact_probs, method="pin") -> list:
     """The clean-up ``method`` ("pin": ``cleanup.clean_feet``; "fit":
-    ``footfit.fit_clean_many``, which solves the motions of one length together) of
+    ``footfit.fit_clean_many``, which solves many motions together) of
     generated motions (lists of (n_i, 21, 3) and their (n_i, 4) predicted contacts); a model
     without a contact head (plain TEMOS) has none to clean with."""
     if any(p is None for p in contact_probs):

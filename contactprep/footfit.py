@@ -64,10 +64,11 @@ pelvis up far from the stances that need it down (the drop is smooth, not a pull
 that slides less (the pinned clean-up itself returns the raw motion where it would slide
 more). It costs about 2 s a 5 s motion alone on one CPU core, against milliseconds for
 :func:`cleanup.clean_feet`, which stays the default; :func:`fit_many` and
-:func:`fit_clean_many` (what ``generate`` and ``evaluate`` call) solve the motions of one
-length together, one Adam run for up to ``BATCH`` of them, each motion's loss its own: the
-same motions to rounding, 6-7 times faster for 10 samples of one prompt (BENCHMARKS.md
-"Round 19").
+:func:`fit_clean_many` (what ``generate`` and ``evaluate`` call) solve many motions together,
+one Adam run for up to ``BATCH`` of them (sorted by length, each padded to the batch's
+longest), each motion's loss its own over its own frames: the same motions to rounding, 6-7
+times faster for 10 samples of one prompt (BENCHMARKS.md "Round 19"), and for motions of many
+lengths faster than one batch a length ("Round 20").
 """
 from __future__ import annotations
 
@@ -94,7 +95,7 @@ EPS = 3e-4
 # Adam's step sizes, per step: ankle offsets and pelvis drop in units of L, rotations in radians.
 LR_OFFSET, LR_DROP, LR_ROTATION = 0.006, 0.002, 0.01
 
-# Motions of one length solved together at most (fit_many): memory stays a few hundred MB.
+# Motions solved together at most (fit_many): memory stays a few hundred MB.
 BATCH = 64
 
 _LEG_JOINTS = ("knee", "ankle", "heel", "toe")
@@ -194,29 +195,63 @@ def _problem(raw, p, start, max_drop, floor_p):
             "cap": cap, "d": d, "r": r, "u": u}
 
 
+# The arrays of a problem that run over frames, and the frame axis of each: a batch pads them
+# to its longest motion.
+_FRAMED = {"hip": 1, "ankle": 1, "foot": 2, "offsets": 2, "reach": 1, "prob": 2, "y_hi": 2,
+           "d": 1, "r": 1, "u": 0}
+
+
+def _pad(q, T):
+    """Problem ``q`` padded to ``T`` frames: the geometry repeats its last frame (finite, in
+    reach), the probabilities and variables are 0 there (nothing weighed, nothing moved)."""
+    out = dict(q)
+    for k, axis in _FRAMED.items():
+        a = q[k]
+        width = [(0, 0)] * a.ndim
+        width[axis] = (0, T - a.shape[axis])
+        zero = k in ("prob", "d", "r", "u")
+        out[k] = np.pad(a, width, mode="constant" if zero else "edge")
+    return out
+
+
 def _solve(problems, smooth, steps):
-    """Adam on a batch of problems of one length at once: each motion's loss is its own (the
-    batch's is their sum, and Adam works element by element), so a motion ends as it would
-    alone, to rounding. -> per problem (ankle (2, T, 3), feet (2, 2, T, 3), drop (T,), moved
-    (2, T)), in units of L."""
+    """Adam on a batch of problems at once, padded to the longest: each motion's loss is its
+    own, over its own frames (the batch's is their sum, Adam works element by element, and a
+    padded frame gets exactly zero gradient), so a motion ends as it would alone, to
+    rounding. -> per problem (ankle (2, T, 3), feet (2, 2, T, 3), drop (T,), moved (2, T)),
+    in units of L, each at its own length T."""
+    lengths = [len(q["u"]) for q in problems]
+    T = max(lengths)
+    problems = [_pad(q, T) for q in problems]
     t = {k: torch.tensor(np.stack([q[k] for q in problems])) for k in
          ("hip", "ankle", "foot", "offsets", "reach", "prob", "y_hi", "y_lo", "s_raw", "s_max",
           "acc_ref", "cap")}
     d, r, u = (torch.tensor(np.stack([q[k] for q in problems]), requires_grad=True) for k in "dru")
     up = torch.tensor(_UP)
     per = (slice(None),) + (None,) * 3  # a per-motion scalar against (B, 2, 2, T)
+    n = torch.tensor(lengths, dtype=torch.float64)
+    frame = torch.arange(T)
+    valid = (frame[None] < n[:, None]).double()[:, None, None]  # (B, 1, 1, T)
+    valid2 = (frame[None, : T - 2] < n[:, None] - 2).double()  # (B, T - 2): second differences
+    last = (frame[None] == n[:, None] - 1)[:, None, None, :, None]  # (B, 1, 1, T, 1)
 
     def place():
         # Written as raw + corrections, each exactly 0 where nothing moved: a joint nobody
         # moves stays bit for bit, so its gradient is exactly 0 too (Adam would turn a
         # rounding-sized gradient into a full step).
         v = t["ankle"] + d - (t["hip"] - u[:, None, :, None] * up)
-        n = torch.sqrt(v.pow(2).sum(-1, keepdim=True) + 1e-24)
+        norm = torch.sqrt(v.pow(2).sum(-1, keepdim=True) + 1e-24)
         # Onto the reach's sphere where beyond it; exactly 0 within it (and on it, to
         # rounding: a straight raw leg does not move).
-        shift = d + v * torch.where(n > t["reach"] * (1 + 1e-9), t["reach"] / n - 1.0, 0.0)
+        shift = d + v * torch.where(norm > t["reach"] * (1 + 1e-9), t["reach"] / norm - 1.0, 0.0)
         turn = _rotate(r[:, :, None], t["offsets"]) - t["offsets"]
         return t["ankle"] + shift, t["foot"] + shift[:, :, None] + turn
+
+    def velocity(x):
+        # np.gradient over each motion's own frames: one-sided on its last, not central
+        # across into the padding.
+        back = torch.cat([x[..., 1:2, :] - x[..., :1, :], x[..., 1:, :] - x[..., :-1, :]], dim=-2)
+        return torch.where(last, back, _gradient(x))
 
     with torch.enable_grad():  # also when called under torch.no_grad()
         opt = torch.optim.Adam([{"params": [d], "lr": LR_OFFSET}, {"params": [r], "lr": LR_ROTATION},
@@ -226,15 +261,18 @@ def _solve(problems, smooth, steps):
         sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda k: 0.5 * (1 + np.cos(np.pi * k / steps)))
         for _ in range(int(steps)):
             _, feet = place()
-            speed = torch.sqrt(_gradient(feet).pow(2).sum(-1) + EPS ** 2)  # (B, 2, 2, T)
+            speed = torch.sqrt(velocity(feet).pow(2).sum(-1) + EPS ** 2)  # (B, 2, 2, T)
             y = feet[..., 1]
-            loss = ((t["prob"] * speed).mean(-1).sum((-1, -2)) / t["s_raw"]
-                    + smooth * (_second(feet - t["foot"]).pow(2).sum(-1).mean(-1).sum((-1, -2))
-                                + DROP_SMOOTH * _second(u[..., None]).pow(2).mean((-1, -2))) / t["acc_ref"]
-                    + 10 * (torch.relu(speed - t["s_max"][per]) / t["s_max"][per]).pow(2).mean((-1, -2, -3))
-                    + BAND * (torch.relu(y - t["y_hi"]).pow(2)
-                              + torch.relu(t["y_lo"] - y).pow(2)).mean((-1, -2, -3)) / 0.1 ** 2
-                    + 0.1 * d.pow(2).sum(-1).mean((-1, -2))).sum()
+            # Means over each motion's own frames (padded ones weigh 0).
+            over_t = lambda x: (x * valid).sum((-1, -2, -3)) / n  # noqa: E731
+            loss = (over_t(t["prob"] * speed) / t["s_raw"]
+                    + smooth * ((_second(feet - t["foot"]).pow(2).sum(-1) * valid2[:, None, None]).sum((-1, -2, -3))
+                                + DROP_SMOOTH * (_second(u[..., None])[..., 0].pow(2) * valid2).sum(-1))
+                    / (n - 2) / t["acc_ref"]
+                    + 10 * over_t((torch.relu(speed - t["s_max"][per]) / t["s_max"][per]).pow(2)) / 4
+                    + BAND * over_t(torch.relu(y - t["y_hi"]).pow(2)
+                                    + torch.relu(t["y_lo"] - y).pow(2)) / 4 / 0.1 ** 2
+                    + 0.1 * d.pow(2).sum((-1, -2, -3)) / (2 * n)).sum()
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -245,8 +283,8 @@ def _solve(problems, smooth, steps):
     with torch.no_grad():
         ankle, feet = place()
     moved = (d.detach().abs().sum(-1) + r.detach().abs().sum(-1)) > 0  # (B, 2, T)
-    return [(ankle[b].numpy(), feet[b].numpy(), u[b].detach().numpy(), moved[b].numpy())
-            for b in range(len(problems))]
+    return [(ankle[b, :, :m].numpy(), feet[b, :, :, :m].numpy(), u[b, :m].detach().numpy(),
+             moved[b, :, :m].numpy()) for b, m in enumerate(lengths)]
 
 
 def _assemble(raw, L, ankle, feet, drop, moved):
@@ -275,9 +313,9 @@ def _assemble(raw, L, ankle, feet, drop, moved):
 def fit_many(joints, probs, *, starts=None, max_drop=MAX_DROP, smooth=SMOOTH, steps=STEPS,
              floor_p=SOFT_THRESHOLD, batch=BATCH) -> list:
     """:func:`fit_feet` of many motions (lists of (T_i, 21, 3) and (T_i, 4); ``starts``: a
-    list of starts or None), motions of one length solved together, ``batch`` at a time:
-    the same motions as one at a time (to rounding), several times faster. -> list of
-    (T_i, 21, 3) float64."""
+    list of starts or None), solved together ``batch`` at a time, sorted by length and padded
+    to each batch's longest: the same motions as one at a time (to rounding), several times
+    faster. -> list of (T_i, 21, 3) float64."""
     raws = [np.asarray(j, dtype=np.float64) for j in joints]
     ps = [np.asarray(p, dtype=np.float64) for p in probs]
     if len(ps) != len(raws) or (starts is not None and len(starts) != len(raws)):
@@ -290,15 +328,12 @@ def fit_many(joints, probs, *, starts=None, max_drop=MAX_DROP, smooth=SMOOTH, st
     if steps == 0:
         return out
     problems = {i: _problem(raws[i], ps[i], starts[i], max_drop, floor_p) for i in range(len(raws))}
-    by_length = {}
-    for i, q in problems.items():
-        if q is not None:
-            by_length.setdefault(len(raws[i]), []).append(i)
-    for ids in by_length.values():
-        for k in range(0, len(ids), batch):
-            chunk = ids[k: k + batch]
-            for i, sol in zip(chunk, _solve([problems[i] for i in chunk], smooth, steps)):
-                out[i] = _assemble(raws[i], problems[i]["L"], *sol)
+    # Sorted by length, so that a batch pads its motions by little.
+    ids = sorted((i for i, q in problems.items() if q is not None), key=lambda i: len(raws[i]))
+    for k in range(0, len(ids), batch):
+        chunk = ids[k: k + batch]
+        for i, sol in zip(chunk, _solve([problems[i] for i in chunk], smooth, steps)):
+            out[i] = _assemble(raws[i], problems[i]["L"], *sol)
     return out
 
 
@@ -319,7 +354,7 @@ def fit_feet(joints_mm, contact_prob, *, max_drop=MAX_DROP, smooth=SMOOTH, steps
 def fit_clean_many(joints, probs, *, fps=MODEL_FPS, max_drop=MAX_DROP, smooth=SMOOTH,
                    steps=STEPS, batch=BATCH) -> list:
     """:func:`fit_clean` of many motions (lists as :func:`fit_many`'s), the fits solved
-    together by length: the same results, several times faster."""
+    together (:func:`fit_many`): the same results, several times faster."""
     js = [np.asarray(j) for j in joints]
     pinned = [clean_feet(j, p, fps=fps, max_drop=max_drop) for j, p in zip(js, probs)]
     fitted = fit_many(js, probs, starts=pinned, max_drop=max_drop, smooth=smooth, steps=steps,

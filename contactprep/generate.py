@@ -103,7 +103,7 @@ def generate_motions(model, texts, *, samples=3, frames=62, fact=1.0, mean=False
                 "contact_prob": None if probs is None else feat.as_numpy(probs[b, :frames]),
             }
             out.append(item)
-    if method:  # all at once: the fit solves motions of one length together
+    if method:  # all at once: the fit solves many motions together
         cleaned = clean_many_with_contacts([m["joints"] for m in out], [m["contact_prob"] for m in out],
                                            method)
         for item, joints in zip(out, cleaned):

@@ -261,3 +261,17 @@ def test_clean_feet_generated_fit_prints_both_clean_ups_and_a_summary(tmp_path):
     assert got == [round(float(np.median(list(want.values()))), 3), round(min(want.values()), 3),
                    round(max(want.values()), 3)]
     assert int(m.group(4)) == sum(r <= 0.2 for r in want.values())
+
+
+def test_clean_feet_batching_times_both_batchings_and_finds_them_equal():
+    """``clean_feet.py --batching``: the motions counted as asked, both batchings timed, and
+    the padded batches' motions the same as one batch a length's."""
+    out = run_script("clean_feet.py", "--batching", "--texts", "2", "--samples", "2", "--repeats", "1")
+    lines = out.strip().splitlines()
+    head = re.match(r"^4 motions \(2 lengths x 2\), (\d+) frames; batches of up to 64$", lines[0])
+    assert head and 4 * 25 <= int(head.group(1)) <= 4 * 125, lines[0]
+    for line, name in zip(lines[1:3], ("padded", "by length")):
+        assert re.match(rf"^ *{name}: median +[0-9.]+ s \([0-9.]+-[0-9.]+\), +\d+ ms a motion$", line), line
+    last = re.match(r"^padded batches [0-9.]+x faster than one batch a length; the same motions to "
+                    r"([0-9.e-]+) mm$", lines[3])
+    assert last and float(last.group(1)) < 1e-6, lines[3]

@@ -7,7 +7,7 @@ import pytest
 import torch
 from click.testing import CliRunner
 
-from contactprep import demo, evaluate, generate, plots, train
+from contactprep import demo, evaluate, footfit, generate, plots, train
 from contactprep.cli.demo import command as demo_cli
 from contactprep.demo import MARKER, _Demo, prepare_folder, settings_for
 from contactprep.io import InputError
@@ -44,6 +44,9 @@ def test_demo_quick_end_to_end(tmp_path):
     clean = out / "generated_clean_feet.png"
     assert clean.read_bytes().startswith(b"\x89PNG")
     assert re.search(rf"^  feet before/after clean-up: {re.escape(str(clean))}$", text, flags=re.M)
+    fitted = out / "generated_clean_feet_fit.png"
+    assert fitted.read_bytes().startswith(b"\x89PNG")
+    assert re.search(rf"^    and the fitted clean-up:  {re.escape(str(fitted))}$", text, flags=re.M)
 
 
 def test_prepare_folder_clears_only_a_demo_folder(tmp_path):
@@ -168,7 +171,14 @@ def test_generate_step_writes_the_glb_with_the_predicted_contacts(tmp_path, plot
     # the left heel (p 0.9) is red in every frame drawn, the other three feet blue
     assert names == {f"{f}_{part}" for f in frames for part in ("bones", "feet_contact", "feet_free")} | {"floor"}
     assert d.clean_figure == tmp_path / "generated_clean_feet.png"
-    assert [c[0] for c in plot_calls] == ["contacts", "clean_feet"]
+    assert d.fit_figure == tmp_path / "generated_clean_feet_fit.png"
+    assert [c[0] for c in plot_calls] == ["contacts", "clean_feet", "clean_feet"]
+    # The pinned figure cleans by itself; the fitted one is drawn with fit_clean's motion.
+    (_, pinned_args, pinned_kw), (_, fit_args, fit_kw) = plot_calls[1:]
+    assert pinned_kw.get("cleaned_mm") is None
+    raw, probs = np.load(tmp_path / "generated" / "000_s0.joints.npy"), fit_args[1]
+    np.testing.assert_array_equal(fit_kw["cleaned_mm"], footfit.fit_clean(raw, probs, fps=12.5))
+    assert not np.array_equal(fit_kw["cleaned_mm"], raw)  # the planted left heel was moved
     assert fake_generation == [["A man Walks in a circle"]]
 
 

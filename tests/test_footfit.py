@@ -175,20 +175,22 @@ def test_fit_clean_keeps_the_least_sliding_of_fit_and_pin(monkeypatch):
 
 
 def test_many_motions_solved_together_are_the_motions_solved_alone():
-    """fit_many groups motions by length and solves each group in one optimisation: each
-    motion ends as it does alone (to rounding), whatever else is in its batch; motions with
-    nothing to fit, or of another length, come back as fit_feet gives them."""
+    """fit_many solves a batch in one optimisation, the shorter motions padded to the longest:
+    each motion ends as it does alone (to rounding), whatever else is in its batch and
+    whatever its length; motions with nothing to fit come back as fit_feet gives them."""
     j, p = sliding_motion()
     k, q = far_stance(T=30)
     short, sp = sliding_motion(T=20, seg=(5, 15))
-    joints, probs = [j, k, short, j], [p, q, sp, np.minimum(p, 0.1)]
-    together = footfit.fit_many(joints, probs, batch=2)
+    held, hq = far_stance(T=22)  # planted to its last frame: padded, the end must not see the pad
+    joints, probs = [j, k, short, j, held], [p, q, sp, np.minimum(p, 0.1), hq]
+    # Sorted by length: [short, held, j] in one batch (padded to 30), then [k].
+    together = footfit.fit_many(joints, probs, batch=3)
     for m, pr, got in zip(joints, probs, together):
-        np.testing.assert_allclose(got, footfit.fit_feet(m, pr), rtol=0, atol=0.05)
+        np.testing.assert_allclose(got, footfit.fit_feet(m, pr), rtol=0, atol=1e-6)
     np.testing.assert_array_equal(together[3], j)
     cleaned = footfit.fit_clean_many(joints, probs)
     for m, pr, got in zip(joints, probs, cleaned):
-        np.testing.assert_allclose(got, footfit.fit_clean(m, pr), rtol=0, atol=0.05)
+        np.testing.assert_allclose(got, footfit.fit_clean(m, pr), rtol=0, atol=1e-6)
     with pytest.raises(ValueError, match="2 motions but 1 contact arrays"):
         footfit.fit_many([j, j], [p])
 

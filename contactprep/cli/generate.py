@@ -48,7 +48,7 @@ def _make_out(out_dir) -> None:
                    "rigid body, to the least contact-weighted foot speed the legs' reach "
                    "allows (`contactprep.footfit`; the pinned clean-up is kept where it slides "
                    "less). About 2 s a 5 s motion alone on one CPU core, 6-7 times less a motion "
-                   "for many of one length (solved together); on models that step it "
+                   "for many (solved together); on models that step it "
                    "leaves about half the pinned clean-up's sliding on runs.")
 @click.option("--floor", is_flag=True,
               help="With --clean-feet: also each motion's floor, a certified lower bound on the "
