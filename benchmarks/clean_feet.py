@@ -46,8 +46,8 @@ one at a time, and the largest difference from the one-at-a-time motions.
 
 ``--batching``: the fitted clean-up (``footfit.fit_clean_many``) of ``--texts`` lengths x
 ``--samples`` sliding motions (as ``evaluate`` draws its samples at each test motion's
-length), in padded batches sorted by length (this release) beside one batch a length (the
-previous one), side by side ``--repeats`` times: medians, ranges, the ratio and the largest
+length), in padded batches sorted by length (this release) beside one batch a length of at
+most 64 motions (the previous one), side by side ``--repeats`` times: medians, ranges, the ratio and the largest
 difference between the two.
 
 ``--branches CKPT --shards S``: where a model's sliding comes from. For every train and val
@@ -277,9 +277,10 @@ def batching(texts, samples, seed, repeats):
     """``footfit.fit_clean_many`` on ``texts`` x ``samples`` sliding motions (each text a length
     drawn from 25-125 frames, 2-10 s, as ``evaluate`` draws ``samples`` motions at each test
     motion's length), solved as this release does (sorted by length, padded batches of up to
-    ``BATCH``) beside the previous release's batches (one per length: ``fit_clean_many`` called
-    on each length's motions alone), alternately, ``repeats`` times."""
-    from contactprep.footfit import BATCH, fit_clean_many
+    ``BATCH_FRAMES`` frames) beside the previous release's batches (one per length, at most 64
+    motions: ``fit_clean_many(..., batch=64)`` called on each length's motions alone),
+    alternately, ``repeats`` times."""
+    from contactprep.footfit import BATCH_FRAMES, fit_clean_many
 
     rng = np.random.default_rng(seed)
     joints, probs = [], []
@@ -294,7 +295,8 @@ def batching(texts, samples, seed, repeats):
     for i, j in enumerate(joints):
         groups.setdefault(len(j), []).append(i)
     frames = sum(len(j) for j in joints)
-    print(f"{len(joints)} motions ({texts} lengths x {samples}), {frames} frames; batches of up to {BATCH}")
+    print(f"{len(joints)} motions ({texts} lengths x {samples}), {frames} frames; batches of up to {BATCH_FRAMES} "
+          f"padded frames (before: one a length, up to 64 motions)")
     times = {"padded": [], "by length": []}
     for _ in range(repeats):
         t0 = time.perf_counter()
@@ -303,7 +305,8 @@ def batching(texts, samples, seed, repeats):
         t0 = time.perf_counter()
         by_length = [None] * len(joints)
         for ids in groups.values():
-            for i, m in zip(ids, fit_clean_many([joints[i] for i in ids], [probs[i] for i in ids], fps=FPS)):
+            group = fit_clean_many([joints[i] for i in ids], [probs[i] for i in ids], fps=FPS, batch=64)
+            for i, m in zip(ids, group):
                 by_length[i] = m
         times["by length"].append(time.perf_counter() - t0)
     for name, ts in times.items():

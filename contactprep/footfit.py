@@ -65,10 +65,10 @@ that slides less (the pinned clean-up itself returns the raw motion where it wou
 more). It costs about 2 s a 5 s motion alone on one CPU core, against milliseconds for
 :func:`cleanup.clean_feet`, which stays the default; :func:`fit_many` and
 :func:`fit_clean_many` (what ``generate`` and ``evaluate`` call) solve many motions together,
-one Adam run for up to ``BATCH`` of them (sorted by length, each padded to the batch's
-longest), each motion's loss its own over its own frames: the same motions to rounding, 6-7
-times faster for 10 samples of one prompt (BENCHMARKS.md "Round 19"), and for motions of many
-lengths faster than one batch a length ("Round 20").
+one Adam run for as many as fill ``BATCH_FRAMES`` padded frames (sorted by length, each
+padded to the batch's longest), each motion's loss its own over its own frames: the same
+motions as one at a time (to the bit in BENCHMARKS.md's runs), about 0.1 s a generated
+motion on 2 cores for an evaluation split (BENCHMARKS.md "Round 20").
 """
 from __future__ import annotations
 
@@ -95,8 +95,10 @@ EPS = 3e-4
 # Adam's step sizes, per step: ankle offsets and pelvis drop in units of L, rotations in radians.
 LR_OFFSET, LR_DROP, LR_ROTATION = 0.006, 0.002, 0.01
 
-# Motions solved together at most (fit_many): memory stays a few hundred MB.
-BATCH = 64
+# Padded frames solved together at most (fit_many): 256 motions of 64 frames, about 460 MB at
+# its peak. Larger batches keep both cores busy: a 5 s motion's step costs 0.20 ms at 64
+# motions a batch, 0.13 ms at 256, 0.11 ms at 512 (BENCHMARKS.md "Round 20").
+BATCH_FRAMES = 16384
 
 _LEG_JOINTS = ("knee", "ankle", "heel", "toe")
 
@@ -253,6 +255,10 @@ def _solve(problems, smooth, steps):
         back = torch.cat([x[..., 1:2, :] - x[..., :1, :], x[..., 1:, :] - x[..., :-1, :]], dim=-2)
         return torch.where(last, back, _gradient(x))
 
+    def over_t(x):
+        # (B, 2, 2, T) -> (B,): the sum over each motion's own frames (padded ones weigh 0) / T.
+        return (x * valid).sum((-1, -2, -3)) / n
+
     with torch.enable_grad():  # also when called under torch.no_grad()
         opt = torch.optim.Adam([{"params": [d], "lr": LR_OFFSET}, {"params": [r], "lr": LR_ROTATION},
                                 {"params": [u], "lr": LR_DROP}])
@@ -263,8 +269,6 @@ def _solve(problems, smooth, steps):
             _, feet = place()
             speed = torch.sqrt(velocity(feet).pow(2).sum(-1) + EPS ** 2)  # (B, 2, 2, T)
             y = feet[..., 1]
-            # Means over each motion's own frames (padded ones weigh 0).
-            over_t = lambda x: (x * valid).sum((-1, -2, -3)) / n  # noqa: E731
             loss = (over_t(t["prob"] * speed) / t["s_raw"]
                     + smooth * ((_second(feet - t["foot"]).pow(2).sum(-1) * valid2[:, None, None]).sum((-1, -2, -3))
                                 + DROP_SMOOTH * (_second(u[..., None])[..., 0].pow(2) * valid2).sum(-1))
@@ -311,11 +315,12 @@ def _assemble(raw, L, ankle, feet, drop, moved):
 
 
 def fit_many(joints, probs, *, starts=None, max_drop=MAX_DROP, smooth=SMOOTH, steps=STEPS,
-             floor_p=SOFT_THRESHOLD, batch=BATCH) -> list:
+             floor_p=SOFT_THRESHOLD, batch=None) -> list:
     """:func:`fit_feet` of many motions (lists of (T_i, 21, 3) and (T_i, 4); ``starts``: a
-    list of starts or None), solved together ``batch`` at a time, sorted by length and padded
-    to each batch's longest: the same motions as one at a time (to rounding), several times
-    faster. -> list of (T_i, 21, 3) float64."""
+    list of starts or None), solved together, sorted by length and padded to each batch's
+    longest, as many a batch as fit in ``BATCH_FRAMES`` padded frames (and at most ``batch``
+    motions, None: no other limit): the same motions as one at a time (to rounding), several
+    times faster. -> list of (T_i, 21, 3) float64."""
     raws = [np.asarray(j, dtype=np.float64) for j in joints]
     ps = [np.asarray(p, dtype=np.float64) for p in probs]
     if len(ps) != len(raws) or (starts is not None and len(starts) != len(raws)):
@@ -330,8 +335,13 @@ def fit_many(joints, probs, *, starts=None, max_drop=MAX_DROP, smooth=SMOOTH, st
     problems = {i: _problem(raws[i], ps[i], starts[i], max_drop, floor_p) for i in range(len(raws))}
     # Sorted by length, so that a batch pads its motions by little.
     ids = sorted((i for i, q in problems.items() if q is not None), key=lambda i: len(raws[i]))
-    for k in range(0, len(ids), batch):
-        chunk = ids[k: k + batch]
+    limit = len(ids) if batch is None else batch
+    while ids:
+        # Ascending lengths: the next motion is the batch's longest if it joins.
+        k = 1
+        while k < min(len(ids), limit) and (k + 1) * len(raws[ids[k]]) <= BATCH_FRAMES:
+            k += 1
+        chunk, ids = ids[:k], ids[k:]
         for i, sol in zip(chunk, _solve([problems[i] for i in chunk], smooth, steps)):
             out[i] = _assemble(raws[i], problems[i]["L"], *sol)
     return out
@@ -352,7 +362,7 @@ def fit_feet(joints_mm, contact_prob, *, max_drop=MAX_DROP, smooth=SMOOTH, steps
 
 
 def fit_clean_many(joints, probs, *, fps=MODEL_FPS, max_drop=MAX_DROP, smooth=SMOOTH,
-                   steps=STEPS, batch=BATCH) -> list:
+                   steps=STEPS, batch=None) -> list:
     """:func:`fit_clean` of many motions (lists as :func:`fit_many`'s), the fits solved
     together (:func:`fit_many`): the same results, several times faster."""
     js = [np.asarray(j) for j in joints]
@@ -378,4 +388,4 @@ def fit_clean(joints_mm, contact_prob, *, fps=MODEL_FPS, max_drop=MAX_DROP, smoo
 
 
 __all__ = ["fit_feet", "fit_clean", "fit_many", "fit_clean_many", "SMOOTH", "STEPS", "EPS",
-           "DROP_SMOOTH", "BAND", "BATCH"]
+           "DROP_SMOOTH", "BAND", "BATCH_FRAMES"]

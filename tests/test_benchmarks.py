@@ -268,7 +268,8 @@ def test_clean_feet_batching_times_both_batchings_and_finds_them_equal():
     the padded batches' motions the same as one batch a length's."""
     out = run_script("clean_feet.py", "--batching", "--texts", "2", "--samples", "2", "--repeats", "1")
     lines = out.strip().splitlines()
-    head = re.match(r"^4 motions \(2 lengths x 2\), (\d+) frames; batches of up to 64$", lines[0])
+    head = re.match(r"^4 motions \(2 lengths x 2\), (\d+) frames; batches of up to 16384 padded frames \(before: one a length, up to 64 motions\)$",
+                    lines[0])
     assert head and 4 * 25 <= int(head.group(1)) <= 4 * 125, lines[0]
     for line, name in zip(lines[1:3], ("padded", "by length")):
         assert re.match(rf"^ *{name}: median +[0-9.]+ s \([0-9.]+-[0-9.]+\), +\d+ ms a motion$", line), line

@@ -195,6 +195,23 @@ def test_many_motions_solved_together_are_the_motions_solved_alone():
         footfit.fit_many([j, j], [p])
 
 
+
+def test_batches_are_filled_by_padded_frames_in_order_of_length(monkeypatch):
+    """Catches a batch cut by count instead of padded frames, or motions not sorted by length
+    (a long motion padding short ones): with room for 50 padded frames, lengths 30, 20, 22, 30
+    go as [20, 22] (2 x 22 = 44), [30], [30]; each motion still ends as alone."""
+    j, p = sliding_motion()
+    short, sp = sliding_motion(T=20, seg=(5, 15))
+    mid, mp = sliding_motion(T=22, seg=(5, 15))
+    sizes, solve = [], footfit._solve
+    monkeypatch.setattr(footfit, "_solve", lambda qs, *a: sizes.append([len(q["u"]) for q in qs]) or solve(qs, *a))
+    monkeypatch.setattr(footfit, "BATCH_FRAMES", 50)
+    joints, probs = [j, short, mid, j], [p, sp, mp, p]
+    together = footfit.fit_many(joints, probs, steps=40)
+    assert sizes == [[20, 22], [30], [30]]
+    for m, pr, got in zip(joints, probs, together):
+        np.testing.assert_allclose(got, footfit.fit_feet(m, pr, steps=40), rtol=0, atol=1e-6)
+
 def test_bad_input_is_refused_naming_the_problem():
     j, p = sliding_motion()
     with pytest.raises(ValueError, match=r"joints must be \(T, 21, 3\)"):

@@ -46,7 +46,7 @@ PROTOCOL_HELP = (
                    "(`generate --clean-feet`) before scoring.")
 @click.option("--fit", is_flag=True,
               help="With --clean-feet: the fitted clean-up (`generate --clean-feet --fit`), "
-                   "slower: 5 motions x 10 samples took 23-28 s in all against 8 s pinned.")
+                   "slower: 520 test motions x 10 samples took 7.5 min on 2 cores against 44 s pinned.")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
               help="Folder for metrics.md and metrics.json (default: next to the checkpoint, "
                    "eval-SPLIT-fFACT[-labelled][-contactprep][-clean[-fit]]/; required with --motions).")

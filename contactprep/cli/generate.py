@@ -47,7 +47,7 @@ def _make_out(out_dir) -> None:
               help="With --clean-feet: fit every frame's foot placement at once, each foot a "
                    "rigid body, to the least contact-weighted foot speed the legs' reach "
                    "allows (`contactprep.footfit`; the pinned clean-up is kept where it slides "
-                   "less). About 2 s a 5 s motion alone on one CPU core, 6-7 times less a motion "
+                   "less). About 2 s a 5 s motion alone on one CPU core, about 0.1 s a motion "
                    "for many (solved together); on models that step it "
                    "leaves about half the pinned clean-up's sliding on runs.")
 @click.option("--floor", is_flag=True,
