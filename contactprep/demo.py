@@ -17,9 +17,9 @@ demo made (it holds a ``.contactprep-demo`` marker) is cleared first; any other 
 folder is refused, so the demo never deletes files it did not write.
 
 Sizes: the default settings (128 motions, 60 epochs of a 2-layer model of width 64 at
-learning rate 1e-3) take 51-58 s on 2 CPU cores (median 51 s, benchmarks/pipeline_timings.py,
+learning rate 1e-3) take 49-54 s on 2 CPU cores (median 53 s, benchmarks/pipeline_timings.py,
 2026-12-24), well inside 5 minutes; ``quick=True`` (16 motions, 4 epochs, 2 evaluation
-samples) is the CI setting, about 10 s.
+samples) is the CI setting, about 15 s.
 TEMOS's own learning rate (1e-4) suits its 6-layer model; the tiny demo model learns
 visibly faster at 1e-3 (validation loss 0.44 instead of 0.62 after 60 epochs). The model
 is far too small and trained far too briefly to move like a person: the demo shows the

@@ -18,7 +18,7 @@ from contactprep.io import InputError
               help="Training epochs  [default: 60; 4 with --quick].")
 @click.option("--quick", is_flag=True,
               help="The shortest setting (CI): 16 motions, 4 epochs, 2 evaluation samples; "
-                   "about 10 s.")
+                   "about 15 s.")
 @click.option("--seed", type=click.IntRange(min=0), default=0, show_default=True, help="Seed of every stage.")
 @click.option("--quiet", is_flag=True,
               help="Only the step lines and the results: no progress bars or training log.")
@@ -28,7 +28,7 @@ def command(out_dir, motions, epochs, quick, seed, quiet):
 
     Prints each step, its time and where its output is, then the metrics table and the
     paths of the contact figure and the animation. The default settings take about a
-    minute on 2 CPU cores (--quick: about 10 s). The model is tiny and briefly trained:
+    minute on 2 CPU cores (--quick: about 15 s). The model is tiny and briefly trained:
     it shows that the pipeline works, not what a real run reaches.
     """
     from contactprep.demo import run_demo
