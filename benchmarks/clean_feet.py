@@ -30,8 +30,9 @@ Printed per kind and overall (means over motions):
     python benchmarks/clean_feet.py --batching --texts 12 --samples 10  # the fit's batches
 
 ``--generated``: per generated motion (``NAME.raw_joints.npy`` and ``NAME.contacts.npy``),
-``cws`` and ``bone`` as above, ``moved`` and the pelvis drop (no ground truth, so no APE),
-``floor``: ``cleanup.slide_floor`` over the raw motion's contact-weighted speed, a
+``cws`` and ``bone`` as above, ``binary``: ``cws`` with the frames at p >= 0.5 weighing 1
+and the rest 0 (the other reading of "contact-weighted"; nan where the head predicts no
+contact at all), ``moved`` and the pelvis drop (no ground truth, so no APE), ``floor``: ``cleanup.slide_floor`` over the raw motion's contact-weighted speed, a
 certified lower bound on the ``cws`` of any clean-up that keeps the hips' ground path, the
 10 % pelvis-drop cap and the legs' lengths (``clean_feet`` among them: never above its
 ``cws``), and ``grounded``: the same with the feet also kept at or below their stance
@@ -173,11 +174,12 @@ def generated(folder, fit=False):
         grounded = (slide_floor(raw, probs, fps=FPS, ceiling=True).sum()
                     / contact_weighted_speed(raw, probs, FPS).sum())
         moved = np.linalg.norm(clean - raw, axis=-1).mean()
+        binary = _binary_ratio(raw, clean, probs)
         rows.append((f.name[:-len(".raw_joints.npy")], ratio, floor, bone, moved, res.pelvis_drop.max(),
-                     grounded))
-        line = (f"{rows[-1][0]:<40} cws {ratio:6.3f}  floor {floor:6.3f}  grounded {grounded:6.3f}  "
-                f"bone {bone:6.2%}  moved {moved:6.1f} mm  drop max {rows[-1][5]:5.1f} mm  "
-                f"p>=0.5 on {np.mean(probs >= 0.5):4.0%} of frames")
+                     grounded, binary))
+        line = (f"{rows[-1][0]:<40} cws {ratio:6.3f}  binary {binary:6.3f}  floor {floor:6.3f}  "
+                f"grounded {grounded:6.3f}  bone {bone:6.2%}  moved {moved:6.1f} mm  drop max "
+                f"{rows[-1][5]:5.1f} mm  p>=0.5 on {np.mean(probs >= 0.5):4.0%} of frames")
         if fit:
             t0 = time.perf_counter()
             fitted = fit_clean(raw, probs, fps=FPS)
@@ -186,11 +188,11 @@ def generated(folder, fit=False):
             fx = cleanup_effect(raw, fitted, probs, FPS)
             rows[-1] += (fx["slide_ratio"], fx["bone_change"], _jerk(raw), _jerk(clean), _jerk(fitted), seconds)
             line += (f"  | fit cws {fx['slide_ratio']:6.3f}  bone {fx['bone_change']:6.2%}  jerk raw/pin/fit "
-                     f"{rows[-1][9]:4.1f}/{rows[-1][10]:4.1f}/{rows[-1][11]:4.1f}  {seconds:4.1f} s")
+                     f"{rows[-1][10]:4.1f}/{rows[-1][11]:4.1f}/{rows[-1][12]:4.1f}  {seconds:4.1f} s")
         print(line)
     if fit and rows:
-        pin, fitted = np.array([r[1] for r in rows]), np.array([r[7] for r in rows])
-        seconds = np.array([r[12] for r in rows])
+        pin, fitted = np.array([r[1] for r in rows]), np.array([r[8] for r in rows])
+        seconds = np.array([r[13] for r in rows])
         print(f"{len(rows)} motions: cws pinned median {np.median(pin):.3f} ({pin.min():.3f}-{pin.max():.3f}), "
               f"fitted {np.median(fitted):.3f} ({fitted.min():.3f}-{fitted.max():.3f}); fitted <= 0.2 on "
               f"{int((fitted <= 0.2).sum())}, pinned on {int((pin <= 0.2).sum())}; fit: {seconds.sum():.1f} s "
@@ -203,6 +205,16 @@ def generated(folder, fit=False):
         print(f"solved together (fit_clean_many): {t_together:.1f} s, {seconds.sum() / t_together:.1f}x "
               f"faster than one at a time; the same motions to {diff:.2g} mm")
     return rows
+
+
+def _binary_ratio(raw, clean, probs, threshold=0.5):
+    """``cws`` with every frame at ``probs >= threshold`` weighing 1 and the others 0 (the
+    clean-up's segments, not the head's beliefs): cleaned / raw, nan where no frame is on."""
+    from contactprep.cleanup import contact_weighted_speed
+
+    on = (np.asarray(probs) >= threshold).astype(np.float64)
+    before = contact_weighted_speed(raw, on, FPS).sum()
+    return float(contact_weighted_speed(clean, on, FPS).sum() / before) if before > 0 else float("nan")
 
 
 def _floors(joints, probs):
