@@ -266,7 +266,7 @@ def match_all(kitml_dir, amass_dir, manifest=None, ids=None, length_tolerance: i
 
     ``manifest``: None (bundled), a path, or an id -> Entry mapping. ``check_values`` streams
     every AMASS pose array through a NaN/Inf check in bounded chunks (never a (T, 156)
-    allocation; about 1.5x the header-only time); False reads only headers and small members.
+    allocation; about 1.2-1.3x the header-only time, 2026-12-24); False reads only headers and small members.
     Returns one record per id, sorted by id (see FIELDS and the module docstring).
     """
     if length_tolerance < 0:
