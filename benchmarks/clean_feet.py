@@ -28,6 +28,7 @@ Printed per kind and overall (means over motions):
     python benchmarks/clean_feet.py --generated G  # files `contactprep generate --clean-feet --out G` wrote
     python benchmarks/clean_feet.py --generated G --fit  # and the fitted clean-up beside it
     python benchmarks/clean_feet.py --batching --texts 12 --samples 10  # the fit's batches
+    python benchmarks/clean_feet.py --timing --motions 10  # one motion at a time, one thread
 
 ``--generated``: per generated motion (``NAME.raw_joints.npy`` and ``NAME.contacts.npy``),
 ``cws`` and ``bone`` as above, ``binary``: ``cws`` with the frames at p >= 0.5 weighing 1
@@ -50,6 +51,12 @@ one at a time, and the largest difference from the one-at-a-time motions.
 length), in padded batches sorted by length (this release) beside one batch a length of at
 most 64 motions (the previous one), side by side ``--repeats`` times: medians, ranges, the ratio and the largest
 difference between the two.
+
+``--timing``: what one 5 s motion (62 frames) costs, one at a time on one thread (as a
+notebook calls them): ``cleanup.clean_feet``, ``footfit.fit_clean`` and ``cleanup_effect(...,
+floor=True)`` (both floors) on ``--motions`` sliding motions, the five kinds in turn, each
+timed ``--repeats`` times; per stage the median seconds a motion, the range over motions and
+the total.
 
 ``--branches CKPT --shards S``: where a model's sliding comes from. For every train and val
 motion of the shards that travels (root path over 1 m), the same two floors of the model's
@@ -330,6 +337,41 @@ def batching(texts, samples, seed, repeats):
     return times
 
 
+def timing(n_motions, seed, repeats):
+    """Seconds a motion of ``clean_feet``, ``fit_clean`` and ``cleanup_effect(floor=True)``,
+    each motion alone on one thread (``torch.set_num_threads(1)``), ``repeats`` times each."""
+    import torch
+
+    from contactprep.cleanup import clean_feet, cleanup_effect
+    from contactprep.footfit import fit_clean
+
+    torch.set_num_threads(1)
+    motions = []
+    for i in range(n_motions):
+        rng = np.random.default_rng([seed, i])
+        truth, contacts = truth_motion(KINDS[i % len(KINDS)], rng)
+        motions.append((inject_sliding(truth, contacts, rng), predicted(contacts, rng)))
+    stages = {"clean_feet": lambda r, p: clean_feet(r, p, fps=FPS),
+              "fit_clean": lambda r, p: fit_clean(r, p, fps=FPS),
+              "floors": lambda r, p: cleanup_effect(r, r, p, FPS, floor=True)}
+    fit_clean(*motions[0], fps=FPS)  # torch's first call pays for its set-up
+    per = {name: [] for name in stages}
+    for raw, probs in motions:
+        for name, fn in stages.items():
+            ts = []
+            for _ in range(repeats):
+                t0 = time.perf_counter()
+                fn(raw, probs)
+                ts.append(time.perf_counter() - t0)
+            per[name].append(float(np.median(ts)))
+    print(f"{n_motions} motions of {len(motions[0][0])} frames ({SECONDS:g} s at {FPS} fps), "
+          f"one at a time, one thread, median of {repeats} runs each")
+    for name, ts in per.items():
+        print(f"{name:>10}: median {np.median(ts):7.3f} s a motion ({min(ts):.3f}-{max(ts):.3f}), "
+              f"{sum(ts):.2f} s in all")
+    return per
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--motions", type=int, default=40)
@@ -342,6 +384,8 @@ def main(argv=None):
     ap.add_argument("--texts", type=int, default=12)
     ap.add_argument("--samples", type=int, default=10)
     ap.add_argument("--repeats", type=int, default=2)
+    ap.add_argument("--timing", action="store_true",
+                    help="seconds a motion of the clean-up, the fit and the floors, one thread")
     ap.add_argument("--branches", metavar="CKPT", help="checkpoint whose two branches to compare")
     ap.add_argument("--shards", help="with --branches: the shards it was trained on")
     args = ap.parse_args(argv)
@@ -349,6 +393,8 @@ def main(argv=None):
         ap.error("--fit goes with --generated")
     if args.generated:
         return generated(args.generated, fit=args.fit)
+    if args.timing:
+        return timing(args.motions, args.seed, args.repeats)
     if args.batching:
         return batching(args.texts, args.samples, args.seed, args.repeats)
     if args.branches:

@@ -662,7 +662,7 @@ def cleanup_effect(raw_mm, cleaned_mm, contact_prob, fps=MODEL_FPS, *, floor=Fal
     also ``floor_ratio``: :func:`slide_floor` of the raw motion over the same raw sum, the
     least ``slide_ratio`` any leg-only clean-up could reach (this one included), and
     ``grounded_floor_ratio``, the same for clean-ups that keep the feet at or below their
-    stance heights (``ceiling=True``); nan likewise; ~0.8 s for 62 frames."""
+    stance heights (``ceiling=True``); nan likewise; ~0.4 s for 62 frames (benchmarks/clean_feet.py --timing)."""
     before = float(contact_weighted_speed(raw_mm, contact_prob, fps).sum())
     after = float(contact_weighted_speed(cleaned_mm, contact_prob, fps).sum())
     bones = median_bone_lengths(cleaned_mm) / median_bone_lengths(raw_mm) - 1

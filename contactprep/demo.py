@@ -21,7 +21,8 @@ learning rate 1e-3) take 49-54 s on 2 CPU cores (median 53 s, benchmarks/pipelin
 2026-12-24), well inside 5 minutes; ``quick=True`` (16 motions, 4 epochs, 2 evaluation
 samples) is the CI setting, about 15 s.
 TEMOS's own learning rate (1e-4) suits its 6-layer model; the tiny demo model learns
-visibly faster at 1e-3 (validation loss 0.44 instead of 0.62 after 60 epochs). The model
+visibly faster at 1e-3 (validation loss 0.53-0.54 instead of 0.72-0.73 after 60 epochs,
+seeds 0 and 1 on the demo's shards, 2026-12-24). The model
 is far too small and trained far too briefly to move like a person: the demo shows the
 pipeline works end to end, not what a real training run reaches. Training runs on one
 thread (see ``run_demo``).

@@ -62,7 +62,8 @@ pelvis up far from the stances that need it down (the drop is smooth, not a pull
 :func:`fit_clean` is the clean-up that ``generate --clean-feet --fit`` and ``evaluate
 --clean-feet --fit`` run: the pinned clean-up, the fit started from it, and of the two the one
 that slides less (the pinned clean-up itself returns the raw motion where it would slide
-more). It costs about 2 s a 5 s motion alone on one CPU core, against milliseconds for
+more). It costs about 1.1 s a 5 s motion alone on one CPU core (benchmarks/clean_feet.py
+--timing, 2026-12-24), against milliseconds for
 :func:`cleanup.clean_feet`, which stays the default; :func:`fit_many` and
 :func:`fit_clean_many` (what ``generate`` and ``evaluate`` call) solve many motions together,
 one Adam run for as many as fill ``BATCH_FRAMES`` padded frames (sorted by length, each

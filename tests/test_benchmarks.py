@@ -280,3 +280,36 @@ def test_clean_feet_batching_times_both_batchings_and_finds_them_equal():
     last = re.match(r"^padded batches [0-9.]+x faster than one batch a length; the same motions to "
                     r"([0-9.e-]+) mm$", lines[3])
     assert last and float(last.group(1)) < 1e-6, lines[3]
+
+
+def test_clean_feet_timing_times_each_stage_over_the_motions_asked():
+    """``clean_feet.py --timing``: a line per stage, its median inside its range and the
+    total the sum of the per-motion medians to the printed rounding (at least the median)."""
+    out = run_script("clean_feet.py", "--timing", "--motions", "2", "--repeats", "1")
+    lines = out.strip().splitlines()
+    assert lines[0] == "2 motions of 62 frames (5 s at 12.5 fps), one at a time, one thread, median of 1 runs each"
+    for line, name in zip(lines[1:], ("clean_feet", "fit_clean", "floors")):
+        m = re.match(rf"^ *{name}: median +([0-9.]+) s a motion \(([0-9.]+)-([0-9.]+)\), ([0-9.]+) s in all$", line)
+        assert m, line
+        med, lo, hi, total = map(float, m.groups())
+        assert lo <= med <= hi and 0 < hi
+        assert abs(total - 2 * med) <= 0.01 + 1e-9  # two motions: their sum is twice their median
+    assert len(lines) == 4
+
+
+def test_kitml_parse_compares_both_paths_on_the_same_files():
+    """``kitml_parse.py --quick``: both paths read the same 24 files to equal arrays each
+    round, and the ratio is the medians' (the printed ms a file) to rounding."""
+    from contactprep.io import kitml
+
+    if kitml._fke is None:
+        pytest.fail("the compiled KIT-ML parser is not built: this install has no C compiler")
+    out = run_script("kitml_parse.py", "--quick")
+    lines = out.strip().splitlines()
+    assert re.match(r"^24 files, [0-9.]+ MB, \d+ frames \(mean \d+ kB a file\)$", lines[0]), lines[0]
+    rounds = [ln for ln in lines if ln.startswith("round ")]
+    assert len(rounds) == 3 and all(ln.endswith("arrays equal: True") for ln in rounds)
+    ms = [float(re.search(r", ([0-9.]+) ms a file$", ln).group(1)) for ln in lines
+          if ln.startswith(("compiled:", "pyarrow:"))]
+    ratio = float(re.match(r"^pyarrow path / compiled: ([0-9.]+)x", lines[-1]).group(1))
+    assert len(ms) == 2 and abs(ratio - ms[1] / ms[0]) <= 0.05 * ratio + 0.02

@@ -47,7 +47,7 @@ def _make_out(out_dir) -> None:
               help="With --clean-feet: fit every frame's foot placement at once, each foot a "
                    "rigid body, to the least contact-weighted foot speed the legs' reach "
                    "allows (`contactprep.footfit`; the pinned clean-up is kept where it slides "
-                   "less). About 2 s a 5 s motion alone on one CPU core, about 0.1 s a motion "
+                   "less). About 1.1 s a 5 s motion alone on one CPU core, about 0.1 s a motion "
                    "for many (solved together); on models that step it "
                    "leaves about half the pinned clean-up's sliding on runs.")
 @click.option("--floor", is_flag=True,
@@ -55,7 +55,7 @@ def _make_out(out_dir) -> None:
                    "sliding (cleaned / raw) that any clean-up keeping the hips' ground path, the "
                    "legs' lengths and the 10 % pelvis-drop cap could leave, this one included; "
                    "and the same for clean-ups that also keep each foot at or below its stance "
-                   "height (~0.8 s a 5 s motion). A floor close to the clean-up's figure says "
+                   "height (~0.4 s a 5 s motion). A floor close to the clean-up's figure says "
                    "the motion, not the clean-up, keeps the feet sliding.")
 @click.option("--split", type=click.Choice(["gtest", "test", "val"]), default=None,
               help="Instead of TEXTS: one TEMOS-format sample folder for every motion of this "

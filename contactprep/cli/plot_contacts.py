@@ -31,7 +31,7 @@ from contactprep.skeletons import MODEL_FPS
                    "side instead; --glb then shows the cleaned motion.")
 @click.option("--fit", is_flag=True,
               help="With --clean-feet: the fitted clean-up (`generate --clean-feet --fit`, "
-                   "`contactprep.footfit`), about 2 s a 5 s motion.")
+                   "`contactprep.footfit`), about 1.1 s a 5 s motion.")
 @click.option("--fps", type=click.FloatRange(min=0, min_open=True),
               help="Frame rate of the plotted frames [default: the shards' own (100 for "
                    "KIT-ML, 20 for HumanML3D), 12.5 for --npy (generated)].")

@@ -106,7 +106,8 @@ def _arrow():
 
 def _read_fke_fast(path: Path):
     """``read_fke``'s fast paths: the compiled parser of plain decimal rows (``_fke.c``, built
-    at install; a 295 kB file read in 0.44 ms, 1/4.6 of the pyarrow path's time), else
+    at install; a 313 kB file read in 0.37 ms, 1/4.1 of the pyarrow path's 1.54 ms,
+    benchmarks/kitml_parse.py, 2026-12-24), else
     pyarrow's CSV parser (strict, single-threaded, ~1.4x numpy's ``loadtxt`` on these
     files). All round as a correctly rounded float64 parse cast to float32, so the result is
     bit-equal whichever reads it. Returns None whenever the file is not plainly valid (any
