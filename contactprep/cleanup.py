@@ -18,11 +18,13 @@ the legs:
    a predicted segment are the least certain, and because it halves the largest correction
    a steady slide needs. The height is held as it is, not snapped to y = 0: MMM's heel and
    toe joints sit a few centimetres above the floor even when planted. Where a heel and a
-   toe segment share frames (foot flat), their pins are made one rigid placement: the
-   nearest pair whose offset toe - heel is the raw foot's own over the shared frames, so a
-   rigid foot meets both. The pins of one stance (heel and toe segments chained by shared
-   frames) are then moved together along the ground, as little as it takes, to where the
-   legs (hips as they are) reach them on every frame, where such a place exists.
+   toe segment share frames (foot flat), their pins are made one rigid placement: every
+   pair of a stance (heel and toe segments chained by shared frames, as when a toe stays
+   down while the heel lifts and lands again) at the raw foot's own offset toe - heel over
+   its shared frames, the stance as a whole where its pins are nearest their medians, so a
+   rigid foot meets both joints in every pair. The pins of one stance are then moved
+   together along the ground, as little as it takes, to where the legs (hips as they are)
+   reach them on every frame, where such a place exists.
 3. **Holding and blending** (:func:`hold_corrections`). A segment's frames, and the frame
    on each side of it, are held exactly at the pin: the speed of a frame is a central
    difference over its two neighbours, so a segment's first and last frames are only still
@@ -310,10 +312,12 @@ def foot_pins(heel, toe, heel_segments, toe_segments, reach=None, *, heel_on=Non
     a segment bridged over frames of lower probability, where the raw foot may be lifted,
     is held where the foot stood, not in the air). Where a heel and a toe segment share frames (the foot
     flat), the two medians come from different frames and need not be a foot's length
-    apart, so both joints could not be met at once; the pair is then replaced by the
-    nearest pair (least squares) whose offset toe - heel is the raw foot's own over the
-    shared frames (its per-coordinate median there, scaled to the heel-toe distance's median
-    over all frames), and both are met exactly.
+    apart, so both joints could not be met at once. The segments linked so, chained (a toe
+    held while the heel lifts and lands again links two heel segments), are then replaced
+    by the nearest pins (least squares, one translation of the whole chain) in which every
+    linked pair's offset toe - heel is the raw foot's own over its shared frames (the
+    per-coordinate median there, scaled to the heel-toe distance's median over all frames),
+    so every pair is met exactly with the foot at that length.
 
     ``reach``: None, or ``(heel_centres (T, 3), toe_centres (T, 3), radii (T,))``: on frame
     t the heel (toe) can only be within ``radii[t]`` of ``heel_centres[t]``
@@ -327,45 +331,54 @@ def foot_pins(heel, toe, heel_segments, toe_segments, reach=None, *, heel_on=Non
 
     heel_pins = [stood(heel, heel_on, a, b) for a, b in heel_segments]
     toe_pins = [stood(toe, toe_on, a, b) for a, b in toe_segments]
-    links, paired = [], set()
     foot_length = np.median(np.linalg.norm(toe - heel, axis=-1))
+    # Links: heel and toe segments that share frames, each with the foot's offset toe - heel
+    # there. The foot's length is the median over the whole motion, not over the shared
+    # frames (a generated foot's heel-toe distance varies by +-10 %, and a stance's own
+    # median would move the bone's median by up to 2 %); also, a per-coordinate median of a
+    # turning vector is short.
+    links = {}
     for i, (ha, hb) in enumerate(heel_segments):
         for k, (ta, tb) in enumerate(toe_segments):
             lo, hi = max(ha, ta), min(hb, tb)
-            if lo >= hi:
-                continue
-            links.append((i, k))
-            if ("h", i) in paired or ("t", k) in paired:
-                # A segment sharing frames with two of the other joint's (a toe held while
-                # the heel lifts and lands again): a rigid foot meets only its first pair.
-                continue
-            paired |= {("h", i), ("t", k)}
-            v = np.median(toe[lo:hi] - heel[lo:hi], axis=0)
-            # The foot's length: the median over the whole motion, not over the shared
-            # frames (a generated foot's heel-toe distance varies by +-10 %, and a stance's
-            # own median would move the bone's median by up to 2 %); also, a per-coordinate
-            # median of a turning vector is short.
-            v *= foot_length / max(np.linalg.norm(v), _EPS)
-            mid = 0.5 * (heel_pins[i] + toe_pins[k])
-            heel_pins[i], toe_pins[k] = mid - 0.5 * v, mid + 0.5 * v
+            if lo < hi:
+                v = np.median(toe[lo:hi] - heel[lo:hi], axis=0)
+                links[("h", i), ("t", k)] = v * (foot_length / max(np.linalg.norm(v), _EPS))
+    neighbours = {}
+    for (h, t), v in links.items():
+        neighbours.setdefault(h, []).append((t, v))
+        neighbours.setdefault(t, []).append((h, -v))
+    # Stances: the linked segments, chained. Segments of one joint never overlap, so the
+    # links form a forest (a toe held while the heel lifts and lands links two heel
+    # segments through it, never in a cycle), and each stance has exactly one set of pins
+    # whose every linked pair is the foot's offset apart: its members' offsets from the
+    # first, summed along the links, plus one translation, the least-squares one (the mean
+    # of the medians less the offsets).
+    pins = {**{("h", i): q for i, q in enumerate(heel_pins)}, **{("t", k): q for k, q in enumerate(toe_pins)}}
+    stances, seen = [], set()
+    for start in neighbours:
+        if start in seen:
+            continue
+        offset, queue = {start: np.zeros(3)}, [start]
+        seen.add(start)
+        while queue:
+            node = queue.pop()
+            for other, v in neighbours[node]:
+                if other not in seen:
+                    seen.add(other)
+                    offset[other] = offset[node] + v
+                    queue.append(other)
+        shift = np.mean([pins[m] - o for m, o in offset.items()], axis=0)
+        for m, o in offset.items():
+            pins[m] = shift + o
+        stances.append(list(offset))
+    heel_pins = [pins[("h", i)] for i in range(len(heel_segments))]
+    toe_pins = [pins[("t", k)] for k in range(len(toe_segments))]
     if reach is None:
         return heel_pins, toe_pins
-    # Stances: connected groups of heel ("h", i) and toe ("t", k) segments.
-    group = {("h", i): ("h", i) for i in range(len(heel_segments))}
-    group.update({("t", k): ("t", k) for k in range(len(toe_segments))})
-
-    def root(x):
-        while group[x] != x:
-            x = group[x]
-        return x
-
-    for i, k in links:
-        group[root(("t", k))] = root(("h", i))
-    stances = {}
-    for x in group:
-        stances.setdefault(root(x), []).append(x)
+    stances += [[m] for m in pins if m not in seen]  # segments linked to none
     heel_centres, toe_centres, radii = reach
-    for members in stances.values():
+    for members in stances:
         kind, n = members[0]
         ref = heel_pins[n] if kind == "h" else toe_pins[n]
         centres, rs = [], []
@@ -378,8 +391,8 @@ def foot_pins(heel, toe, heel_segments, toe_segments, reach=None, *, heel_on=Non
             rs.append(radii[a:b])
         delta = reachable_pin(ref, np.concatenate(centres), np.concatenate(rs)) - ref
         for kind_m, m in members:
-            pins = heel_pins if kind_m == "h" else toe_pins
-            pins[m] = pins[m] + delta
+            chosen = heel_pins if kind_m == "h" else toe_pins
+            chosen[m] = chosen[m] + delta
     return heel_pins, toe_pins
 
 

@@ -3,6 +3,7 @@ settings, and print what their sections quote (a figure per line, the closing ke
 
 Timing and quality figures themselves are not asserted here: they come from full runs on
 a stated machine (BENCHMARKS.md). These runs keep the scripts from rotting."""
+import importlib.util
 import os
 import re
 import subprocess
@@ -313,3 +314,32 @@ def test_kitml_parse_compares_both_paths_on_the_same_files():
           if ln.startswith(("compiled:", "pyarrow:"))]
     ratio = float(re.match(r"^pyarrow path / compiled: ([0-9.]+)x", lines[-1]).group(1))
     assert len(ms) == 2 and abs(ratio - ms[1] / ms[0]) <= 0.05 * ratio + 0.02
+
+
+def test_floor_crosscheck_agrees_with_the_certified_floor_or_names_its_dependency(tmp_path):
+    """``floor_crosscheck.py G``: with cvxpy, one row per motion whose ``clean`` is the pinned
+    clean-up's ratio and whose ``floor`` is ``slide_floor``'s, the interior-point optimum
+    (``indep``) at or above the certified floor and close to it, ``coupled`` at or above
+    ``indep``; without cvxpy, a message that names it and exit status 1."""
+    import numpy as np
+
+    from contactprep.cleanup import clean_feet, cleanup_effect
+    from test_cleanup import sliding_motion
+
+    j, p = sliding_motion()
+    np.save(tmp_path / "a.raw_joints.npy", j)
+    np.save(tmp_path / "a.contacts.npy", p)
+    if importlib.util.find_spec("cvxpy") is None:
+        res = subprocess.run([sys.executable, str(ROOT / "benchmarks" / "floor_crosscheck.py"), str(tmp_path)],
+                             cwd=ROOT, capture_output=True, text=True, timeout=120)
+        assert res.returncode == 1
+        assert res.stdout.strip() == "this cross-check needs cvxpy (with its Clarabel solver): pip install cvxpy"
+        return
+    out = run_script("floor_crosscheck.py", str(tmp_path))
+    row = next(ln for ln in out.splitlines() if ln.startswith("a "))
+    cells = re.findall(r"-?[0-9]+\.[0-9]+", row)
+    clean, g_floor, g_indep, g_coupled, f_floor, f_indep, f_coupled = map(float, cells)
+    assert clean == round(cleanup_effect(j, clean_feet(j, p, fps=12.5), p, 12.5)["slide_ratio"], 3)
+    for floor, indep, coupled in ((g_floor, g_indep, g_coupled), (f_floor, f_indep, f_coupled)):
+        assert floor <= indep + 1e-3 and indep - floor <= 0.02 and indep <= coupled + 1e-3
+    assert f_floor <= g_floor + 1e-3  # the ceiling only adds constraints

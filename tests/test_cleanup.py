@@ -842,6 +842,55 @@ def test_N15_a_shared_stance_pair_is_the_nearest_rigid_pair():
     np.testing.assert_allclose(tp[0], [7.0, 0, 100.0], atol=1e-12)
 
 
+def test_N34_a_toe_held_across_two_heel_stances_keeps_the_foot_rigid_in_both():
+    # The foot rolls about a still toe (heel 100 mm behind it, turning by 0.1 rad a frame);
+    # the heel is held on frames 0-3 and 8-11, the toe on 2-9: two links through one toe
+    # segment. Each linked pair must sit at the foot's offset over its own shared frames (the
+    # per-coordinate median there, at the motion's median length: 100 mm), and the chain as a
+    # whole at the least-squares translation: the pins' residuals from their medians sum to 0.
+    T = 12
+    theta = 0.1 * np.arange(T)
+    toe = np.tile([0.0, 30.0, 0.0], (T, 1))
+    heel = toe - 100.0 * np.stack([np.cos(theta), np.zeros(T), np.sin(theta)], axis=1)
+    hs, ts = ((0, 4), (8, 12)), ((2, 10),)
+    hp, tp = cleanup.foot_pins(heel, toe, hs, ts)
+
+    def offset(lo, hi):
+        v = np.median(toe[lo:hi] - heel[lo:hi], axis=0)
+        return 100.0 * v / np.linalg.norm(v)
+
+    np.testing.assert_allclose(tp[0] - hp[0], offset(2, 4), atol=1e-9)
+    np.testing.assert_allclose(tp[0] - hp[1], offset(8, 10), atol=1e-9)
+    medians = [np.median(heel[a:b], axis=0) for a, b in hs] + [np.median(toe[2:10], axis=0)]
+    residual = sum(q - m for q, m in zip([*hp, *tp], medians))
+    np.testing.assert_allclose(residual, 0.0, atol=1e-9)
+
+
+def test_N35_both_held_frames_keep_the_foot_length_when_the_heel_lands_twice():
+    # The left foot slides as in sliding_motion; its toe is held over frames 6-24, its heel
+    # only over 6-11 and 18-24 (lifted in between: p 0.1, below the soft threshold). On every
+    # frame where both are held the cleaned heel-toe distance is the raw motion's median,
+    # in both heel stances, while the toe stays at one place over its whole segment (a
+    # rigid foot meeting only the first heel stance's pins had to drag it in the second);
+    # the median bone length is kept.
+    j, p = sliding_motion(seg=(6, 25))
+    p[12:18, 0] = 0.1
+    res = cleanup.clean_feet_details(j, p, blend_frames=2)
+    assert not res.kept_raw and len(res.segments[0]) == 2 and len(res.segments[2]) == 1
+    both = (res.weights[:, 0] >= 1.0) & (res.weights[:, 2] >= 1.0)
+    assert both[7:11].all() and both[19:24].all()
+    length = np.median(np.linalg.norm(j[:, 15] - j[:, 14], axis=-1))
+    got = np.linalg.norm(res.joints[both, 15] - res.joints[both, 14], axis=-1)
+    np.testing.assert_allclose(got, length, rtol=1e-9)
+    held_toe = res.joints[res.weights[:, 2] >= 1.0, 15]
+    assert len(held_toe) >= 19
+    np.testing.assert_allclose(held_toe, np.broadcast_to(held_toe[0], held_toe.shape), atol=1e-9)
+    for a, b in res.segments[0]:
+        heel = res.joints[a:b, 14]
+        np.testing.assert_allclose(heel, np.broadcast_to(heel[0], heel.shape), atol=1e-9)
+    assert cleanup.cleanup_effect(j, res.joints, p)["bone_change"] < 1e-9
+
+
 def test_N16_a_stance_is_moved_into_reach_as_one_rigid_foot():
     # Heel held on frames 0-5, toe on 3-8 (shared 3-5), foot standing still 100 mm long
     # along z. The hip centre for the toe runs off along +x on frames 6-8: only the toe's
