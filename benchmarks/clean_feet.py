@@ -31,7 +31,8 @@ Printed per kind and overall (means over motions):
     python benchmarks/clean_feet.py --timing --motions 10  # one motion at a time, one thread
 
 ``--generated``: per generated motion (``NAME.raw_joints.npy`` and ``NAME.contacts.npy``),
-``cws`` and ``bone`` as above, ``binary``: ``cws`` with the frames at p >= 0.5 weighing 1
+``cws`` and ``bone`` as above, ``lift`` (the most a foot joint rose above its raw height on a
+frame at p >= 0.5, mm), ``binary``: ``cws`` with the frames at p >= 0.5 weighing 1
 and the rest 0 (the other reading of "contact-weighted"; nan where the head predicts no
 contact at all), ``moved`` and the pelvis drop (no ground truth, so no APE), ``floor``: ``cleanup.slide_floor`` over the raw motion's contact-weighted speed, a
 certified lower bound on the ``cws`` of any clean-up that keeps the hips' ground path, the
@@ -186,7 +187,8 @@ def generated(folder, fit=False):
                      grounded, binary))
         line = (f"{rows[-1][0]:<40} cws {ratio:6.3f}  binary {binary:6.3f}  floor {floor:6.3f}  "
                 f"grounded {grounded:6.3f}  bone {bone:6.2%}  moved {moved:6.1f} mm  drop max "
-                f"{rows[-1][5]:5.1f} mm  p>=0.5 on {np.mean(probs >= 0.5):4.0%} of frames")
+                f"{rows[-1][5]:5.1f} mm  p>=0.5 on {np.mean(probs >= 0.5):4.0%} of frames  lift "
+                f"{_lift(raw, clean, probs):5.1f} mm")
         if fit:
             t0 = time.perf_counter()
             fitted = fit_clean(raw, probs, fps=FPS)
@@ -222,6 +224,19 @@ def _binary_ratio(raw, clean, probs, threshold=0.5):
     on = (np.asarray(probs) >= threshold).astype(np.float64)
     before = contact_weighted_speed(raw, on, FPS).sum()
     return float(contact_weighted_speed(clean, on, FPS).sum() / before) if before > 0 else float("nan")
+
+
+def _lift(raw, clean, probs, threshold=0.5):
+    """The most a foot joint rose above its raw height (mm) on a frame where the head says
+    contact (p >= threshold), over the four foot joints; nan where it says none. A pin out
+    of the leg's reach lifts the foot with the stretched leg (up to ~30 cm, BENCHMARKS.md
+    "Round 22")."""
+    from contactprep.skeletons import FOOT_MMM_INDICES
+
+    up = [clean[probs[:, c] >= threshold, j, 1] - raw[probs[:, c] >= threshold, j, 1]
+          for c, j in enumerate(FOOT_MMM_INDICES)]
+    up = np.concatenate(up)
+    return float(up.max()) if len(up) else float("nan")
 
 
 def _floors(joints, probs):

@@ -239,7 +239,7 @@ def test_clean_feet_generated_fit_prints_both_clean_ups_and_a_summary(tmp_path):
     from contactprep.footfit import fit_clean
     from test_cleanup import sliding_motion
 
-    want, binary = {}, {}
+    want, binary, lift = {}, {}, {}
     for name, slide in (("a", 6.0), ("b", 3.0)):
         j, p = sliding_motion(slide=slide)
         np.save(tmp_path / f"{name}.raw_joints.npy", j.astype(np.float32))
@@ -248,6 +248,8 @@ def test_clean_feet_generated_fit_prints_both_clean_ups_and_a_summary(tmp_path):
         want[name] = cleanup_effect(j, fit_clean(j, p), p, 12.5)["slide_ratio"]
         on = (p >= 0.5).astype(np.float64)  # the binary reading: frames in contact weigh 1
         binary[name] = cleanup_effect(j, clean_feet(j, p), on, 12.5)["slide_ratio"]
+        rise = clean_feet(j, p)[:, [14, 19, 15, 20], 1] - j[:, [14, 19, 15, 20], 1]  # FOOT_JOINTS order
+        lift[name] = rise[p >= 0.5].max()
         assert not np.isclose(binary[name], cleanup_effect(j, clean_feet(j, p), p, 12.5)["slide_ratio"])
     out = run_script("clean_feet.py", "--generated", str(tmp_path), "--fit")
     lines = out.strip().splitlines()
@@ -255,6 +257,7 @@ def test_clean_feet_generated_fit_prints_both_clean_ups_and_a_summary(tmp_path):
         line = next(ln for ln in lines if ln.startswith(name + " "))
         assert f"| fit cws {ratio:6.3f}" in line, line
         assert f" binary {binary[name]:6.3f} " in line, line
+        assert f" lift {lift[name]:5.1f} mm" in line, line
     m = re.match(r"^2 motions: cws pinned median [0-9.]+ \([0-9.]+-[0-9.]+\), fitted ([0-9.]+) "
                  r"\(([0-9.]+)-([0-9.]+)\); fitted <= 0.2 on ([0-2]), pinned on [0-2]; fit: [0-9.]+ s "
                  r"in all, median [0-9.]+ s \([0-9.]+-[0-9.]+\) a motion$", lines[-2])
