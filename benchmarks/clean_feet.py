@@ -40,7 +40,7 @@ certified lower bound on the ``cws`` of any clean-up that keeps the hips' ground
 ``cws``), and ``grounded``: the same with the feet also kept at or below their stance
 heights (``ceiling=True``), the bound for clean-ups that do not lift a foot to keep it in
 reach. Where ``floor`` is above 0.2, no such clean-up reaches the issue's mark on that motion.
-With ``--fit`` also, per motion, ``footfit.fit_clean``'s ``cws`` and ``bone``, the jerk (mean
+With ``--fit`` also, per motion, ``footfit.fit_clean``'s ``cws``, ``bone`` and ``lift``, the jerk (mean
 |second difference| of all joints, mm a frame^2) of the raw, pinned and fitted motions and the
 fit's seconds; then the median and range of both clean-ups' ``cws`` over the folder, how many
 reach 0.2, and the fit's total and per-motion time; last, the same fits solved together
@@ -196,7 +196,8 @@ def generated(folder, fit=False):
             motions.append((raw, probs, fitted))
             fx = cleanup_effect(raw, fitted, probs, FPS)
             rows[-1] += (fx["slide_ratio"], fx["bone_change"], _jerk(raw), _jerk(clean), _jerk(fitted), seconds)
-            line += (f"  | fit cws {fx['slide_ratio']:6.3f}  bone {fx['bone_change']:6.2%}  jerk raw/pin/fit "
+            line += (f"  | fit cws {fx['slide_ratio']:6.3f}  bone {fx['bone_change']:6.2%}  lift "
+                     f"{_lift(raw, fitted, probs):5.1f} mm  jerk raw/pin/fit "
                      f"{rows[-1][10]:4.1f}/{rows[-1][11]:4.1f}/{rows[-1][12]:4.1f}  {seconds:4.1f} s")
         print(line)
     if fit and rows:

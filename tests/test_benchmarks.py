@@ -239,13 +239,15 @@ def test_clean_feet_generated_fit_prints_both_clean_ups_and_a_summary(tmp_path):
     from contactprep.footfit import fit_clean
     from test_cleanup import sliding_motion
 
-    want, binary, lift = {}, {}, {}
+    want, binary, lift, fit_lift = {}, {}, {}, {}
     for name, slide in (("a", 6.0), ("b", 3.0)):
         j, p = sliding_motion(slide=slide)
         np.save(tmp_path / f"{name}.raw_joints.npy", j.astype(np.float32))
         np.save(tmp_path / f"{name}.contacts.npy", p.astype(np.float32))
         j, p = j.astype(np.float32).astype(np.float64), p.astype(np.float32)
-        want[name] = cleanup_effect(j, fit_clean(j, p), p, 12.5)["slide_ratio"]
+        fitted = fit_clean(j, p)
+        want[name] = cleanup_effect(j, fitted, p, 12.5)["slide_ratio"]
+        fit_lift[name] = (fitted[:, [14, 19, 15, 20], 1] - j[:, [14, 19, 15, 20], 1])[p >= 0.5].max()
         on = (p >= 0.5).astype(np.float64)  # the binary reading: frames in contact weigh 1
         binary[name] = cleanup_effect(j, clean_feet(j, p), on, 12.5)["slide_ratio"]
         rise = clean_feet(j, p)[:, [14, 19, 15, 20], 1] - j[:, [14, 19, 15, 20], 1]  # FOOT_JOINTS order
@@ -256,6 +258,7 @@ def test_clean_feet_generated_fit_prints_both_clean_ups_and_a_summary(tmp_path):
     for name, ratio in want.items():
         line = next(ln for ln in lines if ln.startswith(name + " "))
         assert f"| fit cws {ratio:6.3f}" in line, line
+        assert f"  lift {fit_lift[name]:5.1f} mm  jerk" in line, line
         assert f" binary {binary[name]:6.3f} " in line, line
         assert f" lift {lift[name]:5.1f} mm" in line, line
     m = re.match(r"^2 motions: cws pinned median [0-9.]+ \([0-9.]+-[0-9.]+\), fitted ([0-9.]+) "
