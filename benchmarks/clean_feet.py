@@ -234,9 +234,9 @@ def _lift(raw, clean, probs, threshold=0.5):
     "Round 22")."""
     from contactprep.skeletons import FOOT_MMM_INDICES
 
-    up = [clean[probs[:, c] >= threshold, j, 1] - raw[probs[:, c] >= threshold, j, 1]
-          for c, j in enumerate(FOOT_MMM_INDICES)]
-    up = np.concatenate(up)
+    on = np.asarray(probs) >= threshold  # (T, 4), FOOT_JOINTS order
+    feet = list(FOOT_MMM_INDICES)
+    up = (clean[:, feet, 1] - raw[:, feet, 1])[on]
     return float(up.max()) if len(up) else float("nan")
 
 

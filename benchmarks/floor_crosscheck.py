@@ -50,25 +50,28 @@ def socp_floor(raw, p, *, coupled, grounded, threshold=0.5) -> float:
     G = gradient_operator(T)
     cons, objective = [], 0
 
-    def dropped(hip):
+    def drop():
+        """A pelvis drop per frame, in [0, the cap]."""
         d = cp.Variable(T)
         cons.extend([d >= 0, d <= depth])
-        return d, hip - cp.reshape(d, (T, 1), order="C") @ UP[None]
+        return d
 
-    pelvis = dropped(np.zeros((T, 3)))[0] if coupled else None
+    def lowered(hip, d):
+        return hip - cp.reshape(d, (T, 1), order="C") @ UP[None]
+
+    pelvis = drop() if coupled else None
     for side, leg in enumerate(LEGS):
         hip = raw[:, leg["hip"]]
         if coupled:
             ankle = cp.Variable((T, 3))
-            cons.append(cp.norm(ankle - (hip - cp.reshape(pelvis, (T, 1), order="C") @ UP[None]), 2, axis=1)
-                        <= reach[:, side])
+            cons.append(cp.norm(ankle - lowered(hip, pelvis), 2, axis=1) <= reach[:, side])
         for c, k in ((leg["heel_channel"], "heel"), (leg["toe_channel"], "toe")):
             x = cp.Variable((T, 3))
             arm = np.linalg.norm(raw[:, leg[k]] - raw[:, leg["ankle"]], axis=-1)
             if coupled:
                 cons.append(cp.norm(x - ankle, 2, axis=1) <= arm)
             else:
-                cons.append(cp.norm(x - dropped(hip)[1], 2, axis=1) <= reach[:, side] + arm)
+                cons.append(cp.norm(x - lowered(hip, drop()), 2, axis=1) <= reach[:, side] + arm)
             if grounded:
                 height = raw[:, leg[k], 1]
                 stance = height[p[:, c] >= threshold]

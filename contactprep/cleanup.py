@@ -372,28 +372,22 @@ def foot_pins(heel, toe, heel_segments, toe_segments, reach=None, *, heel_on=Non
         for m, o in offset.items():
             pins[m] = shift + o
         stances.append(list(offset))
-    heel_pins = [pins[("h", i)] for i in range(len(heel_segments))]
-    toe_pins = [pins[("t", k)] for k in range(len(toe_segments))]
-    if reach is None:
-        return heel_pins, toe_pins
-    stances += [[m] for m in pins if m not in seen]  # segments linked to none
-    heel_centres, toe_centres, radii = reach
-    for members in stances:
-        kind, n = members[0]
-        ref = heel_pins[n] if kind == "h" else toe_pins[n]
-        centres, rs = [], []
-        # Every member's frames, carried to the reference pin by the member's pin offset.
-        for kind_m, m in members:
-            a, b = (heel_segments if kind_m == "h" else toe_segments)[m]
-            pin = heel_pins[m] if kind_m == "h" else toe_pins[m]
-            c = (heel_centres if kind_m == "h" else toe_centres)[a:b]
-            centres.append(c - (pin - ref))
-            rs.append(radii[a:b])
-        delta = reachable_pin(ref, np.concatenate(centres), np.concatenate(rs)) - ref
-        for kind_m, m in members:
-            chosen = heel_pins if kind_m == "h" else toe_pins
-            chosen[m] = chosen[m] + delta
-    return heel_pins, toe_pins
+    if reach is not None:
+        stances += [[m] for m in pins if m not in seen]  # segments linked to none
+        heel_centres, toe_centres, radii = reach
+        segments = {"h": heel_segments, "t": toe_segments}
+        centres_of = {"h": heel_centres, "t": toe_centres}
+        for members in stances:
+            ref = pins[members[0]]
+            # Every member's frames, carried to the reference pin by the member's pin offset.
+            centres = [centres_of[kind][slice(*segments[kind][m])] - (pins[kind, m] - ref)
+                       for kind, m in members]
+            rs = [radii[slice(*segments[kind][m])] for kind, m in members]
+            delta = reachable_pin(ref, np.concatenate(centres), np.concatenate(rs)) - ref
+            for m in members:
+                pins[m] = pins[m] + delta
+    return ([pins[("h", i)] for i in range(len(heel_segments))],
+            [pins[("t", k)] for k in range(len(toe_segments))])
 
 
 def drop_to_reach(hip, target, reach) -> np.ndarray:
