@@ -54,9 +54,11 @@ the legs:
    ankle with the raw frame's own thigh and shin lengths, the knee bending the way the raw
    knee does (its offset from the raw hip-ankle line; towards the toes where the raw leg is
    nearly straight); a leg whose foot is free but whose hip came down keeps its raw ankle
-   and bends more. An ankle still out of reach
-   gets the leg fully extended (or folded) towards it, and the whole foot is shifted with
-   the ankle, so the foot's bones keep their lengths.
+   and bends more. An ankle still out of reach is brought, at its own height, along the
+   ground towards the hip until the fully extended leg reaches it (a held foot then slides
+   on the floor rather than being lifted off it by a leg stretched along the hip->pin
+   line; only where its height alone is out of reach does the leg extend, or fold, towards
+   it), and the whole foot is shifted with the ankle, so the foot's bones keep their lengths.
 
 7. **The least sliding.** Steps 1-6 run twice, with the soft rules of steps 1 and 3 and
    without them, and the motion keeps the try whose contact-weighted foot speed
@@ -116,8 +118,8 @@ class FootCleanup:
     segments, the fades outside, 0 where untouched).
     ``targets`` (T, 4, 3): where each foot joint was asked to be (its raw position where the
     weight is 0). ``unreachable`` (T, 2) bool, legs (left, right): the ankle the feet asked
-    for was out of the leg's reach on that frame, so the leg was extended (or folded) towards
-    it and the foot stops short of its pin. ``segments``: per channel, a tuple of
+    for was out of the leg's reach on that frame, so the foot stops short of its pin: at the
+    pin's height where the extended leg reaches it (step 6 of the module docstring). ``segments``: per channel, a tuple of
     ``(start, stop)`` frame ranges (stop exclusive). ``blend_frames``: the fade length used.
     ``pelvis_drop`` (T,) >= 0: how far the root and everything above the legs came straight
     down on each frame (joint units). ``soft``: the try kept used the soft rules (step 7 of
@@ -469,6 +471,26 @@ def _place_feet(raw, weights, targets) -> list:
     return feet
 
 
+def _at_height_in_reach(hip, target, reach) -> np.ndarray:
+    """``target`` (N, 3), or where it is farther than ``reach`` (N,) from ``hip`` (N, 3), the
+    point at its height nearest it that the hip reaches (pulled along the ground towards
+    the hip): a held foot the leg cannot reach stays at its stance height and slides,
+    rather than being lifted off the floor by a leg stretched along the hip->pin line.
+    Where the height alone is out of reach, the target as it is."""
+    off = target - hip
+    far = np.linalg.norm(off, axis=-1) > reach
+    # A hair outside the reach (1e-7 of it), so two_bone_ik extends the leg fully, knee on
+    # the axis, and the ankle lands within 1e-7 of the height gap of the asked height.
+    ground = np.sqrt(np.maximum((reach * (1.0 + 1e-7)) ** 2 - off[:, 1] ** 2, 0.0))
+    flat = np.linalg.norm(off[:, [0, 2]], axis=-1)
+    pull = far & (np.abs(off[:, 1]) < reach) & (flat > _EPS)
+    out = target.copy()
+    scale = ground[pull] / flat[pull]
+    out[pull, 0] = hip[pull, 0] + off[pull, 0] * scale
+    out[pull, 2] = hip[pull, 2] + off[pull, 2] * scale
+    return out
+
+
 def _solve_legs(raw, out, feet, drop) -> np.ndarray:
     """Re-solve each leg (in ``out``, in place) where its foot is held or the hips came
     down; a lowered hip over a free foot keeps the raw ankle. Returns the (T, 2) frames
@@ -483,9 +505,12 @@ def _solve_legs(raw, out, feet, drop) -> np.ndarray:
         at = np.searchsorted(g, f)
         a_t[at], h_t[at], t_t[at] = ankle_t, heel_t, toe_t
         down = drop[g, None] * _UP  # the raw leg lowered with its hip: same lengths and bend
+        aim = _at_height_in_reach(hip - down, a_t, np.linalg.norm(knee - hip, axis=-1)
+                                  + np.linalg.norm(ankle - knee, axis=-1))
         # A straight raw leg bends its knee towards the toes.
         new_knee, new_ankle, unreachable[g, side] = two_bone_ik(hip - down, knee - down, ankle - down,
-                                                                a_t, pole_hint=toe - heel)
+                                                                aim, pole_hint=toe - heel)
+        unreachable[g, side] |= np.any(aim != a_t, axis=-1)
         shift = new_ankle - a_t  # zero where reachable; else the foot follows the ankle
         out[g, leg["knee"]] = new_knee
         out[g, leg["ankle"]] = new_ankle
@@ -632,8 +657,8 @@ def slide_floor(joints_mm, contact_prob, *, fps=MODEL_FPS, max_drop=MAX_DROP, ma
     height and its highest raw height on a predicted-contact frame (``p >= threshold``): a
     foot held where it stands, never lifted towards the hip to stay in reach. A tighter
     bound for that grounded kind of clean-up, which :func:`clean_feet` is not always (it may
-    pin a stance bridged over lifted frames at their median, or let a foot follow an ankle
-    that cannot reach its pin); ignored with any ``max_shift`` > 0. Divide ``floor.sum()`` by
+    pin a stance bridged over lifted frames at their median, or, where even the pin's height
+    is out of the lowered hip's reach, let the foot follow the ankle up); ignored with any ``max_shift`` > 0. Divide ``floor.sum()`` by
     the raw motion's ``contact_weighted_speed(...).sum()``: where the ratio is above a mark,
     no such clean-up reaches it. joints_mm (T, 21, 3), contact_prob (T, 4)."""
     j, p, _ = _check(joints_mm, contact_prob, 0, fps)

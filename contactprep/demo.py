@@ -10,7 +10,7 @@ Runs, with the library APIs a notebook would call, in this order:
 6. ``plots.plot_contacts``      the report's Figure 4 for labelled motions -> ``contacts.png``
 7. ``generate.generate_from_checkpoint``  a motion from a sentence, with its animation, and
    ``plots.plot_clean_feet``: its feet before and after ``cleanup.clean_feet``, and after
-   ``footfit.fit_clean`` (``generate --clean-feet --fit``'s clean-up)
+   ``footfit.fit_clean`` (``generate --clean-feet``'s clean-up; the first is ``--pinned``'s)
 
 Everything goes under one folder (default ``contactprep-demo``). A folder that a previous
 demo made (it holds a ``.contactprep-demo`` marker) is cleared first; any other non-empty

@@ -59,13 +59,13 @@ small, not 0); keep swing frames near a stance as they were (the corrections fad
 smoothly rather than within the pinned clean-up's three frames: on eight stepping samples the
 foot joints moved 87 mm on average on frames below 0.2, the pinned clean-up's 82 mm); keep the
 pelvis up far from the stances that need it down (the drop is smooth, not a pull back to 0).
-:func:`fit_clean` is the clean-up that ``generate --clean-feet --fit`` and ``evaluate
---clean-feet --fit`` run: the pinned clean-up, the fit started from it, and of the two the one
-that slides less (the pinned clean-up itself returns the raw motion where it would slide
-more). It costs about 1.1 s a 5 s motion alone on one CPU core (benchmarks/clean_feet.py
---timing, 2026-12-24), against milliseconds for
-:func:`cleanup.clean_feet`, which stays the default; :func:`fit_many` and
-:func:`fit_clean_many` (what ``generate`` and ``evaluate`` call) solve many motions together,
+:func:`fit_clean` is the clean-up that ``generate --clean-feet`` and ``evaluate --clean-feet``
+run (``--pinned``: :func:`cleanup.clean_feet` alone): the pinned clean-up, the fit started from
+it, and of the two the one that slides less (the pinned clean-up itself returns the raw motion
+where it would slide more). It costs about 1.1 s a 5 s motion alone on one CPU core
+(benchmarks/clean_feet.py --timing, 2026-12-24), against milliseconds for
+:func:`cleanup.clean_feet`; :func:`fit_many` and :func:`fit_clean_many` (what ``generate``
+and ``evaluate`` call) solve many motions together,
 one Adam run for as many as fill ``BATCH_FRAMES`` padded frames (sorted by length, each
 padded to the batch's longest), each motion's loss its own over its own frames: the same
 motions as one at a time (to the bit in BENCHMARKS.md's runs), about 0.1 s a generated

@@ -356,9 +356,11 @@ def test_no_predicted_contact_returns_the_motion_unchanged():
     assert cleanup.clean_feet_details(j32, np.full((len(j), 4), 0.19)).kept_raw is False
 
 
-def test_unreachable_pin_extends_the_leg_towards_it_without_nan():
+def test_unreachable_pin_extends_the_leg_towards_it_at_the_pins_height_without_nan():
     # The body runs off at 40 mm/frame while the left foot is predicted planted for 20
-    # frames: the hip travels 760 mm, no pin is in reach of every frame.
+    # frames: the hip travels 760 mm, no pin is in reach of every frame. Where it is not, the
+    # leg is straight and its ankle at the height the pin asks for, in the pin's ground
+    # direction from the hip: the foot slides on the floor, it is not lifted off it.
     j, p = sliding_motion(T=30, body_step=40.0, slide=0.0, seg=(5, 25))  # foot slides with it
     res = cleanup.clean_feet_details(j, p, blend_frames=2)
     out = res.joints
@@ -375,9 +377,12 @@ def test_unreachable_pin_extends_the_leg_towards_it_without_nan():
     np.testing.assert_allclose(np.linalg.norm(ankle - hip, axis=1), reach, rtol=1e-9)  # straight
     np.testing.assert_allclose(np.cross(knee - hip, ankle - hip), 0, atol=1e-6)
     target = j[far, 13] + (res.targets[far, 0] - j[far, 14])
-    cos = np.sum((ankle - hip) * (target - hip), axis=1) / (
-        np.linalg.norm(ankle - hip, axis=1) * np.linalg.norm(target - hip, axis=1))
-    np.testing.assert_allclose(cos, 1.0, atol=1e-12)                # towards the target
+    np.testing.assert_allclose(ankle[:, 1], target[:, 1], atol=1e-4)   # at the pin's height
+    np.testing.assert_allclose(out[far, 14, 1], res.targets[far, 0, 1], atol=1e-4)  # heel too
+    ga, gt = (ankle - hip)[:, [0, 2]], (target - hip)[:, [0, 2]]
+    cos = np.sum(ga * gt, axis=1) / (np.linalg.norm(ga, axis=1) * np.linalg.norm(gt, axis=1))
+    np.testing.assert_allclose(cos, 1.0, atol=1e-12)                # towards it on the ground
+    assert (np.linalg.norm(ga, axis=1) < np.linalg.norm(gt, axis=1)).all()  # short of it
     np.testing.assert_allclose(bone_lengths(out), bone_lengths(j), rtol=1e-9)  # foot shifted along
     # reachable frames of the same segment are still pinned exactly
     # reachable frames of the same segment are still held exactly, all at one pin

@@ -388,17 +388,20 @@ def test_evaluate_checkpoint_options_and_default_out(eval_setup, tmp_path):
                "--clean-feet", "--quiet")
     assert r.exit_code == 0, r.output
     kw = ck.kw
-    assert kw["labelled_only"] is True and kw["fact"] == 3.0 and kw["clean_feet"] is True
+    assert kw["labelled_only"] is True and kw["fact"] == 3.0 and kw["clean_feet"] == "fit"
     assert kw["progress"] is False and kw["split"] == "test" and kw["protocol"] == "contactprep"
-    assert written[-1] == (tmp_path / "run" / "eval-test-f3-labelled-contactprep-clean").resolve()
+    assert written[-1] == (tmp_path / "run" / "eval-test-f3-labelled-contactprep-clean-fit").resolve()
     assert "TABLES" in r.output and "wrote M.md and M.json" in r.output
-    ck.calls.clear()
-    r = invoke(*base, "--clean-feet", "--fit", "--quiet")
-    assert r.exit_code == 0, r.output
-    assert ck.kw["clean_feet"] == "fit"
-    assert written[-1] == (tmp_path / "run" / "eval-gtest-f1-clean-fit").resolve()
-    r = invoke(*base, "--fit")
-    assert r.exit_code == 2 and "--fit is a way to clean the feet" in r.output
+    for flags, method, folder in ((["--pinned"], "pin", "eval-gtest-f1-clean"),
+                                  (["--fit"], "fit", "eval-gtest-f1-clean-fit")):
+        ck.calls.clear()
+        r = invoke(*base, "--clean-feet", *flags, "--quiet")
+        assert r.exit_code == 0, r.output
+        assert ck.kw["clean_feet"] == method
+        assert written[-1] == (tmp_path / "run" / folder).resolve()
+    for flag in ("--pinned", "--fit"):
+        r = invoke(*base, flag)
+        assert r.exit_code == 2 and f"{flag} is a way to clean the feet" in r.output
 
 
 def test_evaluate_motions_refusals_and_protocol(eval_setup, tmp_path):
@@ -517,14 +520,14 @@ def test_plot_contacts_fps_and_spread_reach_the_drawing(plot_setup, tmp_path):
     from contactprep.plots import load_motion_npy
 
     joints, probs = load_motion_npy(jp, cp)
-    np.testing.assert_array_equal(cleaned.kw["cleaned_mm"], clean_feet(joints, probs, fps=20.0))
+    np.testing.assert_array_equal(cleaned.kw["cleaned_mm"], fit_clean(joints, probs, fps=20.0))
     cleaned.calls.clear()
-    r = invoke("plot-contacts", "--npy", jp, "--contacts", cp, "--clean-feet", "--fit", "--out",
+    r = invoke("plot-contacts", "--npy", jp, "--contacts", cp, "--clean-feet", "--pinned", "--out",
                tmp_path / "f.png")
     assert r.exit_code == 0, r.output
-    np.testing.assert_array_equal(cleaned.kw["cleaned_mm"], fit_clean(joints, probs))
-    r = invoke("plot-contacts", "--npy", jp, "--contacts", cp, "--fit", "--out", tmp_path / "f.png")
-    assert r.exit_code == 2 and "--fit without --clean-feet" in r.output
+    np.testing.assert_array_equal(cleaned.kw["cleaned_mm"], clean_feet(joints, probs))
+    r = invoke("plot-contacts", "--npy", jp, "--contacts", cp, "--pinned", "--out", tmp_path / "f.png")
+    assert r.exit_code == 2 and "--pinned is a way to clean the feet" in r.output
 
 
 def test_plot_contacts_unwritable_figure_is_a_message(plot_setup, tmp_path):

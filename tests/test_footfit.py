@@ -89,8 +89,12 @@ def test_the_height_band_pulls_a_lifted_foot_back_down():
     j, p = far_stance()
     pinned = cleanup.clean_feet(j, p)
     lift = lambda m: max((m[:, k, 1] - j[:, k, 1].max()).max() for k in (14, 15))  # noqa: E731
-    assert lift(pinned) > 50  # the pinned foot follows its extended leg up
-    assert lift(footfit.fit_feet(j, p, start=pinned)) < 0.7 * lift(pinned)
+    assert lift(pinned) < 1e-3  # the pinned clean-up slides an unreachable foot at its height
+    # A start with the left foot 150 mm up (its ankle nearer the hip, so still in reach).
+    lifted = pinned.copy()
+    lifted[:, [13, 14, 15], 1] += 150.0
+    assert lift(lifted) > 149
+    assert lift(footfit.fit_feet(j, p, start=lifted)) < 0.7 * lift(lifted)
     out = footfit.fit_feet(j, p)
     for joint in (14, 15, 19, 20):
         assert out[:, joint, 1].min() >= j[:, joint, 1].min() - 2.0

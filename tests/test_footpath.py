@@ -113,16 +113,19 @@ def test_slide_floor_bounds_the_clean_up_and_a_ceiling_only_raises_it():
 
 def test_the_floor_is_never_above_what_clean_feet_leaves():
     """clean_feet is a leg-only clean-up, so the floor (no ceiling) bounds it channel by
-    channel: on the bridged stance, where it lifts the foot above its stance height, and on
-    jittered sliding motions."""
+    channel: on the bridged stance, where the legs cannot reach its pin (there the foot slides
+    on at its stance height, so the grounded floor bounds it too), and on jittered sliding
+    motions."""
     from test_cleanup import LEFT_LEG, bridged_lift, sliding_motion
 
-    j, p = bridged_lift(body_step=40.0)  # gliding: where the legs cannot reach the pin, the
-    # foot follows the ankle up, above its stance height (outside the grounded family)
+    j, p = bridged_lift(body_step=40.0)  # gliding: the pin is out of reach on some frames
     res = cleanup.clean_feet_details(j, p)
     cleaned = cleanup.contact_weighted_speed(res.joints, p)
-    assert (cleanup.slide_floor(j, p) <= cleaned + 1e-6).all()
-    assert res.joints[0, 14, 1] > j[0, 14, 1] + 100  # lifted: out of the grounded family
+    far = res.unreachable[:, 0]
+    assert far.any() and not res.kept_raw
+    np.testing.assert_allclose(res.joints[far, 14, 1], j[0, 14, 1], atol=1e-3)  # not lifted
+    for ceiling in (False, True):
+        assert (cleanup.slide_floor(j, p, ceiling=ceiling) <= cleaned + 1e-6).all()
     rng = np.random.default_rng(5)
     for _ in range(4):
         j, p = sliding_motion(slide=rng.uniform(2, 12))

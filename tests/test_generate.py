@@ -8,6 +8,7 @@ import torch
 
 from contactprep import features as F
 from contactprep import generate as G
+from contactprep.cleanup import clean_feet
 from contactprep.footfit import fit_clean, fit_clean_many
 
 
@@ -307,20 +308,32 @@ def test_generate_cli_end_to_end(tmp_path):
             assert f"foot sliding {c['slide_ratio']:.2f}x the raw motion's, floor " \
                    f"{c['floor_ratio']:.2f}x ({c['grounded_floor_ratio']:.2f}x keeping the " \
                    f"feet down); bones" in ln, ln
-    # --fit: the same draws, cleaned by footfit.fit_clean, recorded as such
+    # --clean-feet is the fit (footfit.fit_clean_many on the raw draws), recorded as such;
+    # --pinned: the same draws through cleanup.clean_feet; the hidden --fit of older scripts
+    # asks for the default
+    assert index_c["config"]["clean_feet_method"] == "fit"
+    raws = [np.load(tmp_path / "c" / mc["raw_joints"]) for mc in index_c["motions"]]
+    probs = [np.load(tmp_path / "c" / mc["contacts"]) for mc in index_c["motions"]]
+    for mc, w in zip(index_c["motions"], fit_clean_many(raws, probs)):
+        np.testing.assert_array_equal(np.load(tmp_path / "c" / mc["joints"]), w)
     r9 = CliRunner().invoke(main, args + ["--out", str(tmp_path / "f"), "--no-animation",
-                                          "--clean-feet", "--fit"])
+                                          "--clean-feet", "--pinned"])
     assert r9.exit_code == 0, r9.output
     index_f = json.loads((tmp_path / "f" / "index.json").read_text())
-    assert index_f["config"]["clean_feet"] is True and index_f["config"]["clean_feet_method"] == "fit"
-    assert index_c["config"]["clean_feet_method"] == "pin"
-    raws = [np.load(tmp_path / "f" / mf["raw_joints"]) for mf in index_f["motions"]]
-    want = fit_clean_many(raws, [np.load(tmp_path / "f" / mf["contacts"]) for mf in index_f["motions"]])
-    for mc, mf, raw, w in zip(index_c["motions"], index_f["motions"], raws, want):
-        np.testing.assert_array_equal(raw, np.load(tmp_path / "c" / mc["raw_joints"]))
-        np.testing.assert_array_equal(np.load(tmp_path / "f" / mf["joints"]), w)
-    r10 = CliRunner().invoke(main, args + ["--out", str(tmp_path / "e"), "--fit"])
-    assert r10.exit_code == 2 and "--fit is a way to clean the feet" in r10.output
+    assert index_f["config"]["clean_feet"] is True and index_f["config"]["clean_feet_method"] == "pin"
+    for mc, mf, raw, prob in zip(index_c["motions"], index_f["motions"], raws, probs):
+        np.testing.assert_array_equal(raw, np.load(tmp_path / "f" / mf["raw_joints"]))
+        np.testing.assert_array_equal(np.load(tmp_path / "f" / mf["joints"]), clean_feet(raw, prob))
+    r11 = CliRunner().invoke(main, args + ["--out", str(tmp_path / "g"), "--no-animation",
+                                           "--clean-feet", "--fit"])
+    assert r11.exit_code == 0, r11.output
+    for mc, mg in zip(index_c["motions"], json.loads((tmp_path / "g" / "index.json").read_text())["motions"]):
+        np.testing.assert_array_equal(np.load(tmp_path / "g" / mg["joints"]), np.load(tmp_path / "c" / mc["joints"]))
+    for bad, says in ((["--pinned"], "--pinned is a way to clean the feet"),
+                      (["--fit"], "--fit is a way to clean the feet"),
+                      (["--clean-feet", "--pinned", "--fit"], "--pinned and --fit are two clean-ups")):
+        r10 = CliRunner().invoke(main, args + ["--out", str(tmp_path / "e"), *bad])
+        assert r10.exit_code == 2 and says in r10.output, r10.output
     for bad in (["--floor"], ["--floor", "--clean-feet", "--split", "gtest"]):
         r6 = CliRunner().invoke(main, args + ["--out", str(tmp_path / "e"), *bad])
         assert r6.exit_code == 2 and "--floor goes with --clean-feet and TEXTS" in r6.output

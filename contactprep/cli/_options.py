@@ -30,9 +30,24 @@ def need_kitml(kitml_dir, why: str) -> None:
         raise click.UsageError(f"Missing option '--kitml' ({why}).")
 
 
-def clean_choice(clean_feet: bool, fit: bool):
-    """--clean-feet with --fit: the library's ``clean_feet`` argument (False, True = pinned,
-    or "fit"); --fit alone is refused."""
-    if fit and not clean_feet:
-        raise click.UsageError("--fit is a way to clean the feet: it goes with --clean-feet")
-    return "fit" if fit else clean_feet
+def pinned_option(cost: str):
+    """--pinned, and the hidden --fit that scripts written before the fit became the default
+    still pass (it asks for what is now the default)."""
+    def decorate(f):
+        f = click.option("--fit", is_flag=True, hidden=True)(f)
+        return click.option("--pinned", is_flag=True,
+                            help="With --clean-feet: the pinned clean-up alone (each predicted "
+                                 "stance held at one place, milliseconds a motion) instead of "
+                                 f"the fitted one, which starts from it and keeps the better ({cost}).")(f)
+    return decorate
+
+
+def clean_choice(clean_feet: bool, pinned: bool, fit: bool = False):
+    """--clean-feet [--pinned] -> the library's ``clean_feet`` argument: False, "fit" (the
+    default clean-up) or "pin"; --pinned (or --fit) without --clean-feet is refused."""
+    for flag, given in (("--pinned", pinned), ("--fit", fit)):
+        if given and not clean_feet:
+            raise click.UsageError(f"{flag} is a way to clean the feet: it goes with --clean-feet")
+    if pinned and fit:
+        raise click.UsageError("--pinned and --fit are two clean-ups: give one (the fit is the default)")
+    return ("pin" if pinned else "fit") if clean_feet else False

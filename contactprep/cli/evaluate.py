@@ -4,7 +4,7 @@ from __future__ import annotations
 import click
 from click.core import ParameterSource
 
-from contactprep.cli._options import clean_choice, device_option
+from contactprep.cli._options import clean_choice, device_option, pinned_option
 from contactprep.io import InputError
 
 PROTOCOL_HELP = (
@@ -43,13 +43,12 @@ PROTOCOL_HELP = (
 @click.option("--mean", is_flag=True, help="Add the distribution-mean row (no noise).")
 @click.option("--clean-feet", is_flag=True,
               help="Clean each generated motion's feet with its own predicted contacts "
-                   "(`generate --clean-feet`) before scoring.")
-@click.option("--fit", is_flag=True,
-              help="With --clean-feet: the fitted clean-up (`generate --clean-feet --fit`), "
-                   "slower: 520 test motions x 10 samples took 7.5 min on 2 cores against 44 s pinned.")
+                   "(`generate --clean-feet`: the fitted clean-up) before scoring; 520 test "
+                   "motions x 10 samples take 7.5 min on 2 cores.")
+@pinned_option("44 s for those 520 x 10")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
               help="Folder for metrics.md and metrics.json (default: next to the checkpoint, "
-                   "eval-SPLIT-fFACT[-labelled][-contactprep][-clean[-fit]]/; required with --motions).")
+                   "eval-SPLIT-fFACT[-labelled][-contactprep][-clean-fit|-clean]/ (-clean: --pinned); required with --motions).")
 @click.option("--batch-size", default=32, type=click.IntRange(min=1), help="Texts per model call.")
 @click.option("--seed", default=0, type=int, help="Seed of the sampling noise.")
 @device_option("cpu")
@@ -59,7 +58,7 @@ PROTOCOL_HELP = (
 @click.option("--compare", nargs=2, default=None, hidden=True)  # moved to `contactprep compare`
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def command(checkpoint, shards, motion_dirs, kitml, ids_file, split, protocol, samples, fact, mean,
-            clean_feet, fit, out_dir, batch_size, seed, device, labelled_only, compare, quiet):
+            clean_feet, pinned, fit, out_dir, batch_size, seed, device, labelled_only, compare, quiet):
     """APE, AVE and CWV in the layout of the report's Tables 1-4, of a checkpoint or of
     sample folders that any program wrote in TEMOS's format.
 
@@ -81,7 +80,7 @@ def command(checkpoint, shards, motion_dirs, kitml, ids_file, split, protocol, s
     if compare:
         raise click.UsageError(f"--compare is now its own command: contactprep compare "
                                f"{compare[0]} {compare[1]}")
-    clean_feet = clean_choice(clean_feet, fit)
+    clean_feet = clean_choice(clean_feet, pinned, fit)
     ctx = click.get_current_context()
     given = [f"--{name.replace('_', '-')}" for name in ("samples", "fact", "mean", "batch_size", "seed", "device")
              if ctx.get_parameter_source(name) is not ParameterSource.DEFAULT]
@@ -116,7 +115,7 @@ def command(checkpoint, shards, motion_dirs, kitml, ids_file, split, protocol, s
     if out_dir is None:
         name = (f"eval-{split}-f{fact:g}" + ("-labelled" if labelled_only else "")
                 + ("-contactprep" if protocol == "contactprep" else "")
-                + ("-clean" if clean_feet else "") + ("-fit" if fit else ""))
+                + ("-clean" if clean_feet else "") + ("-fit" if clean_feet == "fit" else ""))
         out_dir = Path(checkpoint).resolve().parent / name
     md, js = ev.write_results(res, out_dir)
     click.echo(ev.markdown_tables(res))

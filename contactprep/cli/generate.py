@@ -6,7 +6,7 @@ from pathlib import Path
 import click
 from click.core import ParameterSource
 
-from contactprep.cli._options import cannot_write, clean_choice, device_option
+from contactprep.cli._options import cannot_write, clean_choice, device_option, pinned_option
 from contactprep.io import InputError
 
 
@@ -38,18 +38,16 @@ def _make_out(out_dir) -> None:
 @device_option("cpu")
 @click.option("--no-animation", is_flag=True, help="Write only the .npy files.")
 @click.option("--clean-feet", is_flag=True,
-              help="Pin each foot where the model predicts contact and re-solve the legs with "
-                   "two-bone IK (bone lengths kept): NAME.joints.npy is the cleaned motion, "
-                   "NAME.raw_joints.npy the motion as drawn; each motion's line says how "
-                   "much its feet still slide (contact-weighted foot speed, cleaned / raw) and "
-                   "the largest change of a bone's median length.")
-@click.option("--fit", is_flag=True,
-              help="With --clean-feet: fit every frame's foot placement at once, each foot a "
-                   "rigid body, to the least contact-weighted foot speed the legs' reach "
-                   "allows (`contactprep.footfit`; the pinned clean-up is kept where it slides "
-                   "less). About 1.1 s a 5 s motion alone on one CPU core, about 0.1 s a motion "
-                   "for many (solved together); on models that step it "
-                   "leaves about half the pinned clean-up's sliding on runs.")
+              help="Clean the feet where the model predicts contact, bone lengths kept: each "
+                   "foot placed as a rigid body within its leg's reach, the pelvis down by at "
+                   "most 10 % of a leg, fitted to the least contact-weighted foot speed "
+                   "(`contactprep.footfit`; the pinned clean-up where that slides less). "
+                   "NAME.joints.npy is the cleaned motion, NAME.raw_joints.npy the motion as "
+                   "drawn; each motion's line says how much its feet still slide "
+                   "(contact-weighted foot speed, cleaned / raw) and the largest change of a "
+                   "bone's median length. About 1 s a 5 s motion alone, 0.1-0.25 s a motion "
+                   "for many (solved together).")
+@pinned_option("on models that step, the fit leaves about half the pinned clean-up's sliding")
 @click.option("--floor", is_flag=True,
               help="With --clean-feet: also each motion's floor, a certified lower bound on the "
                    "sliding (cleaned / raw) that any clean-up keeping the hips' ground path, the "
@@ -68,7 +66,8 @@ def _make_out(out_dir) -> None:
                    "contactprep: the first), as `contactprep evaluate --protocol` does.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def command(texts, checkpoint, texts_file, samples, fact, frames, seconds, out_dir, seed,
-            batch_size, device, no_animation, clean_feet, fit, floor, split, shards, protocol, quiet):
+            batch_size, device, no_animation, clean_feet, pinned, fit, floor, split, shards, protocol,
+            quiet):
     """Generate motions for each TEXT: joints (T, 21, 3) MMM mm y up .npy, contact
     probabilities (T, 4) .npy and an animation (MP4 with ffmpeg, GIF otherwise) with the feet
     coloured by predicted contact; index.json lists the files. With --split and --shards:
@@ -81,7 +80,7 @@ def command(texts, checkpoint, texts_file, samples, fact, frames, seconds, out_d
     """
     from contactprep import generate as gen
 
-    clean_feet = clean_choice(clean_feet, fit)
+    clean_feet = clean_choice(clean_feet, pinned, fit)
     if floor and (not clean_feet or split is not None):
         raise click.UsageError("--floor goes with --clean-feet and TEXTS (not --split)")
     given = click.get_current_context().get_parameter_source("protocol")

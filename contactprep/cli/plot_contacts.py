@@ -6,7 +6,7 @@ from pathlib import Path
 import click
 from click.core import ParameterSource
 
-from contactprep.cli._options import cannot_write
+from contactprep.cli._options import cannot_write, clean_choice, pinned_option
 from contactprep.io import InputError
 from contactprep.skeletons import MODEL_FPS
 
@@ -27,11 +27,10 @@ from contactprep.skeletons import MODEL_FPS
 @click.option("--title", help="With --npy: figure title (default: the file name).")
 @click.option("--clean-feet", is_flag=True,
               help="With --npy and --contacts: draw foot heights and speeds before and after "
-                   "clean-up (feet pinned where contact is predicted, legs re-solved) side by "
-                   "side instead; --glb then shows the cleaned motion.")
-@click.option("--fit", is_flag=True,
-              help="With --clean-feet: the fitted clean-up (`generate --clean-feet --fit`, "
-                   "`contactprep.footfit`), about 1.1 s a 5 s motion.")
+                   "clean-up (`generate --clean-feet`'s: feet fitted where contact is "
+                   "predicted, legs re-solved) side by side instead; --glb then shows the "
+                   "cleaned motion.")
+@pinned_option("the fit takes about 1 s a 5 s motion")
 @click.option("--fps", type=click.FloatRange(min=0, min_open=True),
               help="Frame rate of the plotted frames [default: the shards' own (100 for "
                    "KIT-ML, 20 for HumanML3D), 12.5 for --npy (generated)].")
@@ -49,7 +48,7 @@ from contactprep.skeletons import MODEL_FPS
 @click.option("--spread", type=float, default=0.0, show_default=True,
               help="With --glb: shift each successive frame of a strip by this many metres "
                    "along x (0 = where the motion puts them).")
-def command(shards_dir, ids, grid, seed, npy_path, contacts_path, title, clean_feet, fit, fps, layout,
+def command(shards_dir, ids, grid, seed, npy_path, contacts_path, title, clean_feet, pinned, fit, fps, layout,
             out_path, glb_path, frames, spread):
     """Plot foot-joint heights over time coloured by contact (red in contact, blue not).
 
@@ -59,7 +58,7 @@ def command(shards_dir, ids, grid, seed, npy_path, contacts_path, title, clean_f
       contactprep plot-contacts --shards shards/ --grid 9 --seed 1 --out audit.pdf
     From a generated motion (floor = its lowest foot joint sample):
       contactprep plot-contacts --npy gen/joints.npy --contacts gen/contacts.npy
-    The same motion before and after foot clean-up (--fit: the fitted one):
+    The same motion before and after foot clean-up (--pinned: the pinned one):
       contactprep plot-contacts --npy gen/joints.npy --contacts gen/contacts.npy --clean-feet
     A 3-D view as well:
       contactprep plot-contacts --shards shards/ --id 00017 --glb c.glb --frames 0:200:25
@@ -72,8 +71,7 @@ def command(shards_dir, ids, grid, seed, npy_path, contacts_path, title, clean_f
     unused = [f"--{n} without --{needs}" for n, needs, value in
               (("frames", "glb", glb_path), ("spread", "glb", glb_path), ("seed", "grid", grid))
               if value is None and given(n) is not ParameterSource.DEFAULT]
-    if fit and not clean_feet:
-        unused.append("--fit without --clean-feet")
+    method = clean_choice(clean_feet, pinned, fit)
     if clean_feet and given("layout") is not ParameterSource.DEFAULT:
         unused.append("--layout with --clean-feet (its figure has a layout of its own)")
     if unused:  # said, not silently ignored
@@ -89,7 +87,7 @@ def command(shards_dir, ids, grid, seed, npy_path, contacts_path, title, clean_f
             if clean_feet:
                 if probs is None:
                     raise click.UsageError("--clean-feet needs --contacts (the predicted contacts)")
-                if fit:
+                if method == "fit":
                     from contactprep.footfit import fit_clean as clean
                 else:
                     from contactprep.cleanup import clean_feet as clean
