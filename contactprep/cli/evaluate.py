@@ -44,8 +44,8 @@ PROTOCOL_HELP = (
 @click.option("--clean-feet", is_flag=True,
               help="Clean each generated motion's feet with its own predicted contacts "
                    "(`generate --clean-feet`: the fitted clean-up) before scoring; 520 test "
-                   "motions x 10 samples take 7.5 min on 2 cores.")
-@pinned_option("44 s for those 520 x 10")
+                   "motions x 10 samples take 7 min on 2 cores.")
+@pinned_option("39 s for those 520 x 10")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False), default=None,
               help="Folder for metrics.md and metrics.json (default: next to the checkpoint, "
                    "eval-SPLIT-fFACT[-labelled][-contactprep][-clean-fit|-clean]/ (-clean: --pinned); required with --motions).")
