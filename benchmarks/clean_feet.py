@@ -229,9 +229,10 @@ def _binary_ratio(raw, clean, probs, threshold=0.5):
 
 def _lift(raw, clean, probs, threshold=0.5):
     """The most a foot joint rose above its raw height (mm) on a frame where the head says
-    contact (p >= threshold), over the four foot joints; nan where it says none. A pin out
-    of the leg's reach lifts the foot with the stretched leg (up to ~30 cm, BENCHMARKS.md
-    "Round 22")."""
+    contact (p >= threshold), over the four foot joints; nan where it says none. Until the
+    pinned clean-up kept such feet on the floor, a pin out of the leg's reach lifted the
+    foot with the stretched leg (up to ~30 cm, BENCHMARKS.md "Round 22"; "Round 23": at most
+    2 cm)."""
     from contactprep.skeletons import FOOT_MMM_INDICES
 
     on = np.asarray(probs) >= threshold  # (T, 4), FOOT_JOINTS order

@@ -18,8 +18,9 @@ runs side by side, and is measured:
   predicted contact (>= 0.5) divided by the mean on the others (``speed_ratio``; lower =
   the model plants the feet it says are planted; pooled over both texts, so for a model
   whose motions are still constant in time it compares slow walks with fast runs); and the
-  foot clean-up of each sample with
-  its own contacts, as ``generate --clean-feet`` does: the worst sample's contact-weighted
+  pinned foot clean-up of each
+  sample with its own contacts (``generate --clean-feet --pinned``; the fit, ``--clean-feet``'s
+  default, would take most of the budget): the worst sample's contact-weighted
   foot speed cleaned / raw (``clean``) and largest change of a bone's median length
   (``clean_bone``),
 - ``travel``: the mean ground distance the generated root covers on the test split (first to
@@ -34,7 +35,8 @@ runs side by side, and is measured:
   distance the feet cover, so a cut there that comes with a lower ``travel_loco`` is the
   body slowing down; on the in-place kinds it is sliding (or a gliding body) removed;
 - after the clean-up: ``cwv_clean`` and ``ape_clean``, protocol (ii)'s CWV and APE root of
-  the same samples cleaned with their own contacts (``contactprep evaluate --clean-feet``).
+  the same samples cleaned with their own contacts by the pinned clean-up (``contactprep
+  evaluate --clean-feet --pinned``).
 
 Once per universe, before any training: the CWV of the test references' own joints with
 their own labels, and with their labels at a random phase (``reference_cwv_floor``): what
@@ -115,7 +117,8 @@ def generated_contact_figures(model, seed: int) -> dict:
     foot speed on predicted-contact frames (>= 0.5) over the mean on the others; and what
     ``cleanup.clean_feet`` does to each sample with its own predicted contacts: ``clean``, the
     largest (worst sample's) contact-weighted foot speed cleaned / raw, ``clean_bone``, the
-    largest change of any bone's median length (as ``contactprep generate --clean-feet``)."""
+    largest change of any bone's median length (as ``contactprep generate --clean-feet
+    --pinned``)."""
     import numpy as np
 
     from contactprep.cleanup import clean_feet, cleanup_effect

@@ -57,8 +57,9 @@ the legs:
    and bends more. An ankle still out of reach is brought, at its own height, along the
    ground towards the hip until the fully extended leg reaches it (a held foot then slides
    on the floor rather than being lifted off it by a leg stretched along the hip->pin
-   line; only where its height alone is out of reach does the leg extend, or fold, towards
-   it), and the whole foot is shifted with the ankle, so the foot's bones keep their lengths.
+   line; where its height alone is out of reach, as under a hip that hops, the leg points
+   straight down and the foot rises by that gap only), and the whole foot is shifted with
+   the ankle, so the foot's bones keep their lengths.
 
 7. **The least sliding.** Steps 1-6 run twice, with the soft rules of steps 1 and 3 and
    without them, and the motion keeps the try whose contact-weighted foot speed
@@ -476,16 +477,19 @@ def _at_height_in_reach(hip, target, reach) -> np.ndarray:
     point at its height nearest it that the hip reaches (pulled along the ground towards
     the hip): a held foot the leg cannot reach stays at its stance height and slides,
     rather than being lifted off the floor by a leg stretched along the hip->pin line.
-    Where the height alone is out of reach, the target as it is."""
+    Where the height alone is out of reach, the point at that height straight below (above)
+    the hip: the straight leg then points at it and the foot rises only by the gap, the
+    same limit the pull reaches as the gap grows to the reach (no jump between the two)."""
     off = target - hip
-    far = np.linalg.norm(off, axis=-1) > reach
+    # two_bone_ik's own tolerance: a target it would call reachable is left as it is.
+    far = np.linalg.norm(off, axis=-1) > reach + 1e-9 * np.maximum(reach, 1.0)
     # A hair outside the reach (1e-7 of it), so two_bone_ik extends the leg fully, knee on
     # the axis, and the ankle lands within 1e-7 of the height gap of the asked height.
     ground = np.sqrt(np.maximum((reach * (1.0 + 1e-7)) ** 2 - off[:, 1] ** 2, 0.0))
     flat = np.linalg.norm(off[:, [0, 2]], axis=-1)
-    pull = far & (np.abs(off[:, 1]) < reach) & (flat > _EPS)
+    pull = far & (flat > _EPS)
     out = target.copy()
-    scale = ground[pull] / flat[pull]
+    scale = np.minimum(ground[pull] / flat[pull], 1.0)  # never pushed outwards
     out[pull, 0] = hip[pull, 0] + off[pull, 0] * scale
     out[pull, 2] = hip[pull, 2] + off[pull, 2] * scale
     return out

@@ -356,6 +356,25 @@ def test_no_predicted_contact_returns_the_motion_unchanged():
     assert cleanup.clean_feet_details(j32, np.full((len(j), 4), 0.19)).kept_raw is False
 
 
+def test_an_unreachable_ankle_is_aimed_at_its_height_and_never_jumps():
+    # Hip 900 mm up, leg 800 mm, a target 600 mm ahead: at a height gap under the reach the
+    # aim is on the ground circle the straight leg reaches; past it, straight below the hip
+    # (the foot rises by the gap only). Either side of a gap equal to the reach, the same.
+    hip = np.array([[0.0, 900.0, 0.0]] * 4)
+    reach = np.full(4, 800.0)
+    target = np.array([[600.0, 900.0 - g, 0.0] for g in (700.0, 800.0 - 1e-3, 800.0 + 1e-3, 850.0)])
+    aim = cleanup._at_height_in_reach(hip, target, reach)
+    np.testing.assert_array_equal(aim[:, 1], target[:, 1])          # its own height
+    np.testing.assert_allclose(aim[0], [np.sqrt(800.0 ** 2 - 700.0 ** 2), 200.0, 0.0], rtol=1e-6)
+    np.testing.assert_allclose(aim[1:, [0, 2]], 0.0, atol=2.0)     # under the hip, no jump
+    knee = hip + [[0.0, -400.0, 0.0]]
+    _, ankle, _ = two_bone_ik(hip, knee, hip + [[0.0, -800.0, 0.0]], aim)
+    np.testing.assert_allclose(ankle[3], [0.0, 100.0, 0.0], atol=1e-3)  # 50 mm above its 50
+    # within reach (two_bone_ik's tolerance included): left exactly as it is
+    near = np.array([[600.0, 900.0 - np.sqrt(800.0 ** 2 - 600.0 ** 2) * (1 + 1e-10), 0.0]])
+    np.testing.assert_array_equal(cleanup._at_height_in_reach(hip[:1], near, reach[:1]), near)
+
+
 def test_unreachable_pin_extends_the_leg_towards_it_at_the_pins_height_without_nan():
     # The body runs off at 40 mm/frame while the left foot is predicted planted for 20
     # frames: the hip travels 760 mm, no pin is in reach of every frame. Where it is not, the
