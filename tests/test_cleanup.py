@@ -373,6 +373,12 @@ def test_an_unreachable_ankle_is_aimed_at_its_height_and_never_jumps():
     # within reach (two_bone_ik's tolerance included): left exactly as it is
     near = np.array([[600.0, 900.0 - np.sqrt(800.0 ** 2 - 600.0 ** 2) * (1 + 1e-10), 0.0]])
     np.testing.assert_array_equal(cleanup._at_height_in_reach(hip[:1], near, reach[:1]), near)
+    # just past the tolerance (1e-5 of the reach): pulled in to 1e-7 of it, at its own height
+    gap = 400.0
+    past = np.array([[np.sqrt((800.0 * (1 + 1e-5)) ** 2 - gap ** 2), 900.0 - gap, 0.0]])
+    pulled = cleanup._at_height_in_reach(hip[:1], past, reach[:1])
+    assert pulled[0, 1] == past[0, 1] and pulled[0, 0] < past[0, 0]
+    np.testing.assert_allclose(np.linalg.norm(pulled - hip[:1]), 800.0 * (1 + 1e-7), rtol=1e-12)
 
 
 def test_unreachable_pin_extends_the_leg_towards_it_at_the_pins_height_without_nan():

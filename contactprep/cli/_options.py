@@ -37,8 +37,9 @@ def pinned_option(cost: str):
         f = click.option("--fit", is_flag=True, hidden=True)(f)
         return click.option("--pinned", is_flag=True,
                             help="With --clean-feet: the pinned clean-up alone (each predicted "
-                                 "stance held at one place, milliseconds a motion) instead of "
-                                 f"the fitted one, which starts from it and keeps the better ({cost}).")(f)
+                                 "stance held at one place where the leg reaches it, milliseconds "
+                                 "a motion) instead of the fitted one, which starts from it and "
+                                 f"keeps the better ({cost}).")(f)
     return decorate
 
 

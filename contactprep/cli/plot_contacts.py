@@ -58,7 +58,7 @@ def command(shards_dir, ids, grid, seed, npy_path, contacts_path, title, clean_f
       contactprep plot-contacts --shards shards/ --grid 9 --seed 1 --out audit.pdf
     From a generated motion (floor = its lowest foot joint sample):
       contactprep plot-contacts --npy gen/joints.npy --contacts gen/contacts.npy
-    The same motion before and after foot clean-up (--pinned: the pinned one):
+    The same motion before and after foot clean-up (the fitted one; add --pinned for the pinned one):
       contactprep plot-contacts --npy gen/joints.npy --contacts gen/contacts.npy --clean-feet
     A 3-D view as well:
       contactprep plot-contacts --shards shards/ --id 00017 --glb c.glb --frames 0:200:25
