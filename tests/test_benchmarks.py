@@ -349,3 +349,17 @@ def test_floor_crosscheck_agrees_with_the_certified_floor_or_names_its_dependenc
     for floor, indep, coupled in ((g_floor, g_indep, g_coupled), (f_floor, f_indep, f_coupled)):
         assert floor <= indep + 1e-3 and indep - floor <= 0.02 and indep <= coupled + 1e-3
     assert f_floor <= g_floor + 1e-3  # the ceiling only adds constraints
+
+
+def test_default_check_quick():
+    # The CLI end to end at its defaults (3 steps a model): every mark's row is scored from the
+    # files the commands wrote, one clean-up line per generated motion (2 seeds x 2 texts).
+    out = run_script("default_check.py", "--universe-seed", "5", "--quick", timeout=600)
+    for key in ("cwv", "ape_root", "ave_root"):
+        m = re.search(rf"^\| {key} \| ([0-9.]+) / ([0-9.]+) \(([0-9.]+)x\) \| ([0-9.]+) / ([0-9.]+) "
+                      rf"\(([0-9.]+)x\) \| ([0-9.]+)x \| <= [0-9.]+x (met|MISSED) \|$", out, re.M)
+        assert m, out
+        d0, p0, r0, d1, p1, r1, mean = map(float, m.groups()[:7])
+        assert r0 == pytest.approx(d0 / p0, abs=0.01) and mean == pytest.approx((d0 + d1) / (p0 + p1), abs=0.01)
+    assert len(re.findall(r"^  seed [01] \[0\] 'A person (walks forward|is running)': ", out, re.M)) == 4
+    assert re.search(r"^marks_met=[0-5]/5$", out.splitlines()[-1])
