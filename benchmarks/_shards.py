@@ -26,3 +26,13 @@ def add_sweep_options(ap, *, motions: int, quick: str) -> None:
     ap.add_argument("--epochs", type=int, default=60)
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--quick", action="store_true", help=quick)
+
+
+def contact_speed_ratio(speeds, probs, threshold=0.5) -> float:
+    """Generated foot speed on predicted contact over the speed elsewhere, pooled over motions:
+    lists of (T_i, 4) foot speeds and (T_i, 4) contact probabilities (FOOT_JOINTS order) ->
+    mean speed where p >= ``threshold`` / mean where not; nan where either side is empty."""
+    import numpy as np
+
+    s, on = np.concatenate(speeds), np.concatenate(probs) >= threshold
+    return float("nan") if not on.any() or on.all() else float(s[on].mean() / s[~on].mean())

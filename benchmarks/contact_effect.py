@@ -68,7 +68,7 @@ from concurrent.futures import ProcessPoolExecutor
 from multiprocessing import get_context
 from pathlib import Path
 
-from _shards import add_sweep_options, make_shards  # benchmarks/_shards.py, beside this script
+from _shards import add_sweep_options, contact_speed_ratio, make_shards  # benchmarks/_shards.py, beside this script
 
 MODEL = {"latent_dim": 64, "ff_size": 128, "num_layers": 2, "num_heads": 4}
 LR, BATCH = 1e-3, 16
@@ -133,9 +133,8 @@ def generated_contact_figures(model, seed: int) -> dict:
         effect = cleanup_effect(raw, clean_feet(raw, p), p)
         clean.append(effect["slide_ratio"])
         bone.append(effect["bone_change"])
-    s, on = np.concatenate(speeds), np.concatenate(probs) >= 0.5
-    ratio = float("nan") if not on.any() or on.all() else float(s[on].mean() / s[~on].mean())
-    return {"speed_ratio": ratio, "clean": float(max(clean)), "clean_bone": float(max(bone))}
+    return {"speed_ratio": contact_speed_ratio(speeds, probs), "clean": float(max(clean)),
+            "clean_bone": float(max(bone))}
 
 
 def reference_cwv_floor(shards: str, draws: int = 20, seed: int = 0) -> tuple[float, float]:

@@ -56,26 +56,18 @@ def _cli(*args) -> list[str]:
     return [sys.executable, "-m", "contactprep", *map(str, args)]
 
 
-def run(*args, log: Path) -> float:
-    """One command to completion, its output into ``log``; a failure stops the check, naming
-    the command and its log. -> wall seconds."""
-    t0 = time.perf_counter()
-    with open(log, "w") as f:
-        rc = subprocess.run(_cli(*args), stdout=f, stderr=subprocess.STDOUT).returncode
-    if rc:
-        raise SystemExit(f"`contactprep {' '.join(map(str, args))}` failed (exit {rc}); see {log}")
-    return time.perf_counter() - t0
-
-
-def run_parallel(jobs: list[tuple[list, Path]], workers: int) -> list[float]:
-    """Commands ``workers`` at a time, one BLAS / torch thread each. -> wall seconds each."""
-    env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1")
+def run_parallel(jobs: list[tuple[list, Path]], workers: int, one_thread: bool = True) -> list[float]:
+    """Commands ``workers`` at a time (one BLAS / torch thread each unless ``one_thread`` is
+    False), each one's output into its log; a failure stops the check, naming the command and
+    its log. -> wall seconds each."""
+    env = dict(os.environ, OMP_NUM_THREADS="1", MKL_NUM_THREADS="1") if one_thread else None
     pending, running, times = list(enumerate(jobs)), {}, [0.0] * len(jobs)
     while pending or running:
         while pending and len(running) < workers:
             i, (args, log) = pending.pop(0)
-            running[i] = (subprocess.Popen(_cli(*args), stdout=open(log, "w"), stderr=subprocess.STDOUT,
-                                           env=env), time.perf_counter(), args, log)
+            with open(log, "w") as out:  # the child keeps its own handle
+                proc = subprocess.Popen(_cli(*args), stdout=out, stderr=subprocess.STDOUT, env=env)
+            running[i] = (proc, time.perf_counter(), args, log)
         for i, (proc, t0, args, log) in list(running.items()):
             if proc.poll() is not None:
                 if proc.returncode:
@@ -83,18 +75,27 @@ def run_parallel(jobs: list[tuple[list, Path]], workers: int) -> list[float]:
                                      f"(exit {proc.returncode}); see {log}")
                 times[i] = time.perf_counter() - t0
                 del running[i]
-        time.sleep(0.5)
+        if running:
+            time.sleep(0.5)
     return times
 
 
+def run(*args, log: Path) -> float:
+    """One command to completion with the machine's threads. -> wall seconds."""
+    return run_parallel([(list(args), log)], 1, one_thread=False)[0]
+
+
 def row_ii(eval_dir: Path) -> dict:
-    res = json.loads((eval_dir / "metrics.json").read_text())["ii"]
+    from contactprep.evaluate import read_results
+
+    res = read_results(eval_dir)["ii"]
     return {"cwv": float(np.mean(res["CWV"])), "ape_root": res["APE_root"], "ave_root": res["AVE_root"]}
 
 
 def generated_figures(gen_dir: Path) -> dict:
     """From a ``generate --clean-feet`` folder: the pooled speed ratio (raw motions), and per
     motion the p-weighted and binary clean-up ratios and the bone change."""
+    from _shards import contact_speed_ratio
     from clean_feet import _binary_ratio  # benchmarks/clean_feet.py, beside this script
     from contactprep.cleanup import foot_speeds
 
@@ -105,15 +106,11 @@ def generated_figures(gen_dir: Path) -> dict:
         p = np.load(gen_dir / m["contacts"]).astype(np.float64)
         speeds.append(foot_speeds(raw))
         probs.append(p)
-        on = p >= 0.5
-        binary = _binary_ratio(raw, clean, p)
         motions.append({"text": m["text"], "sample": m["sample"], "clean": m["clean_feet"]["slide_ratio"],
-                        "binary": binary, "bones": m["clean_feet"]["bone_change"],
-                        "contact_frames": float(on.any(axis=1).mean()),
+                        "binary": _binary_ratio(raw, clean, p), "bones": m["clean_feet"]["bone_change"],
+                        "contact_frames": float((p >= 0.5).any(axis=1).mean()),
                         "travel_m": float(np.linalg.norm((raw[-1, 0] - raw[0, 0])[[0, 2]]) / 1000.0)})
-    s, on = np.concatenate(speeds), np.concatenate(probs) >= 0.5
-    speed = float(s[on].mean() / s[~on].mean()) if on.any() and not on.all() else float("nan")
-    return {"speed": speed, "motions": motions}
+    return {"speed": contact_speed_ratio(speeds, probs), "motions": motions}
 
 
 def main(argv=None) -> int:
@@ -187,8 +184,8 @@ def _check(root: Path, logs: Path, args, seeds) -> int:
     worst, bones = 0.0, 0.0
     for k in seeds:
         for m in gens[k]["motions"]:
-            c = m["clean"] if m["clean"] is not None else float("nan")
-            worst, bones = max(worst, c if c == c else np.inf), max(bones, m["bones"])
+            c = m["clean"] if m["clean"] is not None else float("nan")  # None: no contact at all
+            worst, bones = max(worst, np.inf if np.isnan(c) else c), max(bones, m["bones"])
             print(f"  seed {k} [{m['sample']}] {m['text']!r}: {c:.2f} / {m['binary']:.2f}, "
                   f"bones {m['bones']:.1%}, {m['contact_frames']:.0%} of frames, {m['travel_m']:.1f} m")
     met["clean"] = worst <= MARKS["clean"] and bones <= MARKS["bones"]
