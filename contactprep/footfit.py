@@ -11,7 +11,8 @@ Variables, per leg and frame: an ankle offset ``d`` (3) and a rotation ``r`` (3,
 of the raw heel and toe about the ankle; per frame a pelvis drop ``u`` in ``[0, max_drop]``.
 Lengths are in units of L, the legs' median thigh + shin (``max_drop`` as
 ``cleanup.MAX_DROP``: 0.1 L), and time in frames, so the problem is the same step for step
-whatever the joints' units or the frame rate. The joints they give:
+whatever the joints' units, and whatever the frame rate but for one floor (``ACC_FLOOR``,
+in legs per second^2, below). The joints they give:
 
 - hip' = hip - u up (the root and everything above the legs come down with it);
 - ankle = hip' + (raw ankle + d - hip') min(1, reach / |raw ankle + d - hip'|): the leg's
@@ -26,10 +27,10 @@ L a frame), w the contact probabilities where they are >= 0.2 (``SOFT_THRESHOLD`
 where the head says swing:
 
     sum_c mean_t w s / (the same of the raw motion)        the contact-weighted foot speed
-    + smooth (sum_j mean_t |D2(x_j - x_raw,j)|^2 + 100 mean_t |D2 u|^2) / A_raw
-        the corrections' second differences over a raw foot joint's mean squared one: no
-        jumps, and no pull on frames nobody moves (the drop weighs more: it moves the
-        whole upper body)
+    + smooth (sum_j mean_t |D2(x_j - x_raw,j)|^2 + 100 mean_t |D2 u|^2) / A
+        the corrections' second differences over A = max(a raw foot joint's mean squared
+        one, (ACC_FLOOR / fps^2)^2): no jumps, and no pull on frames nobody moves (the drop
+        weighs more: it moves the whole upper body)
     + 10 mean_tc relu(s - s_max)^2 / s_max^2
         no foot faster than the raw motion's fastest (a swing is not whipped to win stance
         frames)
@@ -42,7 +43,17 @@ where the head says swing:
 ``smooth`` = 0.01 (``SMOOTH``): on the stepping models of BENCHMARKS.md ("Round 19") the
 fitted motions then jerk (mean |second difference| of all joints) about as much as the pinned
 clean-up's, at or below it on most; without the term the pelvis drop jumps its whole cap in
-a frame. Adam, ``STEPS`` steps with a cosine decay from a start (the raw motion, d = r = u =
+a frame. Why A has a floor, ``ACC_FLOOR`` = 3 legs/s^2 (0.019 L a frame^2 at 12.5 fps, 2.4
+m/s^2 for a 0.8 m leg): a gliding foot has almost no second differences of its own (on the
+small models' gliding walks and runs, RMS 0.002-0.007 L a frame^2, against 0.03-0.11 where
+they step), and measured against those alone every correction's bend weighed 100-1000 times
+more than on a stepping motion. Holding such a foot then cost more than its sliding, and the
+fit's optimum slid: on the constructed stance of ``tests/test_footfit.py`` (a foot held for
+20 frames while the body travels 0.76 m) the fit left 184 / 219 / 272 / 326 mm/s of the raw
+900 at 800 / 1600 / 3000 / 6000 steps, nearer the raw the longer it ran. With the floor it
+leaves 1 mm/s, and more steps only lower it; the gliding walks of BENCHMARKS.md "Round 25"
+keep 10-60 % less of their sliding (0.72-0.84 -> 0.64-0.76 on the walkthrough's); every
+stepping motion there is above the floor, so their fits are unchanged to the bit. Adam, ``STEPS`` steps with a cosine decay from a start (the raw motion, d = r = u =
 0, or a clean-up's placement), deterministic on CPU (float64). The problem is not convex (the
 reach's sphere, the rotations), so a start matters: from the raw motion, a stance the legs can
 hold only with the pelvis down may end in a foot that slides at half the body's pace where
@@ -82,6 +93,9 @@ from .ik import _UP, two_bone_ik
 from .skeletons import MODEL_FPS, N_MMM
 
 SMOOTH = 0.01
+# The smoothness term's scale is never below this foot acceleration, in legs per second^2
+# (module docstring): a gliding raw foot has too little of its own to measure bends against.
+ACC_FLOOR = 3.0
 # The pelvis drop's second differences weigh this much more than a foot joint's: the drop
 # moves the whole upper body, where a jerk shows most.
 DROP_SMOOTH = 100.0
@@ -144,7 +158,7 @@ def _start(raw, start, L, cap):
     return d, r, u
 
 
-def _check(raw, p, start, smooth, steps, max_drop):
+def _check(raw, p, start, smooth, steps, max_drop, fps):
     if raw.ndim != 3 or raw.shape[1:] != (N_MMM, 3):
         raise ValueError(f"joints must be (T, {N_MMM}, 3), got shape {raw.shape}")
     if p.shape != (len(raw), 4):
@@ -155,12 +169,12 @@ def _check(raw, p, start, smooth, steps, max_drop):
         raise ValueError(f"start must be finite and shaped as the joints, {raw.shape}; got "
                          f"shape {np.shape(start)}")
     if not (smooth >= 0 and int(steps) == steps and steps >= 0
-            and (max_drop is None or max_drop >= 0)):
-        raise ValueError(f"need smooth >= 0, steps a whole number >= 0 and max_drop >= 0 or None; "
-                         f"got {smooth}, {steps}, {max_drop}")
+            and (max_drop is None or max_drop >= 0) and fps > 0):
+        raise ValueError(f"need smooth >= 0, steps a whole number >= 0, max_drop >= 0 or None and "
+                         f"fps > 0; got {smooth}, {steps}, {max_drop}, {fps}")
 
 
-def _problem(raw, p, start, max_drop, floor_p):
+def _problem(raw, p, start, max_drop, floor_p, fps):
     """One motion's fixed data and starting variables (numpy, units of L), or None where there
     is nothing to fit (fewer than 3 frames, nothing weighed)."""
     T = len(raw)
@@ -194,7 +208,7 @@ def _problem(raw, p, start, max_drop, floor_p):
             "offsets": foot - legs["ankle"][:, None], "reach": (reach.T / L)[..., None],
             "prob": prob, "y_hi": np.maximum(height, stance_top), "y_lo": height.min(-1, keepdims=True),
             "s_raw": s_raw, "s_max": float(speed.max()),
-            "acc_ref": max(float((second ** 2).sum(-1).mean()), EPS ** 2),  # per joint
+            "acc_ref": max(float((second ** 2).sum(-1).mean()), (ACC_FLOOR / fps ** 2) ** 2),  # per joint
             "cap": cap, "d": d, "r": r, "u": u}
 
 
@@ -315,8 +329,8 @@ def _assemble(raw, L, ankle, feet, drop, moved):
     return out
 
 
-def fit_many(joints, probs, *, starts=None, max_drop=MAX_DROP, smooth=SMOOTH, steps=STEPS,
-             floor_p=SOFT_THRESHOLD, batch=None) -> list:
+def fit_many(joints, probs, *, starts=None, fps=MODEL_FPS, max_drop=MAX_DROP, smooth=SMOOTH,
+             steps=STEPS, floor_p=SOFT_THRESHOLD, batch=None) -> list:
     """:func:`fit_feet` of many motions (lists of (T_i, 21, 3) and (T_i, 4); ``starts``: a
     list of starts or None), solved together, sorted by length and padded to each batch's
     longest, as many a batch as fit in ``BATCH_FRAMES`` padded frames (and at most ``batch``
@@ -329,11 +343,11 @@ def fit_many(joints, probs, *, starts=None, max_drop=MAX_DROP, smooth=SMOOTH, st
                          + ("" if starts is None else f" and {len(starts)} starts"))
     starts = [None] * len(raws) if starts is None else list(starts)
     for raw, p, st in zip(raws, ps, starts):
-        _check(raw, p, st, smooth, steps, max_drop)
+        _check(raw, p, st, smooth, steps, max_drop, fps)
     out = [raw.copy() for raw in raws]
     if steps == 0:
         return out
-    problems = {i: _problem(raws[i], ps[i], starts[i], max_drop, floor_p) for i in range(len(raws))}
+    problems = {i: _problem(raws[i], ps[i], starts[i], max_drop, floor_p, fps) for i in range(len(raws))}
     # Sorted by length, so that a batch pads its motions by little.
     ids = sorted((i for i, q in problems.items() if q is not None), key=lambda i: len(raws[i]))
     limit = len(ids) if batch is None else batch
@@ -348,10 +362,11 @@ def fit_many(joints, probs, *, starts=None, max_drop=MAX_DROP, smooth=SMOOTH, st
     return out
 
 
-def fit_feet(joints_mm, contact_prob, *, max_drop=MAX_DROP, smooth=SMOOTH, steps=STEPS,
-             floor_p=SOFT_THRESHOLD, start=None) -> np.ndarray:
+def fit_feet(joints_mm, contact_prob, *, fps=MODEL_FPS, max_drop=MAX_DROP, smooth=SMOOTH,
+             steps=STEPS, floor_p=SOFT_THRESHOLD, start=None) -> np.ndarray:
     """The fitted clean-up of one motion (module docstring): (T, 21, 3) MMM joints, y up, with
-    (T, 4) contact probabilities in FOOT_JOINTS order -> (T, 21, 3) float64. ``max_drop``: the
+    (T, 4) contact probabilities in FOOT_JOINTS order -> (T, 21, 3) float64. ``fps``: the
+    motion's frame rate (it sets ``ACC_FLOOR`` per frame^2). ``max_drop``: the
     pelvis drop's cap, a fraction of L (None: none); ``smooth``, ``steps``: the docstring's;
     ``floor_p``: probabilities below it weigh 0; ``start``: a clean-up of the same motion (as
     ``cleanup.clean_feet`` returns it) whose ankles, foot directions and pelvis drop the fit
@@ -359,7 +374,8 @@ def fit_feet(joints_mm, contact_prob, *, max_drop=MAX_DROP, smooth=SMOOTH, steps
     at or above ``floor_p``, comes back unchanged. ValueError names a wrong shape, a
     non-finite value or a bad setting."""
     return fit_many([joints_mm], [contact_prob], starts=None if start is None else [start],
-                    max_drop=max_drop, smooth=smooth, steps=steps, floor_p=floor_p, batch=1)[0]
+                    fps=fps, max_drop=max_drop, smooth=smooth, steps=steps, floor_p=floor_p,
+                    batch=1)[0]
 
 
 def fit_clean_many(joints, probs, *, fps=MODEL_FPS, max_drop=MAX_DROP, smooth=SMOOTH,
@@ -368,8 +384,8 @@ def fit_clean_many(joints, probs, *, fps=MODEL_FPS, max_drop=MAX_DROP, smooth=SM
     together (:func:`fit_many`): the same results, several times faster."""
     js = [np.asarray(j) for j in joints]
     pinned = [clean_feet(j, p, fps=fps, max_drop=max_drop) for j, p in zip(js, probs)]
-    fitted = fit_many(js, probs, starts=pinned, max_drop=max_drop, smooth=smooth, steps=steps,
-                      batch=batch)
+    fitted = fit_many(js, probs, starts=pinned, fps=fps, max_drop=max_drop, smooth=smooth,
+                      steps=steps, batch=batch)
     out = []
     for pin, fit, p in zip(pinned, fitted, probs):
         fit = fit.astype(pin.dtype, copy=False)  # compared as returned
@@ -388,5 +404,5 @@ def fit_clean(joints_mm, contact_prob, *, fps=MODEL_FPS, max_drop=MAX_DROP, smoo
                           steps=steps, batch=1)[0]
 
 
-__all__ = ["fit_feet", "fit_clean", "fit_many", "fit_clean_many", "SMOOTH", "STEPS", "EPS",
+__all__ = ["fit_feet", "fit_clean", "fit_many", "fit_clean_many", "SMOOTH", "ACC_FLOOR", "STEPS", "EPS",
            "DROP_SMOOTH", "BAND", "BATCH_FRAMES"]

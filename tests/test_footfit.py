@@ -80,9 +80,38 @@ def test_a_stance_out_of_reach_lowers_the_pelvis_within_its_cap_and_keeps_the_pa
     for hip, ankle, side in ((11, 13, 0), (16, 18, 1)):
         assert (np.linalg.norm(out[:, ankle] - out[:, hip], axis=-1) <= reach[:, side] * (1 + 1e-9)).all()
     np.testing.assert_allclose(bone_lengths(out), bone_lengths(j), rtol=1e-9)
-    assert weighted(out, p) < 0.5 * weighted(j, p)
+    # Held, with the pelvis down, not slid along with the body (1 mm/s of the raw 900; the
+    # pinned clean-up, which picks one pin, leaves 229).
+    assert weighted(out, p) < 0.01 * weighted(j, p)
     best = footfit.fit_clean(j, p)  # the better of the pinned clean-up and the fit from it
     assert weighted(best, p) <= min(weighted(pinned, p), weighted(out, p)) * (1 + 1e-12)
+
+
+@pytest.mark.parametrize("T, step", [(20, 40.0), (40, 20.0)])
+def test_the_optimum_holds_a_far_stance_so_more_steps_do_not_slide_more(T, step):
+    """The objective's optimum, not an optimiser stopped short, holds the stance: judged
+    against the raw foot's own acceleration alone (none here: it glides), the corrections'
+    bends once outweighed the sliding, and the foot slid more the longer the fit ran (184 ->
+    219 mm/s of the raw 900 from 800 to 1600 steps)."""
+    j, p = far_stance(T, step)
+    pinned = cleanup.clean_feet(j, p)
+    raw = weighted(j, p)
+    left = [weighted(footfit.fit_feet(j, p, start=pinned, steps=s), p) for s in (800, 1600)]
+    assert max(left) < 0.02 * raw
+    assert left[1] <= left[0] + 0.002 * raw
+
+
+def test_the_smoothness_scale_has_a_floor_in_legs_per_second_squared():
+    j, p = far_stance()  # the raw feet move at one constant velocity: no bend of their own
+    for fps in (12.5, 30.0):
+        q = footfit._problem(j, p, None, cleanup.MAX_DROP, 0.2, fps)
+        assert q["acc_ref"] == (footfit.ACC_FLOOR / fps ** 2) ** 2
+    q = footfit._problem(*sliding_motion(), None, cleanup.MAX_DROP, 0.2, 12.5)
+    foot = q["foot"]
+    own = ((foot[..., 2:, :] - 2 * foot[..., 1:-1, :] + foot[..., :-2, :]) ** 2).sum(-1).mean()
+    assert q["acc_ref"] == max(own, (footfit.ACC_FLOOR / 12.5 ** 2) ** 2)
+    with pytest.raises(ValueError, match="fps > 0"):
+        footfit.fit_feet(j, p, fps=0.0)
 
 
 def test_the_height_band_pulls_a_lifted_foot_back_down():
