@@ -46,14 +46,17 @@ clean-up's, at or below it on most; without the term the pelvis drop jumps its w
 a frame. Why A has a floor, ``ACC_FLOOR`` = 3 legs/s^2 (0.019 L a frame^2 at 12.5 fps, 2.4
 m/s^2 for a 0.8 m leg): a gliding foot has almost no second differences of its own (on the
 small models' gliding walks and runs, RMS 0.002-0.007 L a frame^2, against 0.03-0.11 where
-they step), and measured against those alone every correction's bend weighed 100-1000 times
-more than on a stepping motion. Holding such a foot then cost more than its sliding, and the
+they step), and measured against those alone every correction's bend weighed tens to
+thousands of times more than on a stepping motion. Holding such a foot then cost more than its sliding, and the
 fit's optimum slid: on the constructed stance of ``tests/test_footfit.py`` (a foot held for
 20 frames while the body travels 0.76 m) the fit left 184 / 219 / 272 / 326 mm/s of the raw
 900 at 800 / 1600 / 3000 / 6000 steps, nearer the raw the longer it ran. With the floor it
-leaves 1 mm/s, and more steps only lower it; the gliding walks of BENCHMARKS.md "Round 25"
-keep 10-60 % less of their sliding (0.72-0.84 -> 0.64-0.76 on the walkthrough's); every
-stepping motion there is above the floor, so their fits are unchanged to the bit. Adam, ``STEPS`` steps with a cosine decay from a start (the raw motion, d = r = u =
+leaves 0.9-1.0 mm/s at 800-3000 steps: held, its optimum found; the gliding walks of BENCHMARKS.md "Round 25"
+keep 10-65 % less of their sliding (0.72-0.84 -> 0.64-0.76 on the walkthrough's), held near
+the ends of a long predicted stance and moved at up to the raw top speed in between, at a
+cost in smoothness (there the joints' mean |second difference| is 2.6-4.0 mm a frame^2
+against the raw 1.1-1.8); every stepping motion there is above the floor, so their fits are
+unchanged to the bit. Adam, ``STEPS`` steps with a cosine decay from a start (the raw motion, d = r = u =
 0, or a clean-up's placement), deterministic on CPU (float64). The problem is not convex (the
 reach's sphere, the rotations), so a start matters: from the raw motion, a stance the legs can
 hold only with the pelvis down may end in a foot that slides at half the body's pace where
