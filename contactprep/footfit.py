@@ -21,7 +21,8 @@ in legs per second^2, below). The joints they give:
 - heel, toe = ankle + R(r) (raw joint - raw ankle): the foot is rigid, its bones exact;
 - the knee by two-bone IK (``ik.two_bone_ik``) with the frame's own thigh and shin.
 
-Objective, a sum of terms without units (each over a scale of the raw motion itself); x the
+Objective, a sum of terms without units (each over a scale of the raw motion itself, or a
+floor); x the
 four foot joints, s their speeds (central differences, sqrt(|v|^2 + eps^2), eps = ``EPS`` = 3e-4
 L a frame), w the contact probabilities where they are >= 0.2 (``SOFT_THRESHOLD``) and 0 below,
 where the head says swing:
@@ -43,21 +44,26 @@ where the head says swing:
 ``smooth`` = 0.01 (``SMOOTH``): on the stepping models of BENCHMARKS.md ("Round 19") the
 fitted motions then jerk (mean |second difference| of all joints) about as much as the pinned
 clean-up's, at or below it on most; without the term the pelvis drop jumps its whole cap in
-a frame. Why A has a floor, ``ACC_FLOOR`` = 3 legs/s^2 (0.019 L a frame^2 at 12.5 fps, 2.4
-m/s^2 for a 0.8 m leg): a gliding foot has almost no second differences of its own (on the
-small models' gliding walks and runs, RMS 0.002-0.007 L a frame^2, against 0.03-0.11 where
-they step), and measured against those alone every correction's bend weighed tens to
-thousands of times more than on a stepping motion. Holding such a foot then cost more than its sliding, and the
-fit's optimum slid: on the constructed stance of ``tests/test_footfit.py`` (a foot held for
-20 frames while the body travels 0.76 m) the fit left 184 / 219 / 272 / 326 mm/s of the raw
-900 at 800 / 1600 / 3000 / 6000 steps, nearer the raw the longer it ran. With the floor it
-leaves 0.9-1.0 mm/s at 800-3000 steps: held, its optimum found; the gliding walks of BENCHMARKS.md "Round 25"
-keep 10-65 % less of their sliding (0.72-0.84 -> 0.64-0.76 on the walkthrough's), held near
-the ends of a long predicted stance and moved at up to the raw top speed in between, at a
-cost in smoothness (there the joints' mean |second difference| is 2.6-4.0 mm a frame^2
-against the raw 1.1-1.8); every stepping motion there is above the floor, so their fits are
-unchanged to the bit. Adam, ``STEPS`` steps with a cosine decay from a start (the raw motion, d = r = u =
-0, or a clean-up's placement), deterministic on CPU (float64). The problem is not convex (the
+a frame.
+
+Why A has a floor, ``ACC_FLOOR`` = 3 legs/s^2 (0.019 L a frame^2 at 12.5 fps, 2.4 m/s^2 for a
+0.8 m leg): a gliding foot has almost no second differences of its own (on the small models'
+gliding walks and runs, RMS 0.002-0.007 L a frame^2, against 0.03-0.11 where they step), and
+measured against those alone every correction's bend weighed tens to thousands of times more
+than on a stepping motion. Holding such a foot then cost more than its sliding, and the fit's
+optimum slid: on the constructed stance of ``tests/test_footfit.py`` (a foot held for 20
+frames while the body travels 0.76 m) the fit left 184 / 219 / 272 / 326 mm/s of the raw 900
+at 800 / 1600 / 3000 / 6000 steps, nearer the raw the longer it ran. With the floor it leaves
+0.9-1.0 mm/s at 800-3000 steps: held, its optimum found. The gliding walks of BENCHMARKS.md
+"Round 25" keep up to 65 % less of their sliding (the walkthrough model's five 0.72-0.84 ->
+0.64-0.76), held near the ends of a long predicted stance and moved at up to the raw top
+speed in between, at a cost in smoothness (on three of them the joints' mean |second
+difference| is 2.6-3.3 mm a frame^2 against the raw 1.1-1.4); every stepping motion there is
+above the floor, so their fits are unchanged to the bit. ``EPS``^2 stays under A as a last
+floor, for frame rates so high that ACC_FLOOR / fps^2 rounds to nothing.
+
+Adam, ``STEPS`` steps with a cosine decay from a start (the raw motion, d = r = u = 0, or a
+clean-up's placement), deterministic on CPU (float64). The problem is not convex (the
 reach's sphere, the rotations), so a start matters: from the raw motion, a stance the legs can
 hold only with the pelvis down may end in a foot that slides at half the body's pace where
 the pinned clean-up holds it. Started from the pinned placement it usually ends below it, but
@@ -172,7 +178,8 @@ def _check(raw, p, start, smooth, steps, max_drop, fps):
         raise ValueError(f"start must be finite and shaped as the joints, {raw.shape}; got "
                          f"shape {np.shape(start)}")
     if not (smooth >= 0 and int(steps) == steps and steps >= 0
-            and (max_drop is None or max_drop >= 0) and fps > 0):
+            and (max_drop is None or max_drop >= 0)
+            and isinstance(fps, (int, float, np.number)) and np.isfinite(fps) and fps > 0):
         raise ValueError(f"need smooth >= 0, steps a whole number >= 0, max_drop >= 0 or None and "
                          f"fps > 0; got {smooth}, {steps}, {max_drop}, {fps}")
 
@@ -184,7 +191,8 @@ def _problem(raw, p, start, max_drop, floor_p, fps):
     if T < 3 or not (p >= floor_p).any():
         return None
     # Everything is solved in units of the legs' median thigh + shin (L), per frame: the
-    # same problem, step for step, whatever the joints' units or the frame rate.
+    # same problem, step for step, whatever the joints' units, and whatever the frame rate
+    # but for ACC_FLOOR.
     hips, reach = _leg_reach(raw, short=0.0)
     L = float(np.median(reach))
     # Never short of where the raw ankle is (a straight leg, to rounding): the clamp must not
@@ -211,7 +219,7 @@ def _problem(raw, p, start, max_drop, floor_p, fps):
             "offsets": foot - legs["ankle"][:, None], "reach": (reach.T / L)[..., None],
             "prob": prob, "y_hi": np.maximum(height, stance_top), "y_lo": height.min(-1, keepdims=True),
             "s_raw": s_raw, "s_max": float(speed.max()),
-            "acc_ref": max(float((second ** 2).sum(-1).mean()), (ACC_FLOOR / fps ** 2) ** 2),  # per joint
+            "acc_ref": max(float((second ** 2).sum(-1).mean()), (ACC_FLOOR / fps ** 2) ** 2, EPS ** 2),
             "cap": cap, "d": d, "r": r, "u": u}
 
 

@@ -106,12 +106,28 @@ def test_the_smoothness_scale_has_a_floor_in_legs_per_second_squared():
     for fps in (12.5, 30.0):
         q = footfit._problem(j, p, None, cleanup.MAX_DROP, 0.2, fps)
         assert q["acc_ref"] == (footfit.ACC_FLOOR / fps ** 2) ** 2
+    # A motion with bends of its own: below the floor at 12.5 fps, above it at 100 fps.
     q = footfit._problem(*sliding_motion(), None, cleanup.MAX_DROP, 0.2, 12.5)
     foot = q["foot"]
     own = ((foot[..., 2:, :] - 2 * foot[..., 1:-1, :] + foot[..., :-2, :]) ** 2).sum(-1).mean()
-    assert q["acc_ref"] == max(own, (footfit.ACC_FLOOR / 12.5 ** 2) ** 2)
-    with pytest.raises(ValueError, match="fps > 0"):
-        footfit.fit_feet(j, p, fps=0.0)
+    assert own > 0
+    assert q["acc_ref"] == (footfit.ACC_FLOOR / 12.5 ** 2) ** 2 > own
+    q = footfit._problem(*sliding_motion(), None, cleanup.MAX_DROP, 0.2, 100.0)
+    assert q["acc_ref"] == own > (footfit.ACC_FLOOR / 100.0 ** 2) ** 2
+    for bad in (0.0, -12.5, np.inf, np.nan, None):
+        with pytest.raises(ValueError, match="fps > 0"):
+            footfit.fit_feet(j, p, fps=bad)
+
+
+def test_the_frame_rate_reaches_the_fit_through_every_entry_point():
+    j, p = far_stance()
+    pin30 = cleanup.clean_feet(j, p, fps=30.0)
+    at30 = footfit.fit_feet(j, p, start=pin30, fps=30.0, steps=200)
+    assert not np.array_equal(at30, footfit.fit_feet(j, p, start=pin30, steps=200))
+    np.testing.assert_array_equal(footfit.fit_many([j], [p], starts=[pin30], fps=30.0, steps=200)[0], at30)
+    kept = footfit.fit_clean_many([j], [p], fps=30.0, steps=200)[0]
+    np.testing.assert_array_equal(kept, at30)  # here the fit slides less than the pin
+    np.testing.assert_array_equal(footfit.fit_clean(j, p, fps=30.0, steps=200), kept)
 
 
 def test_the_height_band_pulls_a_lifted_foot_back_down():
