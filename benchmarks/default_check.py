@@ -9,7 +9,7 @@ model's size and the seed):
                       [--contact-weight 0]                plain and default, each seed
     contactprep evaluate --checkpoint R/last.pt --shards SH --out E
     contactprep generate "A person walks forward" "A person is running" --checkpoint R/last.pt
-                         --samples 5 --clean-feet --out G   (each default model)
+                         --samples 5 --clean-feet --floor --out G   (each default model)
 
 Trainings run two at a time, one thread each (``OMP_NUM_THREADS=1``). Then, from the files the
 commands wrote (``metrics.json``, ``index.json``, the ``.npy`` files beside the animations):
@@ -23,7 +23,9 @@ commands wrote (``metrics.json``, ``index.json``, the ``.npy`` files beside the 
 - ``clean``: per generated motion, what ``generate`` prints (the contact-weighted foot speed
   cleaned / raw, every probability weighing), and ``binary`` (the same with the frames at
   p >= 0.5 weighing 1 and the others 0; nan where no frame is at 0.5); mark <= 0.2 on every
-  motion, bones within 2 %.
+  motion, bones within 2 %. Beside each, the motion's grounded floor (``generate --floor``:
+  the least any clean-up that keeps the hips' path and the feet at their stance heights could
+  leave), and a count of the motions whose floor lets them reach the mark at all.
 
 Printed: the commands' wall times, one table per model pair, per-motion clean-up lines,
 and last ``marks_met=<k>/5``. About 10 minutes at the default 24 motions on 2 cores
@@ -107,6 +109,7 @@ def generated_figures(gen_dir: Path) -> dict:
         speeds.append(foot_speeds(raw))
         probs.append(p)
         motions.append({"text": m["text"], "sample": m["sample"], "clean": m["clean_feet"]["slide_ratio"],
+                        "grounded": m["clean_feet"].get("grounded_floor_ratio"),
                         "binary": _binary_ratio(raw, clean, p), "bones": m["clean_feet"]["bone_change"],
                         "contact_frames": float((p >= 0.5).any(axis=1).mean()),
                         "travel_m": float(np.linalg.norm((raw[-1, 0] - raw[0, 0])[[0, 2]]) / 1000.0)})
@@ -155,7 +158,7 @@ def _check(root: Path, logs: Path, args, seeds) -> int:
     jobs = [(["evaluate", "--checkpoint", path / "last.pt", "--shards", sh, "--out", root / "eval" / path.name,
               "--quiet"], logs / f"eval_{path.name}.log") for path in runs.values()]
     jobs += [(["generate", *TEXTS, "--checkpoint", runs["default", k] / "last.pt", "--samples", 1 if args.quick else 5,
-               "--clean-feet", "--out", root / "gen" / f"default{k}", "--quiet"], logs / f"gen_default{k}.log")
+               "--clean-feet", "--floor", "--out", root / "gen" / f"default{k}", "--quiet"], logs / f"gen_default{k}.log")
              for k in seeds]
     wall["evaluate / generate (each)"] = run_parallel(jobs, args.workers)
     for step, t in wall.items():
@@ -179,15 +182,21 @@ def _check(root: Path, logs: Path, args, seeds) -> int:
     met["speed"] = all(s <= MARKS["speed"] for s in speeds)
     print("| speed on contact / free | " + " | ".join(f"{s:.2f}" for s in speeds)
           + f" | | <= {MARKS['speed']} {'met' if met['speed'] else 'MISSED'} |")
-    print("\nclean-up per generated motion (default models): p-weighted / binary, bones, frames with a "
-          "contact, travel")
-    worst, bones = 0.0, 0.0
+    print("\nclean-up per generated motion (default models): p-weighted / binary, grounded floor, bones, "
+          "frames with a contact, travel")
+    worst, bones, reachable, reached = 0.0, 0.0, 0, 0
     for k in seeds:
         for m in gens[k]["motions"]:
             c = m["clean"] if m["clean"] is not None else float("nan")  # None: no contact at all
             worst, bones = max(worst, np.inf if np.isnan(c) else c), max(bones, m["bones"])
-            print(f"  seed {k} [{m['sample']}] {m['text']!r}: {c:.2f} / {m['binary']:.2f}, "
+            g = m["grounded"] if m["grounded"] is not None else float("nan")
+            reachable += bool(g <= MARKS["clean"])
+            reached += bool(g <= MARKS["clean"] and c <= MARKS["clean"])
+            print(f"  seed {k} [{m['sample']}] {m['text']!r}: {c:.2f} / {m['binary']:.2f}, floor {g:.2f}, "
                   f"bones {m['bones']:.1%}, {m['contact_frames']:.0%} of frames, {m['travel_m']:.1f} m")
+    n = sum(len(gens[k]["motions"]) for k in seeds)
+    print(f"grounded floor at or below {MARKS['clean']}: {reachable} of {n} motions; cleaned to "
+          f"{MARKS['clean']} or below: {reached} of those")
     met["clean"] = worst <= MARKS["clean"] and bones <= MARKS["bones"]
     print(f"clean-up: worst {worst:.2f} (mark <= {MARKS['clean']}), bones within {bones:.1%} "
           f"(<= {MARKS['bones']:.0%}): {'met' if met['clean'] else 'MISSED'}")

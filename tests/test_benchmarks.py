@@ -361,5 +361,12 @@ def test_default_check_quick():
         assert m, out
         d0, p0, r0, d1, p1, r1, mean = map(float, m.groups()[:7])
         assert r0 == pytest.approx(d0 / p0, abs=0.01) and mean == pytest.approx((d0 + d1) / (p0 + p1), abs=0.01)
-    assert len(re.findall(r"^  seed [01] \[0\] 'A person (walks forward|is running)': ", out, re.M)) == 4
+    lines = re.findall(r"^  seed [01] \[0\] 'A person (?:walks forward|is running)': ([0-9.]+|nan) / "
+                       r"(?:[0-9.]+|nan), floor ([0-9.]+|nan), ", out, re.M)
+    assert len(lines) == 4, out
+    m = re.search(r"^grounded floor at or below 0.2: ([0-4]) of 4 motions; cleaned to 0.2 or below: "
+                  r"([0-4]) of those$", out, re.M)
+    assert m, out
+    floors = [float(g) for _, g in lines]
+    assert int(m.group(1)) == sum(g <= 0.2 for g in floors) >= int(m.group(2))
     assert re.search(r"^marks_met=[0-5]/5$", out.splitlines()[-1])
