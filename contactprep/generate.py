@@ -323,7 +323,9 @@ def generate_from_checkpoint(checkpoint, texts, out_dir, *, samples=3, frames=No
 
     device = resolve_device(str(device))
     model, ckpt = load_checkpoint(checkpoint, device=device)
-    fps = float((ckpt.get("config") or {}).get("fps", MODEL_FPS))
+    # Every model runs at MODEL_FPS (data.py subsamples each motion to it), and so does the
+    # clean-up and its score; a checkpoint's config has no frame rate of its own.
+    fps = MODEL_FPS
     n = frames_for(frames, seconds, fps, max_frames=(ckpt.get("config") or {}).get("max_frames"))
     results = generate_motions(model, texts, samples=samples, frames=n, fact=fact, seed=seed,
                                batch_size=batch_size, device=device, progress=progress,

@@ -469,3 +469,17 @@ def test_a_long_sentence_still_gives_short_file_names(tmp_path):
     # NNN_sK_ + a slug of at most 40 characters + .joints.npy
     assert name.startswith("000_s0_a-person-walks-forward") and len(name) <= 7 + 40 + len(".joints.npy")
     assert (tmp_path / name).is_file()
+
+
+def test_a_checkpoint_config_does_not_set_the_frame_rate(tmp_path, monkeypatch):
+    # The model's frames are MODEL_FPS whatever its config holds: an "fps" key there once
+    # set --seconds' frame count and the index's rate while the clean-up ran at 12.5 fps.
+    import contactprep.model.checkpoint as ck
+
+    monkeypatch.setattr(ck, "load_checkpoint",
+                        lambda path, device="cpu": (WalkModel(), {"config": {"fps": 25.0}}))
+    index = G.generate_from_checkpoint(tmp_path / "c.pt", ["a person walks"], tmp_path / "g",
+                                       samples=1, seconds=2.0, animation=False, progress=False,
+                                       clean_feet="pin")
+    assert index["fps"] == 12.5 and index["config"]["frames"] == 25
+    assert np.load(tmp_path / "g" / index["motions"][0]["joints"]).shape == (25, 21, 3)
