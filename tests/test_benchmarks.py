@@ -370,3 +370,79 @@ def test_default_check_quick():
     floors = [float(g) for _, g in lines]
     assert int(m.group(1)) == sum(g <= 0.2 for g in floors) >= int(m.group(2))
     assert re.search(r"^marks_met=[0-5]/5$", out.splitlines()[-1])
+
+
+def _load_bench(name):
+    spec = importlib.util.spec_from_file_location(f"{name}_bench", ROOT / "benchmarks" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_freshness_flags_a_figure_only_when_code_it_runs_changed(tmp_path, capsys):
+    fresh = _load_bench("freshness")
+    repo = tmp_path / "r"
+    files = {
+        "contactprep/__init__.py": "",
+        "contactprep/a.py": '"""A."""\nfrom . import b\n\ndef f():\n    return b.g() + 1\n',
+        "contactprep/b.py": '"""B."""\n\ndef g():\n    """Two."""\n    return 2  # two\n',
+        "contactprep/c.py": "X = 1\n",
+        "contactprep/cli/__init__.py": "from contactprep import c\n",
+        "contactprep/sub/__init__.py": "",
+        "contactprep/sub/d.py": "K = 1\n",
+        "benchmarks/x.py": "from contactprep.a import f\nfrom contactprep.sub.d import K\nprint(f() + K)\n",
+        "benchmarks/y.py": 'import subprocess, sys\nsubprocess.run([sys.executable, "-m", "contactprep"])\n',
+        "benchmarks/_helper.py": "",
+        "BENCHMARKS.md": "# B\n\n`python benchmarks/x.py`: 3\n\n`y.py`: 1 s\n",
+    }
+
+    def git(*args):
+        subprocess.run(["git", "-C", str(repo), *args], check=True, capture_output=True)
+
+    def commit(changes, msg):
+        for rel, text in changes.items():
+            (repo / rel).parent.mkdir(parents=True, exist_ok=True)
+            (repo / rel).write_text(text)
+        git("add", "-A")
+        git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-qm", msg)
+
+    repo.mkdir()
+    git("init", "-q")
+    commit(files, "all")
+
+    def report(*names):
+        fresh.main(list(names), root=repo)
+        return capsys.readouterr().out
+
+    rel = lambda paths: [p.relative_to(repo).as_posix() for p in paths]  # noqa: E731
+    assert rel(fresh.measured_files(repo, repo / "benchmarks/x.py")) == [
+        "benchmarks/x.py", "contactprep/__init__.py", "contactprep/a.py", "contactprep/b.py",
+        "contactprep/sub/__init__.py", "contactprep/sub/d.py"]  # a package's __init__ runs too
+    assert rel(fresh.measured_files(repo, repo / "benchmarks/y.py")) == [
+        "benchmarks/y.py", "contactprep/__init__.py", "contactprep/c.py", "contactprep/cli/__init__.py"]
+    out = report()
+    assert "x.py: figure of" in out and "y.py: figure of" in out and "_helper" not in out
+    assert out.splitlines()[-1] == "stale=0/2"
+    # docstrings and comments, and code neither script runs, leave both fresh
+    commit({"contactprep/b.py": '"""B, said better."""\n\ndef g():\n    """2."""\n    return 2\n'}, "doc")
+    commit({"contactprep/a.py": files["contactprep/a.py"] + "\ndef h():\n    return 0\n"}, "h")
+    assert report("x").splitlines()[-1] == "stale=1/1"  # a.py's code did change
+    commit({"contactprep/a.py": files["contactprep/a.py"]}, "no h")
+    assert report("x").splitlines()[-1] == "stale=0/1"  # back to the figure's code
+    # a change of what b.py computes makes x's figure stale and y's not; the commits listed
+    # are those since the figure that touched b.py
+    commit({"contactprep/b.py": '"""B."""\n\ndef g():\n    return 3\n'}, "g is three")
+    out = report("x", "y")
+    lines = {ln.split(":")[0]: ln for ln in out.splitlines() if ln.endswith((")", "fresh"))}
+    assert lines["x.py"].endswith("STALE: code changed in contactprep/b.py; 2 commit(s)")
+    assert lines["y.py"].endswith("fresh")
+    assert " g is three" in out and " doc" in out and " no h" not in out
+    assert out.splitlines()[-1] == "stale=1/2"
+    # a new figure of x on the line naming it makes it fresh again; y's turns stale through cli
+    commit({"BENCHMARKS.md": files["BENCHMARKS.md"].replace("x.py`: 3", "x.py`: 4")}, "x rerun")
+    commit({"contactprep/c.py": "X = 2\n"}, "c")
+    out = report()
+    assert "STALE: code changed in contactprep/c.py; 1 commit(s)" in out
+    assert out.splitlines()[-1] == "stale=1/2"
+    with pytest.raises(SystemExit, match="no such benchmark script: z"):
+        fresh.main(["z"], root=repo)
