@@ -1,6 +1,6 @@
 """The one compiled part: contactprep.io._fke, the fixed-format KIT-ML CSV parser. optional:
 without a C compiler the install still succeeds and read_fke uses pyarrow's parser (same
-numbers, the CSV read ~4.6x slower; `python -c "import contactprep.io._fke"` says which you have).
+numbers, the CSV read ~4x slower, benchmarks/kitml_parse.py; `python -c "import contactprep.io._fke"` says which you have).
 
 An editable install (``pip install -e .``) also compiles the package's bytecode in place, as
 pip does for a regular install: where PYTHONDONTWRITEBYTECODE is set, every command would

@@ -12,7 +12,9 @@ from contactprep.io import InputError
 @click.argument("run_b", type=click.Path(exists=True))
 def command(run_a, run_b):
     """Print two evaluations (their metrics.json, or the folders holding them) side by side,
-    with B - A for every metric, and the settings in which they differ.
+    with B - A for every metric, and the settings that change the numbers (protocol, split,
+    samples, fact, mean, seed, labelled-only, clean-up) where they differ; batch size and
+    device are left out (they change the numbers only by float rounding).
 
     \b
     contactprep evaluate --checkpoint runs/plain/last.pt --shards shards --out eval/plain

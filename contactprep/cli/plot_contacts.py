@@ -54,14 +54,14 @@ def command(shards_dir, ids, grid, seed, npy_path, contacts_path, title, clean_f
 
     \b
     From labelled shards (heights and labels as stored; 100 Hz KIT-ML timeline):
-      contactprep plot-contacts --shards shards/ --id 00017 --out c.png
+      contactprep plot-contacts --shards shards/ --id 00080 --out c.png
       contactprep plot-contacts --shards shards/ --grid 9 --seed 1 --out audit.pdf
     From a generated motion (floor = its lowest foot joint sample):
       contactprep plot-contacts --npy gen/joints.npy --contacts gen/contacts.npy
     The same motion before and after foot clean-up (the fitted one; add --pinned for the pinned one):
       contactprep plot-contacts --npy gen/joints.npy --contacts gen/contacts.npy --clean-feet
     A 3-D view as well:
-      contactprep plot-contacts --shards shards/ --id 00017 --glb c.glb --frames 0:200:25
+      contactprep plot-contacts --shards shards/ --id 00080 --glb c.glb --frames 0:200:25
     """
     from contactprep import plots
 
