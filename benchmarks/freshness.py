@@ -13,7 +13,9 @@ finds
   with each of its modules; a compiled module brings its ``.c`` source). A script that runs
   ``python -m contactprep`` measures ``contactprep.cli``, which imports every stage;
 - *when its figure was recorded*: the last commit that added or removed a line of
-  BENCHMARKS.md naming the script (``git log -G``): sections give each figure's command;
+  BENCHMARKS.md that records one (``git log -G``): a heading or a table row naming the
+  script, a paragraph that starts with its name, or a command line running it. A sentence
+  that only mentions it ("x.py was not rerun") does not count;
 - which of those files' *code* differs now from that commit's: the AST without docstrings,
   so comment and docstring edits do not count (a ``.c`` file: any change), and the commits
   that touched them.
@@ -111,10 +113,21 @@ def measured_files(root: Path, script: Path) -> list[Path]:
     return sorted(seen)
 
 
+def figure_line(script_name: str) -> str:
+    """The (extended) regular expression of a BENCHMARKS.md line that records a figure of the
+    script: a heading or a table row naming it, a paragraph that starts with its name
+    (``**`clean_feet.py --timing`**``), or a command line running it. A sentence that merely
+    mentions the script ("since then x.py was not rerun") is none of these; one that starts
+    with its name is taken for a record."""
+    name = re.escape(script_name)
+    return "|".join([rf"^#.*{name}", rf"^\|.*{name}", rf"^\**`+(benchmarks/)?{name}",
+                     rf"python[0-9.]* +([^ `]*/)?{name}"])
+
+
 def figure_commit(root: Path, script_name: str, log: str = "BENCHMARKS.md") -> tuple[str, str] | None:
-    """(commit, ISO date) of the last commit that added or removed a line of ``log`` naming
-    the script (``clean_feet.py``, with or without ``benchmarks/``); None if none did."""
-    out = _git(root, "log", "-1", "--format=%H %cI", "-G", re.escape(script_name), "--", log)
+    """(commit, ISO date) of the last commit that added or removed a ``figure_line`` of the
+    script in ``log``; None if none did."""
+    out = _git(root, "log", "-1", "--format=%H %cI", "-E", "-G", figure_line(script_name), "--", log)
     if not out.strip():
         return None
     commit, date = out.split()

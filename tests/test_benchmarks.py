@@ -438,11 +438,25 @@ def test_freshness_flags_a_figure_only_when_code_it_runs_changed(tmp_path, capsy
     assert lines["y.py"].endswith("fresh")
     assert " g is three" in out and " doc" in out and " no h" not in out
     assert out.splitlines()[-1] == "stale=1/2"
-    # a new figure of x on the line naming it makes it fresh again; y's turns stale through cli
-    commit({"BENCHMARKS.md": files["BENCHMARKS.md"].replace("x.py`: 3", "x.py`: 4")}, "x rerun")
+    # a sentence naming x is not a figure of it; a new figure on its line is
+    noted = files["BENCHMARKS.md"] + "\nSince then `benchmarks/x.py` was not rerun.\n"
+    commit({"BENCHMARKS.md": noted}, "x not rerun")
+    assert report("x").splitlines()[-1] == "stale=1/1"
+    commit({"BENCHMARKS.md": noted.replace("x.py`: 3", "x.py`: 4")}, "x rerun")
     commit({"contactprep/c.py": "X = 2\n"}, "c")
     out = report()
     assert "STALE: code changed in contactprep/c.py; 1 commit(s)" in out
     assert out.splitlines()[-1] == "stale=1/2"
     with pytest.raises(SystemExit, match="no such benchmark script: z"):
         fresh.main(["z"], root=repo)
+
+
+def test_freshness_figure_lines_are_records_not_mentions():
+    pattern = re.compile(_load_bench("freshness").figure_line("clean_feet.py"))
+    records = ["### Foot clean-up (`benchmarks/clean_feet.py`)", "| `clean_feet.py` | 0.5 |",
+               "**`clean_feet.py --fit`** (08:00): 0.3", "`clean_feet.py --timing` (40 motions)",
+               "Command: `python benchmarks/clean_feet.py --generated G`, 2 s"]
+    mentions = ["Since then `benchmarks/clean_feet.py` was not rerun.", "As clean_feet.py says, 0.2",
+                "| `clean_feetXpy` |"]  # the dot is a dot
+    assert [bool(pattern.search(r)) for r in records] == [True] * 5
+    assert [bool(pattern.search(m)) for m in mentions] == [False] * 3
