@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import ast
+import functools
 import re
 import subprocess
 import sys
@@ -98,18 +99,12 @@ def measured_files(root: Path, script: Path) -> list[Path]:
         seen.add(path)
         for name in imported_names(root, path):
             parts = name.split(".")
-            # a package's __init__ runs before any of its modules
-            candidates = [".".join(parts[:i]) for i in range(1, len(parts) + 1)]
-            for cand in candidates:
-                top = cand.split(".")[0]
-                if top == PACKAGE or top == "tests":
-                    found = module_file(root, cand)
-                elif "." not in cand:  # a helper beside the script (sys.path has benchmarks/)
-                    found = module_file(script.parent, cand)
-                else:
-                    found = None
-                if found is not None and found not in seen:
-                    todo.append(found)
+            if parts[0] in (PACKAGE, "tests"):
+                # a package's __init__ runs before any of its modules
+                found = [module_file(root, ".".join(parts[:i])) for i in range(1, len(parts) + 1)]
+            else:  # a helper beside the script (sys.path has benchmarks/)
+                found = [module_file(script.parent, name)] if len(parts) == 1 else []
+            todo.extend(f for f in found if f is not None and f not in seen)
     return sorted(seen)
 
 
@@ -134,12 +129,34 @@ def figure_commit(root: Path, script_name: str, log: str = "BENCHMARKS.md") -> t
     return commit, date
 
 
-def _code(text: str, suffix: str):
-    """What of a source file runs: its AST without docstrings (comments are not in it);
-    a non-Python file's text as it is."""
-    if suffix != ".py":
+def _code(root: Path, rel: str, commit: str | None):
+    """What of a source file runs, at ``commit`` (None: the work tree): its AST without
+    docstrings (comments are not in it); a non-Python file's text as it is. None where the
+    file is not there or does not parse."""
+    if commit is not None:
+        return _committed_code(root, rel, commit)
+    try:
+        return _code_of((root / rel).read_text(encoding="utf-8"), rel)
+    except OSError:
+        return None
+
+
+@functools.lru_cache(maxsize=None)
+def _committed_code(root: Path, rel: str, commit: str):
+    """``_code`` at a commit, cached: the scripts share most files and figure commits."""
+    try:
+        return _code_of(_git(root, "show", f"{commit}:{rel}"), rel)
+    except subprocess.CalledProcessError:  # not in that commit
+        return None
+
+
+def _code_of(text: str, rel: str):
+    if not rel.endswith(".py"):
         return text
-    tree = ast.parse(text)
+    try:
+        tree = ast.parse(text)
+    except SyntaxError:
+        return None
     for node in ast.walk(tree):
         body = getattr(node, "body", None)
         if (isinstance(body, list) and body and isinstance(body[0], ast.Expr)
@@ -155,16 +172,8 @@ def code_changed(root: Path, commit: str, files: list[Path]) -> list[Path]:
     changed = []
     for f in files:
         rel = f.relative_to(root).as_posix()
-        try:
-            old = _git(root, "show", f"{commit}:{rel}")
-        except subprocess.CalledProcessError:  # not in that commit
-            changed.append(f)
-            continue
-        try:
-            same = _code(old, f.suffix) == _code(f.read_text(encoding="utf-8"), f.suffix)
-        except SyntaxError:
-            same = False
-        if not same:
+        old = _code(root, rel, commit)
+        if old is None or old != _code(root, rel, None):  # new, unparsable or changed
             changed.append(f)
     return changed
 

@@ -325,14 +325,13 @@ def generate_from_checkpoint(checkpoint, texts, out_dir, *, samples=3, frames=No
     model, ckpt = load_checkpoint(checkpoint, device=device)
     # Every model runs at MODEL_FPS (data.py subsamples each motion to it), and so does the
     # clean-up and its score; a checkpoint's config has no frame rate of its own.
-    fps = MODEL_FPS
-    n = frames_for(frames, seconds, fps, max_frames=(ckpt.get("config") or {}).get("max_frames"))
+    n = frames_for(frames, seconds, MODEL_FPS, max_frames=(ckpt.get("config") or {}).get("max_frames"))
     results = generate_motions(model, texts, samples=samples, frames=n, fact=fact, seed=seed,
                                batch_size=batch_size, device=device, progress=progress,
                                clean_feet=clean_feet, floor=floor)
     config = {"samples": samples, "frames": n, "fact": fact, "seed": seed, "batch_size": batch_size,
               "floor": bool(floor), **clean_settings(clean_feet)}
-    return write_generations(results, out_dir, animation=animation, fps=fps,
+    return write_generations(results, out_dir, animation=animation, fps=MODEL_FPS,
                              checkpoint=Path(checkpoint).resolve(), config=config, progress=progress)
 
 

@@ -24,6 +24,13 @@ def run_script(name, *args, timeout=300, env=None):
     return res.stdout
 
 
+def _load_bench(name):
+    spec = importlib.util.spec_from_file_location(f"{name}_bench", ROOT / "benchmarks" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
 def table(out, first, row_names):
     """A markdown table the script printed: {row name: {column: cell}}, the header row the
     one whose first cell is ``first``, the rows those whose first cell matches ``row_names``."""
@@ -176,13 +183,9 @@ def test_clean_feet_branches_reads_both_branches_of_a_trained_model(tmp_path):
     motion's rows equal what the model and ``cleanup`` give here directly (the reconstruction
     de-normalised, the draw seeded by the id: a swap of the branches shows in their
     distances); a model with no contact head is refused by name."""
-    import importlib.util
-
     from test_train import make_records, run, tiny_text_encoder
 
-    spec = importlib.util.spec_from_file_location("clean_feet_bench", ROOT / "benchmarks" / "clean_feet.py")
-    bench = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(bench)
+    bench = _load_bench("clean_feet")
     recs = make_records(4, seed=4, min_frames=200, max_frames=300)
     text = tiny_text_encoder(tmp_path / "text")
     run(recs, tmp_path / "c", text, max_steps=2)
@@ -371,12 +374,6 @@ def test_default_check_quick():
     assert int(m.group(1)) == sum(g <= 0.2 for g in floors) >= int(m.group(2))
     assert re.search(r"^marks_met=[0-5]/5$", out.splitlines()[-1])
 
-
-def _load_bench(name):
-    spec = importlib.util.spec_from_file_location(f"{name}_bench", ROOT / "benchmarks" / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def test_freshness_flags_a_figure_only_when_code_it_runs_changed(tmp_path, capsys):
