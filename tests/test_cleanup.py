@@ -1102,3 +1102,129 @@ def test_K15_pins_closer_than_the_ankle_triangle_folds_keep_the_ankle_bones():
     assert d(h, a) == pytest.approx(np.hypot(5.0, 60.0), rel=1e-9)
     assert d(a, t) == pytest.approx(np.hypot(5.0, 160.0), rel=1e-9)
     assert d(h, t) == pytest.approx(np.hypot(5.0, 160.0) - np.hypot(5.0, 60.0), rel=1e-8)
+
+
+# ----------------------------------------------------------------- edge cases from mutation testing (2026-12-25)
+# Each fails on a wrong version of cleanup.py that every test above passed.
+
+@pytest.mark.parametrize("max_drop", [0.0, 0.1, None])
+def test_M01_the_grounded_floor_lets_the_pelvis_down_by_max_drop_legs(max_drop):
+    # Hips 3000 mm apart, the heel weighted and kept at its height (30 mm, 850 mm under the
+    # hip): lowered by m legs, the hip reaches it within sqrt(R^2 - (850 - m L)^2) along the
+    # ground (no cap: down to the heel's height, a reach of R).
+    j = _two_frame_glide(3000.0)
+    p = np.zeros((2, 4))
+    p[:, 0] = 1.0
+    gap = max(850.0 - (10.0 if max_drop is None else max_drop) * LEG, 0.0)
+    disc = np.sqrt(R_HEEL ** 2 - gap ** 2)
+    got = cleanup.slide_floor(j, p, max_drop=max_drop, ceiling=True)
+    assert got[0] == pytest.approx(2 * (3000.0 - 2 * disc) * 12.5 / 2, rel=1e-6)
+
+
+def test_M02_an_unlinked_stance_is_moved_into_reach_too():
+    # A heel held on frames 0-5 with no toe contact at all: it is linked to no other segment,
+    # and must still be moved to where every frame's hip reaches it.
+    T = 6
+    heel, toe = np.zeros((T, 3)), np.zeros((T, 3)) + [0.0, 0.0, 100.0]
+    hc = np.zeros((T, 3))
+    hc[:, 1] = 800.0
+    hc[3:, 0] = 300.0
+    hp, tp = cleanup.foot_pins(heel, toe, ((0, T),), (), (hc, hc + [0.0, 0.0, 100.0], np.full(T, 820.0)))
+    assert tp == []
+    disc = np.sqrt(820.0 ** 2 - 800.0 ** 2)
+    assert hp[0][0] == pytest.approx(300.0 - disc, rel=1e-9) and hp[0][1] == 0.0
+
+
+def test_M03_a_straight_leg_bends_towards_the_toes_wherever_the_motion_is():
+    # As test_straight_raw_leg_bends_forward_when_the_hip_comes_down, 5 m along -x and 3 m
+    # back: the knee's hint is the foot's direction, not where the foot is.
+    j, p = sliding_motion(body_step=18.0, slide=0.0)
+    for t in range(len(j)):
+        j[t, 12] = 0.5 * (j[t, 11] + j[t, 13]) + [0, 0, -5.0]
+    j = j + [-5000.0, 0.0, -3000.0]
+    res = cleanup.clean_feet_details(j, p, blend_frames=3)
+    bent = res.pelvis_drop > 1.0
+    h, k, a = (res.joints[bent, i] for i in (11, 12, 13))
+    e = (a - h) / np.linalg.norm(a - h, axis=1, keepdims=True)
+    off = (k - h) - np.sum((k - h) * e, axis=1, keepdims=True) * e
+    assert bent.sum() >= 5 and (off[:, 2] > 0).all()
+
+
+def test_M04_a_motion_kept_raw_reports_nothing_held_in_the_usual_shapes(monkeypatch):
+    j, p = sliding_motion()
+    real = cleanup._clean
+
+    def shaky(raw, p, *args):
+        res = real(raw, p, *args)
+        jitter = 5.0 * np.where(np.arange(len(raw)) % 2, 1.0, -1.0)[:, None, None]
+        return cleanup.FootCleanup(**{**res.__dict__, "joints": raw + jitter})
+
+    monkeypatch.setattr(cleanup, "_clean", shaky)
+    for soft in (0.2, None):
+        res = cleanup.clean_feet_details(j, p, soft_threshold=soft)
+        assert res.kept_raw and res.soft is (soft is not None)
+        assert res.weights.shape == (len(j), 4) and res.unreachable.shape == (len(j), 2)
+        assert len(res.segments) == 4 and res.pelvis_drop.shape == (len(j),)
+        np.testing.assert_array_equal(res.targets, j[:, list(FOOT_MMM_INDICES)])
+
+
+def test_M05_toe_only_contact_pins_the_toe():
+    j, p = sliding_motion()
+    p[:, 0] = 0.0                                      # only the toe is held
+    res = cleanup.clean_feet_details(j, p, blend_frames=2)
+    toe = res.joints[8:22, 15]
+    np.testing.assert_allclose(toe, np.broadcast_to(np.median(j[8:22, 15], axis=0), toe.shape), atol=1e-9)
+    np.testing.assert_allclose(bone_lengths(res.joints), bone_lengths(j), rtol=1e-9)
+
+
+def test_M06_drop_to_reach_of_a_target_beyond_the_reach_along_the_ground_is_the_hips_height():
+    hip, target = np.array([[0.0, 900.0, 0.0]]), np.array([[1000.0, 50.0, 0.0]])
+    assert cleanup.drop_to_reach(hip, target, np.array([800.0]))[0] == pytest.approx(850.0, abs=1e-12)
+
+
+def test_M07_a_pin_above_every_ball_goes_straight_over_the_centre():
+    # At the pin's height the ball is out of reach (no disc): the nearest point is above its centre.
+    moved = cleanup.reachable_pin(np.array([300.0, 0.0, 0.0]), np.array([[0.0, 900.0, 50.0]]),
+                                  np.array([800.0]))
+    np.testing.assert_allclose(moved, [0.0, 0.0, 50.0], atol=1e-9)
+
+
+def test_M08_a_soft_threshold_at_the_threshold_is_no_soft_rule():
+    j, p = sliding_motion()
+    p[5:8, [0, 2]] = 0.4
+    weights, runs = cleanup._shoulders(p[:, 0], ((8, 22),), 0.5, 0.5)
+    assert not weights.any() and runs == ()
+    np.testing.assert_array_equal(cleanup.clean_feet(j, p, soft_threshold=0.5),
+                                  cleanup.clean_feet(j, p, soft_threshold=None))
+
+
+def test_M09_a_one_frame_motion_is_accepted_and_comes_back_as_it_was():
+    j, p = sliding_motion()
+    out = cleanup.clean_feet(j[:1], p[8:9])          # held at the median of its one frame
+    np.testing.assert_allclose(out, j[:1], rtol=0, atol=1e-9)
+
+
+def test_M10_smooth_above_with_a_half_width_of_one_spreads_over_three_frames():
+    x = np.zeros(7)
+    x[3] = 1.0
+    out = cleanup.smooth_above(x, 1)
+    kernel = 0.5 * (1 + np.cos(np.pi * np.arange(-1, 2) / 2))   # 0.5, 1, 0.5
+    want = np.convolve(np.array([0, 0, 1, 1, 1, 0, 0.0]), kernel / kernel.sum(), mode="same")
+    np.testing.assert_allclose(out, np.maximum(want, x), atol=1e-12)
+    assert out[1] > 0 and out[0] == 0
+
+
+def test_M11_max_drop_zero_is_allowed_and_keeps_the_pelvis_up():
+    j, p = sliding_motion(T=30, body_step=40.0, slide=0.0, seg=(5, 25))
+    res = cleanup.clean_feet_details(j, p, max_drop=0.0)
+    assert not res.pelvis_drop.any() and res.unreachable.any()
+    np.testing.assert_array_equal(res.joints[:, list(UPPER)], j[:, list(UPPER)])
+
+
+def test_M12_a_first_segments_soft_shoulder_reaches_frame_0():
+    pos = np.zeros((12, 3))
+    pos[:, 0] = np.arange(12.0)
+    soft = np.zeros(12)
+    soft[:3] = 0.5
+    off, w = cleanup.hold_corrections(pos, ((3, 6),), 0, soft=soft)
+    np.testing.assert_allclose(w[:3], 0.5)

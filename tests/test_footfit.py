@@ -87,6 +87,20 @@ def test_a_stance_out_of_reach_lowers_the_pelvis_within_its_cap_and_keeps_the_pa
     assert weighted(best, p) <= min(weighted(pinned, p), weighted(out, p)) * (1 + 1e-12)
 
 
+def test_a_start_with_the_pelvis_down_starts_the_drop_where_it_is():
+    # The pinned clean-up of the far stance lowers the pelvis; the fit's start takes that drop
+    # in legs (the variables' unit), capped, and zero steps keep it to the bit.
+    j, p = far_stance()
+    pinned = cleanup.clean_feet(j, p)
+    L = float(np.median(cleanup._leg_reach(j, short=0.0)[1]))
+    _, _, u = footfit._start(j, pinned, L, cleanup.MAX_DROP)
+    drop = j[:, 0, 1] - pinned[:, 0, 1]
+    assert drop.max() > 0.05 * L
+    np.testing.assert_allclose(u * L, drop, rtol=0, atol=1e-9)
+    _, _, capped = footfit._start(j, pinned, L, 0.05)
+    np.testing.assert_allclose(capped, np.minimum(drop / L, 0.05), rtol=0, atol=1e-12)
+
+
 @pytest.mark.parametrize("T, step", [(20, 40.0), (40, 20.0)])
 def test_the_optimum_holds_a_far_stance_so_more_steps_do_not_slide_more(T, step):
     """The objective's optimum, not an optimiser stopped short, holds the stance: judged
@@ -197,6 +211,7 @@ def test_no_contact_short_motions_and_no_steps_come_back_unchanged():
     for out in (footfit.fit_feet(j, low), footfit.fit_feet(j, p, steps=0)):
         np.testing.assert_array_equal(out, j)
     np.testing.assert_array_equal(footfit.fit_feet(j[:2], p[:2]), j[:2])
+    np.testing.assert_array_equal(footfit.fit_feet(j[8:10], p[8:10]), j[8:10])  # in contact, 2 frames
 
 
 def test_the_same_problem_in_metres_gives_the_same_motion_and_reruns_are_identical(slid):
