@@ -78,7 +78,17 @@ foot has one. What it does not: hold a stance at one exact place (a contact fram
 small, not 0); keep swing frames near a stance as they were (the corrections fade out
 smoothly rather than within the pinned clean-up's three frames: on eight stepping samples the
 foot joints moved 87 mm on average on frames below 0.2, the pinned clean-up's 82 mm); keep the
-pelvis up far from the stances that need it down (the drop is smooth, not a pull back to 0).
+pelvis up far from the stances that need it down (the drop is smooth, not a pull back to 0);
+give one answer whatever the input's rounding. The problem is not convex and Adam's first
+steps, near sign steps, amplify rounding: the same motion moved 1.2 m along the floor (its
+float32 coordinates rounded afresh, ~1e-4 mm) comes back with joints up to 13 cm apart (the
+median motion's largest difference 24-68 mm over four folders of ten generated motions, mostly
+knees and ankles; contact-frame feet 0-10 mm apart on average) at the same contact-weighted
+speed to 0.8 % of the raw (BENCHMARKS.md "Round 27", ``benchmarks/clean_feet.py --shifted``);
+the pinned clean-up moves by at most 0.002 mm there. A mirrored, quarter-turned or
+time-reversed motion, whose coordinates round alike, gives the mirrored, turned or reversed
+fit to 1e-12 mm after 60 steps (``tests/test_symmetry.py``), 1e-5 mm after 200 and 0.2-0.6
+mm after 800: the order of its sums' rounding, amplified in turn.
 :func:`fit_clean` is the clean-up that ``generate --clean-feet`` and ``evaluate --clean-feet``
 run (``--pinned``: :func:`cleanup.clean_feet` alone): the pinned clean-up, the fit started from
 it, and of the two the one that slides less (the pinned clean-up itself returns the raw motion
@@ -242,49 +252,78 @@ def _pad(q, T):
     return out
 
 
+def _masks(lengths) -> dict:
+    """Frame masks of a batch padded to its longest motion: ``n`` (B,) the lengths, ``valid``
+    (B, 1, 1, T) a motion's own frames, ``valid2`` (B, T - 2) its own second differences,
+    ``last`` (B, 1, 1, T, 1) its last frame."""
+    T = max(lengths)
+    n = torch.tensor(lengths, dtype=torch.float64)
+    frame = torch.arange(T)
+    return {"n": n, "valid": (frame[None] < n[:, None]).double()[:, None, None],
+            "valid2": (frame[None, : T - 2] < n[:, None] - 2).double(),
+            "last": (frame[None] == n[:, None] - 1)[:, None, None, :, None]}
+
+
+def _place(t, d, r, u):
+    """The placed ankles (B, 2, T, 3) and feet (B, 2 legs, 2 joints, T, 3), units of L, of
+    the variables d (B, 2, T, 3), r (B, 2, T, 3), u (B, T) on a batch's tensors ``t``.
+
+    Written as raw + corrections, each exactly 0 where nothing moved: a joint nobody moves
+    stays bit for bit, so its gradient is exactly 0 too (Adam would turn a rounding-sized
+    gradient into a full step)."""
+    v = t["ankle"] + d - (t["hip"] - u[:, None, :, None] * torch.tensor(_UP))
+    norm = torch.sqrt(v.pow(2).sum(-1, keepdim=True) + 1e-24)
+    # Onto the reach's sphere where beyond it; exactly 0 within it (and on it, to rounding:
+    # a straight raw leg does not move).
+    shift = d + v * torch.where(norm > t["reach"] * (1 + 1e-9), t["reach"] / norm - 1.0, 0.0)
+    turn = _rotate(r[:, :, None], t["offsets"]) - t["offsets"]
+    return t["ankle"] + shift, t["foot"] + shift[:, :, None] + turn
+
+
+def _objective(t, m, d, r, u, smooth):
+    """(B,) each motion's objective (the module docstring's sum of terms) at the variables
+    (as :func:`_place`), with the batch's tensors ``t`` and masks ``m`` (:func:`_masks`)."""
+    _, feet = _place(t, d, r, u)
+    n, valid, valid2 = m["n"], m["valid"], m["valid2"]
+    # np.gradient over each motion's own frames: one-sided on its last, not central across
+    # into the padding.
+    back = torch.cat([feet[..., 1:2, :] - feet[..., :1, :], feet[..., 1:, :] - feet[..., :-1, :]], dim=-2)
+    speed = torch.sqrt(torch.where(m["last"], back, _gradient(feet)).pow(2).sum(-1) + EPS ** 2)  # (B, 2, 2, T)
+    y = feet[..., 1]
+    per = (slice(None),) + (None,) * 3  # a per-motion scalar against (B, 2, 2, T)
+
+    def over_t(x):
+        # (B, 2, 2, T) -> (B,): the sum over each motion's own frames (padded ones weigh 0) / T.
+        return (x * valid).sum((-1, -2, -3)) / n
+
+    return (over_t(t["prob"] * speed) / t["s_raw"]
+            + smooth * ((_second(feet - t["foot"]).pow(2).sum(-1) * valid2[:, None, None]).sum((-1, -2, -3))
+                        + DROP_SMOOTH * (_second(u[..., None])[..., 0].pow(2) * valid2).sum(-1))
+            / (n - 2) / t["acc_ref"]
+            + 10 * over_t((torch.relu(speed - t["s_max"][per]) / t["s_max"][per]).pow(2)) / 4
+            + BAND * over_t(torch.relu(y - t["y_hi"]).pow(2)
+                            + torch.relu(t["y_lo"] - y).pow(2)) / 4 / 0.1 ** 2
+            + 0.1 * d.pow(2).sum((-1, -2, -3)) / (2 * n))
+
+
+def _batch(problems):
+    """The tensors of problems padded to the longest: (``t``, masks, (d, r, u) to solve for)."""
+    lengths = [len(q["u"]) for q in problems]
+    problems = [_pad(q, max(lengths)) for q in problems]
+    t = {k: torch.tensor(np.stack([q[k] for q in problems])) for k in
+         ("hip", "ankle", "foot", "offsets", "reach", "prob", "y_hi", "y_lo", "s_raw", "s_max",
+          "acc_ref", "cap")}
+    d, r, u = (torch.tensor(np.stack([q[k] for q in problems]), requires_grad=True) for k in "dru")
+    return t, _masks(lengths), (d, r, u)
+
+
 def _solve(problems, smooth, steps):
     """Adam on a batch of problems at once, padded to the longest: each motion's loss is its
     own, over its own frames (the batch's is their sum, Adam works element by element, and a
     padded frame gets exactly zero gradient), so a motion ends as it would alone, to
     rounding. -> per problem (ankle (2, T, 3), feet (2, 2, T, 3), drop (T,), moved (2, T)),
     in units of L, each at its own length T."""
-    lengths = [len(q["u"]) for q in problems]
-    T = max(lengths)
-    problems = [_pad(q, T) for q in problems]
-    t = {k: torch.tensor(np.stack([q[k] for q in problems])) for k in
-         ("hip", "ankle", "foot", "offsets", "reach", "prob", "y_hi", "y_lo", "s_raw", "s_max",
-          "acc_ref", "cap")}
-    d, r, u = (torch.tensor(np.stack([q[k] for q in problems]), requires_grad=True) for k in "dru")
-    up = torch.tensor(_UP)
-    per = (slice(None),) + (None,) * 3  # a per-motion scalar against (B, 2, 2, T)
-    n = torch.tensor(lengths, dtype=torch.float64)
-    frame = torch.arange(T)
-    valid = (frame[None] < n[:, None]).double()[:, None, None]  # (B, 1, 1, T)
-    valid2 = (frame[None, : T - 2] < n[:, None] - 2).double()  # (B, T - 2): second differences
-    last = (frame[None] == n[:, None] - 1)[:, None, None, :, None]  # (B, 1, 1, T, 1)
-
-    def place():
-        # Written as raw + corrections, each exactly 0 where nothing moved: a joint nobody
-        # moves stays bit for bit, so its gradient is exactly 0 too (Adam would turn a
-        # rounding-sized gradient into a full step).
-        v = t["ankle"] + d - (t["hip"] - u[:, None, :, None] * up)
-        norm = torch.sqrt(v.pow(2).sum(-1, keepdim=True) + 1e-24)
-        # Onto the reach's sphere where beyond it; exactly 0 within it (and on it, to
-        # rounding: a straight raw leg does not move).
-        shift = d + v * torch.where(norm > t["reach"] * (1 + 1e-9), t["reach"] / norm - 1.0, 0.0)
-        turn = _rotate(r[:, :, None], t["offsets"]) - t["offsets"]
-        return t["ankle"] + shift, t["foot"] + shift[:, :, None] + turn
-
-    def velocity(x):
-        # np.gradient over each motion's own frames: one-sided on its last, not central
-        # across into the padding.
-        back = torch.cat([x[..., 1:2, :] - x[..., :1, :], x[..., 1:, :] - x[..., :-1, :]], dim=-2)
-        return torch.where(last, back, _gradient(x))
-
-    def over_t(x):
-        # (B, 2, 2, T) -> (B,): the sum over each motion's own frames (padded ones weigh 0) / T.
-        return (x * valid).sum((-1, -2, -3)) / n
-
+    t, m, (d, r, u) = _batch(problems)
     with torch.enable_grad():  # also when called under torch.no_grad()
         opt = torch.optim.Adam([{"params": [d], "lr": LR_OFFSET}, {"params": [r], "lr": LR_ROTATION},
                                 {"params": [u], "lr": LR_DROP}])
@@ -292,17 +331,7 @@ def _solve(problems, smooth, steps):
         # step's size (mm); decayed, the last steps are fine ones.
         sched = torch.optim.lr_scheduler.LambdaLR(opt, lambda k: 0.5 * (1 + np.cos(np.pi * k / steps)))
         for _ in range(int(steps)):
-            _, feet = place()
-            speed = torch.sqrt(velocity(feet).pow(2).sum(-1) + EPS ** 2)  # (B, 2, 2, T)
-            y = feet[..., 1]
-            loss = (over_t(t["prob"] * speed) / t["s_raw"]
-                    + smooth * ((_second(feet - t["foot"]).pow(2).sum(-1) * valid2[:, None, None]).sum((-1, -2, -3))
-                                + DROP_SMOOTH * (_second(u[..., None])[..., 0].pow(2) * valid2).sum(-1))
-                    / (n - 2) / t["acc_ref"]
-                    + 10 * over_t((torch.relu(speed - t["s_max"][per]) / t["s_max"][per]).pow(2)) / 4
-                    + BAND * over_t(torch.relu(y - t["y_hi"]).pow(2)
-                                    + torch.relu(t["y_lo"] - y).pow(2)) / 4 / 0.1 ** 2
-                    + 0.1 * d.pow(2).sum((-1, -2, -3)) / (2 * n)).sum()
+            loss = _objective(t, m, d, r, u, smooth).sum()
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -311,10 +340,10 @@ def _solve(problems, smooth, steps):
                 u.copy_(torch.minimum(u.clamp(min=0.0), t["cap"][:, None]))
 
     with torch.no_grad():
-        ankle, feet = place()
+        ankle, feet = _place(t, d, r, u)
     moved = (d.detach().abs().sum(-1) + r.detach().abs().sum(-1)) > 0  # (B, 2, T)
-    return [(ankle[b, :, :m].numpy(), feet[b, :, :, :m].numpy(), u[b, :m].detach().numpy(),
-             moved[b, :, :m].numpy()) for b, m in enumerate(lengths)]
+    return [(ankle[b, :, :k].numpy(), feet[b, :, :, :k].numpy(), u[b, :k].detach().numpy(),
+             moved[b, :, :k].numpy()) for b, k in enumerate(m["n"].long().tolist())]
 
 
 def _assemble(raw, L, ankle, feet, drop, moved):

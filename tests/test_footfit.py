@@ -212,6 +212,10 @@ def test_no_contact_short_motions_and_no_steps_come_back_unchanged():
         np.testing.assert_array_equal(out, j)
     np.testing.assert_array_equal(footfit.fit_feet(j[:2], p[:2]), j[:2])
     np.testing.assert_array_equal(footfit.fit_feet(j[8:10], p[8:10]), j[8:10])  # in contact, 2 frames
+    # Three frames are enough to fit, and a probability of exactly floor_p (0.2) weighs.
+    assert np.abs(footfit.fit_feet(j[8:11], p[8:11], steps=20) - j[8:11]).max() > 0.1
+    at_floor = np.where(p >= 0.5, cleanup.SOFT_THRESHOLD, p)  # the stance at exactly 0.2
+    assert np.abs(footfit.fit_feet(j, at_floor, steps=20) - j).max() > 0.1
 
 
 def test_the_same_problem_in_metres_gives_the_same_motion_and_reruns_are_identical(slid):
@@ -304,3 +308,113 @@ def test_the_objective_is_contact_weighted_speed_so_a_wider_stance_is_held_as_we
     out = footfit.fit_feet(j, p)
     assert weighted(out, p) < 0.05 * weighted(j, p)
     np.testing.assert_allclose(bone_lengths(out), bone_lengths(j), rtol=1e-9)
+
+
+# ----------------------------------------------------------------- edge cases from mutation testing (2026-12-25)
+
+def test_M21_the_height_band_holds_a_stance_that_covers_part_of_the_motion():
+    # As test_the_height_band_pulls_a_lifted_foot_back_down, with contact on frames 8-21 only:
+    # the ceiling is the highest raw height over the contact frames, not unbounded.
+    j, p = sliding_motion()
+    lifted = cleanup.clean_feet(j, p)
+    lifted[8:22, 13:16, 1] += 150.0
+    lift = lambda m: max((m[8:22, k, 1] - j[8:22, k, 1].max()).max() for k in (14, 15))  # noqa: E731
+    assert lift(lifted) > 149 and lift(footfit.fit_feet(j, p, start=lifted)) < 5.0
+
+
+def test_M22_the_objective_is_scaled_by_the_raw_motions_own_weighted_speed():
+    # s_raw: sum over the foot joints of mean_t w sqrt(|v|^2 + EPS^2), in legs a frame, with w
+    # the probabilities at or above floor_p (0 below); s_max: the fastest raw foot joint.
+    j, p = sliding_motion()
+    q = footfit._problem(j, p, None, cleanup.MAX_DROP, cleanup.SOFT_THRESHOLD, 12.5)
+    L = float(np.median(cleanup._leg_reach(j, short=0.0)[1]))
+    feet = j[:, [14, 19, 15, 20]] / L  # FOOT_JOINTS order
+    speed = np.sqrt((np.gradient(feet, axis=0) ** 2).sum(-1) + footfit.EPS ** 2)
+    w = np.where(p >= cleanup.SOFT_THRESHOLD, p, 0.0)
+    assert q["L"] == L
+    assert q["s_raw"] == pytest.approx(float((w * speed).mean(0).sum()), rel=1e-12)
+    assert q["s_max"] == pytest.approx(float(speed.max()), rel=1e-12)
+    # A: the raw foot joints' mean squared second difference, or the floor where they glide.
+    second = ((feet[2:] - 2 * feet[1:-1] + feet[:-2]) ** 2).sum(-1).mean()
+    for fps in (12.5, 100.0):
+        want = max(second, (footfit.ACC_FLOOR / fps ** 2) ** 2, footfit.EPS ** 2)
+        got = footfit._problem(j, p, None, cleanup.MAX_DROP, cleanup.SOFT_THRESHOLD, fps)["acc_ref"]
+        assert got == pytest.approx(want, rel=1e-12)
+    assert (footfit.ACC_FLOOR / 12.5 ** 2) ** 2 > second > (footfit.ACC_FLOOR / 100.0 ** 2) ** 2  # both kinds
+
+
+def test_M23_settings_at_their_edges_are_accepted():
+    j, p = far_stance()
+    L = float(np.median(cleanup._leg_reach(j, short=0.0)[1]))
+    # No cap on the pelvis drop: started from the uncapped pinned clean-up, the drop stays past 0.1 L.
+    free = footfit.fit_feet(j, p, max_drop=None, steps=20, start=cleanup.clean_feet(j, p, max_drop=None))
+    assert (j[:, 0, 1] - free[:, 0, 1]).max() > cleanup.MAX_DROP * L
+    up = footfit.fit_feet(j, p, max_drop=0.0, steps=20)       # never down
+    np.testing.assert_array_equal(up[:, UPPER], j[:, UPPER])
+    for kw in ({"smooth": 0.0}, {"fps": 1.0}):
+        assert np.isfinite(footfit.fit_feet(j, p, steps=5, **kw)).all()
+
+
+def test_M24_the_objective_is_the_docstrings_sum_of_terms():
+    """The torch objective against the module docstring's formula, written out here in numpy
+    (scipy's rotation vectors), at random variables that bring every term into play: feet
+    lifted and sunk past the height band, moved faster than the raw top speed, ankles pushed
+    past the legs' reach, the pelvis down."""
+    from scipy.spatial.transform import Rotation
+
+    j, p = sliding_motion()
+    p[:, 3] = 0.3  # a soft right toe: both legs weighed
+    q = footfit._problem(j, p, None, cleanup.MAX_DROP, cleanup.SOFT_THRESHOLD, 12.5)
+    T = len(j)
+    rng = np.random.default_rng(3)
+    d, r, u = rng.normal(0, 0.05, (2, T, 3)), rng.normal(0, 0.3, (2, T, 3)), rng.uniform(0, 0.1, T)
+    # numpy, from the docstring: hip' = hip - u up; the ankle on the reach's sphere where past
+    # it; heel and toe turned by r about it; then the five terms.
+    hip = q["hip"] - u[None, :, None] * [0.0, 1.0, 0.0]
+    v = q["ankle"] + d - hip
+    dist = np.linalg.norm(v, axis=-1, keepdims=True)
+    far = dist > q["reach"] * (1 + 1e-9)
+    ankle = np.where(far, hip + v * q["reach"] / dist, q["ankle"] + d)
+    assert far.any() and not far.all()
+    turned = Rotation.from_rotvec(np.repeat(r[:, None], 2, axis=1).reshape(-1, 3)).apply(
+        q["offsets"].reshape(-1, 3)).reshape(q["offsets"].shape)
+    feet = ankle[:, None] + turned
+    s = np.sqrt((np.gradient(feet, axis=-2) ** 2).sum(-1) + footfit.EPS ** 2)
+    y = feet[..., 1]
+    second = lambda x: x[..., 2:, :] - 2 * x[..., 1:-1, :] + x[..., :-2, :]  # noqa: E731
+    terms = {
+        "slide": (q["prob"] * s).mean(-1).sum() / q["s_raw"],
+        "smooth": footfit.SMOOTH * ((second(feet - q["foot"]) ** 2).sum(-1).mean(-1).sum()
+                                    + footfit.DROP_SMOOTH * (second(u[:, None])[:, 0] ** 2).mean()) / q["acc_ref"],
+        "speed cap": 10 * (np.maximum(s - q["s_max"], 0) ** 2).mean() / q["s_max"] ** 2,
+        "band": footfit.BAND * (np.maximum(y - q["y_hi"], 0) ** 2 + np.maximum(q["y_lo"] - y, 0) ** 2).mean() / 0.1 ** 2,
+        "tie": 0.1 * (d ** 2).sum(-1).mean(),
+    }
+    assert all(value > 0 for value in terms.values()), terms
+    t, m, _ = footfit._batch([q])
+    got = footfit._objective(t, m, *(torch.tensor(x[None]) for x in (d, r, u)), footfit.SMOOTH)
+    assert got.shape == (1,)
+    assert got[0].item() == pytest.approx(sum(terms.values()), rel=1e-10)
+
+
+def test_M25_a_padded_motions_objective_is_its_objective_alone():
+    # Two motions of 30 and 21 frames in one batch: the shorter is padded to 30 frames, and its
+    # objective (and gradient) is what it is alone, at any variables.
+    j, p = sliding_motion()
+    qs = [footfit._problem(x, y, None, cleanup.MAX_DROP, cleanup.SOFT_THRESHOLD, 12.5)
+          for x, y in ((j, p), (j[4:25], p[4:25]))]
+    rng = np.random.default_rng(5)
+    for q in qs:
+        T = len(q["u"])
+        q["d"], q["r"], q["u"] = rng.normal(0, 0.05, (2, T, 3)), rng.normal(0, 0.3, (2, T, 3)), rng.uniform(0, 0.1, T)
+    t, m, (d, r, u) = footfit._batch(qs)
+    together = footfit._objective(t, m, d, r, u, footfit.SMOOTH)
+    together[1].backward()
+    for b, q in enumerate(qs):
+        t1, m1, (d1, r1, u1) = footfit._batch([q])
+        alone = footfit._objective(t1, m1, d1, r1, u1, footfit.SMOOTH)
+        assert together[b].item() == pytest.approx(alone[0].item(), rel=1e-12)
+    alone[0].backward()
+    T = len(qs[1]["u"])
+    np.testing.assert_allclose(d.grad[1, :, :T].numpy(), d1.grad[0].numpy(), rtol=1e-10, atol=1e-15)
+    assert not d.grad[1, :, T:].any() and not d.grad[0].any()
