@@ -27,6 +27,7 @@ Printed per kind and overall (means over motions):
     python benchmarks/clean_feet.py --motions 10
     python benchmarks/clean_feet.py --generated G  # files `contactprep generate --clean-feet --out G` wrote
     python benchmarks/clean_feet.py --generated G --fit  # and the fitted clean-up beside it
+    python benchmarks/clean_feet.py --generated G --shifted  # both clean-ups of the motions moved 1.2 m
     python benchmarks/clean_feet.py --batching --texts 12 --samples 10  # the fit's batches
     python benchmarks/clean_feet.py --timing --motions 10  # one motion at a time, one thread
 
@@ -46,6 +47,14 @@ fit's seconds; then the median and range of both clean-ups' ``cws`` over the fol
 reach 0.2, and the fit's total and per-motion time; last, the same fits solved together
 (``fit_clean_many``, as ``generate`` and ``evaluate`` run them): their time, the speed-up over
 one at a time, and the largest difference from the one-at-a-time motions.
+
+``--shifted``: how far each clean-up's answer depends on where the motion is on the floor.
+Every motion of the folder as ``generate`` writes it (float32) and the same motion moved
+(1000, 0, -700) mm along the floor (its coordinates rounded afresh in float32, about 1e-4 mm),
+each cleaned by the pinned clean-up and by the fit (``fit_clean_many``, as ``generate`` runs
+it); the second answer moved back is compared with the first: per motion the largest
+difference of any joint, the mean difference of the foot joints on frames at p >= 0.5, and
+the change of ``cws``; then medians and ranges.
 
 ``--batching``: the fitted clean-up (``footfit.fit_clean_many``) of ``--texts`` lengths x
 ``--samples`` sliding motions (as ``evaluate`` draws its samples at each test motion's
@@ -214,6 +223,47 @@ def generated(folder, fit=False):
         diff = max(float(np.abs(m[2] - b).max()) for m, b in zip(motions, together))
         print(f"solved together (fit_clean_many): {t_together:.1f} s, {seconds.sum() / t_together:.1f}x "
               f"faster than one at a time; the same motions to {diff:.2g} mm")
+    return rows
+
+
+SHIFT_MM = (1000.0, 0.0, -700.0)
+
+
+def shifted(folder):
+    """Both clean-ups of every motion in ``folder`` and of the same motion moved by
+    ``SHIFT_MM`` along the floor (module docstring, ``--shifted``); returns per motion
+    (name, clean-up, largest joint difference mm, mean contact-frame foot difference mm,
+    |cws change|)."""
+    from pathlib import Path
+
+    from contactprep.cleanup import clean_feet, contact_weighted_speed
+    from contactprep.footfit import fit_clean_many
+    from contactprep.skeletons import FOOT_MMM_INDICES
+
+    files = sorted(Path(folder).glob("*.raw_joints.npy"))
+    raws = [np.load(f) for f in files]
+    probs = [np.load(str(f).replace(".raw_joints.npy", ".contacts.npy")) for f in files]
+    shift = np.asarray(SHIFT_MM, dtype=np.float32)
+    moved = [r + shift for r in raws]  # float32, as generate writes them
+    answers = {"pinned": ([clean_feet(r, p, fps=FPS) for r, p in zip(raws, probs)],
+                          [clean_feet(r, p, fps=FPS) for r, p in zip(moved, probs)]),
+               "fitted": (fit_clean_many(raws, probs, fps=FPS), fit_clean_many(moved, probs, fps=FPS))}
+    rows = []
+    for kind, (here, there) in answers.items():
+        for f, raw, p, a, b in zip(files, raws, probs, here, there):
+            diff = (b.astype(np.float64) - shift) - a.astype(np.float64)
+            feet = np.linalg.norm(diff[:, list(FOOT_MMM_INDICES)], axis=-1)[p >= 0.5]
+            before = contact_weighted_speed(raw, p, FPS).sum()
+            change = abs(contact_weighted_speed(b, p, FPS).sum() - contact_weighted_speed(a, p, FPS).sum())
+            rows.append((f.name[:-len(".raw_joints.npy")], kind, float(np.linalg.norm(diff, axis=-1).max()),
+                         float(feet.mean()) if len(feet) else 0.0, float(change / before) if before > 0 else 0.0))
+            print(f"{rows[-1][0]:<40} {kind}: largest joint difference {rows[-1][2]:7.2f} mm, feet at "
+                  f"p >= 0.5 {rows[-1][3]:6.2f} mm on average, cws changed by {rows[-1][4]:.2e} of the raw")
+    for kind in answers:
+        r = np.array([x[2:] for x in rows if x[1] == kind])
+        print(f"{kind}, {len(r)} motions: largest joint difference median {np.median(r[:, 0]):.3g} mm "
+              f"({r[:, 0].min():.3g}-{r[:, 0].max():.3g}); contact-frame feet median {np.median(r[:, 1]):.3g} mm "
+              f"({r[:, 1].min():.3g}-{r[:, 1].max():.3g}); cws change at most {r[:, 2].max():.2e} of the raw")
     return rows
 
 
@@ -396,6 +446,8 @@ def main(argv=None):
     ap.add_argument("--generated", help="folder written by generate --clean-feet")
     ap.add_argument("--fit", action="store_true",
                     help="with --generated: the fitted clean-up (footfit.fit_clean) beside the pinned one")
+    ap.add_argument("--shifted", action="store_true",
+                    help="with --generated: both clean-ups of the motions moved 1.2 m along the floor")
     ap.add_argument("--batching", action="store_true",
                     help="time the fit's batches on motions of many lengths (--texts x --samples)")
     ap.add_argument("--texts", type=int, default=12)
@@ -406,8 +458,10 @@ def main(argv=None):
     ap.add_argument("--branches", metavar="CKPT", help="checkpoint whose two branches to compare")
     ap.add_argument("--shards", help="with --branches: the shards it was trained on")
     args = ap.parse_args(argv)
-    if args.fit and not args.generated:
-        ap.error("--fit goes with --generated")
+    if (args.fit or args.shifted) and not args.generated:
+        ap.error("--fit and --shifted go with --generated")
+    if args.shifted:
+        return shifted(args.generated)
     if args.generated:
         return generated(args.generated, fit=args.fit)
     if args.timing:

@@ -277,6 +277,32 @@ def test_clean_feet_generated_fit_prints_both_clean_ups_and_a_summary(tmp_path):
     assert int(m.group(4)) == sum(r <= 0.2 for r in want.values())
 
 
+def test_clean_feet_shifted_compares_each_clean_up_with_itself_moved_along_the_floor(tmp_path):
+    """``clean_feet.py --generated G --shifted``: per motion and clean-up the largest joint
+    difference between the motion cleaned where it is and cleaned 1.2 m away (moved back), as
+    computed here, then a summary line per clean-up."""
+    import numpy as np
+
+    from contactprep.cleanup import clean_feet
+    from contactprep.footfit import fit_clean_many
+    from test_symmetry import walk
+
+    j, p = walk(T=30)
+    j, p = j.astype(np.float32), p.astype(np.float32)
+    np.save(tmp_path / "w.raw_joints.npy", j)
+    np.save(tmp_path / "w.contacts.npy", p)
+    shift = np.array([1000.0, 0.0, -700.0], dtype=np.float32)
+    pinned = (clean_feet(j + shift, p).astype(np.float64) - shift) - clean_feet(j, p)
+    fitted = ((fit_clean_many([j + shift], [p])[0].astype(np.float64) - shift)
+              - fit_clean_many([j], [p])[0])
+    out = run_script("clean_feet.py", "--generated", str(tmp_path), "--shifted").strip().splitlines()
+    for kind, diff in (("pinned", pinned), ("fitted", fitted)):
+        line = next(ln for ln in out if ln.startswith("w ") and f" {kind}: " in ln)
+        assert f"largest joint difference {np.linalg.norm(diff, axis=-1).max():7.2f} mm" in line, line
+        assert any(ln.startswith(f"{kind}, 1 motions: largest joint difference median ") for ln in out), out
+    assert np.linalg.norm(pinned, axis=-1).max() < 0.01  # float32 rounding, no more
+
+
 def test_clean_feet_batching_times_both_batchings_and_finds_them_equal():
     """``clean_feet.py --batching``: the motions counted as asked, both batchings timed, and
     the padded batches' motions the same as one batch a length's."""
