@@ -271,7 +271,7 @@ def _place(t, d, r, u):
     Written as raw + corrections, each exactly 0 where nothing moved: a joint nobody moves
     stays bit for bit, so its gradient is exactly 0 too (Adam would turn a rounding-sized
     gradient into a full step)."""
-    v = t["ankle"] + d - (t["hip"] - u[:, None, :, None] * torch.tensor(_UP))
+    v = t["ankle"] + d - (t["hip"] - u[:, None, :, None] * t["up"])
     norm = torch.sqrt(v.pow(2).sum(-1, keepdim=True) + 1e-24)
     # Onto the reach's sphere where beyond it; exactly 0 within it (and on it, to rounding:
     # a straight raw leg does not move).
@@ -307,12 +307,14 @@ def _objective(t, m, d, r, u, smooth):
 
 
 def _batch(problems):
-    """The tensors of problems padded to the longest: (``t``, masks, (d, r, u) to solve for)."""
+    """The tensors of problems padded to the longest (and ``up``, the vertical): (``t``,
+    masks, (d, r, u) to solve for)."""
     lengths = [len(q["u"]) for q in problems]
     problems = [_pad(q, max(lengths)) for q in problems]
     t = {k: torch.tensor(np.stack([q[k] for q in problems])) for k in
          ("hip", "ankle", "foot", "offsets", "reach", "prob", "y_hi", "y_lo", "s_raw", "s_max",
           "acc_ref", "cap")}
+    t["up"] = torch.tensor(_UP)
     d, r, u = (torch.tensor(np.stack([q[k] for q in problems]), requires_grad=True) for k in "dru")
     return t, _masks(lengths), (d, r, u)
 

@@ -294,10 +294,14 @@ def test_knee_bends_the_way_the_raw_knee_does():
     assert (res.joints[:, 12, 2] - res.joints[:, 13, 2] > 0).all()
 
 
-def test_straight_raw_leg_bends_forward_when_the_hip_comes_down():
+# Also 5 m along -x and 3 m back: the knee's hint is the foot's direction, not where the foot
+# is (a wrong version took toe + heel for it).
+@pytest.mark.parametrize("where", [(0.0, 0.0, 0.0), (-5000.0, 0.0, -3000.0)])
+def test_straight_raw_leg_bends_forward_when_the_hip_comes_down(where):
     j, p = sliding_motion(body_step=18.0, slide=0.0)
     for t in range(len(j)):   # knee 5 mm behind the hip-ankle line: a straight, noisy leg
         j[t, 12] = 0.5 * (j[t, 11] + j[t, 13]) + [0, 0, -5.0]
+    j = j + where
     res = cleanup.clean_feet_details(j, p, blend_frames=3)
     out = res.joints
     bent = res.pelvis_drop > 1.0
@@ -532,10 +536,16 @@ def test_a_motion_every_try_would_slide_more_comes_back_unchanged(monkeypatch):
         return cleanup.FootCleanup(**{**res.__dict__, "joints": (raw + jitter).astype(res.joints.dtype)})
 
     monkeypatch.setattr(cleanup, "_clean", shaky)
-    res = cleanup.clean_feet_details(j32, p)
-    assert res.kept_raw and res.segments == ((),) * 4 and not res.weights.any()
-    assert res.joints.dtype == np.float32 and np.array_equal(res.joints, j32)
-    assert res.joints is not j32
+    for soft in (0.2, None):
+        res = cleanup.clean_feet_details(j32, p, soft_threshold=soft)
+        assert res.kept_raw and res.segments == ((),) * 4 and not res.weights.any()
+        assert res.joints.dtype == np.float32 and np.array_equal(res.joints, j32)
+        assert res.joints is not j32
+        # nothing held, in the shapes of a try's answer
+        assert res.soft is (soft is not None)
+        assert res.weights.shape == (len(j), 4) and res.unreachable.shape == (len(j), 2)
+        assert res.pelvis_drop.shape == (len(j),)
+        np.testing.assert_array_equal(res.targets, j32[:, list(FOOT_MMM_INDICES)])
 
 
 def test_cleanup_effect_scales_with_the_slide_and_sees_bone_changes():
@@ -1133,39 +1143,6 @@ def test_M02_an_unlinked_stance_is_moved_into_reach_too():
     assert tp == []
     disc = np.sqrt(820.0 ** 2 - 800.0 ** 2)
     assert hp[0][0] == pytest.approx(300.0 - disc, rel=1e-9) and hp[0][1] == 0.0
-
-
-def test_M03_a_straight_leg_bends_towards_the_toes_wherever_the_motion_is():
-    # As test_straight_raw_leg_bends_forward_when_the_hip_comes_down, 5 m along -x and 3 m
-    # back: the knee's hint is the foot's direction, not where the foot is.
-    j, p = sliding_motion(body_step=18.0, slide=0.0)
-    for t in range(len(j)):
-        j[t, 12] = 0.5 * (j[t, 11] + j[t, 13]) + [0, 0, -5.0]
-    j = j + [-5000.0, 0.0, -3000.0]
-    res = cleanup.clean_feet_details(j, p, blend_frames=3)
-    bent = res.pelvis_drop > 1.0
-    h, k, a = (res.joints[bent, i] for i in (11, 12, 13))
-    e = (a - h) / np.linalg.norm(a - h, axis=1, keepdims=True)
-    off = (k - h) - np.sum((k - h) * e, axis=1, keepdims=True) * e
-    assert bent.sum() >= 5 and (off[:, 2] > 0).all()
-
-
-def test_M04_a_motion_kept_raw_reports_nothing_held_in_the_usual_shapes(monkeypatch):
-    j, p = sliding_motion()
-    real = cleanup._clean
-
-    def shaky(raw, p, *args):
-        res = real(raw, p, *args)
-        jitter = 5.0 * np.where(np.arange(len(raw)) % 2, 1.0, -1.0)[:, None, None]
-        return cleanup.FootCleanup(**{**res.__dict__, "joints": raw + jitter})
-
-    monkeypatch.setattr(cleanup, "_clean", shaky)
-    for soft in (0.2, None):
-        res = cleanup.clean_feet_details(j, p, soft_threshold=soft)
-        assert res.kept_raw and res.soft is (soft is not None)
-        assert res.weights.shape == (len(j), 4) and res.unreachable.shape == (len(j), 2)
-        assert len(res.segments) == 4 and res.pelvis_drop.shape == (len(j),)
-        np.testing.assert_array_equal(res.targets, j[:, list(FOOT_MMM_INDICES)])
 
 
 def test_M05_toe_only_contact_pins_the_toe():
