@@ -79,13 +79,18 @@ small, not 0); keep swing frames near a stance as they were (the corrections fad
 smoothly rather than within the pinned clean-up's three frames: on eight stepping samples the
 foot joints moved 87 mm on average on frames below 0.2, the pinned clean-up's 82 mm); keep the
 pelvis up far from the stances that need it down (the drop is smooth, not a pull back to 0);
-give one answer whatever the input's rounding. The problem is not convex and Adam's first
-steps, near sign steps, amplify rounding: the same motion moved 1.2 m along the floor (its
-float32 coordinates rounded afresh, ~1e-4 mm) comes back with joints up to 13 cm apart (the
-median motion's largest difference 24-68 mm over four folders of ten generated motions, mostly
-knees and ankles; contact-frame feet 0-10 mm apart on average) at the same contact-weighted
-speed to 0.8 % of the raw (BENCHMARKS.md "Round 27", ``benchmarks/clean_feet.py --shifted``);
-the pinned clean-up moves by at most 0.002 mm there. A mirrored, quarter-turned or
+give one answer whatever the input's rounding. The problem is not convex and Adam amplifies
+rounding: the same motion moved 1.2 m along the floor (its float32 coordinates rounded afresh,
+~1e-4 mm) comes back with joints up to 66 mm apart (the median motion's largest difference
+0.8-6.1 mm over four folders of ten generated motions; contact-frame feet 0-5 mm apart on
+average) at the same contact-weighted speed to 0.3 % of the raw (BENCHMARKS.md "Round 28",
+``benchmarks/clean_feet.py --shifted``); the pinned clean-up moves by at most 0.002 mm there.
+The fit starts from the pinned placement worked out in float64, whatever the input's dtype:
+the pins hold ankles a millionth of a leg inside the reach, and rounded to float32 they fall
+either side of its edge, a kink of the objective where the gradient jumps, so Adam's first
+steps (near sign steps) went either way; that start left ten times the spread (up to 13 cm,
+medians 24-68 mm). So a float32 motion gets the fit of the same motion in float64, to the
+rounding of its output. A mirrored, quarter-turned or
 time-reversed motion, whose coordinates round alike, gives the mirrored, turned or reversed
 fit to 1e-12 mm after 60 steps (``tests/test_symmetry.py``), 1e-5 mm after 200 and 0.2-0.6
 mm after 800: the order of its sums' rounding, amplified in turn.
@@ -411,8 +416,9 @@ def fit_feet(joints_mm, contact_prob, *, fps=MODEL_FPS, max_drop=MAX_DROP, smoot
     motion's frame rate (it sets ``ACC_FLOOR`` per frame^2). ``max_drop``: the
     pelvis drop's cap, a fraction of L (None: none); ``smooth``, ``steps``: the docstring's;
     ``floor_p``: probabilities below it weigh 0; ``start``: a clean-up of the same motion (as
-    ``cleanup.clean_feet`` returns it) whose ankles, foot directions and pelvis drop the fit
-    starts from (None: the raw motion). A motion of fewer than 3 frames, or with no probability
+    ``cleanup.clean_feet`` returns it; of the motion in float64, as :func:`fit_clean` makes it,
+    so that float32 has not moved its ankles across the reach's edge) whose ankles, foot
+    directions and pelvis drop the fit starts from (None: the raw motion). A motion of fewer than 3 frames, or with no probability
     at or above ``floor_p``, comes back unchanged. ValueError names a wrong shape, a
     non-finite value or a bad setting."""
     return fit_many([joints_mm], [contact_prob], starts=None if start is None else [start],
@@ -426,7 +432,12 @@ def fit_clean_many(joints, probs, *, fps=MODEL_FPS, max_drop=MAX_DROP, smooth=SM
     together (:func:`fit_many`): the same results, several times faster."""
     js = [np.asarray(j) for j in joints]
     pinned = [clean_feet(j, p, fps=fps, max_drop=max_drop) for j, p in zip(js, probs)]
-    fitted = fit_many(js, probs, starts=pinned, fps=fps, max_drop=max_drop, smooth=smooth,
+    # The fit starts from the pinned placement at its own precision (module docstring): the
+    # pins hold ankles a millionth of a leg inside the reach, float32 rounds them to either
+    # side of its edge, a kink of the objective, and Adam's first steps went either way.
+    starts = [pin if j.dtype == np.float64 else clean_feet(j.astype(np.float64), p, fps=fps, max_drop=max_drop)
+              for j, p, pin in zip(js, probs, pinned)]
+    fitted = fit_many(js, probs, starts=starts, fps=fps, max_drop=max_drop, smooth=smooth,
                       steps=steps, batch=batch)
     out = []
     for pin, fit, p in zip(pinned, fitted, probs):

@@ -6,6 +6,7 @@ import torch
 from contactprep import cleanup, footfit
 
 from test_cleanup import LEFT_LEG, RIGHT_LEG, UPPER, bent_pose, bone_lengths, sliding_motion
+from test_symmetry import walk
 
 torch.set_num_threads(1)
 
@@ -232,7 +233,8 @@ def test_fit_clean_keeps_the_least_sliding_of_fit_and_pin(monkeypatch):
     got = footfit.fit_clean(j32, p)
     assert got.dtype == np.float32
     pinned = cleanup.clean_feet(j32, p)
-    fitted = footfit.fit_feet(j32, p, start=pinned).astype(np.float32)
+    # The fit starts from the pinned placement worked out in float64 (fit_clean_many).
+    fitted = footfit.fit_feet(j32, p, start=cleanup.clean_feet(j32.astype(np.float64), p)).astype(np.float32)
     assert slide(fitted) < slide(pinned)  # here the fit wins
     np.testing.assert_array_equal(got, fitted)
     # A fit that slides more than the pinned clean-up is not kept.
@@ -240,6 +242,20 @@ def test_fit_clean_keeps_the_least_sliding_of_fit_and_pin(monkeypatch):
         np.arange(len(raw)) % 2, 1.0, -1.0)[:, None, None]
     monkeypatch.setattr(footfit, "fit_many", lambda js, ps, **kw: [shaky(j) for j in js])
     np.testing.assert_array_equal(footfit.fit_clean(j32, p), pinned)
+
+
+def test_a_float32_motion_is_fitted_as_the_same_motion_in_float64():
+    """generate writes float32 and a notebook may pass float64: the fit is one answer, to the
+    float32 rounding of its output. It starts from the pinned placement in float64: started
+    from the pinned clean-up rounded to float32, whose ankles sit a millionth of a leg inside
+    the reach (float32 puts them either side of its edge, a kink of the objective), this walk,
+    moved off the origin, came back 11 mm apart after 300 steps."""
+    j, p = walk(T=40)
+    j32 = (j + [1234.5, 0.0, -2345.25]).astype(np.float32)
+    got = footfit.fit_clean(j32, p, steps=300)
+    assert got.dtype == np.float32
+    assert np.abs(got - cleanup.clean_feet(j32, p)).max() > 100  # the fit won, and moved feet
+    np.testing.assert_array_equal(got, footfit.fit_clean(j32.astype(np.float64), p, steps=300).astype(np.float32))
 
 
 def test_many_motions_solved_together_are_the_motions_solved_alone():

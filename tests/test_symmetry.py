@@ -6,7 +6,7 @@ treat alike: the answer for the transformed motion is the transformed answer. A 
 a quarter turn about the vertical and reversed frames leave every coordinate's rounding as it
 was, and are checked to rounding; a shift along the floor rounds every coordinate afresh, and
 is checked where the method is continuous in its input (the pinned clean-up, the floors). The
-fit amplifies rounding (its docstring: a shift moves its answer by centimetres, and even the
+fit amplifies rounding (its docstring: a shift moves its answer by up to centimetres, and the
 order of its sums' rounding shows after a few hundred steps), so it is checked on the first
 three transforms at 60 steps, before that has grown. A wrong implementation that mixes up the
 legs, the channels or the axes, or treats a motion's first and last frames differently, fails
