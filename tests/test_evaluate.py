@@ -725,3 +725,35 @@ def test_a_rerun_from_one_sample_to_several_leaves_one_layout(tmp_path):
     replace_sample_folder(folder, {"00001": [one] * 3}, marker="samples.json")
     assert sorted(p.name for p in folder.glob("*.npy")) == [f"00001_{k}.npy" for k in range(3)]
     assert folder_layout(folder, ["00001"]) == 3
+
+
+def test_the_library_defaults_are_the_evaluate_commands():
+    """A notebook that scores with the library's defaults gets TEMOS's protocol as `contactprep
+    evaluate` runs it by default: the same split, samples, noise scale, seed and batches."""
+    import inspect
+
+    import click
+
+    from contactprep.cli.evaluate import command
+
+    ctx = click.Context(command)
+    cli = {p.name: p.get_default(ctx) for p in command.params}
+    for fn in (E.sample_split, E.evaluate_model, E.evaluate_checkpoint):
+        kw = inspect.signature(fn).parameters
+        for k in ("split", "samples", "fact", "mean", "batch_size", "seed", "clean_feet"):
+            assert kw[k].default == cli[k], (fn.__name__, k)
+    draw = inspect.signature(E.sample_joints).parameters
+    assert (draw["fact"].default, draw["mean"].default) == (cli["fact"], cli["mean"])
+    assert inspect.signature(E.evaluate_checkpoint).parameters["labelled_only"].default is cli["labelled_only"]
+    assert E.DEFAULT_PROTOCOL == cli["protocol"] == "temos"
+    assert inspect.signature(E.sample_split).parameters["description"].default == E.get_protocol(cli["protocol"]).description
+
+
+def test_a_one_motion_split_is_sampled_and_an_empty_one_refused(tiny_run):
+    model, _, eval_set, _ = E.load_split_model(tiny_run / "run" / "best.pt", tiny_run / "shards")
+    part = lambda n: {k: (v[:n] if isinstance(v, list) else v) for k, v in eval_set.items()}  # noqa: E731
+    one = part(1)
+    drawn = E.sample_split(model, one, samples=2, seed=1, progress=False)
+    assert list(drawn["samples"]) == one["ids"] and len(drawn["samples"][one["ids"][0]]) == 2
+    with pytest.raises(ValueError, match="the evaluation set is empty"):
+        E.sample_split(model, part(0), samples=2, progress=False)

@@ -483,3 +483,69 @@ def test_a_checkpoint_config_does_not_set_the_frame_rate(tmp_path, monkeypatch):
                                        clean_feet="pin")
     assert index["fps"] == 12.5 and index["config"]["frames"] == 25
     assert np.load(tmp_path / "g" / index["motions"][0]["joints"]).shape == (25, 21, 3)
+
+
+def test_the_library_defaults_are_the_commands():
+    """A notebook that calls the library with its defaults gets what `contactprep generate`
+    gives with its own, and a split's sample folder is what `evaluate` scores by default."""
+    import inspect
+
+    import click
+
+    from contactprep.cli.generate import command
+    from contactprep.evaluate import evaluate_checkpoint
+
+    ctx = click.Context(command)
+    cli = {p.name: p.get_default(ctx) for p in command.params}
+    for fn in (G.generate_motions, G.generate_from_checkpoint):
+        kw = {k: v.default for k, v in inspect.signature(fn).parameters.items()}
+        assert {k: kw[k] for k in ("samples", "fact", "seed", "batch_size", "clean_feet")} == \
+            {k: cli[k] for k in ("samples", "fact", "seed", "batch_size", "clean_feet")}, fn.__name__
+    assert inspect.signature(G.generate_motions).parameters["frames"].default == G.frames_for()
+    checkpoint_kw = inspect.signature(G.generate_from_checkpoint).parameters
+    assert checkpoint_kw["animation"].default is (not cli["no_animation"])
+    assert checkpoint_kw["floor"].default is cli["floor"] is False
+    assert inspect.signature(G.write_generations).parameters["animation"].default is True
+    split_kw = inspect.signature(G.generate_split_samples).parameters
+    eval_kw = inspect.signature(evaluate_checkpoint).parameters
+    for k in ("split", "samples", "fact", "seed", "batch_size", "clean_feet"):
+        assert split_kw[k].default == eval_kw[k].default, k
+
+
+@pytest.mark.parametrize("bad", [{"samples": 0}, {"batch_size": 0}])
+def test_no_samples_or_an_empty_batch_is_refused(bad):
+    with pytest.raises(ValueError, match="samples and batch_size must be >= 1"):
+        G.generate_motions(WalkModel(), ["a person walks"], frames=4, progress=False, **bad)
+
+
+def test_write_generations_makes_its_folder_and_records_no_checkpoint_as_null(tmp_path):
+    res = G.generate_motions(WalkModel(), ["a person walks"], samples=1, frames=4, progress=False)
+    out = tmp_path / "a" / "b"  # neither exists yet
+    index = G.write_generations(res, out, animation=False, progress=False)
+    on_disk = json.loads((out / "index.json").read_text())
+    assert on_disk["checkpoint"] is None and index["checkpoint"] is None and on_disk["config"] == {}
+    assert (out / index["motions"][0]["joints"]).is_file()
+
+
+def test_a_rerun_after_a_listed_file_was_deleted_still_writes(tmp_path):
+    """The run before listed a file the user has since removed: replacing that run must not
+    fail on it."""
+    first = G.generate_motions(WalkModel(), ["a person walks"], samples=2, frames=4, progress=False)
+    index = G.write_generations(first, tmp_path, animation=False, progress=False)
+    (tmp_path / index["motions"][1]["joints"]).unlink()
+    again = G.write_generations(first[:1], tmp_path, animation=False, progress=False)
+    assert (tmp_path / again["motions"][0]["joints"]).is_file()
+    assert not (tmp_path / index["motions"][1]["contacts"]).exists()
+
+
+def test_a_checkpoint_config_caps_the_frames(tmp_path, monkeypatch):
+    import contactprep.model.checkpoint as ck
+
+    monkeypatch.setattr(ck, "load_checkpoint",
+                        lambda path, device="cpu": (WalkModel(), {"config": {"max_frames": 30}}))
+    with pytest.raises(ValueError, match=r"^31 frames \(2.48 s\) is more than the model's 30 \(2.4 s at 12.5 fps\)$"):
+        G.generate_from_checkpoint(tmp_path / "c.pt", ["a person walks"], tmp_path / "g", frames=31,
+                                   animation=False, progress=False)
+    index = G.generate_from_checkpoint(tmp_path / "c.pt", ["a person walks"], tmp_path / "g", frames=30,
+                                       samples=1, animation=False, progress=False)
+    assert index["config"]["frames"] == 30
