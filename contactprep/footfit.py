@@ -418,9 +418,9 @@ def fit_feet(joints_mm, contact_prob, *, fps=MODEL_FPS, max_drop=MAX_DROP, smoot
     ``floor_p``: probabilities below it weigh 0; ``start``: a clean-up of the same motion (as
     ``cleanup.clean_feet`` returns it; of the motion in float64, as :func:`fit_clean` makes it,
     so that float32 has not moved its ankles across the reach's edge) whose ankles, foot
-    directions and pelvis drop the fit starts from (None: the raw motion). A motion of fewer than 3 frames, or with no probability
-    at or above ``floor_p``, comes back unchanged. ValueError names a wrong shape, a
-    non-finite value or a bad setting."""
+    directions and pelvis drop the fit starts from (None: the raw motion). A motion of fewer
+    than 3 frames, or with no probability at or above ``floor_p``, comes back unchanged.
+    ValueError names a wrong shape, a non-finite value or a bad setting."""
     return fit_many([joints_mm], [contact_prob], starts=None if start is None else [start],
                     fps=fps, max_drop=max_drop, smooth=smooth, steps=steps, floor_p=floor_p,
                     batch=1)[0]

@@ -498,9 +498,9 @@ def test_the_library_defaults_are_the_commands():
     ctx = click.Context(command)
     cli = {p.name: p.get_default(ctx) for p in command.params}
     for fn in (G.generate_motions, G.generate_from_checkpoint):
-        kw = {k: v.default for k, v in inspect.signature(fn).parameters.items()}
-        assert {k: kw[k] for k in ("samples", "fact", "seed", "batch_size", "clean_feet")} == \
-            {k: cli[k] for k in ("samples", "fact", "seed", "batch_size", "clean_feet")}, fn.__name__
+        kw = inspect.signature(fn).parameters
+        for k in ("samples", "fact", "seed", "batch_size", "clean_feet"):
+            assert kw[k].default == cli[k], (fn.__name__, k)
     assert inspect.signature(G.generate_motions).parameters["frames"].default == G.frames_for()
     checkpoint_kw = inspect.signature(G.generate_from_checkpoint).parameters
     assert checkpoint_kw["animation"].default is (not cli["no_animation"])
